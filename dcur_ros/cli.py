@@ -1,0 +1,88 @@
+"""The `dcur` command: nodes, bags, teachers, students, reports and the demo."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from dcur_ros.errors import DcurError
+
+NODES = ("simulator", "logger", "teacher", "player", "student")
+
+
+def _node_module(name: str):
+    return importlib.import_module(f"nodes.{name}")
+
+
+def _run_node(argv: Sequence[str]) -> int:
+    parser = argparse.ArgumentParser(
+        prog="dcur node",
+        description="Run one dcur-ros node in this process. Extra --ros-args are passed to rclpy.",
+    )
+    parser.add_argument("node", choices=NODES)
+    known, rest = parser.parse_known_args(argv[:1])
+    module = _node_module(known.node)
+    node_parser = argparse.ArgumentParser(prog=f"dcur node {known.node}")
+    module.add_arguments(node_parser)
+    ros_args: list[str] = []
+    own = list(argv[1:])
+    if "--ros-args" in own:
+        cut = own.index("--ros-args")
+        own, ros_args = own[:cut], own[cut:]
+    args = node_parser.parse_args(own)
+    return int(module.main(args, ros_args) or 0)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="dcur",
+        description="DCUR (data curricula for RL students) over ROS 2 and in-process.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    node = sub.add_parser("node", help="run one node (simulator, logger, teacher, player, student)",
+                          add_help=False)
+    node.add_argument("rest", nargs=argparse.REMAINDER)
+    node.set_defaults(func=lambda args: _run_node(args.rest))
+    for module_name, adder in (
+        ("dcur_ros.bag.cli", "add_bag_parser"),
+        ("dcur_ros.cli_train", "add_teach_parser"),
+        ("dcur_ros.cli_train", "add_learn_parser"),
+        ("dcur_ros.cli_report", "add_report_parser"),
+        ("dcur_ros.demo", "add_demo_parser"),
+    ):
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name != module_name:
+                raise
+            continue
+        getattr(module, adder)(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["node"] and len(argv) > 1 and argv[1] not in ("-h", "--help"):
+        try:
+            return _run_node(argv[1:])
+        except DcurError as exc:
+            print(f"dcur: error: {exc}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            return 130
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except DcurError as exc:
+        print(f"dcur: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("dcur: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

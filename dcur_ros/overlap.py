@@ -1,0 +1,169 @@
+"""The paper's state-overlap metric f_olap = 2 (1 - Acc) (appendix "Overlap Analysis").
+
+A binary classifier (MLP 256x256 like the policy network, one scalar output) learns to
+tell student states from an equal number of teacher states; Acc is its validation
+accuracy once it stops improving. Acc = 0.5 (chance) gives overlap 1 (indistinguishable
+state distributions), Acc = 1 gives overlap 0 (fully separable).
+
+The teacher states come from the curriculum's eligible window at the student's epoch.
+Counts are equalised as the paper says: if the window holds fewer states than the
+student set, all of them are used and the student set is subsampled; otherwise the
+teacher window is subsampled to the student count.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from dcur_ros.buffers import TeacherData
+from dcur_ros.errors import DcurError
+
+
+@dataclass(frozen=True)
+class OverlapResult:
+    """f_olap and how the classifier behind it trained."""
+
+    overlap: float  # 2 (1 - val_accuracy), clipped to [0, 1]
+    val_accuracy: float  # best validation accuracy (the Acc of the paper)
+    train_accuracy: float  # training accuracy at the best epoch
+    best_epoch: int  # 1-based epoch of the best validation accuracy
+    epochs_run: int
+    samples_per_class: int
+
+
+def equalize(
+    student_states: np.ndarray, teacher_states: np.ndarray, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Subsample the larger set (without replacement) to the size of the smaller."""
+    n = min(len(student_states), len(teacher_states))
+    if n == 0:
+        raise DcurError("overlap needs student and teacher states, but one set is empty")
+    if len(student_states) > n:
+        student_states = student_states[np.sort(rng.choice(len(student_states), n, replace=False))]
+    if len(teacher_states) > n:
+        teacher_states = teacher_states[np.sort(rng.choice(len(teacher_states), n, replace=False))]
+    return student_states, teacher_states
+
+
+def _classifier(obs_dim: int, hidden: tuple[int, ...]) -> nn.Module:
+    layers: list[nn.Module] = []
+    width = obs_dim
+    for size in hidden:
+        layers += [nn.Linear(width, size), nn.ReLU()]
+        width = size
+    layers.append(nn.Linear(width, 1))
+    return nn.Sequential(*layers)
+
+
+def _accuracy(net: nn.Module, x: torch.Tensor, y: torch.Tensor) -> float:
+    with torch.no_grad():
+        return float(((net(x).squeeze(-1) > 0).float() == y).float().mean())
+
+
+def overlap(
+    student_states: np.ndarray,
+    teacher_states: np.ndarray,
+    seed: int = 0,
+    *,
+    val_fraction: float = 0.2,
+    hidden: tuple[int, ...] = (256, 256),
+    lr: float = 1e-3,
+    batch_size: int = 256,
+    max_epochs: int = 100,
+    patience: int = 5,
+    standardize: bool = True,
+) -> OverlapResult:
+    """f_olap between two state sets; counts are equalised first. Deterministic in `seed`.
+
+    Training stops when validation accuracy has not improved for `patience` epochs
+    (or after `max_epochs`); Acc is the best validation accuracy seen. States are
+    standardised with the training split's mean and std because MuJoCo state
+    components differ in scale by orders of magnitude (an implementation choice; the
+    paper does not say). Overlap is clipped to [0, 1]: a validation accuracy a little
+    under chance is noise, not "more than full" overlap.
+    """
+    rng = np.random.default_rng(seed)
+    student_states = np.asarray(student_states, dtype=np.float32)
+    teacher_states = np.asarray(teacher_states, dtype=np.float32)
+    if (
+        student_states.ndim != 2
+        or teacher_states.ndim != 2
+        or student_states.shape[1] != teacher_states.shape[1]
+    ):
+        raise DcurError(
+            "overlap needs two (n, obs_dim) state arrays, "
+            f"got {student_states.shape} and {teacher_states.shape}"
+        )
+    student_states, teacher_states = equalize(student_states, teacher_states, rng)
+    n = len(student_states)
+    x_all = np.concatenate([student_states, teacher_states])
+    y_all = np.concatenate([np.zeros(n, np.float32), np.ones(n, np.float32)])
+    # Stratified split so both classes are equally represented in validation.
+    n_val = max(1, round(val_fraction * n))
+    if n - n_val < 1:
+        raise DcurError(f"overlap needs at least 2 states per class, got {n}")
+    val_idx, train_idx = [], []
+    for offset in (0, n):
+        order = rng.permutation(n) + offset
+        val_idx.append(order[:n_val])
+        train_idx.append(order[n_val:])
+    val_idx, train_idx = np.concatenate(val_idx), np.concatenate(train_idx)
+    x_train, y_train = x_all[train_idx], y_all[train_idx]
+    x_val, y_val = x_all[val_idx], y_all[val_idx]
+    if standardize:
+        mean = x_train.mean(axis=0)
+        std = x_train.std(axis=0) + 1e-6
+        x_train = (x_train - mean) / std
+        x_val = (x_val - mean) / std
+
+    with torch.random.fork_rng(devices=[]):
+        # Seeded initialisation without disturbing the caller's global torch RNG.
+        torch.manual_seed(int(rng.integers(0, 2**31 - 1)))
+        net = _classifier(x_all.shape[1], hidden)
+    optimizer = torch.optim.Adam(net.parameters(), lr=lr)
+    loss_fn = nn.BCEWithLogitsLoss()
+    xt, yt = torch.from_numpy(np.ascontiguousarray(x_train)), torch.from_numpy(y_train)
+    xv, yv = torch.from_numpy(np.ascontiguousarray(x_val)), torch.from_numpy(y_val)
+
+    best_val, best_train, best_epoch, epoch = -1.0, 0.0, 0, 0
+    for epoch in range(1, max_epochs + 1):
+        net.train()
+        order = torch.from_numpy(rng.permutation(len(xt)))
+        for start in range(0, len(order), batch_size):
+            batch = order[start : start + batch_size]
+            optimizer.zero_grad()
+            loss = loss_fn(net(xt[batch]).squeeze(-1), yt[batch])
+            loss.backward()
+            optimizer.step()
+        net.eval()
+        val_acc = _accuracy(net, xv, yv)
+        if val_acc > best_val:
+            best_val, best_train, best_epoch = val_acc, _accuracy(net, xt, yt), epoch
+        elif epoch - best_epoch >= patience:
+            break
+    return OverlapResult(
+        overlap=float(np.clip(2.0 * (1.0 - best_val), 0.0, 1.0)),
+        val_accuracy=best_val,
+        train_accuracy=best_train,
+        best_epoch=best_epoch,
+        epochs_run=epoch,
+        samples_per_class=n,
+    )
+
+
+def overlap_with_teacher(
+    student_states: np.ndarray,
+    teacher: TeacherData,
+    window: tuple[int, int],
+    seed: int = 0,
+    **kwargs: object,
+) -> OverlapResult:
+    """f_olap between student states and the teacher states in the curriculum window [low, high)."""
+    low, high = window
+    if high > teacher.size or low < 0 or high < low:
+        raise DcurError(f"overlap window [{low}, {high}) is outside the {teacher.size} teacher states held")
+    return overlap(student_states, teacher.obs_buf[low:high], seed, **kwargs)

@@ -1,0 +1,35 @@
+"""The environment every process that dcur-ros starts gets (no rclpy here).
+
+DDS discovery stays on this machine unless the user chose otherwise, and tests can
+give each run its own ROS_DOMAIN_ID.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+
+LOCALHOST_DEFAULTS = {
+    "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+    "RMW_IMPLEMENTATION": "rmw_fastrtps_cpp",
+}
+
+
+def ros_environment(base: Mapping[str, str] | None = None, domain_id: int | None = None) -> dict[str, str]:
+    """A copy of `base` (default os.environ) with the localhost defaults filled in.
+
+    A value the user already set is kept; `domain_id`, when given, overrides.
+    """
+    env = dict(os.environ if base is None else base)
+    for key, value in LOCALHOST_DEFAULTS.items():
+        env.setdefault(key, value)
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(domain_id)
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+def apply_localhost_defaults() -> None:
+    """Fill in the localhost defaults in this process (before rclpy.init)."""
+    for key, value in LOCALHOST_DEFAULTS.items():
+        os.environ.setdefault(key, value)

@@ -1,0 +1,162 @@
+"""The transition record and the environment interface shared by every loop.
+
+An `EnvPort` is anything that can be reset and stepped: a gymnasium environment in
+this process (`dcur_ros.sim.Simulator`), or a simulator node reached over ROS
+(`nodes.clients.SimulatorClient`). The training loops only see this interface,
+which is why the same loop gives the same result in-process and over ROS.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """What a student or teacher must know about an environment."""
+
+    env_id: str
+    observation_dim: int
+    action_dim: int
+    action_low: tuple[float, ...]
+    action_high: tuple[float, ...]
+    max_episode_steps: int
+
+    @property
+    def act_limit(self) -> float:
+        """The symmetric action bound that SpinningUp assumes (high[0])."""
+        return float(self.action_high[0])
+
+
+@dataclass(frozen=True)
+class Transition:
+    """One environment step of a producer's history; `index` has no gaps."""
+
+    index: int
+    episode: int
+    step: int
+    observation: np.ndarray
+    action: np.ndarray
+    reward: float
+    next_observation: np.ndarray
+    terminated: bool
+    truncated: bool
+
+    @property
+    def done(self) -> bool:
+        return self.terminated or self.truncated
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """A finished episode: transitions [first_index, end_index)."""
+
+    episode: int
+    episode_return: float
+    length: int
+    first_index: int
+    end_index: int
+    terminated: bool
+    truncated: bool
+    wall_time: float
+
+
+@dataclass(frozen=True)
+class EvaluationResult:
+    """The deterministic test episodes after one epoch."""
+
+    epoch: int
+    env_steps: int
+    gradient_steps: int
+    episode_returns: tuple[float, ...]
+    episode_lengths: tuple[int, ...]
+    wall_time: float
+
+    @property
+    def mean_return(self) -> float:
+        return float(np.mean(self.episode_returns))
+
+    @property
+    def std_return(self) -> float:
+        return float(np.std(self.episode_returns))
+
+    @property
+    def min_return(self) -> float:
+        return float(np.min(self.episode_returns))
+
+    @property
+    def max_return(self) -> float:
+        return float(np.max(self.episode_returns))
+
+    @property
+    def mean_length(self) -> float:
+        return float(np.mean(self.episode_lengths))
+
+
+class EnvPort(Protocol):
+    """An environment that a loop drives: reset, then step until done."""
+
+    spec: EnvSpec
+
+    def reset(self) -> np.ndarray:
+        """Start a new episode and return its first observation (float64)."""
+        ...
+
+    def step(self, action: np.ndarray) -> Transition:
+        """Apply `action` (float64) and return the transition it produced."""
+        ...
+
+
+class TransitionSink(Protocol):
+    """Where a producer's history goes (a bag writer, or nothing over ROS)."""
+
+    def write_transition(self, transition: Transition) -> None: ...
+
+    def write_episode(self, episode: EpisodeResult) -> None: ...
+
+    def write_evaluation(self, evaluation: EvaluationResult) -> None: ...
+
+
+@dataclass
+class TransitionArrays:
+    """A run of consecutive transitions as numpy arrays (row i is index first_index + i)."""
+
+    first_index: int
+    episode: np.ndarray  # (n,) uint32
+    step: np.ndarray  # (n,) uint32
+    observations: np.ndarray  # (n, observation_dim) float64
+    actions: np.ndarray  # (n, action_dim) float64
+    rewards: np.ndarray  # (n,) float64
+    next_observations: np.ndarray  # (n, observation_dim) float64
+    terminated: np.ndarray  # (n,) bool
+    truncated: np.ndarray  # (n,) bool
+
+    def __len__(self) -> int:
+        return int(self.rewards.shape[0])
+
+    @property
+    def observation_dim(self) -> int:
+        return int(self.observations.shape[1])
+
+    @property
+    def action_dim(self) -> int:
+        return int(self.actions.shape[1])
+
+    @classmethod
+    def from_transitions(cls, transitions: list[Transition]) -> TransitionArrays:
+        if not transitions:
+            raise ValueError("no transitions")
+        return cls(
+            first_index=transitions[0].index,
+            episode=np.array([t.episode for t in transitions], dtype=np.uint32),
+            step=np.array([t.step for t in transitions], dtype=np.uint32),
+            observations=np.stack([t.observation for t in transitions]).astype(np.float64),
+            actions=np.stack([t.action for t in transitions]).astype(np.float64),
+            rewards=np.array([t.reward for t in transitions], dtype=np.float64),
+            next_observations=np.stack([t.next_observation for t in transitions]).astype(np.float64),
+            terminated=np.array([t.terminated for t in transitions], dtype=bool),
+            truncated=np.array([t.truncated for t in transitions], dtype=bool),
+        )

@@ -1,0 +1,1 @@
+"""The ROS side of dcur-ros: thin rclpy nodes that move messages and call `dcur_ros`."""
