@@ -1,0 +1,92 @@
+"""Benchmark: dcur's bulk loader against rosbags' per-message deserialize.
+
+Writes a bag of N Hopper-sized transitions (observation_dim 11, action_dim 3), then
+times `load_transitions` (target >= 100k transitions/s) and rosbags' Reader +
+`deserialize_cdr` per message, and prints both rates and their ratio.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_bag_loader.py [--n 200000] [--keep DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from rosbags.rosbag2 import Reader
+
+from dcur_ros.bag import TRANSITIONS_TOPIC, BagWriter, get_dcur_typestore, load_transitions
+from dcur_ros.bag.schema import TRANSITION_TYPE, transition_dtype
+
+OBS, ACT = 11, 3
+TARGET = 100_000
+
+
+def write_bag(path: Path, n: int) -> float:
+    """Write n pre-encoded transitions through `write_raw` (as the ROS logger does); returns seconds."""
+    rng = np.random.default_rng(0)
+    obs = rng.standard_normal((n + 1, OBS))
+    provenance = {"env_id": "Hopper-v4", "observation_dim": OBS, "action_dim": ACT, "producer": "bench"}
+    recs = np.zeros(n, dtype=transition_dtype(OBS, ACT))
+    recs["header"], recs["obs_len"], recs["act_len"], recs["next_len"] = 0x0100, OBS, ACT, OBS
+    index = np.arange(n)
+    recs["index"], recs["episode"], recs["step"] = index, index // 1000, index % 1000
+    recs["observation"], recs["action"], recs["reward"] = obs[:n], np.tanh(obs[:n, :ACT]), obs[:n, 0]
+    recs["next_observation"], recs["truncated"] = obs[1:], index % 1000 == 999
+    payloads = [r.tobytes() for r in recs]
+    start = time.perf_counter()
+    with BagWriter(path, provenance) as writer:
+        for i, data in enumerate(payloads):
+            writer.write_raw(TRANSITIONS_TOPIC, data, 1_000_000 + i)
+    return time.perf_counter() - start
+
+
+def time_loader(path: Path, repeats: int) -> tuple[float, int]:
+    best, n = float("inf"), 0
+    for _ in range(repeats):
+        start = time.perf_counter()
+        arrays = load_transitions(path)
+        best = min(best, time.perf_counter() - start)
+        n = len(arrays)
+    return best, n
+
+
+def time_rosbags(path: Path) -> tuple[float, int]:
+    typestore = get_dcur_typestore()
+    start = time.perf_counter()
+    obs = []
+    with Reader(path) as reader:
+        conns = [c for c in reader.connections if c.topic == TRANSITIONS_TOPIC]
+        for _, _, raw in reader.messages(connections=conns):
+            msg = typestore.deserialize_cdr(raw, TRANSITION_TYPE)
+            obs.append(msg.observation)
+    np.stack(obs)
+    return time.perf_counter() - start, len(obs)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=200_000, help="transitions to write")
+    parser.add_argument("--repeats", type=int, default=3, help="loader runs (best is reported)")
+    parser.add_argument("--keep", type=Path, default=None, help="write the bag here and keep it")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = args.keep or Path(tmp) / "bench_bag"
+        write_s = write_bag(path, args.n)
+        size_mb = sum(f.stat().st_size for f in path.iterdir()) / 1e6
+        print(f"wrote {args.n} transitions ({size_mb:.1f} MB) in {write_s:.2f} s: {args.n / write_s:,.0f}/s")
+        load_s, n = time_loader(path, args.repeats)
+        ros_s, m = time_rosbags(path)
+        assert n == m == args.n
+        ours, theirs = n / load_s, m / ros_s
+        best = f"best of {args.repeats}"
+        print(f"load_transitions:           {ours:>12,.0f} transitions/s ({load_s:.3f} s, {best})")
+        print(f"rosbags Reader+deserialize: {theirs:>12,.0f} transitions/s ({ros_s:.3f} s)")
+        print(f"ratio:                      {ours / theirs:>12.1f}x")
+        print(f"target >= {TARGET:,}/s: {'met' if ours >= TARGET else 'NOT met'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,139 @@
+"""The student: learn from the teacher's logged data under a data curriculum.
+
+The student clock t runs from `update_after` to epochs * steps_per_epoch with one
+gradient update per t (DCUR appendix: so a student does as many updates as the
+online teacher did; the first epoch has steps_per_epoch - update_after of them).
+At each t the minibatch is drawn uniformly from the curriculum window of the
+teacher data joined with all of the student's own buffer. With X% online, the
+student also takes one exploring environment step every round(100 / X) updates
+into that buffer, which is never discarded.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import TYPE_CHECKING, Protocol
+
+from dcur_ros.buffers import MixedSampler, ReplayBuffer, TeacherData
+from dcur_ros.config import TrainConfig
+from dcur_ros.curriculum import CurriculumSchedule
+from dcur_ros.errors import DcurError
+from dcur_ros.evaluation import EpochRecord, UpdateStats, epoch_record, evaluate, mean_or_nan
+from dcur_ros.teach import OnEpoch, check_spec, seed_run
+from dcur_ros.transitions import EnvPort, EnvSpec
+
+if TYPE_CHECKING:
+    from dcur_ros.algos import Agent
+
+
+class StudentData(Protocol):
+    """Where the student's teacher data comes from.
+
+    `teacher` is the teacher data store; `window(t)` is the curriculum window
+    [low, high) for the update at student time t. Over ROS, `window` may block until
+    the teacher indices below `high` have arrived in `teacher`.
+    """
+
+    teacher: TeacherData
+
+    def window(self, t: int) -> tuple[int, int]: ...
+
+
+class InProcessStudentData:
+    """All teacher data is loaded up front; windows come straight from the schedule."""
+
+    def __init__(self, teacher_data: TeacherData, schedule: CurriculumSchedule) -> None:
+        self.teacher = teacher_data
+        self.schedule = schedule
+
+    def window(self, t: int) -> tuple[int, int]:
+        return self.schedule.window_at(t)
+
+
+def online_interval(online_percent: float) -> int:
+    """Gradient updates per online step for X% online (paper: one step every 100 / X updates)."""
+    if not 0 < online_percent <= 100:
+        raise DcurError(f"online percentage must be in (0, 100], got {online_percent}")
+    return max(1, round(100.0 / online_percent))
+
+
+def check_teacher_data(teacher: TeacherData, spec: EnvSpec) -> None:
+    """DcurError unless the teacher data fits `spec` and is not empty."""
+    if (teacher.obs_dim, teacher.act_dim) != (spec.observation_dim, spec.action_dim):
+        raise DcurError(
+            f"teacher data has obs_dim={teacher.obs_dim}, act_dim={teacher.act_dim}, but "
+            f"{spec.env_id} has obs_dim={spec.observation_dim}, act_dim={spec.action_dim}"
+        )
+    if teacher.n == 0:
+        raise DcurError("teacher data is empty: nothing to learn from")
+
+
+def run_student(
+    agent: Agent,
+    train_cfg: TrainConfig,
+    data: StudentData,
+    online_env: EnvPort | None,
+    online_percent: float,
+    test_env: EnvPort,
+    on_epoch: OnEpoch | None = None,
+) -> list[EpochRecord]:
+    """Train `agent` from `data` (plus X% online steps in `online_env`); one record per epoch.
+
+    `online_percent` 0 is purely offline (then `online_env` may be None). The record
+    of each epoch holds the curriculum window of the epoch's last update.
+    """
+    train_cfg.validate()
+    spec = test_env.spec
+    check_spec(agent, spec, "test environment")
+    check_teacher_data(data.teacher, spec)
+    interval = 0
+    student: ReplayBuffer | None = None
+    total_steps = train_cfg.epochs * train_cfg.steps_per_epoch
+    if online_percent:
+        interval = online_interval(online_percent)
+        if online_env is None:
+            raise DcurError(f"{online_percent}% online needs an online environment")
+        check_spec(agent, online_env.spec, "online environment")
+        capacity = math.ceil((total_steps - train_cfg.update_after) / interval)
+        student = ReplayBuffer(spec.observation_dim, spec.action_dim, capacity)
+    rng = seed_run(train_cfg)
+    sampler = MixedSampler(data.teacher, student, rng)
+
+    start_time = time.monotonic()
+    records: list[EpochRecord] = []
+    stats = UpdateStats()
+    online_returns: list[float] = []
+    window = (0, 0)
+    if student is not None:
+        obs = online_env.reset()
+        ep_ret, ep_len = 0.0, 0
+    for t in range(train_cfg.update_after, total_steps):
+        if student is not None and (t - train_cfg.update_after) % interval == 0:
+            transition = online_env.step(agent.act(obs, False, rng))
+            student.add(transition.observation, transition.action, transition.reward,
+                        transition.next_observation, transition.terminated)
+            ep_ret += transition.reward
+            ep_len += 1
+            obs = transition.next_observation
+            if transition.done or ep_len >= train_cfg.max_ep_len:
+                online_returns.append(ep_ret)
+                obs = online_env.reset()
+                ep_ret, ep_len = 0.0, 0
+
+        window = data.window(t)
+        batch, _ = sampler.sample(agent.batch_size, *window)
+        stats.add(agent.update(batch, t))
+
+        if (t + 1) % train_cfg.steps_per_epoch == 0:
+            student_size = 0 if student is None else student.size
+            evaluation = evaluate(agent, test_env, train_cfg.num_test_episodes, train_cfg.max_ep_len,
+                                  epoch=(t + 1) // train_cfg.steps_per_epoch, env_steps=student_size,
+                                  gradient_steps=t + 1 - train_cfg.update_after, start_time=start_time)
+            record = epoch_record(evaluation, stats, window, student_size, mean_or_nan(online_returns))
+            records.append(record)
+            stats.clear()
+            online_returns.clear()
+            if on_epoch is not None:
+                on_epoch(record, evaluation)
+    return records

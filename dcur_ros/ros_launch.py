@@ -1,0 +1,133 @@
+"""`dcur teach` and `dcur learn` over ROS: the nodes as separate processes.
+
+The launcher starts the nodes under the `Supervisor`, shows progress from the run's
+progress.csv, and ends with a summary. It never imports rclpy itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from dcur_ros.cli_train import BAG_SUBDIR, build_run_config, check_out_dir
+from dcur_ros.config import to_dict
+from dcur_ros.errors import DcurError, NodeDied
+from dcur_ros.sim import make_env
+from dcur_ros.supervisor import NodeSpec, Supervisor, dcur_node_argv
+
+
+class ProgressWatcher:
+    """Follows a run's progress.csv and shows epoch, steps/s and the latest test return."""
+
+    def __init__(self, progress_csv: Path, epochs: int, desc: str) -> None:
+        from tqdm import tqdm
+
+        self.path = progress_csv
+        self.bar = tqdm(total=epochs, desc=desc, unit="epoch", disable=None)
+        self.rows_seen = 0
+        self.start = time.monotonic()
+        self.last_row: dict[str, str] = {}
+
+    def poll(self) -> None:
+        if not self.path.exists():
+            return
+        lines = self.path.read_text().splitlines()
+        if len(lines) < 2:
+            return
+        header = lines[0].split(",")
+        complete = [line for line in lines[1:] if line.count(",") == len(header) - 1]
+        for line in complete[self.rows_seen:]:
+            self.last_row = dict(zip(header, line.split(","), strict=True))
+            elapsed = max(time.monotonic() - self.start, 1e-9)
+            steps = float(self.last_row.get("env_steps") or 0)
+            grads = float(self.last_row.get("gradient_steps") or 0)
+            self.bar.set_postfix(
+                test_return=f"{float(self.last_row['test_return_mean']):.1f}",
+                env_steps_s=f"{steps / elapsed:.0f}",
+                grad_steps_s=f"{grads / elapsed:.0f}",
+                refresh=False,
+            )
+            self.bar.update(1)
+        self.rows_seen = len(complete)
+
+    def close(self) -> None:
+        self.poll()
+        self.bar.close()
+
+
+def _max_episode_steps(env_id: str, max_ep_len: int) -> int:
+    env = make_env(env_id)
+    try:
+        limit = env.spec.max_episode_steps if env.spec and env.spec.max_episode_steps else max_ep_len
+    finally:
+        env.close()
+    return max_ep_len if max_ep_len < limit else 0
+
+
+def teach_over_ros(args: argparse.Namespace) -> int:
+    """Simulator, teacher and logger as three processes; the bag goes to OUT/bag."""
+    cfg = build_run_config(args)
+    out: Path = args.out
+    check_out_dir(out, args.overwrite)
+    out.mkdir(parents=True, exist_ok=True)
+    bag_path = out / BAG_SUBDIR
+    logs = out / "logs"
+    provenance = {
+        "dcur.algo": cfg.algo_name,
+        "dcur.seed": cfg.train.seed,
+        "dcur.hyperparameters": json.dumps(to_dict(cfg), sort_keys=True),
+        "dcur.producer": "ros",
+    }
+    max_steps = _max_episode_steps(args.env, cfg.train.max_ep_len)
+    teacher_options = [
+        "--algo", cfg.algo_name, "--epochs", str(cfg.train.epochs), "--seed", str(cfg.train.seed),
+        "--out", str(out), "--wait-for-logger",
+    ]
+    if args.steps_per_epoch is not None:
+        teacher_options += ["--steps-per-epoch", str(args.steps_per_epoch)]
+    for override in args.overrides:
+        teacher_options += ["--set", override]
+    nodes = [
+        NodeSpec("simulator", dcur_node_argv(
+            "simulator", "--env", args.env, "--seed", str(cfg.train.seed),
+            "--max-episode-steps", str(max_steps)), log_path=logs / "simulator.log"),
+        NodeSpec("logger", dcur_node_argv(
+            "logger", "--out", str(bag_path), "--provenance", json.dumps(provenance),
+            *(["--overwrite"] if args.overwrite else [])), log_path=logs / "logger.log"),
+        NodeSpec("teacher", dcur_node_argv("teacher", *teacher_options), main=True,
+                 log_path=logs / "teacher.log"),
+    ]
+    watcher = ProgressWatcher(out / "progress.csv", cfg.train.epochs,
+                              f"teach {cfg.algo_name} {args.env} (ROS)")
+    supervisor = Supervisor(nodes)
+    try:
+        supervisor.run(on_poll=watcher.poll)
+    except NodeDied as exc:
+        watcher.close()
+        raise NodeDied(f"{exc}; the bag so far is in {bag_path} (logs in {logs})") from None
+    except KeyboardInterrupt:
+        watcher.close()
+        print(f"dcur teach: interrupted; nodes stopped; the bag so far is in {bag_path}")
+        return 130
+    watcher.close()
+    if supervisor.exit_codes.get("logger") != 0:
+        raise DcurError(f"logger did not close {bag_path} cleanly "
+                        f"(exit code {supervisor.exit_codes.get('logger')}); see {logs / 'logger.log'}")
+    _print_teach_summary(out, bag_path, watcher)
+    return 0
+
+
+def _print_teach_summary(out: Path, bag_path: Path, watcher: ProgressWatcher) -> None:
+    from dcur_ros.bag.reader import open_bag
+
+    info = open_bag(bag_path)
+    row = watcher.last_row
+    elapsed = time.monotonic() - watcher.start
+    print(f"teacher done in {elapsed:.0f} s: {row.get('epoch', '?')} epochs, "
+          f"{row.get('env_steps', '?')} env steps, final test return "
+          f"{float(row.get('test_return_mean', 'nan')):.1f}")
+    count = 0 if info.first_index is None else info.last_index - info.first_index + 1
+    print(f"bag: {bag_path} ({count} transitions)")
+    print(f"run: {out} (progress.csv, test_returns.csv, config.json)")

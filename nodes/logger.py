@@ -1,0 +1,160 @@
+"""The logger node: records transitions, episodes and evaluations to an MCAP bag.
+
+It subscribes with reliable, keep-all delivery and takes the messages as raw CDR
+bytes, which go into the bag unchanged. Every transition's index is checked: a gap
+or a duplicate is reported, the bag is closed (what was written stays readable),
+and the node exits non-zero. SIGINT or SIGTERM closes the bag cleanly.
+The number of transitions recorded is published on `{prefix}/logger/recorded`, so a
+driver can wait until everything it produced is on disk.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+from rclpy.node import Node
+from std_msgs.msg import UInt64
+
+from dcur_interfaces.msg import EpisodeResult as EpisodeResultMsg
+from dcur_interfaces.msg import EvaluationResult as EvaluationResultMsg
+from dcur_interfaces.msg import Transition as TransitionMsg
+from dcur_interfaces.srv import DescribeEnv
+from dcur_ros import __version__
+from dcur_ros.bag.schema import EPISODES_TOPIC, EVALUATIONS_TOPIC, TRANSITIONS_TOPIC
+from dcur_ros.bag.writer import BagWriter
+from dcur_ros.errors import DcurError
+from nodes.common import DEFAULT_PREFIX, LATCHED_QOS, LOSSLESS_QOS, init_ros, shutdown_ros
+
+EXIT_CONTINUITY = 3
+STREAMS = {
+    "transitions": (TransitionMsg, TRANSITIONS_TOPIC),
+    "episodes": (EpisodeResultMsg, EPISODES_TOPIC),
+    "evaluations": (EvaluationResultMsg, EVALUATIONS_TOPIC),
+}
+
+
+class LoggerNode(Node):
+    def __init__(self, defaults: argparse.Namespace) -> None:
+        super().__init__("logger")
+        self.declare_parameter("out", defaults.out)
+        self.declare_parameter("prefix", defaults.prefix)
+        self.declare_parameter("streams", list(defaults.streams))
+        self.declare_parameter("provenance", defaults.provenance)
+        self.declare_parameter("overwrite", defaults.overwrite)
+        self.declare_parameter("describe_timeout", defaults.describe_timeout)
+        self.prefix = str(self.get_parameter("prefix").value).rstrip("/")
+        self.out = Path(self.get_parameter("out").value)
+        self.streams = list(self.get_parameter("streams").value)
+        unknown = sorted(set(self.streams) - set(STREAMS))
+        if unknown:
+            raise DcurError(f"unknown streams {unknown}; choose from {sorted(STREAMS)}")
+        try:
+            self.provenance = json.loads(self.get_parameter("provenance").value or "{}")
+        except json.JSONDecodeError as exc:
+            raise DcurError(f"--provenance is not valid JSON: {exc}") from None
+        self.overwrite = bool(self.get_parameter("overwrite").value)
+        self.describe_timeout = float(self.get_parameter("describe_timeout").value)
+        self.writer: BagWriter | None = None
+        self.error: str | None = None
+        self.recorded = 0
+        self._published_count = -1
+        self.recorded_pub = self.create_publisher(UInt64, f"{self.prefix}/logger/recorded", LATCHED_QOS)
+
+    def open_bag(self, stop) -> None:
+        """Ask the simulator for its spaces (if it answers), then open the bag."""
+        provenance = {"dcur.version": __version__, "dcur.producer": "ros", **self.provenance}
+        client = self.create_client(DescribeEnv, f"{self.prefix}/sim/describe")
+        if self.describe_timeout > 0 and client.wait_for_service(timeout_sec=self.describe_timeout):
+            future = client.call_async(DescribeEnv.Request())
+            deadline = time.monotonic() + self.describe_timeout
+            while not future.done() and time.monotonic() < deadline and not stop:
+                rclpy.spin_once(self, timeout_sec=0.05)
+            if future.done() and future.result() is not None:
+                spec = future.result()
+                provenance.setdefault("dcur.env_id", spec.env_id)
+                provenance.setdefault("dcur.observation_dim", int(spec.observation_dim))
+                provenance.setdefault("dcur.action_dim", int(spec.action_dim))
+                provenance.setdefault("dcur.action_low", [float(x) for x in spec.action_low])
+                provenance.setdefault("dcur.action_high", [float(x) for x in spec.action_high])
+                provenance.setdefault("dcur.seed", int(spec.seed))
+                provenance.setdefault("dcur.max_episode_steps", int(spec.max_episode_steps))
+        self.destroy_client(client)
+        self.writer = BagWriter(self.out, provenance, overwrite=self.overwrite)
+        for stream in self.streams:
+            msg_type, bag_topic = STREAMS[stream]
+            topic = f"{self.prefix}/{stream}"
+            self.create_subscription(
+                msg_type, topic, self._make_callback(bag_topic), LOSSLESS_QOS, raw=True
+            )
+        self.create_timer(0.1, self._publish_recorded)
+        self._publish_recorded()
+        self.get_logger().info(f"recording {self.streams} under {self.prefix} to {self.out}")
+
+    def _make_callback(self, bag_topic: str):
+        is_transition = bag_topic == TRANSITIONS_TOPIC
+
+        def record(data: bytes) -> None:
+            if self.error is not None or self.writer is None:
+                return
+            try:
+                self.writer.write_raw(bag_topic, data, time.time_ns())
+            except DcurError as exc:
+                self.error = f"{bag_topic}: {exc}"
+                return
+            if is_transition:
+                self.recorded += 1
+
+        return record
+
+    def _publish_recorded(self) -> None:
+        if self.recorded != self._published_count:
+            self.recorded_pub.publish(UInt64(data=self.recorded))
+            self._published_count = self.recorded
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", required=True, help="bag directory to create")
+    parser.add_argument("--prefix", default=DEFAULT_PREFIX)
+    parser.add_argument("--streams", nargs="+", default=list(STREAMS), choices=list(STREAMS))
+    parser.add_argument("--provenance", default="{}", help="JSON object for the bag's custom metadata")
+    parser.add_argument("--overwrite", action="store_true")
+    parser.add_argument("--describe-timeout", type=float, default=10.0,
+                        help="seconds to wait for the simulator's describe service (0: do not ask)")
+
+
+def main(args: argparse.Namespace, ros_args: list[str]) -> int:
+    stop = init_ros(ros_args)
+    node = None
+    try:
+        node = LoggerNode(args)
+        node.open_bag(stop)
+        executor = rclpy.executors.SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop and node.error is None:
+            executor.spin_once(timeout_sec=0.1)
+        if node.error is None:
+            # Take what is already queued before closing.
+            drain_until = time.monotonic() + 0.3
+            while time.monotonic() < drain_until and node.error is None:
+                executor.spin_once(timeout_sec=0.02)
+        node.close()
+        if node.error is not None:
+            print(f"dcur logger: error: {node.error}; bag closed with {node.recorded} transitions",
+                  file=sys.stderr, flush=True)
+            return EXIT_CONTINUITY
+        node.get_logger().info(f"closed {node.out} with {node.recorded} transitions")
+        return 0
+    finally:
+        if node is not None:
+            node.close()
+        shutdown_ros(node)

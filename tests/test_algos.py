@@ -1,0 +1,227 @@
+"""Unit tests of the agents and of the configuration overrides."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from dcur_ros.algos import make_agent
+from dcur_ros.algos.nets import TwinQ, mlp
+from dcur_ros.buffers import Batch
+from dcur_ros.config import (
+    BCQConfig,
+    RunConfig,
+    SACConfig,
+    TD3Config,
+    TrainConfig,
+    apply_overrides,
+    to_dict,
+)
+from dcur_ros.errors import DcurError
+from dcur_ros.transitions import EnvSpec
+
+torch.set_num_threads(1)
+
+SPEC = EnvSpec("Hopper-like", 11, 3, (-1.0,) * 3, (1.0,) * 3, 1000)
+PENDULUM = EnvSpec("Pendulum-like", 3, 1, (-2.0,), (2.0,), 200)
+SMALL = {
+    "td3": TD3Config(hidden_sizes=(32, 32)),
+    "sac": SACConfig(hidden_sizes=(32, 32)),
+    "bcq": BCQConfig(actor_hidden_sizes=(32, 32), critic_hidden_sizes=(32, 32), vae_hidden_sizes=(32, 32)),
+}
+ALGOS = tuple(SMALL)
+
+
+def random_batch(spec: EnvSpec, n: int = 100, seed: int = 0) -> Batch:
+    g = torch.Generator().manual_seed(seed)
+    high = spec.act_limit
+    return Batch(
+        obs=torch.randn(n, spec.observation_dim, generator=g),
+        act=(torch.rand(n, spec.action_dim, generator=g) * 2 - 1) * high,
+        rew=torch.randn(n, generator=g),
+        obs2=torch.randn(n, spec.observation_dim, generator=g),
+        done=(torch.rand(n, generator=g) < 0.1).float(),
+    )
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("spec", [SPEC, PENDULUM], ids=["hopper", "pendulum"])
+def test_act_in_bounds_and_float64(algo: str, spec: EnvSpec) -> None:
+    agent = make_agent(algo, spec, SMALL[algo], seed=0)
+    rng = np.random.default_rng(0)
+    low, high = np.array(spec.action_low), np.array(spec.action_high)
+    for deterministic in (True, False):
+        for _ in range(20):
+            obs = rng.normal(size=spec.observation_dim) * 10
+            a = agent.act(obs, deterministic, rng)
+            assert a.dtype == np.float64
+            assert a.shape == (spec.action_dim,)
+            assert np.all(a >= low) and np.all(a <= high)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_deterministic_act_is_deterministic(algo: str) -> None:
+    agent = make_agent(algo, SPEC, SMALL[algo], seed=0)
+    obs = np.linspace(-1, 1, SPEC.observation_dim)
+    first = agent.act(obs, True, np.random.default_rng(1))
+    for seed in range(3):
+        torch.manual_seed(seed + 100)
+        np.testing.assert_array_equal(agent.act(obs, True, np.random.default_rng(seed)), first)
+
+
+def test_td3_exploration_noise_comes_from_rng() -> None:
+    agent = make_agent("td3", SPEC, SMALL["td3"], seed=0)
+    obs = np.zeros(SPEC.observation_dim)
+    a1 = agent.act(obs, False, np.random.default_rng(5))
+    a2 = agent.act(obs, False, np.random.default_rng(5))
+    np.testing.assert_array_equal(a1, a2)
+    assert not np.array_equal(a1, agent.act(obs, True, np.random.default_rng(5)))
+
+
+def test_same_seed_same_networks() -> None:
+    a = make_agent("td3", SPEC, SMALL["td3"], seed=3)
+    b = make_agent("td3", SPEC, SMALL["td3"], seed=3)
+    obs = np.ones(SPEC.observation_dim)
+    np.testing.assert_array_equal(a.act(obs, True, None), b.act(obs, True, None))
+
+
+def test_fused_critic_matches_separate_mlps() -> None:
+    torch.manual_seed(0)
+    separate = [mlp([11 + 3, 64, 64, 1]) for _ in range(2)]
+    fused = TwinQ(11, 3, (64, 64))
+    fused.load_from_linears(separate)
+    obs, act = torch.randn(50, 11), torch.randn(50, 3)
+    x = torch.cat([obs, act], dim=-1)
+    q = fused(obs, act)
+    assert q.shape == (2, 50)
+    for i in range(2):
+        expected = separate[i](x).squeeze(-1)
+        torch.testing.assert_close(q[i], expected, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(fused.q(i, obs, act), expected, rtol=1e-5, atol=1e-5)
+
+
+def test_fused_critic_init_matches_linear_scale() -> None:
+    torch.manual_seed(0)
+    fused = TwinQ(11, 3, (256, 256))
+    bound = 1 / math.sqrt(256)
+    w = fused.weights[1]
+    assert w.abs().max() <= bound and w.abs().max() > 0.95 * bound
+    assert not torch.equal(w[0], w[1])  # the two critics are initialised independently
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_update_returns_finite_losses(algo: str) -> None:
+    agent = make_agent(algo, SPEC, SMALL[algo], seed=0)
+    batch = random_batch(SPEC)
+    for step in range(4):
+        info = agent.update(batch, step)
+        for key in ("loss_q", "q1", "q2"):
+            assert isinstance(info[key], float) and math.isfinite(info[key]), (key, info)
+        if algo == "td3":
+            assert ("loss_pi" in info) == (step % 2 == 0)
+        else:
+            assert math.isfinite(info["loss_pi"])
+        if algo == "sac":
+            assert info["alpha"] == pytest.approx(0.2)
+            assert math.isfinite(info["log_pi"])
+
+
+def test_td3_policy_delay_freezes_actor_and_targets() -> None:
+    agent = make_agent("td3", SPEC, SMALL["td3"], seed=0)
+    batch = random_batch(SPEC)
+    actor_before = [p.clone() for p in agent.actor.parameters()]
+    targ_before = [p.clone() for p in agent.critic_targ.parameters()]
+    agent.update(batch, step=1)
+    assert all(torch.equal(a, b) for a, b in zip(actor_before, agent.actor.parameters(), strict=True))
+    assert all(torch.equal(a, b) for a, b in zip(targ_before, agent.critic_targ.parameters(), strict=True))
+    agent.update(batch, step=2)
+    assert not all(torch.equal(a, b) for a, b in zip(actor_before, agent.actor.parameters(), strict=True))
+
+
+def test_sac_learned_alpha_moves() -> None:
+    agent = make_agent("sac", SPEC, SACConfig(hidden_sizes=(32, 32), learn_alpha=True), seed=0)
+    assert agent.target_entropy == -3.0
+    batch = random_batch(SPEC)
+    for step in range(3):
+        info = agent.update(batch, step)
+    assert info["alpha"] != pytest.approx(0.2, abs=1e-6)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_state_dict_round_trip(algo: str) -> None:
+    a = make_agent(algo, SPEC, SMALL[algo], seed=0)
+    a.update(random_batch(SPEC), 0)
+    b = make_agent(algo, SPEC, SMALL[algo], seed=1)
+    b.load_state_dict(a.state_dict())
+    obs = np.full(SPEC.observation_dim, 0.3)
+    np.testing.assert_array_equal(a.act(obs, True, None), b.act(obs, True, None))
+
+
+def test_make_agent_errors() -> None:
+    with pytest.raises(DcurError, match="unknown algorithm"):
+        make_agent("ppo", SPEC, None, 0)
+    with pytest.raises(DcurError, match="needs a TD3Config"):
+        make_agent("td3", SPEC, SACConfig(), 0)
+    asymmetric = EnvSpec("odd", 3, 1, (0.0,), (1.0,), 10)
+    with pytest.raises(DcurError, match="symmetric"):
+        make_agent("td3", asymmetric, None, 0)
+
+
+# ---------------------------------------------------------------- configuration
+
+
+def test_defaults_are_spinningup_and_fujimoto() -> None:
+    td3 = TD3Config()
+    assert (td3.hidden_sizes, td3.gamma, td3.polyak, td3.pi_lr, td3.q_lr, td3.batch_size) == (
+        (256, 256), 0.99, 0.995, 1e-3, 1e-3, 100)
+    assert (td3.act_noise, td3.target_noise, td3.noise_clip, td3.policy_delay) == (0.1, 0.2, 0.5, 2)
+    sac = SACConfig()
+    assert (sac.lr, sac.alpha, sac.learn_alpha, sac.batch_size) == (1e-3, 0.2, False, 100)
+    bcq = BCQConfig()
+    assert (bcq.phi, bcq.lmbda, bcq.n_sampled_actions, bcq.tau, bcq.vae_hidden_sizes) == (
+        0.05, 0.75, 10, 0.005, (750, 750))
+    train = TrainConfig()
+    assert (train.steps_per_epoch, train.start_steps, train.update_after, train.update_every,
+            train.num_test_episodes, train.max_ep_len) == (4000, 10000, 1000, 50, 10, 1000)
+
+
+def test_overrides_parse_by_type() -> None:
+    cfg = apply_overrides(TD3Config(), ["pi_lr=3e-4", "hidden_sizes=400,300", "batch_size=256",
+                                        "policy_delay = 3"])
+    assert cfg.pi_lr == 3e-4 and cfg.hidden_sizes == (400, 300) and cfg.batch_size == 256
+    assert cfg.policy_delay == 3
+    sac = apply_overrides(SACConfig(), ["learn_alpha=true", "target_entropy=-2.5"])
+    assert sac.learn_alpha is True and sac.target_entropy == -2.5
+    assert apply_overrides(sac, ["target_entropy=none"]).target_entropy is None
+
+
+def test_overrides_on_run_config_with_and_without_prefix() -> None:
+    run = RunConfig("td3", TrainConfig(), TD3Config())
+    run = apply_overrides(run, ["epochs=3", "algo.gamma=0.9", "train.start_steps=500"])
+    assert run.train.epochs == 3 and run.algo.gamma == 0.9 and run.train.start_steps == 500
+    as_dict = to_dict(run)
+    assert as_dict["algo"]["hidden_sizes"] == [256, 256] and as_dict["train"]["epochs"] == 3
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("nonsense=1", "unknown config key 'nonsense'"),
+        ("batch_size=abc", "bad value 'abc' for batch_size"),
+        ("batch_size=1.5", "bad value '1.5' for batch_size"),
+        ("learn_alpha=maybe", "bad value 'maybe'"),
+        ("gamma=1.5", "gamma must be in"),
+        ("batch_size=0", "batch_size must be > 0"),
+        ("no_equals_sign", "not of the form key=value"),
+        ("epochs=0", "epochs must be > 0"),
+        ("algo_name=sac", "cannot be overridden"),
+        ("hidden_sizes=,", "bad value"),
+    ],
+)
+def test_override_errors(override: str, message: str) -> None:
+    run = RunConfig("sac", TrainConfig(), SACConfig())
+    with pytest.raises(DcurError, match=message):
+        apply_overrides(run, [override])

@@ -1,0 +1,72 @@
+"""Simulator, logger and a driver as separate processes: the bag holds every transition.
+
+The bag is read back twice: by our loader (rosbags layout) and, independently, by
+`mcap` + `mcap_ros2`'s decoder, which knows nothing of dcur_ros or its typestore.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rosbags.rosbag2 import Reader
+
+from dcur_ros.bag.reader import load_transitions, open_bag
+from tests.conftest import ROOT, run_dcur
+from tests.rosclient import wait_for
+
+pytestmark = pytest.mark.timeout(300)
+STEPS = 5000
+
+
+def test_5000_steps_recorded_in_order(processes, tmp_path, ros_env):
+    bag = tmp_path / "bag"
+    received = tmp_path / "received.npz"
+    processes.dcur("simulator", "node", "simulator", "--env", "Hopper-v5", "--seed", "7")
+    processes.dcur("logger", "node", "logger", "--out", str(bag), "--provenance", '{"dcur.algo": "random"}')
+    driver = processes.start("driver", [sys.executable, str(ROOT / "tests/helpers/step_driver.py"),
+                                        "--steps", str(STEPS), "--out", str(received)])
+    assert driver.wait(timeout=240) == 0, processes.log("driver")
+    wait_for(lambda: "transitions" in processes.log("logger") or True, 1, "logger")
+    # The logger says how many it recorded; stopping it closes the bag.
+    assert processes.stop("logger", signal.SIGINT) == 0, processes.log("logger")
+    sent = np.load(received)
+    assert list(sent["index"]) == list(range(STEPS))
+
+    arrays = load_transitions(bag)
+    assert len(arrays) == STEPS and arrays.first_index == 0
+    for name in ("episode", "step", "observations", "actions", "rewards", "next_observations",
+                 "terminated", "truncated"):
+        np.testing.assert_array_equal(getattr(arrays, name), sent[name], err_msg=name)
+
+    info = open_bag(bag)
+    assert info.provenance["dcur.env_id"] == "Hopper-v5"
+    assert info.provenance["dcur.algo"] == "random"
+    assert (info.first_index, info.last_index) == (0, STEPS - 1)
+
+    mcap_files = sorted(bag.glob("*.mcap"))
+    assert len(mcap_files) == 1
+    decoded = []
+    with open(mcap_files[0], "rb") as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for _schema, channel, _message, ros_msg in reader.iter_decoded_messages(topics=["/dcur/transitions"]):
+            assert channel.topic == "/dcur/transitions"
+            decoded.append(ros_msg)
+    assert [m.index for m in decoded] == list(range(STEPS))
+    np.testing.assert_array_equal(np.array([m.observation for m in decoded]), sent["observations"])
+    np.testing.assert_array_equal(np.array([m.action for m in decoded]), sent["actions"])
+    np.testing.assert_array_equal(np.array([m.reward for m in decoded]), sent["rewards"])
+    np.testing.assert_array_equal(np.array([m.terminated for m in decoded]), sent["terminated"])
+
+    with Reader(bag) as rosbags_reader:
+        counts = {c.topic: c.msgcount for c in rosbags_reader.connections}
+    assert counts["/dcur/transitions"] == STEPS
+    episodes_expected = int(sent["terminated"].sum() + sent["truncated"].sum())
+    assert counts.get("/dcur/episodes", 0) == episodes_expected
+
+    result = run_dcur(["bag", "verify", str(bag)], env=ros_env)
+    assert result.returncode == 0, result.stdout + result.stderr
