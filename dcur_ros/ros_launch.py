@@ -131,3 +131,67 @@ def _print_teach_summary(out: Path, bag_path: Path, watcher: ProgressWatcher) ->
     count = 0 if info.first_index is None else info.last_index - info.first_index + 1
     print(f"bag: {bag_path} ({count} transitions)")
     print(f"run: {out} (progress.csv, test_returns.csv, config.json)")
+
+
+def learn_over_ros(args: argparse.Namespace) -> int:
+    """Player, student and the student's own simulator as separate processes."""
+    from dcur_ros.bag.reader import open_bag
+    from dcur_ros.cli_train import resolve_bag_path
+    from dcur_ros.curriculum import Curriculum
+    from dcur_ros.learn import online_interval
+
+    cfg = build_run_config(args)
+    curriculum = Curriculum.parse(args.curriculum)
+    if args.online:
+        online_interval(args.online)
+    out: Path = args.out
+    check_out_dir(out, args.overwrite)
+    bag_path = resolve_bag_path(args.bag)
+    info = open_bag(bag_path)
+    env_id = getattr(args, "env", None) or info.provenance.get("dcur.env_id")
+    if not env_id:
+        raise DcurError(f"bag {bag_path} has no dcur.env_id in its provenance; pass --env")
+    out.mkdir(parents=True, exist_ok=True)
+    logs = out / "logs"
+    student_sim_prefix = "/dcur/student"
+    max_steps = _max_episode_steps(str(env_id), cfg.train.max_ep_len)
+    student_options = [
+        "--algo", cfg.algo_name, "--curriculum", curriculum.spec, "--online", str(args.online),
+        "--epochs", str(cfg.train.epochs), "--seed", str(cfg.train.seed), "--out", str(out),
+        "--sim-prefix", student_sim_prefix, "--bag", str(bag_path),
+    ]
+    if args.steps_per_epoch is not None:
+        student_options += ["--steps-per-epoch", str(args.steps_per_epoch)]
+    for override in args.overrides:
+        student_options += ["--set", override]
+    nodes = [
+        NodeSpec("player", dcur_node_argv(
+            "player", "--bag", str(bag_path), "--curriculum", curriculum.spec,
+            "--start-step", str(cfg.train.update_after), "--refresh-every", str(cfg.train.update_every)),
+            log_path=logs / "player.log"),
+        NodeSpec("simulator", dcur_node_argv(
+            "simulator", "--env", str(env_id), "--seed", str(cfg.train.seed),
+            "--max-episode-steps", str(max_steps), "--prefix", student_sim_prefix),
+            log_path=logs / "simulator.log"),
+        NodeSpec("student", dcur_node_argv("student", *student_options), main=True,
+                 log_path=logs / "student.log"),
+    ]
+    watcher = ProgressWatcher(out / "progress.csv", cfg.train.epochs,
+                              f"learn {cfg.algo_name} {curriculum.spec} (ROS)")
+    supervisor = Supervisor(nodes)
+    try:
+        supervisor.run(on_poll=watcher.poll)
+    except NodeDied as exc:
+        watcher.close()
+        raise NodeDied(f"{exc}; progress so far in {out / 'progress.csv'} (logs in {logs})") from None
+    except KeyboardInterrupt:
+        watcher.close()
+        print(f"dcur learn: interrupted; nodes stopped; progress so far in {out / 'progress.csv'}")
+        return 130
+    watcher.close()
+    row = watcher.last_row
+    print(f"student done in {time.monotonic() - watcher.start:.0f} s: {row.get('epoch', '?')} epochs, "
+          f"final test return {float(row.get('test_return_mean', 'nan')):.1f}, "
+          f"window [{row.get('window_low')}, {row.get('window_high')})")
+    print(f"run: {out} (progress.csv, test_returns.csv, config.json)")
+    return 0

@@ -1,0 +1,144 @@
+"""Benchmark: teacher data from a player node to a student's PlayerFeed, against in-process.
+
+Writes (once, cached under bags/) a bag of N Hopper-sized random transitions
+(observation_dim 11, action_dim 3), starts `dcur node player` on it in a separate
+process, and in this process times a `PlayerFeed` from its first progress message to
+holding all N transitions for curriculum `all` (target: 1M in under 15 s), next to the
+in-process baseline `TeacherData.from_arrays` on the same arrays. Then, for
+`scale:c=1.1`, it reports the time the student spends waiting on windows per 1000 steps.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_player_transfer.py [--n 1000000] [--chunk-size 50000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dcur_ros.bag import TRANSITIONS_TOPIC, BagWriter, load_teacher_bag
+from dcur_ros.bag.schema import transition_dtype
+from dcur_ros.buffers import TeacherData
+from dcur_ros.rosenv import ros_environment
+
+ROOT = Path(__file__).resolve().parents[1]
+OBS, ACT = 11, 3
+TARGET_S = 15.0
+
+
+def write_bag(path: Path, n: int) -> None:
+    """n random transitions, pre-encoded and written through `write_raw` (episodes of 1000)."""
+    rng = np.random.default_rng(0)
+    obs = rng.standard_normal((n + 1, OBS))
+    provenance = {"env_id": "Hopper-v5", "observation_dim": OBS, "action_dim": ACT, "producer": "bench"}
+    recs = np.zeros(n, dtype=transition_dtype(OBS, ACT))
+    recs["header"], recs["obs_len"], recs["act_len"], recs["next_len"] = 0x0100, OBS, ACT, OBS
+    index = np.arange(n)
+    recs["index"], recs["episode"], recs["step"] = index, index // 1000, index % 1000
+    recs["observation"], recs["action"], recs["reward"] = obs[:n], np.tanh(obs[:n, :ACT]), obs[:n, 0]
+    recs["next_observation"], recs["truncated"] = obs[1:], index % 1000 == 999
+    with BagWriter(path, provenance, overwrite=True) as writer:
+        for i, record in enumerate(recs):
+            writer.write_raw(TRANSITIONS_TOPIC, record.tobytes(), 1_000_000 + i)
+
+
+def start_player(bag: Path, curriculum: str, chunk_size: int, env: dict[str, str]) -> subprocess.Popen:
+    argv = [sys.executable, "-m", "dcur_ros.cli", "node", "player", "--bag", str(bag),
+            "--curriculum", curriculum, "--start-step", "1000", "--refresh-every", "50",
+            "--prefix", "/bench", "--chunk-size", str(chunk_size)]
+    return subprocess.Popen(argv, env=env, cwd=ROOT, stdout=subprocess.DEVNULL, start_new_session=True)
+
+
+def stop_player(process: subprocess.Popen) -> None:
+    if process.poll() is None:
+        process.send_signal(2)
+        try:
+            process.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=1_000_000)
+    parser.add_argument("--chunk-size", type=int, default=50_000)
+    parser.add_argument("--scale-steps", type=int, default=5_000, help="student steps timed for scale:c=1.1")
+    parser.add_argument("--bag", type=Path, default=None, help="default: bags/bench_player_hopper_<n>")
+    args = parser.parse_args()
+
+    bag = args.bag or ROOT / "bags" / f"bench_player_hopper_{args.n}"
+    if not (bag / "metadata.yaml").is_file():
+        start = time.perf_counter()
+        write_bag(bag, args.n)
+        print(f"wrote {bag} ({args.n} transitions) in {time.perf_counter() - start:.1f} s")
+    arrays = load_teacher_bag(bag).arrays
+
+    start = time.perf_counter()
+    baseline = TeacherData.from_arrays(arrays)
+    in_process_s = time.perf_counter() - start
+
+    env = ros_environment(domain_id=random.randrange(100, 200))
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE",
+                                           "RMW_IMPLEMENTATION")})
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from nodes.feed import PlayerFeed
+
+    rclpy.init()
+    node = rclpy.create_node("bench_student")
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        player = start_player(bag, "all", args.chunk_size, env)
+        try:
+            feed = PlayerFeed(node, executor, "/bench", (OBS, ACT), startup_timeout_s=120)
+            start = time.perf_counter()
+            low, high = feed.window(1000)
+            ros_s = time.perf_counter() - start
+            feed.close()
+        finally:
+            stop_player(player)
+        teacher = feed.teacher
+        lossless = (teacher.size == args.n and (low, high) == (0, args.n)
+                    and all(np.array_equal(getattr(teacher, c), getattr(baseline, c))
+                            for c in ("obs_buf", "act_buf", "rew_buf", "obs2_buf", "done_buf")))
+        n = args.n
+        print(f"curriculum all, N={n}, chunk {args.chunk_size}: ")
+        print(f"  player -> PlayerFeed : {ros_s:7.3f} s  {n / ros_s:12,.0f} transitions/s  "
+              f"(target < {TARGET_S:g} s for 1M: {'ok' if ros_s * 1e6 / n < TARGET_S else 'MISSED'})")
+        print(f"  in-process from_arrays: {in_process_s:7.3f} s  {n / in_process_s:12,.0f} transitions/s")
+        print(f"  ratio ROS / in-process: {ros_s / in_process_s:7.1f}x   lossless: {lossless}")
+
+        player = start_player(bag, "scale:c=1.1", args.chunk_size, env)
+        try:
+            feed = PlayerFeed(node, executor, "/bench", (OBS, ACT), startup_timeout_s=120)
+            steps = range(1000, 1000 + args.scale_steps)
+            start = time.perf_counter()
+            for t in steps:
+                feed.window(t)
+            loop_s = time.perf_counter() - start
+            feed.close()
+        finally:
+            stop_player(player)
+        per_1000 = feed.wait_s / len(steps) * 1000
+        print(f"curriculum scale:c=1.1, steps {steps.start}..{steps.stop - 1} "
+              f"({len(steps) // 50} refreshes, {feed.teacher.size} transitions):")
+        print(f"  waiting on windows: {per_1000 * 1000:.1f} ms per 1000 steps "
+              f"({feed.wait_s / (len(steps) // 50) * 1000:.2f} ms per refresh; loop {loop_s:.2f} s)")
+        return 0 if lossless else 1
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

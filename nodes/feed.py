@@ -1,0 +1,190 @@
+"""`PlayerFeed`: the student's side of the player protocol (a `StudentData`).
+
+It learns N and the curriculum from the player's latched info, announces each refresh
+step on `{prefix}/student/progress`, and spins until the player's window for that step
+and every batch below its `high` have arrived. Batches are taken as raw CDR and decoded
+with numpy straight into `TeacherData`, whose `append` rejects gaps and duplicates.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+from rclpy.event_handler import QoSLivelinessChangedInfo, SubscriptionEventCallbacks
+from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.node import Node
+
+from dcur_interfaces.msg import CurriculumWindow, StudentProgress, TransitionBatch
+from dcur_ros.buffers import TeacherData
+from dcur_ros.curriculum import Curriculum, CurriculumSchedule
+from dcur_ros.errors import ContinuityError, DcurError, NodeDied
+from nodes.common import DEFAULT_PREFIX, LOSSLESS_QOS, StopFlag
+from nodes.player import INFO_QOS, WINDOW_QOS, PlayerTopics, decode_batch
+
+
+class PlayerFeed:
+    """Teacher data from a player node, gated by the curriculum window of each refresh step.
+
+    `expected_dims` is (observation_dim, action_dim) of the student's environment; a
+    bag with other dims is refused at its first batch. `start_step` and `refresh_every`
+    must be the player's (they define the refresh steps); each window the player sends
+    is checked against this schedule. `window(t)` blocks only at a new refresh step.
+    """
+
+    def __init__(
+        self,
+        node: Node,
+        executor: Executor | None = None,
+        prefix: str = DEFAULT_PREFIX,
+        expected_dims: tuple[int, int] = (11, 3),
+        stop: StopFlag | None = None,
+        *,
+        start_step: int = 1000,
+        refresh_every: int = 50,
+        curriculum: str | None = None,
+        startup_timeout_s: float = 60.0,
+        window_timeout_s: float = 60.0,
+    ) -> None:
+        self.node = node
+        self.topics = PlayerTopics.under(prefix)
+        self.obs_dim, self.act_dim = (int(d) for d in expected_dims)
+        self.stop = stop if stop is not None else StopFlag()
+        self.window_timeout_s = float(window_timeout_s)
+        if executor is None:
+            executor = SingleThreadedExecutor(context=node.context)
+            executor.add_node(node)
+        self.executor = executor
+
+        self._info: CurriculumWindow | None = None
+        self._windows: dict[int, CurriculumWindow] = {}
+        self._error: DcurError | None = None
+        self._player_alive = False
+        self._player_lost = False
+        self._last_activity = time.monotonic()
+        self.teacher: TeacherData | None = None
+        self.wait_s = 0.0
+        """Seconds spent in `window` waiting for the player (for benchmarks)."""
+
+        liveliness = SubscriptionEventCallbacks(liveliness=self._on_liveliness)
+        self._subscriptions = [
+            node.create_subscription(CurriculumWindow, self.topics.info, self._on_info, INFO_QOS,
+                                     event_callbacks=liveliness),
+            node.create_subscription(CurriculumWindow, self.topics.window, self._on_window, WINDOW_QOS),
+            node.create_subscription(TransitionBatch, self.topics.batches, self._on_batch, LOSSLESS_QOS,
+                                     raw=True),
+        ]
+        self.progress_pub = node.create_publisher(StudentProgress, self.topics.progress, LOSSLESS_QOS)
+
+        self._spin_until(lambda: self._info is not None, startup_timeout_s,
+                         f"no player answered on {self.topics.info} within {startup_timeout_s:g} s")
+        info = self._info
+        spec = Curriculum.parse(info.curriculum)
+        if curriculum is not None and Curriculum.parse(curriculum) != spec:
+            raise DcurError(f"player plays curriculum {spec.spec}, but the student expects "
+                            f"{Curriculum.parse(curriculum).spec}")
+        self.total = int(info.total)
+        self.curriculum = spec.spec
+        self.schedule = CurriculumSchedule(spec, self.total, start_step, refresh_every)
+        self.teacher = TeacherData(self.total, self.obs_dim, self.act_dim)
+        # Progress is volatile: announcing before the player's reader matched would lose it.
+        self._spin_until(lambda: self.progress_pub.get_subscription_count() > 0, startup_timeout_s,
+                         f"the player on {self.topics.info} never subscribed to {self.topics.progress}")
+        self._step: int | None = None
+        self._window = (0, 0)
+
+    # ------------------------------------------------------------------ StudentData
+
+    def window(self, t: int) -> tuple[int, int]:
+        """The window [low, high) at student step t; every index below high has arrived."""
+        step = self.schedule.refresh_step(t)
+        if step == self._step:
+            return self._window
+        started = time.monotonic()
+        self.progress_pub.publish(StudentProgress(step=step))
+        self._last_activity = started
+
+        def arrived() -> bool:
+            msg = self._windows.get(step)
+            return msg is not None and self.teacher.size >= msg.released
+
+        self._spin_until(arrived, None, f"the player did not answer step {step}")
+        msg = self._windows.pop(step)
+        low, high, released = int(msg.low), int(msg.high), int(msg.released)
+        if self.teacher.size != released or high > released:
+            raise ContinuityError(
+                f"player window at step {step} is [{low}, {high}) with {released} released, "
+                f"but {self.teacher.size} transitions arrived"
+            )
+        expected = self.schedule.window_at(step)
+        if (low, high) != expected:
+            raise DcurError(
+                f"player window at step {step} is [{low}, {high}), the student's schedule says "
+                f"{list(expected)}: start_step or refresh_every differ between player and student"
+            )
+        self._step, self._window = step, (low, high)
+        self.wait_s += time.monotonic() - started
+        return self._window
+
+    # ------------------------------------------------------------------ callbacks
+
+    def _on_info(self, msg: CurriculumWindow) -> None:
+        self._info = msg
+        self._last_activity = time.monotonic()
+
+    def _on_window(self, msg: CurriculumWindow) -> None:
+        self._windows[int(msg.step)] = msg
+        self._last_activity = time.monotonic()
+
+    def _on_batch(self, data: bytes) -> None:
+        self._last_activity = time.monotonic()
+        if self._error is not None:
+            return
+        try:
+            arrays = decode_batch(data)
+            if (arrays.observation_dim, arrays.action_dim) != (self.obs_dim, self.act_dim):
+                raise ContinuityError(
+                    f"the player's bag has obs_dim={arrays.observation_dim}, act_dim={arrays.action_dim}, "
+                    f"but the student's environment has obs_dim={self.obs_dim}, act_dim={self.act_dim}"
+                )
+            if self.teacher is None:
+                raise ContinuityError(f"batch at index {arrays.first_index} arrived before the player's info")
+            self.teacher.append(arrays)
+        except DcurError as exc:
+            self._error = exc
+
+    def _on_liveliness(self, info: QoSLivelinessChangedInfo) -> None:
+        if info.alive_count > 0:
+            self._player_alive = True
+        elif self._player_alive:
+            self._player_lost = True
+
+    # ------------------------------------------------------------------ spinning
+
+    def _spin_until(self, condition: Callable[[], bool], timeout_s: float | None, what: str) -> None:
+        """Spin until `condition()`; NodeDied if the player is gone or silent too long."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while True:
+            if self._error is not None:
+                raise self._error
+            if condition():
+                return
+            if self.stop:
+                raise KeyboardInterrupt
+            now = time.monotonic()
+            if self._player_lost:
+                raise NodeDied(f"player on {self.topics.info} stopped (liveliness lost): {what}")
+            if deadline is not None and now > deadline:
+                raise NodeDied(what)
+            if deadline is None:
+                if self._info is not None and self.node.count_publishers(self.topics.window) == 0:
+                    raise NodeDied(f"player on {self.topics.window} stopped (no publisher): {what}")
+                if now - self._last_activity > self.window_timeout_s:
+                    raise NodeDied(f"player stopped: {what} within {self.window_timeout_s:g} s")
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self) -> None:
+        for subscription in self._subscriptions:
+            self.node.destroy_subscription(subscription)
+        self.node.destroy_publisher(self.progress_pub)
+

@@ -1,0 +1,27 @@
+"""Finding the processes a supervised run started (for fault-injection tests)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def children_of(pid: int) -> list[tuple[int, str]]:
+    """(pid, command line) of every live process whose parent is `pid`."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            if int(fields[1]) != pid:
+                continue
+            cmdline = (stat.parent / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except (OSError, IndexError, ValueError):
+            continue
+        found.append((int(stat.parent.name), cmdline))
+    return found
+
+
+def child_running(pid: int, needle: str) -> int | None:
+    for child, cmdline in children_of(pid):
+        if needle in cmdline:
+            return child
+    return None
