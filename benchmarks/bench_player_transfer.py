@@ -7,7 +7,8 @@ holding all N transitions for curriculum `all` (target: 1M in under 15 s), next 
 in-process baseline `TeacherData.from_arrays` on the same arrays. Then, for
 `scale:c=1.1`, it reports the time the student spends waiting on windows per 1000 steps.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_player_transfer.py [--n 1000000] [--chunk-size 50000]
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_player_transfer.py [--n 1000000] \
+        [--chunk-size 20000 50000 ...]
 """
 
 from __future__ import annotations
@@ -68,7 +69,8 @@ def stop_player(process: subprocess.Popen) -> None:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=1_000_000)
-    parser.add_argument("--chunk-size", type=int, default=50_000)
+    parser.add_argument("--chunk-size", type=int, nargs="+", default=[20_000],
+                        help="transitions per message; several values are timed one after another")
     parser.add_argument("--scale-steps", type=int, default=5_000, help="student steps timed for scale:c=1.1")
     parser.add_argument("--bag", type=Path, default=None, help="default: bags/bench_player_hopper_<n>")
     args = parser.parse_args()
@@ -98,27 +100,31 @@ def main() -> int:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        player = start_player(bag, "all", args.chunk_size, env)
-        try:
-            feed = PlayerFeed(node, executor, "/bench", (OBS, ACT), startup_timeout_s=120)
-            start = time.perf_counter()
-            low, high = feed.window(1000)
-            ros_s = time.perf_counter() - start
-            feed.close()
-        finally:
-            stop_player(player)
-        teacher = feed.teacher
-        lossless = (teacher.size == args.n and (low, high) == (0, args.n)
+        lossless = True
+        n = args.n
+        for chunk_size in args.chunk_size:
+            player = start_player(bag, "all", chunk_size, env)
+            try:
+                feed = PlayerFeed(node, executor, "/bench", (OBS, ACT), startup_timeout_s=120)
+                start = time.perf_counter()
+                low, high = feed.window(1000)
+                ros_s = time.perf_counter() - start
+                feed.close()
+            finally:
+                stop_player(player)
+            teacher = feed.teacher
+            same = (teacher.size == n and (low, high) == (0, n)
                     and all(np.array_equal(getattr(teacher, c), getattr(baseline, c))
                             for c in ("obs_buf", "act_buf", "rew_buf", "obs2_buf", "done_buf")))
-        n = args.n
-        print(f"curriculum all, N={n}, chunk {args.chunk_size}: ")
-        print(f"  player -> PlayerFeed : {ros_s:7.3f} s  {n / ros_s:12,.0f} transitions/s  "
-              f"(target < {TARGET_S:g} s for 1M: {'ok' if ros_s * 1e6 / n < TARGET_S else 'MISSED'})")
-        print(f"  in-process from_arrays: {in_process_s:7.3f} s  {n / in_process_s:12,.0f} transitions/s")
-        print(f"  ratio ROS / in-process: {ros_s / in_process_s:7.1f}x   lossless: {lossless}")
+            lossless = lossless and same
+            verdict = "ok" if ros_s * 1e6 / n < TARGET_S else "MISSED"
+            print(f"curriculum all, N={n}, chunk {chunk_size}:")
+            print(f"  player -> PlayerFeed  : {ros_s:7.3f} s {n / ros_s:12,.0f} transitions/s "
+                  f"(target < {TARGET_S:g} s per 1M: {verdict})")
+            print(f"  in-process from_arrays: {in_process_s:7.3f} s {n / in_process_s:12,.0f} transitions/s")
+            print(f"  ratio ROS / in-process: {ros_s / in_process_s:7.1f}x   lossless: {same}")
 
-        player = start_player(bag, "scale:c=1.1", args.chunk_size, env)
+        player = start_player(bag, "scale:c=1.1", args.chunk_size[0], env)
         try:
             feed = PlayerFeed(node, executor, "/bench", (OBS, ACT), startup_timeout_s=120)
             steps = range(1000, 1000 + args.scale_steps)

@@ -33,7 +33,7 @@ OBS_DIM, ACT_DIM, BATCH = 11, 3, 100  # Hopper
 # ---------------------------------------------------------------- SpinningUp reference
 
 
-def mlp(sizes, activation, output_activation=nn.Identity):  # noqa: ANN001, ANN201
+def mlp(sizes, activation, output_activation=nn.Identity):
     layers = []
     for j in range(len(sizes) - 1):
         act = activation if j < len(sizes) - 2 else output_activation
@@ -42,28 +42,28 @@ def mlp(sizes, activation, output_activation=nn.Identity):  # noqa: ANN001, ANN2
 
 
 class MLPActor(nn.Module):
-    def __init__(self, obs_dim, act_dim, hidden_sizes, activation, act_limit):  # noqa: ANN001
+    def __init__(self, obs_dim, act_dim, hidden_sizes, activation, act_limit):
         super().__init__()
         pi_sizes = [obs_dim, *list(hidden_sizes), act_dim]
         self.pi = mlp(pi_sizes, activation, nn.Tanh)
         self.act_limit = act_limit
 
-    def forward(self, obs):  # noqa: ANN001, ANN201
+    def forward(self, obs):
         return self.act_limit * self.pi(obs)
 
 
 class MLPQFunction(nn.Module):
-    def __init__(self, obs_dim, act_dim, hidden_sizes, activation):  # noqa: ANN001
+    def __init__(self, obs_dim, act_dim, hidden_sizes, activation):
         super().__init__()
         self.q = mlp([obs_dim + act_dim, *list(hidden_sizes), 1], activation)
 
-    def forward(self, obs, act):  # noqa: ANN001, ANN201
+    def forward(self, obs, act):
         q = self.q(torch.cat([obs, act], dim=-1))
         return torch.squeeze(q, -1)
 
 
 class MLPActorCritic(nn.Module):
-    def __init__(self, obs_dim, act_dim, act_limit, hidden_sizes=(256, 256), activation=nn.ReLU):  # noqa: ANN001
+    def __init__(self, obs_dim, act_dim, act_limit, hidden_sizes=(256, 256), activation=nn.ReLU):
         super().__init__()
         self.pi = MLPActor(obs_dim, act_dim, hidden_sizes, activation, act_limit)
         self.q1 = MLPQFunction(obs_dim, act_dim, hidden_sizes, activation)
@@ -87,7 +87,7 @@ class SpinningUpTD3:
         self.q_optimizer = Adam(self.q_params, lr=cfg.q_lr)
         self.log: list[dict] = []
 
-    def compute_loss_q(self, data: dict):  # noqa: ANN201
+    def compute_loss_q(self, data: dict):
         o, a, r, o2, d = data["obs"], data["act"], data["rew"], data["obs2"], data["done"]
         q1 = self.ac.q1(o, a)
         q2 = self.ac.q2(o, a)
@@ -107,7 +107,7 @@ class SpinningUpTD3:
         loss_info = dict(Q1Vals=q1.detach().numpy(), Q2Vals=q2.detach().numpy())
         return loss_q, loss_info
 
-    def compute_loss_pi(self, data: dict):  # noqa: ANN201
+    def compute_loss_pi(self, data: dict):
         o = data["obs"]
         q1_pi = self.ac.q1(o, self.ac.pi(o))
         return -q1_pi.mean()
@@ -148,7 +148,7 @@ def make_batches(n: int, rng: np.random.Generator) -> list[Batch]:
     ]
 
 
-def rate(update, batches: list[Batch]) -> float:  # noqa: ANN001
+def rate(update, batches: list[Batch]) -> float:
     start = time.perf_counter()
     for j, batch in enumerate(batches):
         update(batch, j)

@@ -54,6 +54,8 @@ def add_learn_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
                         help="data curriculum: add:f=50K, add:p=800K,f=0, scale:c=1.1 or all")
     parser.add_argument("--online", type=float, default=0.0, metavar="X",
                         help="X%% online: one exploring env step every round(100/X) updates (default 0)")
+    parser.add_argument("--env", default=None,
+                        help="over ROS: the student simulator's env id (default: the bag's)")
     _add_common(parser)
     parser.set_defaults(func=cmd_learn)
     return parser
@@ -68,6 +70,8 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
                         help="override a hyperparameter (repeatable), e.g. --set start_steps=1000")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    parser.add_argument("--prefix", default="/dcur",
+                        help="over ROS: topic and service prefix, so several runs can share a domain")
 
 
 def build_run_config(args: argparse.Namespace) -> RunConfig:

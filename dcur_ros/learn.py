@@ -104,36 +104,39 @@ def run_student(
     records: list[EpochRecord] = []
     stats = UpdateStats()
     online_returns: list[float] = []
-    window = (0, 0)
+    window = data.window(train_cfg.update_after)
     if student is not None:
         obs = online_env.reset()
         ep_ret, ep_len = 0.0, 0
-    for t in range(train_cfg.update_after, total_steps):
-        if student is not None and (t - train_cfg.update_after) % interval == 0:
-            transition = online_env.step(agent.act(obs, False, rng))
-            student.add(transition.observation, transition.action, transition.reward,
-                        transition.next_observation, transition.terminated)
-            ep_ret += transition.reward
-            ep_len += 1
-            obs = transition.next_observation
-            if transition.done or ep_len >= train_cfg.max_ep_len:
-                online_returns.append(ep_ret)
-                obs = online_env.reset()
-                ep_ret, ep_len = 0.0, 0
+    for epoch in range(1, train_cfg.epochs + 1):
+        epoch_end = epoch * train_cfg.steps_per_epoch
+        # Epochs that end before update_after have no updates; they are still evaluated.
+        for t in range(max(train_cfg.update_after, epoch_end - train_cfg.steps_per_epoch), epoch_end):
+            if student is not None and (t - train_cfg.update_after) % interval == 0:
+                transition = online_env.step(agent.act(obs, False, rng))
+                student.add(transition.observation, transition.action, transition.reward,
+                            transition.next_observation, transition.terminated)
+                ep_ret += transition.reward
+                ep_len += 1
+                obs = transition.next_observation
+                if transition.done or ep_len >= train_cfg.max_ep_len:
+                    online_returns.append(ep_ret)
+                    obs = online_env.reset()
+                    ep_ret, ep_len = 0.0, 0
 
-        window = data.window(t)
-        batch, _ = sampler.sample(agent.batch_size, *window)
-        stats.add(agent.update(batch, t))
+            window = data.window(t)
+            batch, _ = sampler.sample(agent.batch_size, *window)
+            stats.add(agent.update(batch, t))
 
-        if (t + 1) % train_cfg.steps_per_epoch == 0:
-            student_size = 0 if student is None else student.size
-            evaluation = evaluate(agent, test_env, train_cfg.num_test_episodes, train_cfg.max_ep_len,
-                                  epoch=(t + 1) // train_cfg.steps_per_epoch, env_steps=student_size,
-                                  gradient_steps=t + 1 - train_cfg.update_after, start_time=start_time)
-            record = epoch_record(evaluation, stats, window, student_size, mean_or_nan(online_returns))
-            records.append(record)
-            stats.clear()
-            online_returns.clear()
-            if on_epoch is not None:
-                on_epoch(record, evaluation)
+        student_size = 0 if student is None else student.size
+        evaluation = evaluate(agent, test_env, train_cfg.num_test_episodes, train_cfg.max_ep_len,
+                              epoch=epoch, env_steps=student_size,
+                              gradient_steps=max(0, epoch_end - train_cfg.update_after),
+                              start_time=start_time)
+        record = epoch_record(evaluation, stats, window, student_size, mean_or_nan(online_returns))
+        records.append(record)
+        stats.clear()
+        online_returns.clear()
+        if on_epoch is not None:
+            on_epoch(record, evaluation)
     return records

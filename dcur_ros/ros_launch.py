@@ -81,9 +81,10 @@ def teach_over_ros(args: argparse.Namespace) -> int:
         "dcur.producer": "ros",
     }
     max_steps = _max_episode_steps(args.env, cfg.train.max_ep_len)
+    prefix = getattr(args, "prefix", None) or "/dcur"
     teacher_options = [
         "--algo", cfg.algo_name, "--epochs", str(cfg.train.epochs), "--seed", str(cfg.train.seed),
-        "--out", str(out), "--wait-for-logger",
+        "--out", str(out), "--wait-for-logger", "--prefix", prefix,
     ]
     if args.steps_per_epoch is not None:
         teacher_options += ["--steps-per-epoch", str(args.steps_per_epoch)]
@@ -92,9 +93,9 @@ def teach_over_ros(args: argparse.Namespace) -> int:
     nodes = [
         NodeSpec("simulator", dcur_node_argv(
             "simulator", "--env", args.env, "--seed", str(cfg.train.seed),
-            "--max-episode-steps", str(max_steps)), log_path=logs / "simulator.log"),
+            "--max-episode-steps", str(max_steps), "--prefix", prefix), log_path=logs / "simulator.log"),
         NodeSpec("logger", dcur_node_argv(
-            "logger", "--out", str(bag_path), "--provenance", json.dumps(provenance),
+            "logger", "--out", str(bag_path), "--provenance", json.dumps(provenance), "--prefix", prefix,
             *(["--overwrite"] if args.overwrite else [])), log_path=logs / "logger.log"),
         NodeSpec("teacher", dcur_node_argv("teacher", *teacher_options), main=True,
                  log_path=logs / "teacher.log"),
@@ -153,12 +154,13 @@ def learn_over_ros(args: argparse.Namespace) -> int:
         raise DcurError(f"bag {bag_path} has no dcur.env_id in its provenance; pass --env")
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
-    student_sim_prefix = "/dcur/student"
+    prefix = getattr(args, "prefix", None) or "/dcur"
+    student_sim_prefix = f"{prefix.rstrip('/')}/student"
     max_steps = _max_episode_steps(str(env_id), cfg.train.max_ep_len)
     student_options = [
         "--algo", cfg.algo_name, "--curriculum", curriculum.spec, "--online", str(args.online),
         "--epochs", str(cfg.train.epochs), "--seed", str(cfg.train.seed), "--out", str(out),
-        "--sim-prefix", student_sim_prefix, "--bag", str(bag_path),
+        "--prefix", prefix, "--sim-prefix", student_sim_prefix, "--bag", str(bag_path),
     ]
     if args.steps_per_epoch is not None:
         student_options += ["--steps-per-epoch", str(args.steps_per_epoch)]
@@ -167,7 +169,8 @@ def learn_over_ros(args: argparse.Namespace) -> int:
     nodes = [
         NodeSpec("player", dcur_node_argv(
             "player", "--bag", str(bag_path), "--curriculum", curriculum.spec,
-            "--start-step", str(cfg.train.update_after), "--refresh-every", str(cfg.train.update_every)),
+            "--start-step", str(cfg.train.update_after), "--refresh-every", str(cfg.train.update_every),
+            "--prefix", prefix),
             log_path=logs / "player.log"),
         NodeSpec("simulator", dcur_node_argv(
             "simulator", "--env", str(env_id), "--seed", str(cfg.train.seed),

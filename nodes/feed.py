@@ -11,15 +11,15 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+from dcur_interfaces.msg import CurriculumWindow, StudentProgress, TransitionBatch
 from rclpy.event_handler import QoSLivelinessChangedInfo, SubscriptionEventCallbacks
 from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
 
-from dcur_interfaces.msg import CurriculumWindow, StudentProgress, TransitionBatch
 from dcur_ros.buffers import TeacherData
 from dcur_ros.curriculum import Curriculum, CurriculumSchedule
 from dcur_ros.errors import ContinuityError, DcurError, NodeDied
-from nodes.common import DEFAULT_PREFIX, LOSSLESS_QOS, StopFlag
+from nodes.common import LOSSLESS_QOS, StopFlag
 from nodes.player import INFO_QOS, WINDOW_QOS, PlayerTopics, decode_batch
 
 
@@ -30,14 +30,16 @@ class PlayerFeed:
     bag with other dims is refused at its first batch. `start_step` and `refresh_every`
     must be the player's (they define the refresh steps); each window the player sends
     is checked against this schedule. `window(t)` blocks only at a new refresh step.
+    `executor` spins `node` (None: a private SingleThreadedExecutor); `prefix` is the
+    player's topic prefix (nodes.common.DEFAULT_PREFIX by default in the nodes).
     """
 
     def __init__(
         self,
         node: Node,
-        executor: Executor | None = None,
-        prefix: str = DEFAULT_PREFIX,
-        expected_dims: tuple[int, int] = (11, 3),
+        executor: Executor | None,
+        prefix: str,
+        expected_dims: tuple[int, int],
         stop: StopFlag | None = None,
         *,
         start_step: int = 1000,
@@ -79,6 +81,11 @@ class PlayerFeed:
         self._spin_until(lambda: self._info is not None, startup_timeout_s,
                          f"no player answered on {self.topics.info} within {startup_timeout_s:g} s")
         info = self._info
+        if info.released > 0:
+            raise DcurError(
+                f"the player on {self.topics.info} has already released {info.released} transitions "
+                "to another student; restart the player for a new student run"
+            )
         spec = Curriculum.parse(info.curriculum)
         if curriculum is not None and Curriculum.parse(curriculum) != spec:
             raise DcurError(f"player plays curriculum {spec.spec}, but the student expects "
@@ -87,9 +94,11 @@ class PlayerFeed:
         self.curriculum = spec.spec
         self.schedule = CurriculumSchedule(spec, self.total, start_step, refresh_every)
         self.teacher = TeacherData(self.total, self.obs_dim, self.act_dim)
-        # Progress is volatile: announcing before the player's reader matched would lose it.
-        self._spin_until(lambda: self.progress_pub.get_subscription_count() > 0, startup_timeout_s,
-                         f"the player on {self.topics.info} never subscribed to {self.topics.progress}")
+        # Progress is volatile: announcing before the player's reader matched would lose it; and
+        # the dead-player check counts window publishers, so the window writer must be known.
+        self._spin_until(self._player_matched, startup_timeout_s,
+                         f"the player on {self.topics.info} did not match {self.topics.progress} "
+                         f"and {self.topics.window} within {startup_timeout_s:g} s")
         self._step: int | None = None
         self._window = (0, 0)
 
@@ -125,6 +134,11 @@ class PlayerFeed:
         self._step, self._window = step, (low, high)
         self.wait_s += time.monotonic() - started
         return self._window
+
+    def _player_matched(self) -> bool:
+        return (self.progress_pub.get_subscription_count() > 0
+                and self.node.count_publishers(self.topics.window) > 0
+                and self.node.count_publishers(self.topics.batches) > 0)
 
     # ------------------------------------------------------------------ callbacks
 
@@ -180,7 +194,8 @@ class PlayerFeed:
                 if self._info is not None and self.node.count_publishers(self.topics.window) == 0:
                     raise NodeDied(f"player on {self.topics.window} stopped (no publisher): {what}")
                 if now - self._last_activity > self.window_timeout_s:
-                    raise NodeDied(f"player stopped: {what} within {self.window_timeout_s:g} s")
+                    raise NodeDied(f"player stopped: {what} within {self.window_timeout_s:g} s "
+                                   f"({self.teacher.size} transitions arrived)")
             self.executor.spin_once(timeout_sec=0.05)
 
     def close(self) -> None:

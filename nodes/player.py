@@ -4,7 +4,9 @@ Protocol (prefix `/dcur` by default):
 
 * on start the player loads the bag and publishes, latched, on `{prefix}/player/info`
   a `CurriculumWindow` with step = low = high = released = 0, total = N and the
-  canonical curriculum spec, so a student learns N before asking for data;
+  canonical curriculum spec, so a student learns N before asking for data (after each
+  answer the info repeats that answer, so a second student sees released > 0: one
+  player serves one student run);
 * a student publishes `StudentProgress{step=t}` on `{prefix}/student/progress` when it
   starts the block of updates at refresh step t;
 * the player answers with every not-yet-released index below high(t) as
@@ -26,17 +28,18 @@ from dataclasses import dataclass
 
 import numpy as np
 import rclpy
+from dcur_interfaces.msg import CurriculumWindow, StudentProgress, TransitionBatch
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import LivelinessPolicy, QoSProfile
 
-from dcur_interfaces.msg import CurriculumWindow, StudentProgress, TransitionBatch
 from dcur_ros.curriculum import Curriculum, CurriculumSchedule
 from dcur_ros.errors import BagError, ContinuityError, DcurError
 from dcur_ros.transitions import TransitionArrays
 from nodes.common import DEFAULT_PREFIX, LATCHED_QOS, LOSSLESS_QOS, init_ros, shutdown_ros
 
-DEFAULT_CHUNK = 50_000
+DEFAULT_CHUNK = 20_000
+"""Transitions per batch message (~4.4 MB for Hopper); 20k beat 50k, 100k and 200k when measured."""
 LIVELINESS_LEASE_S = 1.0
 """A killed player is noticed after this long (DDS liveliness), not after discovery's 20 s."""
 
@@ -170,7 +173,8 @@ def decode_batch(data: bytes | memoryview) -> TransitionArrays:
     )
 
 
-def window_msg(step: int, low: int, high: int, released: int, total: int, curriculum: str) -> CurriculumWindow:
+def window_msg(step: int, low: int, high: int, released: int, total: int,
+               curriculum: str) -> CurriculumWindow:
     return CurriculumWindow(step=step, low=low, high=high, released=released, total=total,
                             curriculum=curriculum)
 
@@ -237,8 +241,7 @@ class PlayerNode(Node):
     def _on_progress(self, msg: StudentProgress) -> None:
         step = int(msg.step)
         low, high = self.schedule.window_at(step)
-        if self.released < high or self.released == 0:
-            self._wait_for_student()
+        self._wait_for_student()
         # The first answer always carries a batch (maybe empty) so the student can check dims at once.
         if self.released == 0 and high == 0:
             self.batches_pub.publish(encode_batch(self.arrays, 0, 0))
@@ -246,12 +249,16 @@ class PlayerNode(Node):
             stop = min(high, self.released + self.chunk_size)
             self.batches_pub.publish(encode_batch(self.arrays, self.released, stop))
             self.released = stop
-        self.window_pub.publish(window_msg(step, low, high, self.released, self.n, self.spec))
+        answer = window_msg(step, low, high, self.released, self.n, self.spec)
+        self.window_pub.publish(answer)
+        # The latched info tells a student that joins later that this player is taken.
+        self.info_pub.publish(answer)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bag", required=True, help="the teacher's bag directory")
-    parser.add_argument("--curriculum", default="all", help="e.g. add:f=50K, add:p=800K,f=0, scale:c=1.1, all")
+    parser.add_argument("--curriculum", default="all",
+                        help="e.g. add:f=50K, add:p=800K,f=0, scale:c=1.1, all")
     parser.add_argument("--start-step", type=int, default=1000, help="student clock start (update_after)")
     parser.add_argument("--refresh-every", type=int, default=50, help="window refresh period (update_every)")
     parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="topic prefix")

@@ -73,7 +73,9 @@ def main(args: argparse.Namespace, ros_args: list[str]) -> int:
         test_env = SimulatorClient(node, executor, stop, node.sim_prefix, evaluation=True)
         online_env = SimulatorClient(node, executor, stop, node.sim_prefix) if node.online else None
         spec = test_env.spec
-        feed = PlayerFeed(node, executor, node.prefix, spec.observation_dim, spec.action_dim, stop)
+        feed = PlayerFeed(node, executor, node.prefix, (spec.observation_dim, spec.action_dim), stop,
+                          start_step=cfg.train.update_after, refresh_every=cfg.train.update_every,
+                          curriculum=node.curriculum.spec)
         agent = make_agent(cfg.algo_name, spec, cfg.algo, cfg.train.seed)
         run_config = {
             "command": "learn", "producer": "ros", "env_id": spec.env_id, "bag": args.bag,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -225,3 +226,43 @@ def test_override_errors(override: str, message: str) -> None:
     run = RunConfig("sac", TrainConfig(), SACConfig())
     with pytest.raises(DcurError, match=message):
         apply_overrides(run, [override])
+
+
+# ---------------------------------------------------------------- loop input checks
+
+
+def _tiny_train() -> TrainConfig:
+    return TrainConfig(epochs=1, steps_per_epoch=20, update_after=10, num_test_episodes=1, max_ep_len=5)
+
+
+def test_student_rejects_teacher_data_with_wrong_dims() -> None:
+    from dcur_ros.buffers import TeacherData
+    from dcur_ros.curriculum import Curriculum, CurriculumSchedule
+    from dcur_ros.learn import InProcessStudentData, run_student
+    from dcur_ros.sim import Simulator
+
+    env = Simulator("Pendulum-v1", 0)
+    agent = make_agent("td3", env.spec, SMALL["td3"], seed=0)
+    schedule = CurriculumSchedule(Curriculum.parse("all"), n=10, start_step=10, refresh_every=50)
+    wrong = InProcessStudentData(TeacherData(10, 4, 1), schedule)
+    with pytest.raises(DcurError, match="obs_dim=4"):
+        run_student(agent, _tiny_train(), wrong, None, 0.0, env)
+    empty = InProcessStudentData(TeacherData(0, 3, 1), schedule)
+    with pytest.raises(DcurError, match="empty"):
+        run_student(agent, _tiny_train(), empty, None, 0.0, env)
+    with pytest.raises(DcurError, match="online percentage"):
+        run_student(agent, _tiny_train(), InProcessStudentData(TeacherData(10, 3, 1), schedule), env, 150.0,
+                    env)
+
+
+def test_cli_refuses_existing_out_without_overwrite(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from dcur_ros.cli import main
+
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "something").write_text("x")
+    argv = ["teach", "--in-process", "--env", "Pendulum-v1", "--epochs", "1", "--seed", "0",
+            "--out", str(tmp_path / "run")]
+    assert main(argv) == 2
+    assert "pass --overwrite" in capsys.readouterr().err
+    assert main([*argv[:-2], "--out", str(tmp_path / "new"), "--set", "bogus=1"]) == 2
+    assert "unknown config key 'bogus'" in capsys.readouterr().err

@@ -1,0 +1,257 @@
+"""The player node and PlayerFeed: curriculum-gated, lossless, in order; faults end clearly."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from dcur_interfaces.msg import TransitionBatch
+from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.rosbag2 import StoragePlugin, Writer
+
+from dcur_ros.bag import BagWriter
+from dcur_ros.bag.schema import (
+    TOPIC_TYPES,
+    TRANSITIONS_TOPIC,
+    encode_provenance,
+    encode_transition,
+    get_dcur_typestore,
+)
+from dcur_ros.curriculum import Curriculum, CurriculumSchedule
+from dcur_ros.errors import ContinuityError, DcurError, NodeDied
+from dcur_ros.transitions import Transition, TransitionArrays
+from nodes.feed import PlayerFeed
+from nodes.player import CDR_HEADER, batch_layout, decode_batch, encode_batch
+from tests.conftest import run_dcur
+from tests.rosclient import ros_client
+
+pytestmark = pytest.mark.timeout(120)
+
+N, OBS, ACT = 3000, 11, 3
+START, EVERY = 100, 50
+
+
+def random_arrays(n: int, obs_dim: int = OBS, act_dim: int = ACT, first_index: int = 0,
+                  seed: int = 0) -> TransitionArrays:
+    rng = np.random.default_rng(seed)
+    index = np.arange(n)
+    return TransitionArrays(
+        first_index=first_index,
+        episode=(index // 400).astype(np.uint32),
+        step=(index % 400).astype(np.uint32),
+        observations=rng.standard_normal((n, obs_dim)),
+        actions=rng.uniform(-1, 1, (n, act_dim)),
+        rewards=rng.standard_normal(n),
+        next_observations=rng.standard_normal((n, obs_dim)),
+        terminated=rng.random(n) < 0.1,
+        truncated=index % 400 == 399,
+    )
+
+
+def write_bag(path: Path, arrays: TransitionArrays) -> Path:
+    provenance = {"env_id": "Hopper-v5", "observation_dim": arrays.observation_dim,
+                  "action_dim": arrays.action_dim, "producer": "in-process"}
+    with BagWriter(path, provenance) as writer:
+        for i in range(len(arrays)):
+            writer.write_transition(Transition(
+                index=i, episode=int(arrays.episode[i]), step=int(arrays.step[i]),
+                observation=arrays.observations[i], action=arrays.actions[i],
+                reward=float(arrays.rewards[i]), next_observation=arrays.next_observations[i],
+                terminated=bool(arrays.terminated[i]), truncated=bool(arrays.truncated[i]),
+            ))
+    return path
+
+
+@pytest.fixture(scope="module")
+def teacher_bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, TransitionArrays]:
+    arrays = random_arrays(N)
+    return write_bag(tmp_path_factory.mktemp("player") / "teacher", arrays), arrays
+
+
+def start_player(processes, bag: Path, curriculum: str, name: str = "player"):
+    return processes.dcur(name, "node", "player", "--bag", str(bag), "--curriculum", curriculum,
+                          "--start-step", str(START), "--refresh-every", str(EVERY), "--chunk-size", "700")
+
+
+def make_feed(node, executor, **kwargs) -> PlayerFeed:
+    options = {"start_step": START, "refresh_every": EVERY, "startup_timeout_s": 60.0,
+               "window_timeout_s": 20.0, **kwargs}
+    return PlayerFeed(node, executor, "/dcur", (OBS, ACT), **options)
+
+
+def assert_same_rows(feed: PlayerFeed, arrays: TransitionArrays) -> None:
+    teacher, n = feed.teacher, feed.teacher.size
+    np.testing.assert_array_equal(teacher.obs_buf[:n], arrays.observations[:n].astype(np.float32))
+    np.testing.assert_array_equal(teacher.act_buf[:n], arrays.actions[:n].astype(np.float32))
+    np.testing.assert_array_equal(teacher.rew_buf[:n], arrays.rewards[:n].astype(np.float32))
+    np.testing.assert_array_equal(teacher.obs2_buf[:n], arrays.next_observations[:n].astype(np.float32))
+    np.testing.assert_array_equal(teacher.done_buf[:n], arrays.terminated[:n].astype(np.float32))
+
+
+# --------------------------------------------------------------------------- wire format
+
+
+def _meaningful(count: int, obs_dim: int, act_dim: int) -> np.ndarray:
+    """A mask of the bytes that are not alignment padding (rclpy leaves padding uninitialised)."""
+    offsets, size = batch_layout(count, obs_dim, act_dim)
+    mask = np.zeros(len(CDR_HEADER) + size, dtype=bool)
+    mask[: len(CDR_HEADER) + 20] = True
+    per_row = (1, 1, obs_dim, act_dim, 1, obs_dim, 1, 1)
+    itemsize = (4, 4, 8, 8, 8, 8, 1, 1)
+    for (length_at, data_at), width, item in zip(offsets, per_row, itemsize, strict=True):
+        mask[4 + length_at : 4 + length_at + 4] = True
+        mask[4 + data_at : 4 + data_at + count * width * item] = True
+    return mask
+
+
+@pytest.mark.parametrize(("count", "obs_dim", "act_dim"), [(0, 11, 3), (1, 11, 3), (5, 3, 1), (7, 2, 2),
+                                                           (64, 17, 6)])
+def test_cdr_encoder_matches_rclpy_serialization(count, obs_dim, act_dim):
+    arrays = random_arrays(count + 3, obs_dim, act_dim, first_index=40, seed=count)
+    mine = encode_batch(arrays, 3, count + 3)
+    msg = TransitionBatch(
+        first_index=43, count=count, observation_dim=obs_dim, action_dim=act_dim,
+        episode=arrays.episode[3:], step=arrays.step[3:], observations=arrays.observations[3:].ravel(),
+        actions=arrays.actions[3:].ravel(), rewards=arrays.rewards[3:],
+        next_observations=arrays.next_observations[3:].ravel(),
+        terminated=arrays.terminated[3:].tolist(), truncated=arrays.truncated[3:].tolist(),
+    )
+    reference = serialize_message(msg)
+    assert mine[:4] == b"\x00\x01\x00\x00"
+    # rclpy's buffer may be longer (an estimated size); every field byte must agree.
+    assert len(reference) >= len(mine)
+    mask = _meaningful(count, obs_dim, act_dim)
+    ours, theirs = np.frombuffer(mine, np.uint8), np.frombuffer(reference, np.uint8)[: len(mine)]
+    assert np.array_equal(ours[mask], theirs[mask])
+
+    back = deserialize_message(mine, TransitionBatch)
+    header = (back.first_index, back.count, back.observation_dim, back.action_dim)
+    assert header == (43, count, obs_dim, act_dim)
+    np.testing.assert_array_equal(back.next_observations, arrays.next_observations[3:].ravel())
+    assert list(back.truncated) == arrays.truncated[3:].tolist()
+
+    decoded = decode_batch(reference)
+    assert decoded.first_index == 43 and len(decoded) == count
+    for name in ("episode", "step", "observations", "actions", "rewards", "next_observations",
+                 "terminated", "truncated"):
+        np.testing.assert_array_equal(getattr(decoded, name), getattr(arrays, name)[3:], err_msg=name)
+
+
+def test_decode_rejects_truncated_message():
+    data = encode_batch(random_arrays(10), 0, 10)
+    with pytest.raises(ContinuityError, match="truncated"):
+        decode_batch(data[:-5])
+
+
+# --------------------------------------------------------------------------- protocol
+
+
+@pytest.mark.parametrize(("spec", "t_end"), [("add:p=2K,f=1K", 2700), ("scale:c=1.0", 3200), ("all", 400)])
+def test_player_feeds_curriculum_windows_losslessly(processes, teacher_bag, spec, t_end):
+    bag, arrays = teacher_bag
+    start_player(processes, bag, spec)
+    schedule = CurriculumSchedule(Curriculum.parse(spec), N, START, EVERY)
+    with ros_client("student_feed") as (node, executor):
+        feed = make_feed(node, executor, curriculum=spec)
+        assert (feed.total, feed.curriculum) == (N, Curriculum.parse(spec).spec)
+        assert feed.teacher.size == 0, "nothing may arrive before the first progress"
+        lows, max_high = [], 0
+        for t in range(START, t_end):
+            window = feed.window(t)
+            assert window == schedule.window_at(t), t
+            if t == schedule.refresh_step(t):
+                max_high = max(max_high, window[1])
+                assert feed.teacher.size == max_high, f"step {t}: released beyond or short of the gate"
+                lows.append(window[0])
+                if t - START < 3 * EVERY:
+                    # Nothing beyond the gate may be in flight either.
+                    deadline = time.monotonic() + 0.2
+                    while time.monotonic() < deadline:
+                        executor.spin_once(timeout_sec=0.02)
+                    assert feed.teacher.size == max_high
+        assert_same_rows(feed, arrays)
+        if spec.startswith("add"):
+            assert lows[0] == 0 and lows[-1] > 0, "the window's low must move with p > 0"
+        if spec == "all":
+            assert feed.teacher.full
+        assert processes.processes[0][1].poll() is None, "the player must stay up"
+    assert processes.stop("player", signal.SIGINT) == 0, processes.log("player")
+
+
+def test_a_second_student_is_refused(processes, teacher_bag):
+    bag, _ = teacher_bag
+    start_player(processes, bag, "all")
+    with ros_client("student_first") as (node, executor):
+        assert make_feed(node, executor).window(START) == (0, N)
+    with ros_client("student_second") as (node, executor), pytest.raises(DcurError, match="already released"):
+        make_feed(node, executor)
+
+
+def test_bag_dims_differing_from_the_env_are_refused(processes, teacher_bag):
+    bag, _ = teacher_bag
+    start_player(processes, bag, "scale:c=1.0")
+    with ros_client("student_dims") as (node, executor):
+        feed = PlayerFeed(node, executor, "/dcur", (17, 6), start_step=START, refresh_every=EVERY,
+                          startup_timeout_s=60.0)
+        with pytest.raises(ContinuityError, match=r"obs_dim=11, act_dim=3.*obs_dim=17, act_dim=6"):
+            feed.window(START)
+
+
+# --------------------------------------------------------------------------- faults
+
+
+def _one_line_error(result) -> str:
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert result.returncode == 2, result.stderr
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("dcur player: error: "), lines[0]
+    return lines[0]
+
+
+def test_missing_bag_exits_with_one_line_error(ros_env, tmp_path):
+    result = run_dcur(["node", "player", "--bag", str(tmp_path / "nope")], env=ros_env, timeout=60)
+    assert "does not exist" in _one_line_error(result)
+
+
+def test_empty_bag_exits_with_one_line_error(ros_env, tmp_path):
+    with BagWriter(tmp_path / "empty", {"env_id": "Hopper-v5", "observation_dim": OBS, "action_dim": ACT}):
+        pass
+    result = run_dcur(["node", "player", "--bag", str(tmp_path / "empty")], env=ros_env, timeout=60)
+    assert "no transitions" in _one_line_error(result)
+
+
+def test_bag_with_a_gap_exits_with_one_line_error(ros_env, tmp_path):
+    # BagWriter refuses gaps, so this bag is written with rosbags directly.
+    path = tmp_path / "gap"
+    writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    for key, value in encode_provenance({"env_id": "Hopper-v5", "observation_dim": OBS,
+                                         "action_dim": ACT}).items():
+        writer.set_custom_data(key, value)
+    writer.open()
+    connection = writer.add_connection(TRANSITIONS_TOPIC, TOPIC_TYPES[TRANSITIONS_TOPIC],
+                                       typestore=get_dcur_typestore())
+    for i in (0, 1, 3):
+        writer.write(connection, 1000 + i, encode_transition(Transition(
+            i, 0, i, np.zeros(OBS), np.zeros(ACT), 0.0, np.zeros(OBS), False, False)))
+    writer.close()
+    result = run_dcur(["node", "player", "--bag", str(path)], env=ros_env, timeout=60)
+    assert "gap" in _one_line_error(result)
+
+
+def test_killed_player_raises_node_died(processes, teacher_bag):
+    bag, _ = teacher_bag
+    player = start_player(processes, bag, "scale:c=1.0")
+    with ros_client("student_orphan") as (node, executor):
+        feed = make_feed(node, executor)
+        for t in range(START, START + 4 * EVERY):
+            feed.window(t)
+        os.killpg(player.pid, signal.SIGKILL)
+        player.wait()
+        start = time.monotonic()
+        with pytest.raises(NodeDied, match="player"):
+            feed.window(START + 4 * EVERY)
+        assert time.monotonic() - start < 6.0

@@ -1,0 +1,58 @@
+"""The supervisor stops every node when one dies, and names it."""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+from dcur_ros.errors import NodeDied
+from dcur_ros.supervisor import NodeSpec, Supervisor
+from tests.proctools import children_of
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def python(code: str) -> list[str]:
+    return [sys.executable, "-c", code]
+
+
+def test_a_dying_node_stops_the_others(tmp_path):
+    nodes = [
+        NodeSpec("sleeper", python("import time; time.sleep(60)"), log_path=tmp_path / "sleeper.log"),
+        NodeSpec("crasher", python("import sys, time; time.sleep(0.5); print('error: disk on fire'); "
+                                   "sys.exit(3)"), log_path=tmp_path / "crasher.log"),
+        NodeSpec("main", python("import time; time.sleep(60)"), main=True),
+    ]
+    supervisor = Supervisor(nodes)
+    with pytest.raises(NodeDied, match=r"node 'crasher' died \(exit code 3\): error: disk on fire"):
+        supervisor.run()
+    assert all(p.poll() is not None for p in supervisor.processes.values())
+
+
+def test_main_nodes_finishing_stops_the_services_cleanly(tmp_path):
+    nodes = [
+        NodeSpec("service", python(
+            "import signal, sys, time\n"
+            "signal.signal(signal.SIGINT, lambda *a: sys.exit(0))\n"
+            "time.sleep(60)")),
+        NodeSpec("main", python("import time; time.sleep(0.5)"), main=True),
+    ]
+    supervisor = Supervisor(nodes)
+    supervisor.run()
+    assert supervisor.exit_codes == {"service": 0, "main": 0}
+
+
+def test_a_killed_main_node_is_reported_with_its_signal():
+    supervisor = Supervisor([NodeSpec("main", python("import os, signal; os.kill(os.getpid(), signal.SIGKILL)"),
+                                      main=True)])
+    with pytest.raises(NodeDied, match="node 'main' died \\(killed by SIGKILL\\)"):
+        supervisor.run()
+
+
+def test_services_get_localhost_discovery(tmp_path, monkeypatch):
+    monkeypatch.delenv("ROS_AUTOMATIC_DISCOVERY_RANGE", raising=False)
+    out = tmp_path / "env.txt"
+    code = f"import os; open({str(out)!r}, 'w').write(os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'])"
+    Supervisor([NodeSpec("main", python(code), main=True)], domain_id=42).run()
+    assert out.read_text() == "LOCALHOST"
