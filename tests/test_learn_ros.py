@@ -1,0 +1,137 @@
+"""`dcur learn` over ROS: player, student and simulator as processes.
+
+Same seed and curriculum give the same CSV as in-process; bad bags fail before any
+training; a dead player or simulator stops the student with a message naming it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+
+from dcur_ros.bag import BagWriter
+from dcur_ros.runlog import WALL_TIME_COLUMNS, read_progress
+from tests.conftest import ROOT, run_dcur
+from tests.proctools import child_running
+from tests.rosclient import wait_for
+
+pytestmark = pytest.mark.timeout(400)
+
+TEACH = ["--env", "InvertedPendulum-v5", "--algo", "td3", "--seed", "5", "--steps-per-epoch", "1000",
+         "--set", "start_steps=500", "--set", "update_after=300", "--set", "hidden_sizes=32,32",
+         "--set", "num_test_episodes=2"]
+LEARN = ["--algo", "td3", "--steps-per-epoch", "1000", "--set", "update_after=300",
+         "--set", "hidden_sizes=32,32", "--set", "num_test_episodes=2", "--seed", "91"]
+
+
+@pytest.fixture(scope="module")
+def teacher_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("teacher") / "run"
+    result = run_dcur(["teach", "--in-process", *TEACH, "--epochs", "3", "--out", str(out)])
+    assert result.returncode == 0, result.stderr
+    return out
+
+
+def without_wall_time(rows):
+    """Rows without wall times, with NaN made comparable (NaN != NaN)."""
+    def comparable(value):
+        return "nan" if isinstance(value, float) and math.isnan(value) else value
+    return [{k: comparable(v) for k, v in row.items() if k not in WALL_TIME_COLUMNS} for row in rows]
+
+
+@pytest.mark.parametrize(("curriculum", "online"), [("scale:c=1.0", "5"), ("add:p=2K,f=1K", "0")])
+def test_ros_student_equals_in_process(teacher_dir, tmp_path, ros_env, curriculum, online):
+    common = ["learn", "--bag", str(teacher_dir), *LEARN, "--curriculum", curriculum, "--online", online,
+              "--epochs", "3"]
+    ros = run_dcur([*common, "--out", str(tmp_path / "ros")], env=ros_env)
+    assert ros.returncode == 0, ros.stdout + ros.stderr
+    local = run_dcur([*common, "--in-process", "--out", str(tmp_path / "local")], env=ros_env)
+    assert local.returncode == 0, local.stdout + local.stderr
+    ros_rows, local_rows = read_progress(tmp_path / "ros"), read_progress(tmp_path / "local")
+    assert len(ros_rows) == 3
+    assert without_wall_time(ros_rows) == without_wall_time(local_rows)
+    if curriculum.startswith("add"):
+        assert ros_rows[-1]["window_low"] > 0, "C_add with p > 0 must drop old indices"
+    if online != "0":
+        assert ros_rows[-1]["student_buffer_size"] == (3000 - 300) // 20
+
+
+def _learn_fails(args, env, tmp_path) -> str:
+    out = tmp_path / "student"
+    result = run_dcur(["learn", *args, *LEARN, "--curriculum", "all", "--epochs", "2", "--out", str(out)],
+                      env=env, timeout=180)
+    assert result.returncode != 0
+    assert "Traceback" not in result.stderr
+    assert not (out / "progress.csv").exists() or read_progress(out) == [], "failed before training"
+    return result.stderr
+
+
+def test_bag_from_another_environment_is_refused(teacher_dir, tmp_path, ros_env):
+    stderr = _learn_fails(["--bag", str(teacher_dir), "--env", "Hopper-v5"], ros_env, tmp_path)
+    assert "obs_dim" in stderr or "dims" in stderr, stderr
+    assert "(4, 1)" in stderr or "4" in stderr
+
+
+def test_empty_bag_is_refused(tmp_path, ros_env):
+    bag = tmp_path / "empty"
+    with BagWriter(bag, {"env_id": "InvertedPendulum-v5", "observation_dim": 4, "action_dim": 1}):
+        pass
+    stderr = _learn_fails(["--bag", str(bag)], ros_env, tmp_path)
+    assert "no transitions" in stderr, stderr
+
+
+def test_bag_with_a_gap_is_refused(teacher_dir, tmp_path, ros_env):
+    source, bag = teacher_dir / "bag", tmp_path / "gap"
+    with Reader(source) as reader:
+        writer = Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP)
+        metadata = yaml.safe_load((source / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        for key, value in (metadata.get("custom_data") or {}).items():
+            writer.set_custom_data(key, value)
+        writer.open()
+        connections = {c.id: writer.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data,
+                                                   rihs01=c.digest) for c in reader.connections}
+        skipped = False
+        for connection, timestamp, data in reader.messages():
+            if connection.topic == "/dcur/transitions" and not skipped and timestamp > 0:
+                index = int(np.frombuffer(data[4:12], dtype="<u8")[0])
+                if index == 1234:
+                    skipped = True
+                    continue
+            writer.write(connections[connection.id], timestamp, data)
+        writer.close()
+    stderr = _learn_fails(["--bag", str(bag)], ros_env, tmp_path)
+    assert "gap" in stderr and "1234" in stderr, stderr
+
+
+@pytest.mark.parametrize("victim", ["player", "simulator"])
+def test_a_dead_node_stops_the_student_and_keeps_its_csv(teacher_dir, tmp_path, ros_env, victim):
+    out = tmp_path / "student"
+    learn = subprocess.Popen(
+        [sys.executable, "-m", "dcur_ros.cli", "learn", "--bag", str(teacher_dir), *LEARN,
+         "--curriculum", "scale:c=1.0", "--online", "10", "--epochs", "30", "--out", str(out)],
+        env=ros_env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        def first_epoch() -> bool:
+            assert learn.poll() is None, learn.communicate()
+            progress = out / "progress.csv"
+            return progress.exists() and len(progress.read_text().splitlines()) >= 2
+        wait_for(first_epoch, 240, "the student's first epoch")
+        pid = child_running(learn.pid, f"node {victim}")
+        assert pid is not None
+        os.kill(pid, signal.SIGKILL)
+        _, stderr = learn.communicate(timeout=60)
+    finally:
+        if learn.poll() is None:
+            learn.kill()
+    assert learn.returncode != 0
+    assert victim in stderr and "Traceback" not in stderr, stderr
+    rows = read_progress(out)
+    assert len(rows) >= 1 and rows[0]["epoch"] == 1
