@@ -22,7 +22,7 @@ def _run_node(argv: Sequence[str]) -> int:
         description="Run one dcur-ros node in this process. Extra --ros-args are passed to rclpy.",
     )
     parser.add_argument("node", choices=NODES)
-    known, rest = parser.parse_known_args(argv[:1])
+    known = parser.parse_args(argv[:1])
     module = _node_module(known.node)
     node_parser = argparse.ArgumentParser(prog=f"dcur node {known.node}")
     module.add_arguments(node_parser)

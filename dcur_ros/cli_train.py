@@ -124,9 +124,7 @@ def cmd_teach(args: argparse.Namespace) -> int:
                 BagWriter(args.out / BAG_SUBDIR, provenance, overwrite=args.overwrite) as bag, \
                 _progress(cfg.train.epochs, f"teach {cfg.algo_name} {spec.env_id}") as on_epoch_bar:
             def on_epoch(record: EpochRecord, evaluation: EvaluationResult) -> None:
-                runlog.write(record)
-                runlog.write_test_episodes(evaluation.epoch, evaluation.episode_returns,
-                                           evaluation.episode_lengths)
+                runlog.write_epoch(record, evaluation)
                 on_epoch_bar(record)
 
             run_teacher(agent, cfg.train, env, test_env, sink=bag, on_epoch=on_epoch)
@@ -184,9 +182,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
         with RunLog(args.out, run_config, overwrite=args.overwrite) as runlog, \
                 _progress(cfg.train.epochs, f"learn {cfg.algo_name} {curriculum.spec}") as on_epoch_bar:
             def on_epoch(record: EpochRecord, evaluation: EvaluationResult) -> None:
-                runlog.write(record)
-                runlog.write_test_episodes(evaluation.epoch, evaluation.episode_returns,
-                                           evaluation.episode_lengths)
+                runlog.write_epoch(record, evaluation)
                 on_epoch_bar(record)
 
             run_student(agent, cfg.train, InProcessStudentData(teacher, schedule),

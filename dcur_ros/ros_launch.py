@@ -57,6 +57,20 @@ class ProgressWatcher:
         self.bar.close()
 
 
+def supervise(supervisor: Supervisor, watcher: ProgressWatcher, command: str, where: str) -> bool:
+    """Run the nodes with progress shown; False if interrupted (Ctrl-C), NodeDied on a failure."""
+    try:
+        supervisor.run(on_poll=watcher.poll)
+    except NodeDied as exc:
+        raise NodeDied(f"{exc}; {where}") from None
+    except KeyboardInterrupt:
+        print(f"dcur {command}: interrupted; nodes stopped; {where}")
+        return False
+    finally:
+        watcher.close()
+    return True
+
+
 def _max_episode_steps(env_id: str, max_ep_len: int) -> int:
     env = make_env(env_id)
     try:
@@ -103,16 +117,8 @@ def teach_over_ros(args: argparse.Namespace) -> int:
     watcher = ProgressWatcher(out / "progress.csv", cfg.train.epochs,
                               f"teach {cfg.algo_name} {args.env} (ROS)")
     supervisor = Supervisor(nodes)
-    try:
-        supervisor.run(on_poll=watcher.poll)
-    except NodeDied as exc:
-        watcher.close()
-        raise NodeDied(f"{exc}; the bag so far is in {bag_path} (logs in {logs})") from None
-    except KeyboardInterrupt:
-        watcher.close()
-        print(f"dcur teach: interrupted; nodes stopped; the bag so far is in {bag_path}")
+    if not supervise(supervisor, watcher, "teach", f"the bag so far is in {bag_path} (logs in {logs})"):
         return 130
-    watcher.close()
     if supervisor.exit_codes.get("logger") != 0:
         raise DcurError(f"logger did not close {bag_path} cleanly "
                         f"(exit code {supervisor.exit_codes.get('logger')}); see {logs / 'logger.log'}")
@@ -181,17 +187,9 @@ def learn_over_ros(args: argparse.Namespace) -> int:
     ]
     watcher = ProgressWatcher(out / "progress.csv", cfg.train.epochs,
                               f"learn {cfg.algo_name} {curriculum.spec} (ROS)")
-    supervisor = Supervisor(nodes)
-    try:
-        supervisor.run(on_poll=watcher.poll)
-    except NodeDied as exc:
-        watcher.close()
-        raise NodeDied(f"{exc}; progress so far in {out / 'progress.csv'} (logs in {logs})") from None
-    except KeyboardInterrupt:
-        watcher.close()
-        print(f"dcur learn: interrupted; nodes stopped; progress so far in {out / 'progress.csv'}")
+    if not supervise(Supervisor(nodes), watcher, "learn",
+                     f"progress so far in {out / 'progress.csv'} (logs in {logs})"):
         return 130
-    watcher.close()
     row = watcher.last_row
     print(f"student done in {time.monotonic() - watcher.start:.0f} s: {row.get('epoch', '?')} epochs, "
           f"final test return {float(row.get('test_return_mean', 'nan')):.1f}, "

@@ -140,6 +140,11 @@ class RunLog:
         self._progress.writerow([_cell(value) for _, value in items])
         self._progress_file.flush()
 
+    def write_epoch(self, record: Any, evaluation: Any) -> None:
+        """One epoch: its row in progress.csv and its test episodes (an EvaluationResult)."""
+        self.write(record)
+        self.write_test_episodes(evaluation.epoch, evaluation.episode_returns, evaluation.episode_lengths)
+
     def write_test_episodes(self, epoch: int, returns: Sequence[float], lengths: Sequence[int]) -> None:
         """Append the epoch's test episodes (episode = 0, 1, ...) to test_returns.csv."""
         if len(returns) != len(lengths):

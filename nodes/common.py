@@ -8,13 +8,13 @@ from collections.abc import Callable
 
 import numpy as np
 import rclpy
+from dcur_interfaces.msg import EpisodeResult as EpisodeResultMsg
+from dcur_interfaces.msg import EvaluationResult as EvaluationResultMsg
+from dcur_interfaces.msg import Transition as TransitionMsg
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from dcur_interfaces.msg import EpisodeResult as EpisodeResultMsg
-from dcur_interfaces.msg import EvaluationResult as EvaluationResultMsg
-from dcur_interfaces.msg import Transition as TransitionMsg
 from dcur_ros.rosenv import apply_localhost_defaults
 from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition
 

@@ -17,13 +17,13 @@ import time
 from pathlib import Path
 
 import rclpy
-from rclpy.node import Node
-from std_msgs.msg import UInt64
-
 from dcur_interfaces.msg import EpisodeResult as EpisodeResultMsg
 from dcur_interfaces.msg import EvaluationResult as EvaluationResultMsg
 from dcur_interfaces.msg import Transition as TransitionMsg
 from dcur_interfaces.srv import DescribeEnv
+from rclpy.node import Node
+from std_msgs.msg import UInt64
+
 from dcur_ros import __version__
 from dcur_ros.bag.schema import EPISODES_TOPIC, EVALUATIONS_TOPIC, TRANSITIONS_TOPIC
 from dcur_ros.bag.writer import BagWriter

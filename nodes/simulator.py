@@ -4,6 +4,11 @@ Training steps (`{prefix}/sim/step`) are published on `{prefix}/transitions`, wi
 gap-free index, and finished episodes on `{prefix}/episodes`. A second environment,
 seeded apart, answers `{prefix}/sim/eval/...` for test episodes; it is never
 published, so evaluation cannot disturb the training episodes or their index.
+
+The node serves its services from a wait set that holds only them (`serve`), built
+once, instead of `executor.spin_once`, which rebuilds a wait set over every entity
+and a timeout timer for each request; the executor still runs whatever else the node
+has (QoS event handlers) whenever the services are idle and every few hundred requests.
 """
 
 from __future__ import annotations
@@ -11,22 +16,30 @@ from __future__ import annotations
 import argparse
 import sys
 
+import numpy as np
 import rclpy
-from rclpy.node import Node
-
 from dcur_interfaces.msg import EpisodeResult as EpisodeResultMsg
 from dcur_interfaces.msg import Transition as TransitionMsg
 from dcur_interfaces.srv import DescribeEnv, ResetEnv, StepEnv
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+
 from dcur_ros.errors import DcurError, InvalidAction
 from dcur_ros.sim import EVAL_SEED_OFFSET, Simulator
+from dcur_ros.transitions import Transition
 from nodes.common import (
     DEFAULT_PREFIX,
     LOSSLESS_QOS,
+    StopFlag,
     episode_to_msg,
     init_ros,
     shutdown_ros,
-    transition_to_msg,
 )
+
+IDLE_WAIT_NS = 100_000_000
+"""How long `serve` waits for a request before it checks the stop flag and spins the executor."""
+SPIN_EVERY = 500
+"""`serve` also lets the executor run once every this many requests."""
 
 
 class SimulatorNode(Node):
@@ -46,6 +59,10 @@ class SimulatorNode(Node):
         self.train_env = Simulator(env_id, seed, max_steps, clip)
         self.eval_env = Simulator(env_id, seed + EVAL_SEED_OFFSET, max_steps, clip)
         self.seed = seed
+        self.defer_publishing = False
+        """When True, training steps queue their messages in `outbox`, to be published once the
+        response is on its way (`serve` does this, which takes publishing off the round trip)."""
+        self.outbox: list = []
         self.transitions_pub = self.create_publisher(TransitionMsg, f"{prefix}/transitions", LOSSLESS_QOS)
         self.episodes_pub = self.create_publisher(EpisodeResultMsg, f"{prefix}/episodes", LOSSLESS_QOS)
         self.create_service(ResetEnv, f"{prefix}/sim/reset", self._reset_train)
@@ -77,15 +94,25 @@ class SimulatorNode(Node):
         except InvalidAction as exc:
             response.success, response.error = False, str(exc)
             return response
-        msg = transition_to_msg(transition)
+        msg = fill_transition_msg(response.transition, transition)
         response.success = True
-        response.transition = msg
         if publish:
-            self.transitions_pub.publish(msg)
+            outgoing = [(self.transitions_pub, msg)]
             episode = env.finished_episode(transition)
             if episode is not None:
-                self.episodes_pub.publish(episode_to_msg(episode))
+                outgoing.append((self.episodes_pub, episode_to_msg(episode)))
+            if self.defer_publishing:
+                self.outbox.extend(outgoing)
+            else:
+                for publisher, message in outgoing:
+                    publisher.publish(message)
         return response
+
+    def publish_outbox(self) -> None:
+        """Publish what `_step` deferred, in order (`serve` calls it after sending each response)."""
+        outbox, self.outbox = self.outbox, []
+        for publisher, message in outbox:
+            publisher.publish(message)
 
     def _reset_train(self, request, response):
         return self._reset(self.train_env, request, response)
@@ -113,6 +140,59 @@ class SimulatorNode(Node):
         return response
 
 
+def fill_transition_msg(msg: TransitionMsg, t: Transition) -> TransitionMsg:
+    """`msg` (a response's own field) set as `nodes.common.transition_to_msg(t)` would build it."""
+    msg.index = t.index
+    msg.episode = t.episode
+    msg.step = t.step
+    msg.observation = np.asarray(t.observation, dtype=np.float64)
+    msg.action = np.asarray(t.action, dtype=np.float64)
+    msg.reward = float(t.reward)
+    msg.next_observation = np.asarray(t.next_observation, dtype=np.float64)
+    msg.terminated = bool(t.terminated)
+    msg.truncated = bool(t.truncated)
+    return msg
+
+
+def serve(node: SimulatorNode, executor: rclpy.executors.Executor, stop: StopFlag) -> None:
+    """Answer `node`'s service requests, as the executor would, until `stop` is set.
+
+    Each response is sent before the transition (and episode) it carries is published,
+    so the caller can go on while the simulator publishes; the order on every topic is
+    unchanged.
+    """
+    node.defer_publishing = True
+    context_handle = node.context.handle
+    services: tuple = ()
+    wait_set = None
+    served = 0
+    while not stop:
+        current = tuple(node.services)
+        if wait_set is None or current != services:
+            services = current
+            wait_set = _rclpy.WaitSet(0, 0, 0, 0, len(services), 0, context_handle)
+        taken = []
+        with context_handle:
+            wait_set.clear_entities()
+            for service in services:
+                wait_set.add_service(service.handle)
+            wait_set.wait(IDLE_WAIT_NS)
+            for i, service in enumerate(services):
+                if wait_set.is_ready("service", i):
+                    with service.handle:
+                        request, header = service.handle.service_take_request(service.srv_type.Request)
+                    if header is not None:
+                        taken.append((service, request, header))
+        for service, request, header in taken:
+            service.send_response(service.callback(request, service.srv_type.Response()), header)
+            node.publish_outbox()
+        served += len(taken)
+        if not taken or served >= SPIN_EVERY:
+            served = 0
+            executor.spin_once(timeout_sec=0)
+            node.publish_outbox()
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--env", default="Hopper-v5", help="gymnasium environment id")
     parser.add_argument("--seed", type=int, default=0)
@@ -128,8 +208,7 @@ def main(args: argparse.Namespace, ros_args: list[str]) -> int:
         node = SimulatorNode(args)
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
-        while not stop:
-            executor.spin_once(timeout_sec=0.1)
+        serve(node, executor, stop)
         return 0
     finally:
         shutdown_ros(node)

@@ -53,7 +53,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, required=True)
     parser.add_argument("--steps-per-epoch", type=int, default=None)
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides")
-    parser.add_argument("--out", type=Path, default=None, help="run directory for progress.csv and config.json")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="run directory for progress.csv and config.json")
     parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="prefix of the player's topics")
     parser.add_argument("--sim-prefix", default=STUDENT_SIM_PREFIX, help="prefix of the student's simulator")
     parser.add_argument("--bag", default="", help="the bag the player plays (recorded in config.json)")
@@ -87,9 +88,7 @@ def main(args: argparse.Namespace, ros_args: list[str]) -> int:
 
         def on_epoch(record: EpochRecord, evaluation: EvaluationResult) -> None:
             if runlog is not None:
-                runlog.write(record)
-                runlog.write_test_episodes(evaluation.epoch, evaluation.episode_returns,
-                                           evaluation.episode_lengths)
+                runlog.write_epoch(record, evaluation)
             node.get_logger().info(
                 f"epoch {record.epoch}: window [{record.window_low}, {record.window_high}), "
                 f"test return {record.test_return_mean:.1f}"

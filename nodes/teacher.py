@@ -15,10 +15,10 @@ import time
 from pathlib import Path
 
 import rclpy
+from dcur_interfaces.msg import EvaluationResult as EvaluationResultMsg
 from rclpy.node import Node
 from std_msgs.msg import UInt64
 
-from dcur_interfaces.msg import EvaluationResult as EvaluationResultMsg
 from dcur_ros.algos import make_agent
 from dcur_ros.cli_train import build_run_config
 from dcur_ros.config import to_dict
@@ -72,7 +72,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, required=True)
     parser.add_argument("--steps-per-epoch", type=int, default=None)
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides")
-    parser.add_argument("--out", type=Path, default=None, help="run directory for progress.csv and config.json")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="run directory for progress.csv and config.json")
     parser.add_argument("--overwrite", action="store_true")
     parser.add_argument("--prefix", default=DEFAULT_PREFIX)
     parser.add_argument("--wait-for-logger", action="store_true",
@@ -99,9 +100,7 @@ def main(args: argparse.Namespace, ros_args: list[str]) -> int:
 
         def on_epoch(record: EpochRecord, evaluation: EvaluationResult) -> None:
             if runlog is not None:
-                runlog.write(record)
-                runlog.write_test_episodes(evaluation.epoch, evaluation.episode_returns,
-                                           evaluation.episode_lengths)
+                runlog.write_epoch(record, evaluation)
             node.get_logger().info(
                 f"epoch {record.epoch}: {record.env_steps} steps, test return {record.test_return_mean:.1f}"
             )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import os
 import signal
@@ -56,10 +57,8 @@ class ProcessGroup:
     def stop_all(self) -> None:
         for _, process, _ in self.processes:
             if process.poll() is None:
-                try:
+                with contextlib.suppress(ProcessLookupError):
                     os.killpg(process.pid, signal.SIGINT)
-                except ProcessLookupError:
-                    pass
         deadline = time.monotonic() + 10
         for _, process, _ in self.processes:
             try:
@@ -90,7 +89,8 @@ def processes(ros_env: dict[str, str], tmp_path: Path) -> Iterator[ProcessGroup]
     group.stop_all()
 
 
-def run_dcur(args: list[str], env: dict[str, str] | None = None, timeout: float = 600) -> subprocess.CompletedProcess:
+def run_dcur(args: list[str], env: dict[str, str] | None = None,
+             timeout: float = 600) -> subprocess.CompletedProcess:
     """`dcur ARGS` as a separate process, output captured."""
     return subprocess.run([sys.executable, "-m", "dcur_ros.cli", *args], env=env, capture_output=True,
                           text=True, timeout=timeout, cwd=ROOT)

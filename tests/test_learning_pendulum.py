@@ -12,20 +12,21 @@ curriculum `all`. The BCQ student uses 256x256 networks everywhere instead of
 Fujimoto's 400x300 / 750x750, and 10 decoded actions when acting, only to keep this
 CPU test to a few minutes; the algorithm is otherwise unchanged.
 
-This module takes several minutes on a 2-core CPU.
+The runs go two at a time, one per core; the module takes a few minutes.
 """
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
-import torch
 
-from dcur_ros.cli import main
 from dcur_ros.runlog import read_progress
+from tests.conftest import ROOT
 
-torch.set_num_threads(1)
+pytestmark = pytest.mark.timeout(1200)
 
 EPOCHS = ["--epochs", "15", "--steps-per-epoch", "1000"]
 TEACHER_THRESHOLD = -300.0
@@ -40,21 +41,48 @@ def final_return(run_dir: Path) -> float:
     return sum(row["test_return_mean"] for row in rows[-2:]) / 2
 
 
-def teach(out: Path, algo: str) -> Path:
-    argv = ["teach", "--in-process", "--env", "Pendulum-v1", "--algo", algo, "--seed", "0",
+def start(argv: list[str], log: Path) -> subprocess.Popen:
+    with open(log, "w") as out:
+        return subprocess.Popen([sys.executable, "-m", "dcur_ros.cli", *argv], cwd=ROOT,
+                                stdout=out, stderr=subprocess.STDOUT)
+
+
+def finish(process: subprocess.Popen, log: Path) -> None:
+    assert process.wait(timeout=1100) == 0, log.read_text()[-2000:]
+
+
+def teach_argv(out: Path, algo: str) -> list[str]:
+    return ["teach", "--in-process", "--env", "Pendulum-v1", "--algo", algo, "--seed", "0",
             "--out", str(out), *EPOCHS, "--set", "start_steps=1000"]
-    assert main(argv) == 0
-    return out
+
+
+def learn_argv(bag: Path, out: Path, algo: str) -> list[str]:
+    argv = ["learn", "--in-process", "--bag", str(bag), "--algo", algo, "--curriculum", "all",
+            "--seed", "1", "--out", str(out), *EPOCHS]
+    return argv + BCQ_FOR_CPU if algo == "bcq" else argv
 
 
 @pytest.fixture(scope="module")
-def td3_teacher(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return teach(tmp_path_factory.mktemp("pendulum") / "td3_teacher", "td3")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """The four runs, two at a time on the two cores: both teachers, then both students
+    of the TD3 teacher (started as soon as that teacher is done)."""
+    base = tmp_path_factory.mktemp("pendulum")
+    dirs = {name: base / name for name in ("td3_teacher", "sac_teacher", "td3_student", "bcq_student")}
+    logs = {name: base / f"{name}.log" for name in dirs}
+    td3 = start(teach_argv(dirs["td3_teacher"], "td3"), logs["td3_teacher"])
+    sac = start(teach_argv(dirs["sac_teacher"], "sac"), logs["sac_teacher"])
+    finish(td3, logs["td3_teacher"])
+    bcq = start(learn_argv(dirs["td3_teacher"], dirs["bcq_student"], "bcq"), logs["bcq_student"])
+    finish(sac, logs["sac_teacher"])
+    student = start(learn_argv(dirs["td3_teacher"], dirs["td3_student"], "td3"), logs["td3_student"])
+    finish(student, logs["td3_student"])
+    finish(bcq, logs["bcq_student"])
+    return dirs
 
 
 @pytest.mark.parametrize("algo", ["td3", "sac"])
-def test_teacher_learns(algo: str, td3_teacher: Path, tmp_path: Path) -> None:
-    run = td3_teacher if algo == "td3" else teach(tmp_path / "sac_teacher", "sac")
+def test_teacher_learns(algo: str, runs: dict[str, Path]) -> None:
+    run = runs[f"{algo}_teacher"]
     rows = read_progress(run)
     assert rows[-1]["env_steps"] == 15_000 and rows[-1]["gradient_steps"] == 14_000
     score = final_return(run)
@@ -62,13 +90,8 @@ def test_teacher_learns(algo: str, td3_teacher: Path, tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("algo", ["td3", "bcq"])
-def test_student_learns_offline(algo: str, td3_teacher: Path, tmp_path: Path) -> None:
-    out = tmp_path / f"{algo}_student"
-    argv = ["learn", "--in-process", "--bag", str(td3_teacher), "--algo", algo, "--curriculum", "all",
-            "--seed", "1", "--out", str(out), *EPOCHS]
-    if algo == "bcq":
-        argv += BCQ_FOR_CPU
-    assert main(argv) == 0
+def test_student_learns_offline(algo: str, runs: dict[str, Path]) -> None:
+    out = runs[f"{algo}_student"]
     rows = read_progress(out)
     assert rows[-1]["gradient_steps"] == 14_000 and rows[-1]["student_buffer_size"] == 0
     assert (rows[-1]["window_low"], rows[-1]["window_high"]) == (0, 15_000)

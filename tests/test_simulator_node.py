@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 
 import pytest
-
 from dcur_interfaces.srv import DescribeEnv, ResetEnv, StepEnv
+
 from tests.rosclient import call, ros_client
 
 pytestmark = pytest.mark.timeout(120)

@@ -8,7 +8,6 @@ import pytest
 
 from dcur_ros.errors import NodeDied
 from dcur_ros.supervisor import NodeSpec, Supervisor
-from tests.proctools import children_of
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -44,8 +43,8 @@ def test_main_nodes_finishing_stops_the_services_cleanly(tmp_path):
 
 
 def test_a_killed_main_node_is_reported_with_its_signal():
-    supervisor = Supervisor([NodeSpec("main", python("import os, signal; os.kill(os.getpid(), signal.SIGKILL)"),
-                                      main=True)])
+    suicide = python("import os, signal; os.kill(os.getpid(), signal.SIGKILL)")
+    supervisor = Supervisor([NodeSpec("main", suicide, main=True)])
     with pytest.raises(NodeDied, match="node 'main' died \\(killed by SIGKILL\\)"):
         supervisor.run()
 

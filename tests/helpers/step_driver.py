@@ -12,8 +12,8 @@ import sys
 
 import numpy as np
 import rclpy
-
 from dcur_interfaces.srv import DescribeEnv, ResetEnv, StepEnv
+
 from dcur_ros.transitions import TransitionArrays
 from nodes.common import init_ros, shutdown_ros, spin_until, transition_from_msg
 

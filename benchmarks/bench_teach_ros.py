@@ -1,0 +1,164 @@
+"""Benchmark: `dcur teach` over ROS (simulator, teacher, logger processes) against `--in-process`.
+
+Both runs get the same seed, env and hyperparameters (SpinningUp defaults unless
+`--set` says otherwise). Rates come from each run's progress.csv: env_steps and
+gradient_steps over wall_time, which the teacher loop measures from its first reset,
+so process start-up, imports, model building and service discovery are left out
+(the total wall time of each command is printed too). Evaluation (test episodes
+through the simulator's eval service over ROS) is inside wall_time for both.
+
+Scenarios (one epoch of --steps-per-epoch each, default 4000):
+  random  the defaults: start_steps 10000, so every step of the first epoch is a uniform
+          random action; 3000 gradient updates (update_after 1000, update_every 50)
+  policy  `--set start_steps=1000`: steps 1000.. act with the policy (TD3 + noise)
+
+The two bags' transitions must be identical (dcur_ros.bag.reader.load_transitions),
+and so must the progress rows (without wall_time). Runs alternate ROS-first and
+in-process-first over --repeats, since the machine is shared; the ratio printed is
+ROS rate / in-process rate from the same repeat.
+
+    .venv/bin/python benchmarks/bench_teach_ros.py [--scenarios random policy] [--repeats 2] \
+        [--env Hopper-v5] [--epochs 1] [--steps-per-epoch 4000] [--seed 0] [--set KEY=VALUE ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from dcur_ros.bag.reader import load_transitions  # noqa: E402
+from dcur_ros.rosenv import ros_environment  # noqa: E402
+from dcur_ros.runlog import drop_wall_time, read_progress  # noqa: E402
+
+SCENARIOS = {
+    "random": [],
+    "policy": ["--set", "start_steps=1000"],
+}
+FIELDS = ("episode", "step", "observations", "actions", "rewards", "next_observations",
+          "terminated", "truncated")
+GOAL = 0.9
+
+
+def run_teach(extra: list[str], out: Path, env: dict[str, str]) -> float:
+    """Runs `dcur teach EXTRA --out OUT`; returns the command's wall time."""
+    start = time.perf_counter()
+    result = subprocess.run([sys.executable, "-m", "dcur_ros.cli", "teach", *extra, "--out", str(out)],
+                            env=env, cwd=ROOT, capture_output=True, text=True)
+    elapsed = time.perf_counter() - start
+    if result.returncode != 0:
+        raise SystemExit(f"dcur teach {' '.join(extra)} failed ({result.returncode}):\n"
+                         f"{result.stdout[-3000:]}\n{result.stderr[-3000:]}")
+    return elapsed
+
+
+def rates(out: Path) -> dict[str, float]:
+    rows = read_progress(out)
+    last = rows[-1]
+    wall = float(last["wall_time"])
+    walls = [float(r["wall_time"]) for r in rows]
+    return {"wall": wall, "env_steps": last["env_steps"], "grads": last["gradient_steps"],
+            "env_s": last["env_steps"] / wall, "grad_s": last["gradient_steps"] / wall,
+            "epoch_walls": [b - a for a, b in zip([0.0, *walls[:-1]], walls, strict=True)]}
+
+
+def comparable_rows(out: Path) -> list[dict]:
+    """progress rows without wall_time, NaN made comparable (NaN != NaN)."""
+    return [{k: "nan" if isinstance(v, float) and v != v else v for k, v in row.items()}
+            for row in drop_wall_time(read_progress(out))]
+
+
+def same_data(ros_out: Path, local_out: Path) -> tuple[bool, int, str]:
+    ros_bag, local_bag = load_transitions(ros_out / "bag"), load_transitions(local_out / "bag")
+    if (len(ros_bag), ros_bag.first_index) != (len(local_bag), local_bag.first_index):
+        return False, len(ros_bag), f"lengths {len(ros_bag)} != {len(local_bag)}"
+    for name in FIELDS:
+        if not np.array_equal(getattr(ros_bag, name), getattr(local_bag, name)):
+            return False, len(ros_bag), f"field {name} differs"
+    if comparable_rows(ros_out) != comparable_rows(local_out):
+        return False, len(ros_bag), "progress.csv rows differ"
+    return True, len(ros_bag), "transitions and progress rows identical"
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenarios", nargs="+", choices=sorted(SCENARIOS), default=["random", "policy"])
+    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--env", default="Hopper-v5")
+    parser.add_argument("--algo", default="td3", choices=("td3", "sac"))
+    parser.add_argument("--epochs", type=int, default=1)
+    parser.add_argument("--steps-per-epoch", type=int, default=4000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE",
+                        help="extra hyperparameter overrides for both runs")
+    parser.add_argument("--keep", type=Path, default=None, help="keep the runs under this directory")
+    args = parser.parse_args()
+
+    domain = 201 + os.getpid() % 30  # the test suite uses domains 1..200
+    env = ros_environment(domain_id=domain)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    env["TQDM_DISABLE"] = "1"
+    prefix = f"/bench_teach_{os.getpid()}"
+    work = Path(tempfile.mkdtemp(prefix="bench_teach_")) if args.keep is None else args.keep
+    work.mkdir(parents=True, exist_ok=True)
+    print(f"{args.env} {args.algo}, {args.epochs} epoch(s) x {args.steps_per_epoch} steps, seed {args.seed}, "
+          f"ROS_DOMAIN_ID {domain}, {os.cpu_count()} CPUs; rates from progress.csv (wall_time from the "
+          f"teacher loop's start: no process start-up); ratio = ROS / in-process", flush=True)
+    all_ok = True
+    summary: list[tuple[str, float]] = []
+    try:
+        for scenario in args.scenarios:
+            base = ["--env", args.env, "--algo", args.algo, "--epochs", str(args.epochs),
+                    "--steps-per-epoch", str(args.steps_per_epoch), "--seed", str(args.seed),
+                    *SCENARIOS[scenario], *[x for o in args.overrides for x in ("--set", o)]]
+            print(f"\nscenario {scenario}: dcur teach {' '.join(base)}", flush=True)
+            ratios = []
+            for rep in range(args.repeats):
+                ros_out, local_out = work / f"{scenario}_{rep}_ros", work / f"{scenario}_{rep}_local"
+                for out in (ros_out, local_out):
+                    shutil.rmtree(out, ignore_errors=True)
+                order = ["ros", "local"] if rep % 2 == 0 else ["local", "ros"]
+                totals = {}
+                for which in order:
+                    if which == "ros":
+                        totals[which] = run_teach([*base, "--prefix", prefix], ros_out, env)
+                    else:
+                        totals[which] = run_teach(["--in-process", *base], local_out, env)
+                ros, local = rates(ros_out), rates(local_out)
+                ok, n, verdict = same_data(ros_out, local_out)
+                all_ok &= ok
+                ratio = ros["env_s"] / local["env_s"]
+                ratios.append(ratio)
+                print(f"  repeat {rep + 1} ({' first, '.join(order)} second):")
+                for name, r, label in (("ROS", ros, "ros"), ("in-process", local, "local")):
+                    epochs = " ".join(f"{w:.1f}" for w in r["epoch_walls"])
+                    print(f"    {name:<10}: {r['env_s']:7.1f} env steps/s {r['grad_s']:7.1f} grad steps/s "
+                          f"({r['env_steps']} steps, {r['grads']} updates in {r['wall']:.1f} s; "
+                          f"per-epoch s: {epochs}; command {totals[label]:.1f} s)")
+                print(f"    ratio ROS / in-process: env steps/s {ratio:.3f}, grad steps/s "
+                      f"{ros['grad_s'] / local['grad_s']:.3f}  (goal >= {GOAL})")
+                print(f"    bags: {n} transitions each; {verdict}: {'OK' if ok else 'MISMATCH'}", flush=True)
+            summary.append((scenario, float(np.median(ratios))))
+        print("\nsummary (median ratio over repeats):")
+        for scenario, ratio in summary:
+            print(f"  {scenario:<7} ROS / in-process = {ratio:.3f}  "
+                  f"{'meets' if ratio >= GOAL else 'misses'} goal {GOAL}")
+        print(f"  data identical in every repeat: {all_ok}")
+    finally:
+        if args.keep is None:
+            shutil.rmtree(work, ignore_errors=True)
+    return 0 if all_ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
