@@ -85,8 +85,11 @@ def same_data(ros_out: Path, local_out: Path) -> tuple[bool, int, str]:
     for name in FIELDS:
         if not np.array_equal(getattr(ros_bag, name), getattr(local_bag, name)):
             return False, len(ros_bag), f"field {name} differs"
-    if comparable_rows(ros_out) != comparable_rows(local_out):
-        return False, len(ros_bag), "progress.csv rows differ"
+    ros_rows, local_rows = comparable_rows(ros_out), comparable_rows(local_out)
+    if ros_rows != local_rows:
+        diffs = [f"epoch {a.get('epoch')} {k}: {a.get(k)} vs {b.get(k)}"
+                 for a, b in zip(ros_rows, local_rows, strict=False) for k in a if a.get(k) != b.get(k)]
+        return False, len(ros_bag), f"progress.csv rows differ ({'; '.join(diffs) or 'row counts'})"
     return True, len(ros_bag), "transitions and progress rows identical"
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from dcur_ros.errors import DcurError
@@ -35,7 +36,10 @@ def write_report(runs: list[Path], teacher: Path | None, out: Path, smooth: int 
     results = report.collect(runs, teacher_dir=teacher)
     report.write_table(results, out / "table.md", out / "table.csv")
     report.plot_learning_curves(results, None, out / "learning_curves.png", smooth=smooth, title=title)
-    report.plot_q_values(results, out / "q_values.png")
+    report.plot_q_values(results, out / "q_values.png", column="q1_mean")
+    if any(math.isfinite(value) for group in results.groups.values() for run in group.runs
+           for value in run.column("overlap")[1]):
+        report.plot_q_values(results, out / "overlap.png", column="overlap")
     return report.metrics_table(results)
 
 

@@ -153,6 +153,12 @@ class TrainConfig:
     """Seeds torch, the loop's numpy Generator, and the environments."""
     torch_threads: int = 1
     """torch.set_num_threads for the run; small networks gain nothing from more."""
+    overlap_states: int = 0
+    """Student diagnostic (paper appendix, overlap analysis): if > 0, after every epoch
+    the deterministic policy is rolled out in the test environment for this many
+    states, and f_olap = 2 (1 - validation accuracy) of a classifier telling them from
+    as many states of the teacher's eligible window is logged. The paper used 50,000;
+    0 turns it off."""
 
     def validate(self) -> None:
         _check_positive(epochs=self.epochs, steps_per_epoch=self.steps_per_epoch,

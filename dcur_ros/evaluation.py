@@ -24,6 +24,7 @@ class EpochRecord:
     """One row of a run's per-epoch log (progress.csv).
 
     Losses and Q means average the epoch's gradient steps (NaN if there were none).
+    `overlap` is the student's state overlap with the teacher window (NaN if not measured).
     A teacher has no curriculum window (window_low = window_high = -1), and its
     `student_buffer_size` is -1; a student has no training episodes of its own unless
     it runs online (train_return_mean is then the mean of its online episodes).
@@ -45,6 +46,7 @@ class EpochRecord:
     window_high: int
     student_buffer_size: int
     train_return_mean: float
+    overlap: float
     wall_time: float
 
 
@@ -115,12 +117,27 @@ def evaluate(
     )
 
 
+def collect_states(agent: Agent, env: EnvPort, count: int, max_ep_len: int) -> np.ndarray:
+    """`count` states visited by the deterministic policy (episodes restart as in testing)."""
+    unused_rng = np.random.default_rng(0)
+    states = np.empty((count, env.spec.observation_dim), dtype=np.float32)
+    obs, ep_len = env.reset(), 0
+    for i in range(count):
+        states[i] = obs
+        transition = env.step(agent.act(obs, True, unused_rng))
+        obs, ep_len = transition.next_observation, ep_len + 1
+        if transition.done or ep_len >= max_ep_len:
+            obs, ep_len = env.reset(), 0
+    return states
+
+
 def epoch_record(
     evaluation: EvaluationResult,
     stats: UpdateStats,
     window: tuple[int, int],
     student_buffer_size: int,
     train_return_mean: float,
+    overlap: float = math.nan,
 ) -> EpochRecord:
     """The log row of one epoch from its evaluation and its update diagnostics."""
     return EpochRecord(
@@ -140,5 +157,6 @@ def epoch_record(
         window_high=int(window[1]),
         student_buffer_size=int(student_buffer_size),
         train_return_mean=float(train_return_mean),
+        overlap=float(overlap),
         wall_time=evaluation.wall_time,
     )

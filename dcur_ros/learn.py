@@ -19,7 +19,14 @@ from dcur_ros.buffers import MixedSampler, ReplayBuffer, TeacherData
 from dcur_ros.config import TrainConfig
 from dcur_ros.curriculum import CurriculumSchedule
 from dcur_ros.errors import DcurError
-from dcur_ros.evaluation import EpochRecord, UpdateStats, epoch_record, evaluate, mean_or_nan
+from dcur_ros.evaluation import (
+    EpochRecord,
+    UpdateStats,
+    collect_states,
+    epoch_record,
+    evaluate,
+    mean_or_nan,
+)
 from dcur_ros.teach import OnEpoch, check_spec, seed_run
 from dcur_ros.transitions import EnvPort, EnvSpec
 
@@ -67,6 +74,21 @@ def check_teacher_data(teacher: TeacherData, spec: EnvSpec) -> None:
         )
     if teacher.n == 0:
         raise DcurError("teacher data is empty: nothing to learn from")
+
+
+def measure_overlap(agent: Agent, test_env: EnvPort, teacher: TeacherData, window: tuple[int, int],
+                    train_cfg: TrainConfig, seed: int) -> float:
+    """f_olap of the student's states against the teacher's eligible window (paper appendix).
+
+    If the window holds fewer teacher states than the student collected, the student
+    states are subsampled to match (the classifier always sees two equal classes).
+    """
+    from dcur_ros.overlap import overlap_with_teacher
+
+    if window[1] <= window[0]:
+        return math.nan
+    states = collect_states(agent, test_env, train_cfg.overlap_states, train_cfg.max_ep_len)
+    return overlap_with_teacher(states, teacher, window, seed=seed).overlap
 
 
 def run_student(
@@ -133,7 +155,12 @@ def run_student(
                               epoch=epoch, env_steps=student_size,
                               gradient_steps=max(0, epoch_end - train_cfg.update_after),
                               start_time=start_time)
-        record = epoch_record(evaluation, stats, window, student_size, mean_or_nan(online_returns))
+        overlap = math.nan
+        if train_cfg.overlap_states > 0:
+            overlap = measure_overlap(agent, test_env, data.teacher, window, train_cfg,
+                                      seed=train_cfg.seed + epoch)
+        record = epoch_record(evaluation, stats, window, student_size, mean_or_nan(online_returns),
+                              overlap)
         records.append(record)
         stats.clear()
         online_returns.clear()

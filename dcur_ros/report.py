@@ -368,7 +368,14 @@ def plot_learning_curves(
     plt.close(fig)
 
 
-def plot_q_values(results: Results, out_png: Path, column: str = "q1", title: str | None = None) -> None:
+COLUMN_LABELS = {
+    "q1_mean": "Q1 estimate (batch mean)",
+    "q2_mean": "Q2 estimate (batch mean)",
+    "overlap": "overlap f_olap = 2 (1 - val. accuracy)",
+}
+
+
+def plot_q_values(results: Results, out_png: Path, column: str = "q1_mean", title: str | None = None) -> None:
     """Per-epoch Q estimates (mean over seeds, SE shading); symlog scale if they blow up.
 
     Offline students can overestimate Q by orders of magnitude (paper, "Investigation
@@ -387,7 +394,8 @@ def plot_q_values(results: Results, out_png: Path, column: str = "q1", title: st
         mean, se = _mean_and_se(matrix)
         largest = max(largest, float(np.nanmax(np.abs(mean))))
         color = plt.cm.tab10(index % 10)
-        ax.plot(epochs, mean, color=color, lw=1.6, label=f"{group.label} (n={len(group.runs)})")
+        ax.plot(epochs, mean, color=color, lw=1.6, marker="o" if len(epochs) < 8 else None,
+                label=f"{group.label} (n={len(group.runs)})")
         ax.fill_between(epochs, mean - se, mean + se, color=color, alpha=0.2, lw=0)
     if results.teacher is not None:
         epochs, values = results.teacher.column(column)
@@ -397,7 +405,10 @@ def plot_q_values(results: Results, out_png: Path, column: str = "q1", title: st
     if largest > 1e4:
         ax.set_yscale("symlog", linthresh=100.0)
     ax.set_xlabel("Epoch")
-    ax.set_ylabel(f"{column.upper()} estimate (batch mean)")
+    if not ax.lines:
+        plt.close(fig)
+        raise DcurError(f"no run has values in column {column!r}: nothing to plot")
+    ax.set_ylabel(COLUMN_LABELS.get(column, column))
     if title:
         ax.set_title(title)
     ax.grid(alpha=0.3)

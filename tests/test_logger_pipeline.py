@@ -70,3 +70,26 @@ def test_5000_steps_recorded_in_order(processes, tmp_path, ros_env):
 
     result = run_dcur(["bag", "verify", str(bag)], env=ros_env)
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_logger_exits_non_zero_on_a_gap_and_keeps_the_bag(processes, tmp_path):
+    from dcur_interfaces.msg import Transition as TransitionMsg
+    from nodes.common import LOSSLESS_QOS
+    from tests.rosclient import ros_client
+
+    bag = tmp_path / "bag"
+    provenance = '{"dcur.env_id": "Fake-v0", "dcur.observation_dim": 2, "dcur.action_dim": 1}'
+    logger = processes.dcur("logger", "node", "logger", "--out", str(bag), "--provenance", provenance,
+                            "--describe-timeout", "0")
+    with ros_client("gap_publisher") as (node, executor):
+        publisher = node.create_publisher(TransitionMsg, "/dcur/transitions", LOSSLESS_QOS)
+        wait_for(lambda: publisher.get_subscription_count() >= 1, 60, "the logger to subscribe")
+        for index in (0, 1, 2, 4, 5):
+            msg = TransitionMsg(index=index, observation=[0.0, 1.0], action=[0.5],
+                                next_observation=[1.0, 2.0], reward=1.0)
+            publisher.publish(msg)
+        assert logger.wait(timeout=30) == 3
+    log = processes.log("logger")
+    assert "gap: expected 3, got 4" in log, log
+    arrays = load_transitions(bag)
+    assert list(range(len(arrays))) == [0, 1, 2], "what was written before the gap stays readable"

@@ -30,7 +30,7 @@ class Record:
     epoch: int
     env_steps: int
     test_return_mean: float
-    q1: float
+    q1_mean: float
     loss_pi: float | None
     window_high: int
     wall_time: float
@@ -69,7 +69,7 @@ def test_runlog_files(tmp_path: Path) -> None:
             "epoch": 0,
             "env_steps": 4000,
             "test_return_mean": 12.5,
-            "q1": 1.0,
+            "q1_mean": 1.0,
             "loss_pi": None,
             "window_high": 1000,
             "wall_time": 3.25,
@@ -82,13 +82,13 @@ def test_runlog_files(tmp_path: Path) -> None:
     log.close()
     rows = read_progress(out / "progress.csv")
     assert rows[1]["test_return_mean"] == 0.1 + 0.2  # floats round-trip exactly
-    assert np.isnan(rows[1]["q1"])
+    assert np.isnan(rows[1]["q1_mean"])
     with open(out / "progress.csv") as handle:
         assert next(csv.reader(handle)) == [
             "epoch",
             "env_steps",
             "test_return_mean",
-            "q1",
+            "q1_mean",
             "loss_pi",
             "window_high",
             "wall_time",

@@ -1,0 +1,247 @@
+"""Benchmark: `dcur learn` over ROS (player, student, simulator processes) against `--in-process`.
+
+The teacher bag is N transitions of Hopper-v5 under uniform random actions (real
+physics, episodes written too, provenance env_id Hopper-v5 with its dims), made
+once with `dcur_ros.bag.writer.BagWriter` and cached under bags/. Both runs use the
+default student hyperparameters (TD3, 256x256, batch 100, update_after 1000,
+update_every 50, 10 test episodes per epoch) and the same seed.
+
+Rates come from each run's progress.csv: gradient_steps over wall_time, which the
+student loop measures from just before its first curriculum window, so process
+start-up, bag loading, player discovery and model building are left out (the total
+wall time of each command is printed too). Evaluation (10 test episodes per epoch,
+through the student simulator's eval service over ROS) is inside wall_time for both.
+
+Per epoch it prints each run's wall-time delta, their difference, the number of
+test-episode steps, and an estimate of what those steps cost over ROS: test steps x
+(ROS eval-step round trip - in-process step), both timed here once by a probe against
+a simulator node (`--probe-steps`). What remains of the difference is window gating
+(one progress/window exchange with the player every update_every steps) and the
+other processes' share of the CPUs.
+
+    .venv/bin/python benchmarks/bench_learn_ros.py [--curricula scale:c=1.1 all] [--repeats 2] \
+        [--epochs 2] [--steps-per-epoch 4000] [--n 50000] [--seed 90] [--set KEY=VALUE ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from dcur_ros.bag.writer import BagWriter  # noqa: E402
+from dcur_ros.rosenv import ros_environment  # noqa: E402
+from dcur_ros.runlog import drop_wall_time, read_progress  # noqa: E402
+from dcur_ros.sim import EVAL_SEED_OFFSET, Simulator  # noqa: E402
+from dcur_ros.transitions import EpisodeResult  # noqa: E402
+
+ENV_ID = "Hopper-v5"
+GOAL = 0.95
+
+
+def write_random_bag(path: Path, n: int, seed: int = 0) -> None:
+    """n Hopper-v5 transitions under uniform random actions, with their episodes."""
+    sim = Simulator(ENV_ID, seed)
+    spec = sim.spec
+    rng = np.random.default_rng(seed)
+    low, high = np.asarray(spec.action_low), np.asarray(spec.action_high)
+    provenance = {
+        "dcur.env_id": ENV_ID, "dcur.observation_dim": spec.observation_dim,
+        "dcur.action_dim": spec.action_dim, "dcur.action_low": list(spec.action_low),
+        "dcur.action_high": list(spec.action_high), "dcur.seed": seed, "dcur.algo": "random",
+        "dcur.producer": "bench_learn_ros",
+    }
+    try:
+        with BagWriter(path, provenance, overwrite=True) as writer:
+            sim.reset()
+            ep_ret, first = 0.0, 0
+            for _ in range(n):
+                t = sim.step(rng.uniform(low, high))
+                writer.write_transition(t)
+                ep_ret += t.reward
+                if t.done:
+                    writer.write_episode(EpisodeResult(
+                        episode=t.episode, episode_return=ep_ret, length=t.index + 1 - first,
+                        first_index=first, end_index=t.index + 1, terminated=t.terminated,
+                        truncated=t.truncated, wall_time=0.0))
+                    sim.reset()
+                    ep_ret, first = 0.0, t.index + 1
+    finally:
+        sim.close()
+
+
+def probe_round_trip(env: dict[str, str], prefix: str, steps: int) -> tuple[float, float]:
+    """Seconds per eval step: over ROS (SimulatorClient -> simulator node) and in-process."""
+    sim = subprocess.Popen([sys.executable, "-m", "dcur_ros.cli", "node", "simulator", "--env", ENV_ID,
+                            "--seed", "0", "--prefix", prefix], env=env, cwd=ROOT,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        from nodes.clients import SimulatorClient
+        from nodes.common import StopFlag
+
+        rclpy.init()
+        node = rclpy.create_node("bench_learn_probe")
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        try:
+            client = SimulatorClient(node, executor, StopFlag(), prefix, evaluation=True)
+            local = Simulator(ENV_ID, EVAL_SEED_OFFSET)
+
+            def timed(port) -> float:
+                rng = np.random.default_rng(0)
+                low, high = np.asarray(port.spec.action_low), np.asarray(port.spec.action_high)
+                port.reset()
+                start = time.perf_counter()
+                for _ in range(steps):
+                    if port.step(rng.uniform(low, high)).done:
+                        port.reset()
+                return (time.perf_counter() - start) / steps
+
+            ros_s, local_s = timed(client), timed(local)
+            local.close()
+        finally:
+            node.destroy_node()
+            rclpy.try_shutdown()
+    finally:
+        sim.send_signal(2)
+        try:
+            sim.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+    return ros_s, local_s
+
+
+def run_learn(extra: list[str], out: Path, env: dict[str, str]) -> float:
+    start = time.perf_counter()
+    result = subprocess.run([sys.executable, "-m", "dcur_ros.cli", "learn", *extra, "--out", str(out)],
+                            env=env, cwd=ROOT, capture_output=True, text=True)
+    elapsed = time.perf_counter() - start
+    if result.returncode != 0:
+        raise SystemExit(f"dcur learn {' '.join(extra)} failed ({result.returncode}):\n"
+                         f"{result.stdout[-3000:]}\n{result.stderr[-3000:]}")
+    return elapsed
+
+
+def summary(out: Path) -> dict:
+    rows = read_progress(out)
+    walls = [float(r["wall_time"]) for r in rows]
+    test_steps: dict[int, int] = {}
+    with open(out / "test_returns.csv") as f:
+        for row in csv.DictReader(f):
+            test_steps[int(row["epoch"])] = test_steps.get(int(row["epoch"]), 0) + int(row["length"])
+    last = rows[-1]
+    return {"wall": walls[-1], "grads": last["gradient_steps"], "grad_s": last["gradient_steps"] / walls[-1],
+            "deltas": [b - a for a, b in zip([0.0, *walls[:-1]], walls, strict=True)],
+            "grads_per_epoch": [b["gradient_steps"] - a for a, b in
+                                zip([0, *[r["gradient_steps"] for r in rows[:-1]]], rows, strict=True)],
+            "test_steps": [test_steps.get(int(r["epoch"]), 0) for r in rows],
+            "rows": [{k: "nan" if isinstance(v, float) and v != v else v for k, v in row.items()}
+                     for row in drop_wall_time(rows)]}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--curricula", nargs="+", default=["scale:c=1.1", "all"])
+    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--algo", default="td3", choices=("td3", "sac", "bcq"))
+    parser.add_argument("--epochs", type=int, default=2)
+    parser.add_argument("--steps-per-epoch", type=int, default=4000)
+    parser.add_argument("--seed", type=int, default=90)
+    parser.add_argument("--n", type=int, default=50_000, help="transitions in the random teacher bag")
+    parser.add_argument("--bag", type=Path, default=None, help="default: bags/bench_learn_hopper_<n>")
+    parser.add_argument("--probe-steps", type=int, default=2000)
+    parser.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
+    parser.add_argument("--keep", type=Path, default=None, help="keep the runs under this directory")
+    args = parser.parse_args()
+
+    bag = args.bag or ROOT / "bags" / f"bench_learn_hopper_{args.n}"
+    if not (bag / "metadata.yaml").is_file():
+        start = time.perf_counter()
+        write_random_bag(bag, args.n)
+        print(f"wrote {bag} ({args.n} random-action {ENV_ID} transitions) in "
+              f"{time.perf_counter() - start:.1f} s", flush=True)
+
+    domain = 231 - os.getpid() % 20  # the test suite uses domains 1..200
+    env = ros_environment(domain_id=domain)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    env["TQDM_DISABLE"] = "1"
+    for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION"):
+        os.environ[key] = env[key]
+    prefix = f"/bench_learn_{os.getpid()}"
+    work = Path(tempfile.mkdtemp(prefix="bench_learn_")) if args.keep is None else args.keep
+    work.mkdir(parents=True, exist_ok=True)
+
+    ros_rt, local_rt = probe_round_trip(env, f"{prefix}/probe", args.probe_steps)
+    extra_per_step = ros_rt - local_rt
+    print(f"{ENV_ID} student {args.algo}, bag {bag.name}, {args.epochs} epoch(s) x {args.steps_per_epoch} "
+          f"steps, seed {args.seed}, ROS_DOMAIN_ID {domain}, {os.cpu_count()} CPUs; rates from progress.csv "
+          f"(wall_time from the student loop's start: no process start-up); ratio = ROS / in-process")
+    print(f"probe: eval step {ros_rt * 1e3:.3f} ms over ROS, {local_rt * 1e3:.3f} ms in-process "
+          f"({args.probe_steps} steps): {extra_per_step * 1e3:.3f} ms extra per test step", flush=True)
+    all_same = True
+    results: list[tuple[str, float]] = []
+    try:
+        for curriculum in args.curricula:
+            base = ["--bag", str(bag), "--algo", args.algo, "--curriculum", curriculum,
+                    "--epochs", str(args.epochs), "--steps-per-epoch", str(args.steps_per_epoch),
+                    "--seed", str(args.seed), *[x for o in args.overrides for x in ("--set", o)]]
+            print(f"\ncurriculum {curriculum}: dcur learn {' '.join(base)}", flush=True)
+            ratios = []
+            for rep in range(args.repeats):
+                safe = curriculum.replace(":", "_").replace("=", "").replace(",", "_")
+                ros_out, local_out = work / f"{safe}_{rep}_ros", work / f"{safe}_{rep}_local"
+                for out in (ros_out, local_out):
+                    shutil.rmtree(out, ignore_errors=True)
+                order = ["ros", "local"] if rep % 2 == 0 else ["local", "ros"]
+                totals = {}
+                for which in order:
+                    if which == "ros":
+                        totals[which] = run_learn([*base, "--prefix", prefix], ros_out, env)
+                    else:
+                        totals[which] = run_learn([*base, "--in-process"], local_out, env)
+                ros, local = summary(ros_out), summary(local_out)
+                same = ros["rows"] == local["rows"]
+                all_same &= same
+                ratio = ros["grad_s"] / local["grad_s"]
+                ratios.append(ratio)
+                print(f"  repeat {rep + 1} ({' first, '.join(order)} second):")
+                for name, r, label in (("ROS", ros, "ros"), ("in-process", local, "local")):
+                    print(f"    {name:<10}: {r['grad_s']:7.1f} grad steps/s ({r['grads']} updates in "
+                          f"{r['wall']:.1f} s; command {totals[label]:.1f} s)")
+                print(f"    ratio ROS / in-process: {ratio:.3f}  (goal >= {GOAL})")
+                print("    per epoch: grads, test steps, wall ROS / in-process, difference, "
+                      "est. eval round-trip cost, rest")
+                for e, (g, ts, dr, dl) in enumerate(zip(ros["grads_per_epoch"], ros["test_steps"],
+                                                        ros["deltas"], local["deltas"], strict=True)):
+                    est = ts * extra_per_step
+                    print(f"      epoch {e + 1}: {g:5d} grads, {ts:5d} test steps, {dr:6.2f} / {dl:6.2f} s, "
+                          f"diff {dr - dl:+6.2f} s, eval ~{est:5.2f} s, rest {dr - dl - est:+6.2f} s")
+                print(f"    progress rows (without wall_time) identical: {same}", flush=True)
+            results.append((curriculum, float(np.median(ratios))))
+        print("\nsummary (median ratio over repeats):")
+        for curriculum, ratio in results:
+            print(f"  {curriculum:<12} ROS / in-process = {ratio:.3f}  "
+                  f"{'meets' if ratio >= GOAL else 'misses'} goal {GOAL}")
+        print(f"  progress identical in every repeat: {all_same}")
+    finally:
+        if args.keep is None:
+            shutil.rmtree(work, ignore_errors=True)
+    return 0 if all_same else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
