@@ -100,6 +100,7 @@ def cmd_teach(args: argparse.Namespace) -> int:
 
     from dcur_ros.algos import make_agent
     from dcur_ros.bag.writer import BagWriter
+    from dcur_ros.checkpoint import POLICY_FILE, save_agent
     from dcur_ros.runlog import RunLog
     from dcur_ros.teach import run_teacher
 
@@ -128,6 +129,7 @@ def cmd_teach(args: argparse.Namespace) -> int:
                 on_epoch_bar(record)
 
             run_teacher(agent, cfg.train, env, test_env, sink=bag, on_epoch=on_epoch)
+        save_agent(args.out / POLICY_FILE, agent, cfg, spec)
     finally:
         env.close()
         test_env.close()
@@ -155,6 +157,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
     from dcur_ros.algos import make_agent
     from dcur_ros.bag.reader import load_teacher_bag
     from dcur_ros.buffers import TeacherData
+    from dcur_ros.checkpoint import POLICY_FILE, save_agent
     from dcur_ros.learn import InProcessStudentData, check_teacher_data, online_interval, run_student
     from dcur_ros.runlog import RunLog
 
@@ -187,6 +190,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
 
             run_student(agent, cfg.train, InProcessStudentData(teacher, schedule),
                         env if args.online else None, float(args.online), test_env, on_epoch=on_epoch)
+        save_agent(args.out / POLICY_FILE, agent, cfg, spec)
     finally:
         env.close()
         test_env.close()

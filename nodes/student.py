@@ -16,6 +16,7 @@ import rclpy
 from rclpy.node import Node
 
 from dcur_ros.algos import make_agent
+from dcur_ros.checkpoint import POLICY_FILE, save_agent
 from dcur_ros.cli_train import build_run_config
 from dcur_ros.config import to_dict
 from dcur_ros.curriculum import Curriculum
@@ -95,6 +96,8 @@ def main(args: argparse.Namespace, ros_args: list[str]) -> int:
             )
 
         run_student(agent, cfg.train, feed, online_env, node.online, test_env, on_epoch=on_epoch)
+        if args.out is not None:
+            save_agent(args.out / POLICY_FILE, agent, cfg, spec)
         return 0
     except DcurError as exc:
         print(f"dcur student: error: {exc}", file=sys.stderr, flush=True)

@@ -20,6 +20,7 @@ from rclpy.node import Node
 from std_msgs.msg import UInt64
 
 from dcur_ros.algos import make_agent
+from dcur_ros.checkpoint import POLICY_FILE, save_agent
 from dcur_ros.cli_train import build_run_config
 from dcur_ros.config import to_dict
 from dcur_ros.errors import DcurError, NodeDied
@@ -110,6 +111,8 @@ def main(args: argparse.Namespace, ros_args: list[str]) -> int:
         finally:
             if runlog is not None:
                 runlog.close()
+        if args.out is not None:
+            save_agent(args.out / POLICY_FILE, agent, cfg, env.spec)
         total = cfg.train.epochs * cfg.train.steps_per_epoch
         if node.wait_for_logger:
             deadline = time.monotonic() + LOGGER_WAIT_S
