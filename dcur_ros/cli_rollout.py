@@ -1,0 +1,133 @@
+"""`dcur rollout`: teacher data from a trained teacher's final policy rolled out with noise.
+
+``dcur rollout --teacher T --noise SPEC --steps N --seed S --out DIR`` loads T/policy.pt
+(written by ``dcur teach``), rolls the policy out in ``Simulator(env_id, S)`` with the
+paper's Gaussian or uniform noise (`dcur_ros.rollout`), and writes DIR/bag, a teacher
+bag that ``dcur learn --bag DIR`` accepts, and DIR/rollout.json (the summary).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from dcur_ros.cli_train import BAG_SUBDIR
+from dcur_ros.errors import DcurError
+from dcur_ros.rollout import NoiseSpec, RolloutSummary
+from dcur_ros.sim import Simulator
+
+SUMMARY_FILE = "rollout.json"
+"""The rollout summary inside --out, next to the bag."""
+
+
+def add_rollout_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add `dcur rollout` to the `dcur` command's subparsers."""
+    parser = subparsers.add_parser(
+        "rollout", help="roll out a trained teacher's final policy with noise and record it as a bag",
+        description=(
+            "Teacher data from the final teacher policy rolled out with noise (DCUR appendix, "
+            "'Roll out Snapshot Plus Noise'). Gaussian: per episode sigma_k ~ Unif(0, max_std), "
+            "each step a = pi(s) + N(0, sigma_k^2 I) with probability prob (clipped to the "
+            "action bounds). Uniform: per episode xi_k ~ Unif(0, max_prob), each step a uniform "
+            "random action with probability xi_k. Otherwise a = pi(s), the deterministic policy."
+        ),
+    )
+    parser.add_argument("--teacher", required=True, type=Path,
+                        help="a `dcur teach` output directory (with policy.pt) or a policy.pt file")
+    parser.add_argument("--noise", required=True,
+                        help="gaussian:max_std=LAMBDA,prob=XI or uniform:max_prob=XI_MAX")
+    parser.add_argument("--steps", required=True, type=int, help="environment steps to record")
+    parser.add_argument("--seed", required=True, type=int,
+                        help="seeds the environment, the noise and torch")
+    parser.add_argument("--out", required=True, type=Path,
+                        help=f"output directory: OUT/{BAG_SUBDIR} and OUT/{SUMMARY_FILE}")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    parser.set_defaults(func=cmd_rollout)
+    return parser
+
+
+def _check_out(out: Path, teacher: Path, overwrite: bool) -> None:
+    if out.exists() or out.is_symlink():
+        if not out.is_dir():
+            raise DcurError(f"--out {out} exists and is not a directory")
+        if not overwrite:
+            raise DcurError(f"--out {out} exists; pass --overwrite to replace it")
+    teacher_dir = teacher if teacher.is_dir() else teacher.parent
+    if out.resolve() == teacher_dir.resolve():
+        raise DcurError(f"--out {out} is the teacher's run directory; its bag would be replaced")
+
+
+def _make_env(env_id: str, seed: int, max_ep_len: int) -> Simulator:
+    """`Simulator(env_id, seed)`, capped at max_ep_len steps like `dcur teach`'s envs."""
+    env = Simulator(env_id, seed)
+    if max_ep_len < env.spec.max_episode_steps:
+        # The shorter cap becomes the env's own time limit, so the bag marks it as truncation.
+        env.close()
+        env = Simulator(env_id, seed, max_episode_steps=max_ep_len)
+    return env
+
+
+def _max_ep_len(run_config: dict[str, Any], default: int) -> int:
+    train = run_config.get("train")
+    value = train.get("max_ep_len") if isinstance(train, dict) else None
+    return int(value) if isinstance(value, int) and value > 0 else default
+
+
+def cmd_rollout(args: argparse.Namespace) -> int:
+    """Run `dcur rollout`; returns the exit status (DcurError for user problems)."""
+    import numpy as np
+    import torch
+    from tqdm import tqdm
+
+    from dcur_ros.bag.writer import BagWriter
+    from dcur_ros.checkpoint import load_agent
+    from dcur_ros.rollout import rollout
+
+    noise = NoiseSpec.parse(args.noise)
+    if args.steps <= 0:
+        raise DcurError(f"--steps must be positive, got {args.steps}")
+    teacher: Path = args.teacher
+    out: Path = args.out
+    _check_out(out, teacher, args.overwrite)
+    agent, spec, run_config = load_agent(teacher)
+    max_ep_len = _max_ep_len(run_config, spec.max_episode_steps)
+
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(args.seed)
+    env = _make_env(spec.env_id, args.seed, max_ep_len)
+    provenance = {
+        "dcur.env_id": env.spec.env_id,
+        "dcur.observation_dim": env.spec.observation_dim,
+        "dcur.action_dim": env.spec.action_dim,
+        "dcur.action_low": list(env.spec.action_low),
+        "dcur.action_high": list(env.spec.action_high),
+        "dcur.seed": args.seed,
+        "dcur.algo": str(run_config.get("algo_name", getattr(agent, "algo", "unknown"))),
+        "dcur.hyperparameters": json.dumps(run_config, sort_keys=True),
+        "dcur.producer": "in-process",
+        "dcur.data_source": "rollout",
+        "dcur.noise": noise.spec,
+        "dcur.teacher_run": str(teacher),
+    }
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        bar = tqdm(total=args.steps, desc=f"rollout {spec.env_id} {noise.spec}", unit="step", disable=None)
+        try:
+            with BagWriter(out / BAG_SUBDIR, provenance, overwrite=args.overwrite) as bag:
+                summary = rollout(agent, env, noise, args.steps, max_ep_len, rng, bag, on_steps=bar.update)
+        finally:
+            bar.close()
+    finally:
+        env.close()
+    write_summary(out / SUMMARY_FILE, summary, teacher=teacher, env_id=spec.env_id, seed=args.seed,
+                  max_ep_len=max_ep_len)
+    return 0
+
+
+def write_summary(path: Path, summary: RolloutSummary, **extra: Any) -> None:
+    """DIR/rollout.json: the summary (episodes, mean return, noise, ...) plus `extra`."""
+    data = {**summary.to_dict(), **{k: str(v) if isinstance(v, Path) else v for k, v in extra.items()}}
+    path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
