@@ -51,6 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("dcur_ros.cli_train", "add_learn_parser"),
         ("dcur_ros.cli_report", "add_report_parser"),
         ("dcur_ros.cli_rollout", "add_rollout_parser"),
+        ("dcur_ros.cli_data", "add_data_parser"),
 
         ("dcur_ros.demo", "add_demo_parser"),
     ):

@@ -159,12 +159,27 @@ class TrainConfig:
     states, and f_olap = 2 (1 - validation accuracy) of a classifier telling them from
     as many states of the teacher's eligible window is logged. The paper used 50,000;
     0 turns it off."""
+    time_shaping_alpha: float = 0.0
+    """Student (paper appendix, time-based reward shaping): if > 0, a time predictor
+    h(s) ~ i/N is first fitted to the teacher states and every sampled minibatch (teacher
+    and student rows) gets r + alpha * (h(s') - h(s)); see `dcur_ros.shaping`. Needs
+    the whole teacher data up front (in-process only). 0 turns it off."""
+    time_shaping_baseline: bool = True
+    """Time shaping: subtract the baseline h(s); false gives r + alpha * h(s')."""
+    time_shaping_sparse: bool = False
+    """Time shaping: drop the environment reward (r = 0), learn from the shaping term only."""
+    time_predictor_epochs: int = 10
+    """Time shaping: passes of the time predictor's MSE regression over the teacher states."""
 
     def validate(self) -> None:
         _check_positive(epochs=self.epochs, steps_per_epoch=self.steps_per_epoch,
                         update_every=self.update_every, num_test_episodes=self.num_test_episodes,
-                        max_ep_len=self.max_ep_len, torch_threads=self.torch_threads)
-        _check_nonnegative(start_steps=self.start_steps, update_after=self.update_after)
+                        max_ep_len=self.max_ep_len, torch_threads=self.torch_threads,
+                        time_predictor_epochs=self.time_predictor_epochs)
+        _check_nonnegative(start_steps=self.start_steps, update_after=self.update_after,
+                           time_shaping_alpha=self.time_shaping_alpha)
+        if self.time_shaping_sparse and self.time_shaping_alpha == 0:
+            raise DcurError("time_shaping_sparse needs time_shaping_alpha > 0 (it would learn from r = 0)")
         total = self.epochs * self.steps_per_epoch
         if self.update_after >= total:
             raise DcurError(f"update_after ({self.update_after}) must be below epochs * steps_per_epoch "

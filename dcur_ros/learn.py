@@ -121,6 +121,14 @@ def run_student(
         student = ReplayBuffer(spec.observation_dim, spec.action_dim, capacity)
     rng = seed_run(train_cfg)
     sampler = MixedSampler(data.teacher, student, rng)
+    shaper = None
+    if train_cfg.time_shaping_alpha > 0:
+        from dcur_ros.shaping import make_time_shaper
+
+        # Leaves the global torch RNG untouched; needs all teacher data (not over ROS).
+        shaper = make_time_shaper(data.teacher, train_cfg.time_shaping_alpha,
+                                  train_cfg.time_shaping_baseline, train_cfg.time_shaping_sparse,
+                                  train_cfg.time_predictor_epochs, seed=train_cfg.seed)
 
     start_time = time.monotonic()
     records: list[EpochRecord] = []
@@ -148,6 +156,8 @@ def run_student(
 
             window = data.window(t)
             batch, _ = sampler.sample(agent.batch_size, *window)
+            if shaper is not None:
+                batch = shaper.shape(batch)
             stats.add(agent.update(batch, t))
 
         student_size = 0 if student is None else student.size

@@ -74,6 +74,7 @@ def test_5000_steps_recorded_in_order(processes, tmp_path, ros_env):
 
 def test_logger_exits_non_zero_on_a_gap_and_keeps_the_bag(processes, tmp_path):
     from dcur_interfaces.msg import Transition as TransitionMsg
+
     from nodes.common import LOSSLESS_QOS
     from tests.rosclient import ros_client
 
@@ -81,7 +82,7 @@ def test_logger_exits_non_zero_on_a_gap_and_keeps_the_bag(processes, tmp_path):
     provenance = '{"dcur.env_id": "Fake-v0", "dcur.observation_dim": 2, "dcur.action_dim": 1}'
     logger = processes.dcur("logger", "node", "logger", "--out", str(bag), "--provenance", provenance,
                             "--describe-timeout", "0")
-    with ros_client("gap_publisher") as (node, executor):
+    with ros_client("gap_publisher") as (node, _executor):
         publisher = node.create_publisher(TransitionMsg, "/dcur/transitions", LOSSLESS_QOS)
         wait_for(lambda: publisher.get_subscription_count() >= 1, 60, "the logger to subscribe")
         for index in (0, 1, 2, 4, 5):

@@ -1,0 +1,133 @@
+"""Time-predictor reward shaping: the predictor, the shaping formula, and the student hook."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from dcur_ros.buffers import Batch, TeacherData
+from dcur_ros.config import RunConfig, TrainConfig, apply_overrides, default_algo_config
+from dcur_ros.errors import DcurError
+from dcur_ros.shaping import RewardShaper, make_time_shaper, train_time_predictor
+from dcur_ros.transitions import TransitionArrays
+from tests.test_reorder import LEARN, progress_rows, tiny_teacher
+
+torch.set_num_threads(1)
+
+
+def timed_teacher(n: int, seed: int = 0, size: int | None = None) -> TeacherData:
+    """Teacher data whose state is [i/n + noise, distractor]; the first `size` rows are filled."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / n
+    obs = np.stack([t + rng.normal(0, 0.01, n), rng.normal(0, 1, n)], axis=1)
+    arrays = TransitionArrays(
+        first_index=0, episode=np.zeros(n, dtype=np.uint32), step=np.arange(n, dtype=np.uint32),
+        observations=obs, actions=rng.uniform(-1, 1, (n, 1)), rewards=rng.normal(size=n),
+        next_observations=obs + 1.0 / n, terminated=np.zeros(n, dtype=bool),
+        truncated=np.zeros(n, dtype=bool),
+    )
+    data = TeacherData(n, 2, 1)
+    if size is None:
+        data.append(arrays)
+    else:
+        data.append(TransitionArrays(arrays.first_index, *(getattr(arrays, f)[:size] for f in (
+            "episode", "step", "observations", "actions", "rewards", "next_observations",
+            "terminated", "truncated"))))
+    return data
+
+
+def test_time_predictor_learns_time_and_is_deterministic() -> None:
+    teacher = timed_teacher(2000)
+    before = torch.get_rng_state()
+    h = train_time_predictor(teacher, epochs=15, batch_size=128, lr=1e-3, seed=3, val_fraction=0.2,
+                             hidden_sizes=(32, 32))
+    assert torch.equal(torch.get_rng_state(), before)  # the global torch stream is untouched
+    assert h.val_mse < 2e-3 and h.train_mse < 2e-3
+    grid = np.stack([np.linspace(0.0, 1.0, 11), np.zeros(11)], axis=1)
+    pred = h.predict(grid)
+    assert np.all((pred >= 0) & (pred <= 1))
+    assert np.all(np.diff(pred) > 0), pred
+    again = train_time_predictor(teacher, epochs=15, batch_size=128, lr=1e-3, seed=3, val_fraction=0.2,
+                                 hidden_sizes=(32, 32))
+    for (name, a), (_, b) in zip(h.state_dict().items(), again.state_dict().items(), strict=True):
+        assert torch.equal(a, b), name
+    assert again.val_mse == h.val_mse
+
+
+class FirstCoordinate(nn.Module):
+    """A stand-in predictor: h(s) = s[0]."""
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs[:, 0]
+
+
+def tiny_batch() -> Batch:
+    return Batch(obs=torch.tensor([[0.1], [0.5]]), act=torch.tensor([[0.0], [1.0]]),
+                 rew=torch.tensor([1.0, 2.0]), obs2=torch.tensor([[0.3], [0.4]]),
+                 done=torch.tensor([0.0, 1.0]))
+
+
+@pytest.mark.parametrize(("baseline", "sparse", "expected"), [
+    (True, False, [1.0 + 2 * 0.2, 2.0 + 2 * -0.1]),  # r + alpha (h(s') - h(s))
+    (False, False, [1.0 + 2 * 0.3, 2.0 + 2 * 0.4]),  # r + alpha h(s')
+    (True, True, [2 * 0.2, 2 * -0.1]),  # 0 + alpha (h(s') - h(s))
+    (False, True, [2 * 0.3, 2 * 0.4]),  # 0 + alpha h(s')
+])
+def test_shaping_formula(baseline: bool, sparse: bool, expected: list[float]) -> None:
+    batch = tiny_batch()
+    shaped = RewardShaper(FirstCoordinate(), alpha=2.0, baseline=baseline, sparse=sparse).shape(batch)
+    torch.testing.assert_close(shaped.rew, torch.tensor(expected))
+    assert shaped.rew.dtype == torch.float32
+    assert torch.equal(batch.rew, torch.tensor([1.0, 2.0]))  # the input batch is not modified
+    assert shaped.obs is batch.obs and shaped.obs2 is batch.obs2 and shaped.done is batch.done
+
+
+def test_shaping_errors() -> None:
+    with pytest.raises(DcurError, match="alpha"):
+        RewardShaper(FirstCoordinate(), alpha=0.0)
+    with pytest.raises(DcurError, match=r"whole teacher data up front.*--in-process"):
+        make_time_shaper(timed_teacher(100, size=40), 1.0, True, False, epochs=1, seed=0)
+    cfg = RunConfig("td3", TrainConfig(), default_algo_config("td3"))
+    for override, match in (("time_shaping_alpha=-1", "time_shaping_alpha"),
+                            ("time_predictor_epochs=0", "time_predictor_epochs"),
+                            ("time_shaping_sparse=true", "time_shaping_sparse needs")):
+        with pytest.raises(DcurError, match=match):
+            apply_overrides(cfg, [override])
+    cfg = apply_overrides(cfg, ["time_shaping_alpha=0.5", "time_shaping_sparse=true",
+                                "time_shaping_baseline=false", "time_predictor_epochs=3"])
+    assert (cfg.train.time_shaping_alpha, cfg.train.time_shaping_sparse, cfg.train.time_shaping_baseline,
+            cfg.train.time_predictor_epochs) == (0.5, True, False, 3)
+
+
+def test_student_with_time_shaping(tmp_path_factory: pytest.TempPathFactory, tmp_path: Path,
+                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    from dcur_ros.cli import main
+
+    bag = tiny_teacher(tmp_path_factory)
+    shaped = tmp_path / "shaped"
+    assert main([*LEARN, "--bag", str(bag), "--out", str(shaped), "--online", "10",
+                 "--set", "time_shaping_alpha=1.0", "--set", "time_predictor_epochs=2"]) == 0
+
+    # With alpha 0 (the default) the shaping code is never entered, so the run is the old one.
+    import dcur_ros.shaping
+
+    def forbidden(*args: object, **kwargs: object) -> None:
+        raise AssertionError("time shaper built with time_shaping_alpha=0")
+
+    monkeypatch.setattr(dcur_ros.shaping, "make_time_shaper", forbidden)
+    plain, explicit = tmp_path / "plain", tmp_path / "explicit"
+    assert main([*LEARN, "--bag", str(bag), "--out", str(plain), "--online", "10"]) == 0
+    assert main([*LEARN, "--bag", str(bag), "--out", str(explicit), "--online", "10",
+                 "--set", "time_shaping_alpha=0", "--set", "time_shaping_baseline=false"]) == 0
+    assert progress_rows(plain / "progress.csv") == progress_rows(explicit / "progress.csv")
+    assert (plain / "test_returns.csv").read_bytes() == (explicit / "test_returns.csv").read_bytes()
+
+    shaped_rows = progress_rows(shaped / "progress.csv")
+    plain_rows = progress_rows(plain / "progress.csv")
+    assert [r["gradient_steps"] for r in shaped_rows] == [r["gradient_steps"] for r in plain_rows]
+    assert shaped_rows != plain_rows
+    assert shaped_rows[0]["loss_q"] != plain_rows[0]["loss_q"]
