@@ -298,11 +298,12 @@ def _mean_and_se(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _panels(results: Results) -> list[tuple[str, list[Group]]]:
-    """Additive and scale curricula in separate panels (as in the paper) when both occur."""
+    """Additive and scale curricula in separate panels (as in the paper) when both occur
+    with several curricula each; a few curricula read best side by side in one panel."""
     additive = [g for g in results.groups.values() if g.kind in ("add", "all")]
     scale = [g for g in results.groups.values() if g.kind == "scale"]
     other = [g for g in results.groups.values() if g.kind not in ("add", "all", "scale")]
-    if additive and scale and not other:
+    if len(additive) >= 2 and len(scale) >= 2 and not other:
         return [("Additive curricula", additive), ("Scale curricula", scale)]
     return [("", list(results.groups.values()))]
 

@@ -149,6 +149,9 @@ def learn_over_ros(args: argparse.Namespace) -> int:
 
     cfg = build_run_config(args)
     curriculum = Curriculum.parse(args.curriculum)
+    if cfg.train.time_shaping_alpha > 0:
+        raise DcurError("time-predictor shaping trains on the whole teacher data before the first "
+                        "update, which the curriculum-gated player never releases; use --in-process")
     if args.online:
         online_interval(args.online)
     out: Path = args.out
