@@ -6,7 +6,6 @@ training; a dead player or simulator stops the student with a message naming it.
 
 from __future__ import annotations
 
-import math
 import os
 import signal
 import subprocess
@@ -18,8 +17,9 @@ import yaml
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
 from dcur_ros.bag import BagWriter
-from dcur_ros.runlog import WALL_TIME_COLUMNS, read_progress
+from dcur_ros.runlog import read_progress
 from tests.conftest import ROOT, run_dcur
+from tests.csvtools import without_wall_time
 from tests.proctools import child_running
 from tests.rosclient import wait_for
 
@@ -40,11 +40,6 @@ def teacher_dir(tmp_path_factory):
     return out
 
 
-def without_wall_time(rows):
-    """Rows without wall times, with NaN made comparable (NaN != NaN)."""
-    def comparable(value):
-        return "nan" if isinstance(value, float) and math.isnan(value) else value
-    return [{k: comparable(v) for k, v in row.items() if k not in WALL_TIME_COLUMNS} for row in rows]
 
 
 @pytest.mark.parametrize(("curriculum", "online"), [("scale:c=1.0", "5"), ("add:p=2K,f=1K", "0")])

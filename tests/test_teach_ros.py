@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from dcur_ros.bag.reader import load_transitions, read_evaluations
-from dcur_ros.runlog import WALL_TIME_COLUMNS, read_progress
+from dcur_ros.runlog import read_progress
 from tests.conftest import ROOT, run_dcur
+from tests.csvtools import without_wall_time
 from tests.proctools import child_running
 from tests.rosclient import wait_for
 
@@ -26,8 +27,6 @@ FIELDS = ("episode", "step", "observations", "actions", "rewards", "next_observa
           "terminated", "truncated")
 
 
-def without_wall_time(rows):
-    return [{k: v for k, v in row.items() if k not in WALL_TIME_COLUMNS} for row in rows]
 
 
 def test_ros_teacher_equals_in_process(tmp_path, ros_env):
