@@ -17,7 +17,7 @@ from pathlib import Path
 
 from dcur_ros.errors import DcurError
 
-DEFAULT_CURRICULA = ("all", "scale:c=1.0")
+DEFAULT_CURRICULA = ("all", "scale:c=1.0", "scale:c=1.1")
 DEMO_SETTINGS = (
     "start_steps=2000",
     "update_after=1000",

@@ -289,7 +289,10 @@ def _seed_matrix(curves: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarra
 
 def _mean_and_se(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     count = np.sum(~np.isnan(matrix), axis=0)
-    mean = np.nanmean(matrix, axis=0)
+    # Epochs without updates have NaN Q estimates in every run: their mean is NaN.
+    mean = np.full(matrix.shape[1], np.nan)
+    some = count >= 1
+    mean[some] = np.nanmean(matrix[:, some], axis=0)
     se = np.zeros_like(mean)
     several = count >= 2
     if np.any(several):
