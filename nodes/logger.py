@@ -4,8 +4,9 @@ It subscribes with reliable, keep-all delivery and takes the messages as raw CDR
 bytes, which go into the bag unchanged. Every transition's index is checked: a gap
 or a duplicate is reported, the bag is closed (what was written stays readable),
 and the node exits non-zero. SIGINT or SIGTERM closes the bag cleanly.
-The number of transitions recorded is published on `{prefix}/logger/recorded`, so a
-driver can wait until everything it produced is on disk.
+The number of transitions recorded is published on `{prefix}/logger/recorded` (and of
+evaluations on `{prefix}/logger/evaluations_recorded`), so a driver can wait until
+everything it produced is on disk.
 """
 
 from __future__ import annotations
@@ -62,8 +63,11 @@ class LoggerNode(Node):
         self.writer: BagWriter | None = None
         self.error: str | None = None
         self.recorded = 0
-        self._published_count = -1
+        self.evaluations_recorded = 0
+        self._published_counts = (-1, -1)
         self.recorded_pub = self.create_publisher(UInt64, f"{self.prefix}/logger/recorded", LATCHED_QOS)
+        self.evaluations_pub = self.create_publisher(
+            UInt64, f"{self.prefix}/logger/evaluations_recorded", LATCHED_QOS)
 
     def open_bag(self, stop) -> None:
         """Ask the simulator for its spaces (if it answers), then open the bag."""
@@ -97,6 +101,7 @@ class LoggerNode(Node):
 
     def _make_callback(self, bag_topic: str):
         is_transition = bag_topic == TRANSITIONS_TOPIC
+        is_evaluation = bag_topic == EVALUATIONS_TOPIC
 
         def record(data: bytes) -> None:
             if self.error is not None or self.writer is None:
@@ -108,13 +113,17 @@ class LoggerNode(Node):
                 return
             if is_transition:
                 self.recorded += 1
+            elif is_evaluation:
+                self.evaluations_recorded += 1
 
         return record
 
     def _publish_recorded(self) -> None:
-        if self.recorded != self._published_count:
+        counts = (self.recorded, self.evaluations_recorded)
+        if counts != self._published_counts:
             self.recorded_pub.publish(UInt64(data=self.recorded))
-            self._published_count = self.recorded
+            self.evaluations_pub.publish(UInt64(data=self.evaluations_recorded))
+            self._published_counts = counts
 
     def close(self) -> None:
         if self.writer is not None:

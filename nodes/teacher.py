@@ -61,10 +61,16 @@ class TeacherNode(Node):
         self.prefix = str(self.get_parameter("prefix").value).rstrip("/")
         self.wait_for_logger = bool(self.get_parameter("wait_for_logger").value)
         self.recorded = -1
+        self.evaluations_recorded = -1
         self.create_subscription(UInt64, f"{self.prefix}/logger/recorded", self._on_recorded, LATCHED_QOS)
+        self.create_subscription(UInt64, f"{self.prefix}/logger/evaluations_recorded",
+                                 self._on_evaluations_recorded, LATCHED_QOS)
 
     def _on_recorded(self, msg: UInt64) -> None:
         self.recorded = int(msg.data)
+
+    def _on_evaluations_recorded(self, msg: UInt64) -> None:
+        self.evaluations_recorded = int(msg.data)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -116,11 +122,12 @@ def main(args: argparse.Namespace, ros_args: list[str]) -> int:
         total = cfg.train.epochs * cfg.train.steps_per_epoch
         if node.wait_for_logger:
             deadline = time.monotonic() + LOGGER_WAIT_S
-            while node.recorded < total:
+            while node.recorded < total or node.evaluations_recorded < cfg.train.epochs:
                 if stop:
                     raise KeyboardInterrupt
                 if time.monotonic() > deadline:
-                    raise NodeDied(f"logger recorded {node.recorded} of {total} transitions")
+                    raise NodeDied(f"logger recorded {node.recorded} of {total} transitions and "
+                                   f"{node.evaluations_recorded} of {cfg.train.epochs} evaluations")
                 executor.spin_once(timeout_sec=0.05)
         return 0
     except DcurError as exc:
