@@ -56,15 +56,4 @@ def reorder(arrays: TransitionArrays, by: str) -> TransitionArrays:
     time order). `episode`/`step` keep their original values. Raises DcurError for an
     unknown `by` or a non-finite reward.
     """
-    order = reorder_permutation(arrays, by)
-    return TransitionArrays(
-        first_index=0,
-        episode=arrays.episode[order],
-        step=arrays.step[order],
-        observations=arrays.observations[order],
-        actions=arrays.actions[order],
-        rewards=arrays.rewards[order],
-        next_observations=arrays.next_observations[order],
-        terminated=arrays.terminated[order],
-        truncated=arrays.truncated[order],
-    )
+    return arrays.take(reorder_permutation(arrays, by), first_index=0)

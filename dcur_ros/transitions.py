@@ -145,6 +145,20 @@ class TransitionArrays:
     def action_dim(self) -> int:
         return int(self.actions.shape[1])
 
+    def take(self, rows: np.ndarray, first_index: int) -> TransitionArrays:
+        """These rows, in this order, renumbered from `first_index`."""
+        return TransitionArrays(
+            first_index=first_index,
+            episode=self.episode[rows],
+            step=self.step[rows],
+            observations=self.observations[rows],
+            actions=self.actions[rows],
+            rewards=self.rewards[rows],
+            next_observations=self.next_observations[rows],
+            terminated=self.terminated[rows],
+            truncated=self.truncated[rows],
+        )
+
     @classmethod
     def from_transitions(cls, transitions: list[Transition]) -> TransitionArrays:
         if not transitions:

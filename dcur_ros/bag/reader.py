@@ -363,17 +363,7 @@ def arrays_from_raw(raw: RawTopic, where: str) -> TransitionArrays:
     if index.shape[0] > 1 and bool(np.any(index[1:] < index[:-1])):
         order = np.argsort(index, kind="stable")
         index = index[order]
-        arrays = TransitionArrays(
-            first_index=int(index[0]),
-            episode=arrays.episode[order],
-            step=arrays.step[order],
-            observations=arrays.observations[order],
-            actions=arrays.actions[order],
-            rewards=arrays.rewards[order],
-            next_observations=arrays.next_observations[order],
-            terminated=arrays.terminated[order],
-            truncated=arrays.truncated[order],
-        )
+        arrays = arrays.take(order, int(index[0]))
     check_continuity(index, where)
     return arrays
 
