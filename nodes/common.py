@@ -93,8 +93,8 @@ def spin_until(node: Node, condition: Callable[[], bool], stop: StopFlag, timeou
         spin(timeout_sec=0.05)
 
 
-def transition_to_msg(t: Transition) -> TransitionMsg:
-    msg = TransitionMsg()
+def fill_transition_msg(msg: TransitionMsg, t: Transition) -> TransitionMsg:
+    """Set `msg` (a new message, or a response's own field) from `t`."""
     msg.index = t.index
     msg.episode = t.episode
     msg.step = t.step
@@ -105,6 +105,10 @@ def transition_to_msg(t: Transition) -> TransitionMsg:
     msg.terminated = bool(t.terminated)
     msg.truncated = bool(t.truncated)
     return msg
+
+
+def transition_to_msg(t: Transition) -> TransitionMsg:
+    return fill_transition_msg(TransitionMsg(), t)
 
 
 def transition_from_msg(msg: TransitionMsg) -> Transition:

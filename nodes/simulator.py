@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-import numpy as np
 import rclpy
 from dcur_interfaces.msg import EpisodeResult as EpisodeResultMsg
 from dcur_interfaces.msg import Transition as TransitionMsg
@@ -26,12 +25,12 @@ from rclpy.node import Node
 
 from dcur_ros.errors import DcurError, InvalidAction
 from dcur_ros.sim import EVAL_SEED_OFFSET, Simulator
-from dcur_ros.transitions import Transition
 from nodes.common import (
     DEFAULT_PREFIX,
     LOSSLESS_QOS,
     StopFlag,
     episode_to_msg,
+    fill_transition_msg,
     init_ros,
     shutdown_ros,
 )
@@ -138,20 +137,6 @@ class SimulatorNode(Node):
         response.clip_actions = self.train_env.clip_actions
         response.transition_subscribers = self.transitions_pub.get_subscription_count()
         return response
-
-
-def fill_transition_msg(msg: TransitionMsg, t: Transition) -> TransitionMsg:
-    """`msg` (a response's own field) set as `nodes.common.transition_to_msg(t)` would build it."""
-    msg.index = t.index
-    msg.episode = t.episode
-    msg.step = t.step
-    msg.observation = np.asarray(t.observation, dtype=np.float64)
-    msg.action = np.asarray(t.action, dtype=np.float64)
-    msg.reward = float(t.reward)
-    msg.next_observation = np.asarray(t.next_observation, dtype=np.float64)
-    msg.terminated = bool(t.terminated)
-    msg.truncated = bool(t.truncated)
-    return msg
 
 
 def serve(node: SimulatorNode, executor: rclpy.executors.Executor, stop: StopFlag) -> None:
