@@ -41,8 +41,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from dcur_ros.bag.writer import BagWriter  # noqa: E402
-from dcur_ros.rosenv import ros_environment  # noqa: E402
-from dcur_ros.runlog import drop_wall_time, read_progress  # noqa: E402
+from dcur_ros.launch.environment import ros_environment  # noqa: E402
+from dcur_ros.results.runlog import drop_wall_time, read_progress  # noqa: E402
 from dcur_ros.sim import EVAL_SEED_OFFSET, Simulator  # noqa: E402
 from dcur_ros.transitions import EpisodeResult  # noqa: E402
 
@@ -88,10 +88,9 @@ def probe_round_trip(env: dict[str, str], prefix: str, steps: int) -> tuple[floa
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         import rclpy
+        from dcur_nodes.clients import SimulatorClient
+        from dcur_nodes.common import StopFlag
         from rclpy.executors import SingleThreadedExecutor
-
-        from nodes.clients import SimulatorClient
-        from nodes.common import StopFlag
 
         rclpy.init()
         node = rclpy.create_node("bench_learn_probe")

@@ -26,7 +26,7 @@ import numpy as np
 from dcur_ros.bag import TRANSITIONS_TOPIC, BagWriter, load_teacher_bag
 from dcur_ros.bag.schema import transition_dtype
 from dcur_ros.buffers import TeacherData
-from dcur_ros.rosenv import ros_environment
+from dcur_ros.launch.environment import ros_environment
 
 ROOT = Path(__file__).resolve().parents[1]
 OBS, ACT = 11, 3
@@ -91,9 +91,8 @@ def main() -> int:
     os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE",
                                            "RMW_IMPLEMENTATION")})
     import rclpy
+    from dcur_nodes.feed import PlayerFeed
     from rclpy.executors import SingleThreadedExecutor
-
-    from nodes.feed import PlayerFeed
 
     rclpy.init()
     node = rclpy.create_node("bench_student")

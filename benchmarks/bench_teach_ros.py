@@ -38,8 +38,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from dcur_ros.bag.reader import load_transitions  # noqa: E402
-from dcur_ros.rosenv import ros_environment  # noqa: E402
-from dcur_ros.runlog import drop_wall_time, read_progress  # noqa: E402
+from dcur_ros.launch.environment import ros_environment  # noqa: E402
+from dcur_ros.results.runlog import drop_wall_time, read_progress  # noqa: E402
 
 SCENARIOS = {
     "random": [],

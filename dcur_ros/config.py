@@ -162,7 +162,7 @@ class TrainConfig:
     time_shaping_alpha: float = 0.0
     """Student (paper appendix, time-based reward shaping): if > 0, a time predictor
     h(s) ~ i/N is first fitted to the teacher states and every sampled minibatch (teacher
-    and student rows) gets r + alpha * (h(s') - h(s)); see `dcur_ros.shaping`. Needs
+    and student rows) gets r + alpha * (h(s') - h(s)); see `dcur_ros.appendix.shaping`. Needs
     the whole teacher data up front (in-process only). 0 turns it off."""
     time_shaping_baseline: bool = True
     """Time shaping: subtract the baseline h(s); false gives r + alpha * h(s')."""

@@ -83,7 +83,7 @@ def measure_overlap(agent: Agent, test_env: EnvPort, teacher: TeacherData, windo
     If the window holds fewer teacher states than the student collected, the student
     states are subsampled to match (the classifier always sees two equal classes).
     """
-    from dcur_ros.overlap import overlap_with_teacher
+    from dcur_ros.appendix.overlap import overlap_with_teacher
 
     if window[1] <= window[0]:
         return math.nan
@@ -123,7 +123,7 @@ def run_student(
     sampler = MixedSampler(data.teacher, student, rng)
     shaper = None
     if train_cfg.time_shaping_alpha > 0:
-        from dcur_ros.shaping import make_time_shaper
+        from dcur_ros.appendix.shaping import make_time_shaper
 
         # Leaves the global torch RNG untouched; needs all teacher data (not over ROS).
         shaper = make_time_shaper(data.teacher, train_cfg.time_shaping_alpha,

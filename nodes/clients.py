@@ -17,12 +17,12 @@ import time
 import numpy as np
 import rclpy
 from dcur_interfaces.srv import DescribeEnv, ResetEnv, StepEnv
+from dcur_nodes.common import StopFlag, transition_from_msg
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
 from dcur_ros.errors import DcurError, InvalidAction, NodeDied
 from dcur_ros.transitions import EnvSpec, Transition
-from nodes.common import StopFlag, transition_from_msg
 
 SERVICE_WAIT_S = 60.0
 WAIT_SLICE_NS = 10_000_000

@@ -15,7 +15,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from dcur_ros.rosenv import apply_localhost_defaults
+from dcur_ros.launch.environment import apply_localhost_defaults
 from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition
 
 DEFAULT_PREFIX = "/dcur"

@@ -12,6 +12,8 @@ import time
 from collections.abc import Callable
 
 from dcur_interfaces.msg import CurriculumWindow, StudentProgress, TransitionBatch
+from dcur_nodes.common import LOSSLESS_QOS, StopFlag
+from dcur_nodes.player import INFO_QOS, WINDOW_QOS, PlayerTopics, decode_batch
 from rclpy.event_handler import QoSLivelinessChangedInfo, SubscriptionEventCallbacks
 from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
@@ -19,8 +21,6 @@ from rclpy.node import Node
 from dcur_ros.buffers import TeacherData
 from dcur_ros.curriculum import Curriculum, CurriculumSchedule
 from dcur_ros.errors import ContinuityError, DcurError, NodeDied
-from nodes.common import LOSSLESS_QOS, StopFlag
-from nodes.player import INFO_QOS, WINDOW_QOS, PlayerTopics, decode_batch
 
 
 class PlayerFeed:

@@ -22,6 +22,7 @@ from dcur_interfaces.msg import EpisodeResult as EpisodeResultMsg
 from dcur_interfaces.msg import EvaluationResult as EvaluationResultMsg
 from dcur_interfaces.msg import Transition as TransitionMsg
 from dcur_interfaces.srv import DescribeEnv
+from dcur_nodes.common import DEFAULT_PREFIX, LATCHED_QOS, LOSSLESS_QOS, init_ros, shutdown_ros
 from rclpy.node import Node
 from std_msgs.msg import UInt64
 
@@ -29,7 +30,6 @@ from dcur_ros import __version__
 from dcur_ros.bag.schema import EPISODES_TOPIC, EVALUATIONS_TOPIC, TRANSITIONS_TOPIC
 from dcur_ros.bag.writer import BagWriter
 from dcur_ros.errors import DcurError
-from nodes.common import DEFAULT_PREFIX, LATCHED_QOS, LOSSLESS_QOS, init_ros, shutdown_ros
 
 EXIT_CONTINUITY = 3
 STREAMS = {

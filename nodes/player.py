@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 import rclpy
 from dcur_interfaces.msg import CurriculumWindow, StudentProgress, TransitionBatch
+from dcur_nodes.common import DEFAULT_PREFIX, LATCHED_QOS, LOSSLESS_QOS, init_ros, shutdown_ros
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import LivelinessPolicy, QoSProfile
@@ -36,7 +37,6 @@ from rclpy.qos import LivelinessPolicy, QoSProfile
 from dcur_ros.curriculum import Curriculum, CurriculumSchedule
 from dcur_ros.errors import BagError, ContinuityError, DcurError
 from dcur_ros.transitions import TransitionArrays
-from nodes.common import DEFAULT_PREFIX, LATCHED_QOS, LOSSLESS_QOS, init_ros, shutdown_ros
 
 DEFAULT_CHUNK = 20_000
 """Transitions per batch message (~4.4 MB for Hopper); 20k beat 50k, 100k and 200k when measured."""

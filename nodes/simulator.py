@@ -20,12 +20,7 @@ import rclpy
 from dcur_interfaces.msg import EpisodeResult as EpisodeResultMsg
 from dcur_interfaces.msg import Transition as TransitionMsg
 from dcur_interfaces.srv import DescribeEnv, ResetEnv, StepEnv
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
-from rclpy.node import Node
-
-from dcur_ros.errors import DcurError, InvalidAction
-from dcur_ros.sim import EVAL_SEED_OFFSET, Simulator
-from nodes.common import (
+from dcur_nodes.common import (
     DEFAULT_PREFIX,
     LOSSLESS_QOS,
     StopFlag,
@@ -34,6 +29,11 @@ from nodes.common import (
     init_ros,
     shutdown_ros,
 )
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+
+from dcur_ros.errors import DcurError, InvalidAction
+from dcur_ros.sim import EVAL_SEED_OFFSET, Simulator
 
 IDLE_WAIT_NS = 100_000_000
 """How long `serve` waits for a request before it checks the stop flag and spins the executor."""

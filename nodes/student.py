@@ -13,21 +13,21 @@ import sys
 from pathlib import Path
 
 import rclpy
+from dcur_nodes.clients import SimulatorClient
+from dcur_nodes.common import DEFAULT_PREFIX, init_ros, shutdown_ros
+from dcur_nodes.feed import PlayerFeed
 from rclpy.node import Node
 
 from dcur_ros.algos import make_agent
-from dcur_ros.checkpoint import POLICY_FILE, save_agent
-from dcur_ros.cli_train import build_run_config
+from dcur_ros.cli.train import build_run_config
 from dcur_ros.config import to_dict
 from dcur_ros.curriculum import Curriculum
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord
 from dcur_ros.learn import online_interval, run_student
-from dcur_ros.runlog import RunLog
+from dcur_ros.results.checkpoint import POLICY_FILE, save_agent
+from dcur_ros.results.runlog import RunLog
 from dcur_ros.transitions import EvaluationResult
-from nodes.clients import SimulatorClient
-from nodes.common import DEFAULT_PREFIX, init_ros, shutdown_ros
-from nodes.feed import PlayerFeed
 
 STUDENT_SIM_PREFIX = f"{DEFAULT_PREFIX}/student"
 

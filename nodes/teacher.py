@@ -16,20 +16,27 @@ from pathlib import Path
 
 import rclpy
 from dcur_interfaces.msg import EvaluationResult as EvaluationResultMsg
+from dcur_nodes.clients import SimulatorClient
+from dcur_nodes.common import (
+    DEFAULT_PREFIX,
+    LATCHED_QOS,
+    LOSSLESS_QOS,
+    evaluation_to_msg,
+    init_ros,
+    shutdown_ros,
+)
 from rclpy.node import Node
 from std_msgs.msg import UInt64
 
 from dcur_ros.algos import make_agent
-from dcur_ros.checkpoint import POLICY_FILE, save_agent
-from dcur_ros.cli_train import build_run_config
+from dcur_ros.cli.train import build_run_config
 from dcur_ros.config import to_dict
 from dcur_ros.errors import DcurError, NodeDied
 from dcur_ros.evaluation import EpochRecord
-from dcur_ros.runlog import RunLog
+from dcur_ros.results.checkpoint import POLICY_FILE, save_agent
+from dcur_ros.results.runlog import RunLog
 from dcur_ros.teach import run_teacher
 from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition
-from nodes.clients import SimulatorClient
-from nodes.common import DEFAULT_PREFIX, LATCHED_QOS, LOSSLESS_QOS, evaluation_to_msg, init_ros, shutdown_ros
 
 LOGGER_WAIT_S = 60.0
 

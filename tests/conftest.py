@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from dcur_ros.rosenv import ros_environment
+from dcur_ros.launch.environment import ros_environment
 
 ROOT = Path(__file__).resolve().parents[1]
 _domain_ids = itertools.count((os.getpid() % 40) * 5 + 10)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from dcur_ros.runlog import WALL_TIME_COLUMNS
+from dcur_ros.results.runlog import WALL_TIME_COLUMNS
 
 
 def without_wall_time(rows: list[dict]) -> list[dict]:

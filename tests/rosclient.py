@@ -6,8 +6,7 @@ import time
 from contextlib import contextmanager
 
 import rclpy
-
-from nodes.common import StopFlag, spin_until
+from dcur_nodes.common import StopFlag, spin_until
 
 
 @contextmanager

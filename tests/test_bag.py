@@ -27,9 +27,9 @@ from dcur_ros.bag import (
     recover_bag,
     verify_bag,
 )
-from dcur_ros.bag import cli as bag_cli
 from dcur_ros.bag.reader import scan_mcap
 from dcur_ros.bag.schema import encode_transition, serialize, transition_to_msg
+from dcur_ros.cli import bag as bag_cli
 from dcur_ros.errors import BagError, ContinuityError, DcurError
 from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition
 
@@ -332,9 +332,9 @@ def test_cli_functions(bag, tmp_path: Path) -> None:
         with pytest.raises(DcurError):
             bag_cli.run_info(path, out=io.StringIO())
     # stand-alone entry point: error line and exit 2, never a traceback
-    proc = _cli("-m", "dcur_ros.bag.cli", "bag", "info", str(cases["truncated"][0]))
+    proc = _cli("-m", "dcur_ros.cli.bag", "bag", "info", str(cases["truncated"][0]))
     assert proc.returncode == 2 and proc.stderr.startswith("dcur: error: ") and "Traceback" not in proc.stderr
-    proc = _cli("-m", "dcur_ros.bag.cli", "bag", "verify", str(cases["empty"][0]))
+    proc = _cli("-m", "dcur_ros.cli.bag", "bag", "verify", str(cases["empty"][0]))
     assert proc.returncode == 1 and "empty directory" in proc.stdout
 
 

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from dcur_ros.cli import main
-from dcur_ros.runlog import WALL_TIME_COLUMNS
+from dcur_ros.results.runlog import WALL_TIME_COLUMNS
 
 torch.set_num_threads(1)
 

@@ -17,7 +17,7 @@ import yaml
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
 from dcur_ros.bag import BagWriter
-from dcur_ros.runlog import read_progress
+from dcur_ros.results.runlog import read_progress
 from tests.conftest import ROOT, run_dcur
 from tests.csvtools import without_wall_time
 from tests.proctools import child_running

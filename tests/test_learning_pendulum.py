@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from dcur_ros.runlog import read_progress
+from dcur_ros.results.runlog import read_progress
 from tests.conftest import ROOT
 
 pytestmark = pytest.mark.timeout(1200)

@@ -74,8 +74,8 @@ def test_5000_steps_recorded_in_order(processes, tmp_path, ros_env):
 
 def test_logger_exits_non_zero_on_a_gap_and_keeps_the_bag(processes, tmp_path):
     from dcur_interfaces.msg import Transition as TransitionMsg
+    from dcur_nodes.common import LOSSLESS_QOS
 
-    from nodes.common import LOSSLESS_QOS
     from tests.rosclient import ros_client
 
     bag = tmp_path / "bag"

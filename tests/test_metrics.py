@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
+from dcur_ros.appendix.overlap import equalize, overlap, overlap_with_teacher
 from dcur_ros.buffers import TeacherData
 from dcur_ros.errors import DcurError
-from dcur_ros.metrics import bold_mask, m1, m2, standard_error, summarize
-from dcur_ros.overlap import equalize, overlap, overlap_with_teacher
+from dcur_ros.results.metrics import bold_mask, m1, m2, standard_error, summarize
 from dcur_ros.transitions import TransitionArrays
 
 

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from dcur_ros.cli import main
-from dcur_ros.runlog import read_progress
+from dcur_ros.results.runlog import read_progress
 
 pytestmark = pytest.mark.timeout(300)
 

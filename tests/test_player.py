@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from dcur_interfaces.msg import TransitionBatch
+from dcur_nodes.feed import PlayerFeed
+from dcur_nodes.player import CDR_HEADER, batch_layout, decode_batch, encode_batch
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import StoragePlugin, Writer
 
@@ -24,8 +26,6 @@ from dcur_ros.bag.schema import (
 from dcur_ros.curriculum import Curriculum, CurriculumSchedule
 from dcur_ros.errors import ContinuityError, DcurError, NodeDied
 from dcur_ros.transitions import Transition, TransitionArrays
-from nodes.feed import PlayerFeed
-from nodes.player import CDR_HEADER, batch_layout, decode_batch, encode_batch
 from tests.conftest import run_dcur
 from tests.rosclient import ros_client
 

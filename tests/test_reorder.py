@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from dcur_ros.cli_data import add_data_parser, reorder_bag
+from dcur_ros.appendix.reorder import reorder
+from dcur_ros.cli.data import add_data_parser, reorder_bag
 from dcur_ros.errors import DcurError
-from dcur_ros.reorder import reorder
 from dcur_ros.transitions import TransitionArrays
 
 torch.set_num_threads(1)
@@ -39,7 +39,7 @@ def tiny_teacher(factory: pytest.TempPathFactory) -> Path:
 
 def progress_rows(path: Path) -> list[dict[str, str]]:
     """progress.csv rows without the wall-time column."""
-    from dcur_ros.runlog import WALL_TIME_COLUMNS
+    from dcur_ros.results.runlog import WALL_TIME_COLUMNS
 
     with open(path, newline="") as handle:
         rows = list(csv.DictReader(handle))

@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dcur_ros import report
 from dcur_ros.curriculum import Curriculum
 from dcur_ros.errors import DcurError
-from dcur_ros.runlog import (
+from dcur_ros.results import report
+from dcur_ros.results.runlog import (
     WALL_TIME_COLUMNS,
     RunLog,
     drop_wall_time,

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import torch
 
+from dcur_ros.appendix.rollout import NoiseSpec, RolloutSummary, rollout
 from dcur_ros.cli import main
-from dcur_ros.cli_rollout import SUMMARY_FILE, add_rollout_parser
+from dcur_ros.cli.rollout import SUMMARY_FILE, add_rollout_parser
 from dcur_ros.errors import DcurError
-from dcur_ros.rollout import NoiseSpec, RolloutSummary, rollout
 from dcur_ros.transitions import EnvSpec, EpisodeResult, EvaluationResult, Transition
 
 torch.set_num_threads(1)

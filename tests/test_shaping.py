@@ -9,10 +9,10 @@ import pytest
 import torch
 from torch import nn
 
+from dcur_ros.appendix.shaping import RewardShaper, make_time_shaper, train_time_predictor
 from dcur_ros.buffers import Batch, TeacherData
 from dcur_ros.config import RunConfig, TrainConfig, apply_overrides, default_algo_config
 from dcur_ros.errors import DcurError
-from dcur_ros.shaping import RewardShaper, make_time_shaper, train_time_predictor
 from dcur_ros.transitions import TransitionArrays
 from tests.test_reorder import LEARN, progress_rows, tiny_teacher
 
@@ -113,12 +113,12 @@ def test_student_with_time_shaping(tmp_path_factory: pytest.TempPathFactory, tmp
                  "--set", "time_shaping_alpha=1.0", "--set", "time_predictor_epochs=2"]) == 0
 
     # With alpha 0 (the default) the shaping code is never entered, so the run is the old one.
-    import dcur_ros.shaping
+    import dcur_ros.appendix.shaping
 
     def forbidden(*args: object, **kwargs: object) -> None:
         raise AssertionError("time shaper built with time_shaping_alpha=0")
 
-    monkeypatch.setattr(dcur_ros.shaping, "make_time_shaper", forbidden)
+    monkeypatch.setattr(dcur_ros.appendix.shaping, "make_time_shaper", forbidden)
     plain, explicit = tmp_path / "plain", tmp_path / "explicit"
     assert main([*LEARN, "--bag", str(bag), "--out", str(plain), "--online", "10"]) == 0
     assert main([*LEARN, "--bag", str(bag), "--out", str(explicit), "--online", "10",

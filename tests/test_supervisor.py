@@ -7,7 +7,7 @@ import sys
 import pytest
 
 from dcur_ros.errors import NodeDied
-from dcur_ros.supervisor import NodeSpec, Supervisor
+from dcur_ros.launch.supervisor import NodeSpec, Supervisor
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from dcur_ros.bag.reader import load_transitions, read_evaluations
-from dcur_ros.runlog import read_progress
+from dcur_ros.results.runlog import read_progress
 from tests.conftest import ROOT, run_dcur
 from tests.csvtools import without_wall_time
 from tests.proctools import child_running

@@ -11,6 +11,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/EvaluationResult.msg"
   "msg/StudentProgress.msg"
   "msg/CurriculumWindow.msg"
+  "msg/PlayerInfo.msg"
   "srv/ResetEnv.srv"
   "srv/StepEnv.srv"
   "srv/DescribeEnv.srv"

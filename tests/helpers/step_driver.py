@@ -13,9 +13,9 @@ import sys
 import numpy as np
 import rclpy
 from dcur_interfaces.srv import DescribeEnv, ResetEnv, StepEnv
+from dcur_nodes.common import init_ros, shutdown_ros, spin_until, transition_from_msg
 
 from dcur_ros.transitions import TransitionArrays
-from nodes.common import init_ros, shutdown_ros, spin_until, transition_from_msg
 
 
 def call(node, client, request, stop, what):

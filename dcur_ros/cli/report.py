@@ -27,7 +27,7 @@ def add_report_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
 def write_report(runs: list[Path], teacher: Path | None, out: Path, smooth: int = 20,
                  title: str | None = None) -> str:
     """Write the table and the plots to `out`; return the table text."""
-    from dcur_ros import report
+    from dcur_ros.results import report
 
     missing = [str(run) for run in runs if not (run / "progress.csv").exists()]
     if missing:

@@ -1,7 +1,7 @@
 """`dcur data`: derive new teacher data sets from a teacher bag.
 
 `dcur data reorder --by reward|episode_return BAG_OR_RUN_DIR --out DIR` writes DIR/bag,
-the teacher's transitions in a new order (see `dcur_ros.reorder`) with new consecutive
+the teacher's transitions in a new order (see `dcur_ros.appendix.reorder`) with new consecutive
 indices 0..N-1, so that `dcur learn --bag DIR` (in-process or over ROS) applies its
 curriculum to the new order. In the new bag:
 
@@ -21,8 +21,8 @@ import argparse
 from collections.abc import Iterator
 from pathlib import Path
 
+from dcur_ros.appendix.reorder import REORDER_KEYS, reorder
 from dcur_ros.errors import DcurError
-from dcur_ros.reorder import REORDER_KEYS, reorder
 from dcur_ros.transitions import Transition, TransitionArrays
 
 BAG_SUBDIR = "bag"
@@ -62,7 +62,7 @@ def reorder_bag(source: Path | str, out: Path | str, by: str, overwrite: bool = 
     """Write `out`/bag, the teacher data of `source` reordered `by`; returns the new bag's path."""
     from dcur_ros.bag.reader import load_teacher_bag
     from dcur_ros.bag.writer import BagWriter
-    from dcur_ros.cli_train import check_out_dir, resolve_bag_path
+    from dcur_ros.cli.train import check_out_dir, resolve_bag_path
 
     if by not in REORDER_KEYS:
         raise DcurError(f"unknown reorder key {by!r}; choose one of {', '.join(REORDER_KEYS)}")

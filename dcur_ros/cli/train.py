@@ -3,7 +3,7 @@
 In-process, `teach` writes OUT/bag (the teacher's full history, a rosbag2 MCAP bag)
 and OUT/config.json, OUT/progress.csv, OUT/test_returns.csv; `learn` reads such a bag
 (OUT/bag or the bag directory itself) and writes the same run files to its OUT.
-Without `--in-process` the same arguments go to `dcur_ros.ros_launch`, which starts
+Without `--in-process` the same arguments go to `dcur_ros.launch.ros`, which starts
 the nodes that run the very same loops over ROS.
 """
 
@@ -92,7 +92,7 @@ def check_out_dir(out: Path, overwrite: bool) -> None:
 
 def cmd_teach(args: argparse.Namespace) -> int:
     if not args.in_process:
-        from dcur_ros.ros_launch import teach_over_ros
+        from dcur_ros.launch.ros import teach_over_ros
 
         return int(teach_over_ros(args) or 0)
     cfg = build_run_config(args)
@@ -100,8 +100,8 @@ def cmd_teach(args: argparse.Namespace) -> int:
 
     from dcur_ros.algos import make_agent
     from dcur_ros.bag.writer import BagWriter
-    from dcur_ros.checkpoint import POLICY_FILE, save_agent
-    from dcur_ros.runlog import RunLog
+    from dcur_ros.results.checkpoint import POLICY_FILE, save_agent
+    from dcur_ros.results.runlog import RunLog
     from dcur_ros.teach import run_teacher
 
     env, test_env = _make_envs(args.env, cfg.train.seed, cfg.train.max_ep_len)
@@ -145,7 +145,7 @@ def resolve_bag_path(path: Path) -> Path:
 
 def cmd_learn(args: argparse.Namespace) -> int:
     if not args.in_process:
-        from dcur_ros.ros_launch import learn_over_ros
+        from dcur_ros.launch.ros import learn_over_ros
 
         return int(learn_over_ros(args) or 0)
     from dcur_ros.curriculum import Curriculum, CurriculumSchedule
@@ -157,9 +157,9 @@ def cmd_learn(args: argparse.Namespace) -> int:
     from dcur_ros.algos import make_agent
     from dcur_ros.bag.reader import load_teacher_bag
     from dcur_ros.buffers import TeacherData
-    from dcur_ros.checkpoint import POLICY_FILE, save_agent
     from dcur_ros.learn import InProcessStudentData, check_teacher_data, online_interval, run_student
-    from dcur_ros.runlog import RunLog
+    from dcur_ros.results.checkpoint import POLICY_FILE, save_agent
+    from dcur_ros.results.runlog import RunLog
 
     if args.online:
         online_interval(args.online)  # reject a bad percentage before loading anything

@@ -18,10 +18,10 @@ from typing import Any
 
 import numpy as np
 
-from dcur_ros import metrics
 from dcur_ros.curriculum import Curriculum
 from dcur_ros.errors import CurriculumError, DcurError
-from dcur_ros.runlog import (
+from dcur_ros.results import metrics
+from dcur_ros.results.runlog import (
     PROGRESS_FILE,
     TEST_RETURNS_FILE,
     read_config,

@@ -54,7 +54,7 @@ def run_students(jobs: list[tuple[str, Path, list[str]]], parallel: int, logs: P
     import subprocess
     import sys
 
-    from dcur_ros.rosenv import ros_environment
+    from dcur_ros.launch.environment import ros_environment
 
     logs.mkdir(parents=True, exist_ok=True)
     pending = list(jobs)
@@ -88,8 +88,8 @@ def run_students(jobs: list[tuple[str, Path, list[str]]], parallel: int, logs: P
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from dcur_ros.cli_report import write_report
-    from dcur_ros.cli_train import cmd_teach
+    from dcur_ros.cli.report import write_report
+    from dcur_ros.cli.train import cmd_teach
     from dcur_ros.curriculum import Curriculum
 
     curricula = [Curriculum.parse(spec) for spec in args.curricula]

@@ -11,11 +11,11 @@ import json
 import time
 from pathlib import Path
 
-from dcur_ros.cli_train import BAG_SUBDIR, build_run_config, check_out_dir
+from dcur_ros.cli.train import BAG_SUBDIR, build_run_config, check_out_dir
 from dcur_ros.config import to_dict
 from dcur_ros.errors import DcurError, NodeDied
+from dcur_ros.launch.supervisor import NodeSpec, Supervisor, dcur_node_argv
 from dcur_ros.sim import make_env
-from dcur_ros.supervisor import NodeSpec, Supervisor, dcur_node_argv
 
 
 class ProgressWatcher:
@@ -143,7 +143,7 @@ def _print_teach_summary(out: Path, bag_path: Path, watcher: ProgressWatcher) ->
 def learn_over_ros(args: argparse.Namespace) -> int:
     """Player, student and the student's own simulator as separate processes."""
     from dcur_ros.bag.reader import open_bag
-    from dcur_ros.cli_train import resolve_bag_path
+    from dcur_ros.cli.train import resolve_bag_path
     from dcur_ros.curriculum import Curriculum
     from dcur_ros.learn import online_interval
 

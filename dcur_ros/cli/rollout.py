@@ -2,7 +2,7 @@
 
 ``dcur rollout --teacher T --noise SPEC --steps N --seed S --out DIR`` loads T/policy.pt
 (written by ``dcur teach``), rolls the policy out in ``Simulator(env_id, S)`` with the
-paper's Gaussian or uniform noise (`dcur_ros.rollout`), and writes DIR/bag, a teacher
+paper's Gaussian or uniform noise (`dcur_ros.appendix.rollout`), and writes DIR/bag, a teacher
 bag that ``dcur learn --bag DIR`` accepts, and DIR/rollout.json (the summary).
 """
 
@@ -13,9 +13,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from dcur_ros.cli_train import BAG_SUBDIR
+from dcur_ros.appendix.rollout import NoiseSpec, RolloutSummary
+from dcur_ros.cli.train import BAG_SUBDIR
 from dcur_ros.errors import DcurError
-from dcur_ros.rollout import NoiseSpec, RolloutSummary
 from dcur_ros.sim import Simulator
 
 SUMMARY_FILE = "rollout.json"
@@ -81,9 +81,9 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     import torch
     from tqdm import tqdm
 
+    from dcur_ros.appendix.rollout import rollout
     from dcur_ros.bag.writer import BagWriter
-    from dcur_ros.checkpoint import load_agent
-    from dcur_ros.rollout import rollout
+    from dcur_ros.results.checkpoint import load_agent
 
     noise = NoiseSpec.parse(args.noise)
     if args.steps <= 0:

@@ -13,7 +13,7 @@ NODES = ("simulator", "logger", "teacher", "player", "student")
 
 
 def _node_module(name: str):
-    return importlib.import_module(f"nodes.{name}")
+    return importlib.import_module(f"dcur_nodes.{name}")
 
 
 def _run_node(argv: Sequence[str]) -> int:
@@ -46,14 +46,14 @@ def build_parser() -> argparse.ArgumentParser:
     node.add_argument("rest", nargs=argparse.REMAINDER)
     node.set_defaults(func=lambda args: _run_node(args.rest))
     for module_name, adder in (
-        ("dcur_ros.bag.cli", "add_bag_parser"),
-        ("dcur_ros.cli_train", "add_teach_parser"),
-        ("dcur_ros.cli_train", "add_learn_parser"),
-        ("dcur_ros.cli_report", "add_report_parser"),
-        ("dcur_ros.cli_rollout", "add_rollout_parser"),
-        ("dcur_ros.cli_data", "add_data_parser"),
+        ("dcur_ros.cli.bag", "add_bag_parser"),
+        ("dcur_ros.cli.train", "add_teach_parser"),
+        ("dcur_ros.cli.train", "add_learn_parser"),
+        ("dcur_ros.cli.report", "add_report_parser"),
+        ("dcur_ros.cli.rollout", "add_rollout_parser"),
+        ("dcur_ros.cli.data", "add_data_parser"),
 
-        ("dcur_ros.demo", "add_demo_parser"),
+        ("dcur_ros.cli.demo", "add_demo_parser"),
     ):
         try:
             module = importlib.import_module(module_name)

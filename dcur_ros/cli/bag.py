@@ -3,7 +3,7 @@
 `add_bag_parser(subparsers)` plugs the commands into the main `dcur` parser; each
 sets `func` to a function `(args) -> int`. Bad input raises DcurError (the main CLI
 prints `dcur: error: <msg>` and exits 2); a bag that fails verification returns 1.
-`python -m dcur_ros.bag.cli ...` runs the commands stand-alone with the same behaviour.
+`python -m dcur_ros.cli.bag ...` runs the commands stand-alone with the same behaviour.
 """
 
 from __future__ import annotations
@@ -113,7 +113,7 @@ def add_bag_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Stand-alone entry point: `python -m dcur_ros.bag.cli bag info PATH`."""
+    """Stand-alone entry point: `python -m dcur_ros.cli.bag bag info PATH`."""
     parser = argparse.ArgumentParser(prog="dcur")
     add_bag_parser(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(argv)

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from dcur_ros.errors import DcurError, NodeDied
-from dcur_ros.rosenv import ros_environment
+from dcur_ros.launch.environment import ros_environment
 
 STOP_GRACE_S = 10.0
 
