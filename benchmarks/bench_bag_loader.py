@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 from rosbags.rosbag2 import Reader
 
-from dcur_ros.bag import TRANSITIONS_TOPIC, BagWriter, get_dcur_typestore, load_transitions
-from dcur_ros.bag.schema import TRANSITION_TYPE, transition_dtype
+from dcur_ros.bag import TRANSITIONS_TOPIC, BagWriter, load_transitions
+from dcur_ros.messages import TRANSITION_TYPE, get_typestore, transition_dtype
 
 OBS, ACT = 11, 3
 TARGET = 100_000
@@ -54,7 +54,7 @@ def time_loader(path: Path, repeats: int) -> tuple[float, int]:
 
 
 def time_rosbags(path: Path) -> tuple[float, int]:
-    typestore = get_dcur_typestore()
+    typestore = get_typestore()
     start = time.perf_counter()
     obs = []
     with Reader(path) as reader:

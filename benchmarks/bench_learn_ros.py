@@ -84,7 +84,7 @@ def write_random_bag(path: Path, n: int, seed: int = 0) -> None:
 def probe_round_trip(env: dict[str, str], prefix: str, steps: int) -> tuple[float, float]:
     """Seconds per eval step: over ROS (SimulatorClient -> simulator node) and in-process."""
     sim = subprocess.Popen([sys.executable, "-m", "dcur_ros.cli", "node", "simulator", "--env", ENV_ID,
-                            "--seed", "0", "--prefix", prefix], env=env, cwd=ROOT,
+                            "--seed", "0", "--namespace", prefix], env=env, cwd=ROOT,
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         import rclpy
@@ -209,7 +209,7 @@ def main() -> int:
                 totals = {}
                 for which in order:
                     if which == "ros":
-                        totals[which] = run_learn([*base, "--prefix", prefix], ros_out, env)
+                        totals[which] = run_learn([*base, "--namespace", prefix], ros_out, env)
                     else:
                         totals[which] = run_learn([*base, "--in-process"], local_out, env)
                 ros, local = summary(ros_out), summary(local_out)

@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from dcur_ros.bag import TRANSITIONS_TOPIC, BagWriter, load_teacher_bag
-from dcur_ros.bag.schema import transition_dtype
 from dcur_ros.buffers import TeacherData
 from dcur_ros.launch.environment import ros_environment
+from dcur_ros.messages import transition_dtype
 
 ROOT = Path(__file__).resolve().parents[1]
 OBS, ACT = 11, 3
@@ -52,7 +52,7 @@ def write_bag(path: Path, n: int) -> None:
 def start_player(bag: Path, curriculum: str, chunk_size: int, env: dict[str, str]) -> subprocess.Popen:
     argv = [sys.executable, "-m", "dcur_ros.cli", "node", "player", "--bag", str(bag),
             "--curriculum", curriculum, "--start-step", "1000", "--refresh-every", "50",
-            "--prefix", "/bench", "--chunk-size", str(chunk_size)]
+            "--namespace", "/bench", "--chunk-size", str(chunk_size)]
     return subprocess.Popen(argv, env=env, cwd=ROOT, stdout=subprocess.DEVNULL, start_new_session=True)
 
 
@@ -95,7 +95,7 @@ def main() -> int:
     from rclpy.executors import SingleThreadedExecutor
 
     rclpy.init()
-    node = rclpy.create_node("bench_student")
+    node = rclpy.create_node("bench_student", namespace="/bench")
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
@@ -104,7 +104,7 @@ def main() -> int:
         for chunk_size in args.chunk_size:
             player = start_player(bag, "all", chunk_size, env)
             try:
-                feed = PlayerFeed(node, executor, "/bench", (OBS, ACT), startup_timeout_s=120)
+                feed = PlayerFeed(node, executor, (OBS, ACT), startup_timeout_s=120)
                 start = time.perf_counter()
                 low, high = feed.window(1000)
                 ros_s = time.perf_counter() - start
@@ -125,7 +125,7 @@ def main() -> int:
 
         player = start_player(bag, "scale:c=1.1", args.chunk_size[0], env)
         try:
-            feed = PlayerFeed(node, executor, "/bench", (OBS, ACT), startup_timeout_s=120)
+            feed = PlayerFeed(node, executor, (OBS, ACT), startup_timeout_s=120)
             steps = range(1000, 1000 + args.scale_steps)
             start = time.perf_counter()
             for t in steps:

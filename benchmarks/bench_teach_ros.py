@@ -134,7 +134,7 @@ def main() -> int:
                 totals = {}
                 for which in order:
                     if which == "ros":
-                        totals[which] = run_teach([*base, "--prefix", prefix], ros_out, env)
+                        totals[which] = run_teach([*base, "--namespace", prefix], ros_out, env)
                     else:
                         totals[which] = run_teach(["--in-process", *base], local_out, env)
                 ros, local = rates(ros_out), rates(local_out)

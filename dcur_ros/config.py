@@ -7,10 +7,16 @@ overridden from the command line with `--set key=value`; see `apply_overrides`.
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import functools
+import inspect
+import itertools
 import math
+import textwrap
 import types
 import typing
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, TypeVar, Union
 
@@ -159,6 +165,31 @@ class TrainConfig:
     states, and f_olap = 2 (1 - validation accuracy) of a classifier telling them from
     as many states of the teacher's eligible window is logged. The paper used 50,000;
     0 turns it off."""
+    overlap_hidden_sizes: tuple[int, ...] = (256, 256)
+    """Overlap classifier: hidden widths of its MLP (ReLU, one logit out), like the policy
+    network. The original DCUR code (DanielTakeshi/DCUR, `OverlapOfflineRL`) also used
+    256,256, with two softmax outputs."""
+    overlap_lr: float = 1e-3
+    """Overlap classifier: Adam learning rate (no weight decay). The original DCUR code used
+    1e-4 with weight decay 1e-6."""
+    overlap_batch_size: int = 256
+    """Overlap classifier: minibatch size; each epoch is one shuffled pass over the training
+    split. The original DCUR code drew 100-sample minibatches (half student, half teacher)
+    with replacement."""
+    overlap_epochs: int = 100
+    """Overlap classifier: the most training epochs (early stopping usually ends it sooner,
+    see `overlap_patience`). The original DCUR code trained a fixed 20 epochs."""
+    overlap_patience: int = 5
+    """Overlap classifier: stop once the validation accuracy has not improved for this many
+    epochs; Acc is the best validation accuracy seen. The original DCUR code had no early
+    stopping but also kept the best epoch's accuracy."""
+    overlap_val_fraction: float = 0.2
+    """Overlap classifier: share of each class held out (stratified) to measure the
+    validation accuracy Acc. The original DCUR code also held out 20% (train_frac 0.8)."""
+    overlap_standardize: bool = True
+    """Overlap classifier: standardise the states with the training split's mean and std
+    (MuJoCo state components differ in scale by orders of magnitude). The paper does not
+    say; the original DCUR code fed raw states."""
     time_shaping_alpha: float = 0.0
     """Student (paper appendix, time-based reward shaping): if > 0, a time predictor
     h(s) ~ i/N is first fitted to the teacher states and every sampled minibatch (teacher
@@ -169,15 +200,42 @@ class TrainConfig:
     time_shaping_sparse: bool = False
     """Time shaping: drop the environment reward (r = 0), learn from the shaping term only."""
     time_predictor_epochs: int = 10
-    """Time shaping: passes of the time predictor's MSE regression over the teacher states."""
+    """Time shaping: passes of the time predictor's MSE regression over the teacher states.
+    The original DCUR code trained its time predictor for 80 epochs (its script's setting;
+    the argparse default was 50)."""
+    time_predictor_hidden_sizes: tuple[int, ...] = (256, 256)
+    """Time shaping: hidden widths of the time predictor h(s) (ReLU, sigmoid output). The
+    original DCUR code also used 256,256 (with a linear output)."""
+    time_predictor_lr: float = 1e-3
+    """Time shaping: Adam learning rate of the time predictor. The original DCUR code used
+    1e-4."""
+    time_predictor_batch_size: int = 256
+    """Time shaping: minibatch size of the time predictor's regression. The original DCUR
+    code used 64."""
+    time_predictor_val_fraction: float = 0.1
+    """Time shaping: share of the teacher states held out to report the time predictor's
+    validation MSE (0 holds none out; it only affects which states it trains on). The
+    original DCUR code held out 20%."""
 
     def validate(self) -> None:
         _check_positive(epochs=self.epochs, steps_per_epoch=self.steps_per_epoch,
                         update_every=self.update_every, num_test_episodes=self.num_test_episodes,
                         max_ep_len=self.max_ep_len, torch_threads=self.torch_threads,
-                        time_predictor_epochs=self.time_predictor_epochs)
+                        overlap_lr=self.overlap_lr, overlap_batch_size=self.overlap_batch_size,
+                        overlap_epochs=self.overlap_epochs, overlap_patience=self.overlap_patience,
+                        time_predictor_epochs=self.time_predictor_epochs,
+                        time_predictor_lr=self.time_predictor_lr,
+                        time_predictor_batch_size=self.time_predictor_batch_size)
         _check_nonnegative(start_steps=self.start_steps, update_after=self.update_after,
+                           overlap_states=self.overlap_states,
                            time_shaping_alpha=self.time_shaping_alpha)
+        _check_sizes(self.overlap_hidden_sizes, "overlap_hidden_sizes")
+        _check_sizes(self.time_predictor_hidden_sizes, "time_predictor_hidden_sizes")
+        if not 0 < self.overlap_val_fraction < 1:
+            raise DcurError(f"overlap_val_fraction must be in (0, 1), got {self.overlap_val_fraction}")
+        if not 0 <= self.time_predictor_val_fraction < 1:
+            raise DcurError("time_predictor_val_fraction must be in [0, 1), got "
+                            f"{self.time_predictor_val_fraction}")
         if self.time_shaping_sparse and self.time_shaping_alpha == 0:
             raise DcurError("time_shaping_sparse needs time_shaping_alpha > 0 (it would learn from r = 0)")
         total = self.epochs * self.steps_per_epoch
@@ -229,6 +287,134 @@ def to_dict(cfg: Any) -> dict[str, Any]:
         return value
 
     return convert(cfg)
+
+
+@dataclass(frozen=True)
+class ConfigField:
+    """One hyperparameter of a run, as `config_fields` describes it."""
+
+    key: str
+    """Dotted path under RunConfig: "train.epochs", "algo.gamma"."""
+    name: str
+    """The field name: "epochs"."""
+    hint: Any
+    """The resolved type hint: int, float, bool, str, tuple[int, ...], float | None, ..."""
+    default: Any
+    """The default value."""
+    doc: str
+    """The field's attribute docstring, whitespace collapsed to one paragraph."""
+
+
+_SECTIONS = ("train", "algo")
+
+
+def config_fields(algo: str) -> list[ConfigField]:
+    """TrainConfig's fields (keys "train.*") then the algorithm's config ("algo.*")."""
+    return list(_config_fields(algo))
+
+
+@functools.cache
+def _config_fields(algo: str) -> tuple[ConfigField, ...]:
+    default_algo_config(algo)  # DcurError for an unknown algorithm
+    fields = []
+    for section, cls in zip(_SECTIONS, (TrainConfig, ALGO_CONFIGS[algo]), strict=True):
+        hints = typing.get_type_hints(cls)
+        docs = _attribute_docs(cls)
+        for f in dataclasses.fields(cls):
+            if f.default is not dataclasses.MISSING:
+                default = f.default
+            elif f.default_factory is not dataclasses.MISSING:
+                default = f.default_factory()
+            else:
+                raise DcurError(f"{cls.__name__}.{f.name} has no default")
+            fields.append(ConfigField(key=f"{section}.{f.name}", name=f.name, hint=hints[f.name],
+                                      default=default, doc=docs.get(f.name, "")))
+    return tuple(fields)
+
+
+@functools.cache
+def _attribute_docs(cls: type) -> dict[str, str]:
+    """{field: docstring} from the string literal right after each annotated field of `cls`.
+
+    Empty when the source is not available (a bytecode-only install).
+    """
+    try:
+        source = inspect.getsource(cls)
+    except (OSError, TypeError):
+        return {}
+    tree = ast.parse(textwrap.dedent(source))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    docs: dict[str, str] = {}
+    for stmt, following in itertools.pairwise(body):
+        if (isinstance(stmt, ast.AnnAssign) and isinstance(stmt.target, ast.Name)
+                and isinstance(following, ast.Expr) and isinstance(following.value, ast.Constant)
+                and isinstance(following.value.value, str)):
+            docs[stmt.target.id] = " ".join(following.value.value.split())
+    return docs
+
+
+def config_from_values(algo: str, values: Mapping[str, Any]) -> RunConfig:
+    """A validated RunConfig from {key: value} with keys as in `config_fields`.
+
+    Values are already typed (from ROS parameters, say): lists (or tuples) for tuple
+    fields, None for unset optionals; ints are accepted for floats and integral floats
+    for ints, but nothing is parsed from strings except for str fields. Keys not given
+    keep their defaults. Unknown keys, wrong types and invalid values raise `DcurError`.
+    """
+    fields = {f.key: f for f in _config_fields(algo)}
+    unknown = sorted(set(values) - set(fields))
+    if unknown:
+        raise DcurError(f"unknown config key(s) {', '.join(map(repr, unknown))} for {algo}; "
+                        f"known keys: {', '.join(fields)}")
+    sections: dict[str, dict[str, Any]] = {section: {} for section in _SECTIONS}
+    for key, value in values.items():
+        field = fields[key]
+        sections[key.partition(".")[0]][field.name] = _coerce_value(value, field.hint, key)
+    cfg = RunConfig(algo_name=algo, train=TrainConfig(**sections["train"]),
+                    algo=ALGO_CONFIGS[algo](**sections["algo"]))
+    cfg.validate()
+    return cfg
+
+
+def config_values(cfg: RunConfig) -> dict[str, Any]:
+    """{key: value} for every field of `cfg` (tuples as lists), keys as in `config_fields`.
+
+    The inverse of `config_from_values`: config_from_values(cfg.algo_name, config_values(cfg))
+    == cfg.
+    """
+    values: dict[str, Any] = {}
+    for section in _SECTIONS:
+        sub = getattr(cfg, section)
+        for f in dataclasses.fields(sub):
+            value = getattr(sub, f.name)
+            values[f"{section}.{f.name}"] = list(value) if isinstance(value, tuple) else value
+    return values
+
+
+def _coerce_value(value: Any, hint: Any, key: str) -> Any:
+    origin = typing.get_origin(hint)
+    if origin in (Union, types.UnionType):
+        if value is None:
+            return None
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        return _coerce_value(value, args[0], key)
+    if origin is tuple and isinstance(value, list | tuple):
+        return tuple(_coerce_value(v, typing.get_args(hint)[0], key) for v in value)
+    if hint is bool and isinstance(value, bool):
+        return value
+    if hint is int and not isinstance(value, bool):
+        if isinstance(value, int):
+            return value
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+    if (hint is float and isinstance(value, int | float) and not isinstance(value, bool)
+            and math.isfinite(value)):
+        return float(value)
+    if hint is str and isinstance(value, str):
+        return value
+    type_name = getattr(hint, "__name__", None) if origin is None else None
+    raise DcurError(f"bad value {value!r} ({type(value).__name__}) for {key}: expected "
+                    f"{type_name or hint}")
 
 
 def apply_overrides(cfg: Config, overrides: list[str] | tuple[str, ...]) -> Config:
@@ -347,9 +533,9 @@ def _parse_value(raw: str, hint: Any, key: str) -> Any:
     raise DcurError(f"cannot override {key} (type {hint})")
 
 
-def _check_sizes(sizes: tuple[int, ...]) -> None:
+def _check_sizes(sizes: tuple[int, ...], name: str = "hidden sizes") -> None:
     if not sizes or any(int(s) <= 0 for s in sizes):
-        raise DcurError(f"hidden sizes must be positive integers, got {sizes}")
+        raise DcurError(f"{name} must be positive integers, got {sizes}")
 
 
 def _check_range(name: str, value: float, low: float, high: float) -> None:

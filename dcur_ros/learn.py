@@ -83,12 +83,13 @@ def measure_overlap(agent: Agent, test_env: EnvPort, teacher: TeacherData, windo
     If the window holds fewer teacher states than the student collected, the student
     states are subsampled to match (the classifier always sees two equal classes).
     """
-    from dcur_ros.appendix.overlap import overlap_with_teacher
+    from dcur_ros.appendix.overlap import classifier_options, overlap_with_teacher
 
     if window[1] <= window[0]:
         return math.nan
     states = collect_states(agent, test_env, train_cfg.overlap_states, train_cfg.max_ep_len)
-    return overlap_with_teacher(states, teacher, window, seed=seed).overlap
+    return overlap_with_teacher(states, teacher, window, seed=seed,
+                                **classifier_options(train_cfg)).overlap
 
 
 def run_student(
@@ -126,9 +127,7 @@ def run_student(
         from dcur_ros.appendix.shaping import make_time_shaper
 
         # Leaves the global torch RNG untouched; needs all teacher data (not over ROS).
-        shaper = make_time_shaper(data.teacher, train_cfg.time_shaping_alpha,
-                                  train_cfg.time_shaping_baseline, train_cfg.time_shaping_sparse,
-                                  train_cfg.time_predictor_epochs, seed=train_cfg.seed)
+        shaper = make_time_shaper(data.teacher, train_cfg)
 
     start_time = time.monotonic()
     records: list[EpochRecord] = []

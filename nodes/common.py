@@ -1,24 +1,29 @@
-"""What every dcur-ros node shares: start-up, shutdown on signals, QoS, conversions."""
+"""What every dcur-ros node shares: start-up, parameters, shutdown on signals, QoS, conversions."""
 
 from __future__ import annotations
 
 import signal
+import sys
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from typing import Any
 
-import numpy as np
 import rclpy
 from dcur_interfaces.msg import EpisodeResult as EpisodeResultMsg
 from dcur_interfaces.msg import EvaluationResult as EvaluationResultMsg
 from dcur_interfaces.msg import Transition as TransitionMsg
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
+from dcur_ros.errors import DcurError
 from dcur_ros.launch.environment import apply_localhost_defaults
+from dcur_ros.launch.nodes import NodeParameter
+from dcur_ros.messages import fill_episode, fill_evaluation, transition_from_message
 from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition
-
-DEFAULT_PREFIX = "/dcur"
 
 LOSSLESS_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_ALL,
@@ -35,6 +40,12 @@ LATCHED_QOS = QoSProfile(
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 """The latest value, delivered to late subscribers too (status topics)."""
+
+_UNSET_TYPES = {
+    "string": Parameter.Type.STRING, "integer": Parameter.Type.INTEGER, "double": Parameter.Type.DOUBLE,
+    "bool": Parameter.Type.BOOL, "string_array": Parameter.Type.STRING_ARRAY,
+    "integer_array": Parameter.Type.INTEGER_ARRAY, "double_array": Parameter.Type.DOUBLE_ARRAY,
+}
 
 
 class StopFlag:
@@ -62,7 +73,7 @@ class StopFlag:
 def init_ros(args: list[str] | None = None) -> StopFlag:
     """rclpy.init with our own signal handling and the localhost DDS defaults."""
     apply_localhost_defaults()
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopFlag()
     stop.install()
     return stop
@@ -93,62 +104,71 @@ def spin_until(node: Node, condition: Callable[[], bool], stop: StopFlag, timeou
         spin(timeout_sec=0.05)
 
 
-def fill_transition_msg(msg: TransitionMsg, t: Transition) -> TransitionMsg:
-    """Set `msg` (a new message, or a response's own field) from `t`."""
-    msg.index = t.index
-    msg.episode = t.episode
-    msg.step = t.step
-    msg.observation = np.asarray(t.observation, dtype=np.float64)
-    msg.action = np.asarray(t.action, dtype=np.float64)
-    msg.reward = float(t.reward)
-    msg.next_observation = np.asarray(t.next_observation, dtype=np.float64)
-    msg.terminated = bool(t.terminated)
-    msg.truncated = bool(t.truncated)
-    return msg
+def declare_parameters(node: Node, params: Sequence[NodeParameter]) -> dict[str, Any]:
+    """Declare `params` (read-only, described) on `node`; their values, from the parameters given.
+
+    A value of the wrong type (`gamma: 1` for a double) is a DcurError naming the parameter.
+    """
+    values: dict[str, Any] = {}
+    for param in params:
+        descriptor = ParameterDescriptor(description=param.description, read_only=True)
+        default = _UNSET_TYPES[param.type] if param.default is None else param.default
+        try:
+            node.declare_parameter(param.name, default, descriptor)
+        except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+            raise DcurError(f"parameter {param.name} of node {node.get_name()} must be a {param.type}: "
+                            f"{str(exc).splitlines()[0]}") from None
+        value = node.get_parameter(param.name).value
+        values[param.name] = list(value) if param.type.endswith("_array") and value is not None else value
+    return values
 
 
-def transition_to_msg(t: Transition) -> TransitionMsg:
-    return fill_transition_msg(TransitionMsg(), t)
+def warn_undeclared(node: Node) -> None:
+    """Log the parameters given to `node` that it does not have (a misspelled name in a YAML, say)."""
+    given = getattr(node, "_parameter_overrides", {})
+    unknown = sorted(name for name in given if not node.has_parameter(name) and name != "use_sim_time")
+    if unknown:
+        node.get_logger().warning(f"ignoring parameters that {node.get_name()} does not have: "
+                                  f"{', '.join(unknown)}")
+
+
+def require(values: dict[str, Any], name: str, node: str) -> Any:
+    """The value of a required string parameter; DcurError when it is empty."""
+    value = values[name]
+    if value in ("", None):
+        raise DcurError(f"node {node} needs the parameter {name} (-p {name}:=... or a --params-file)")
+    return value
+
+
+def run_node(label: str, body: Callable[[StopFlag], int | None], args: list[str] | None = None) -> int:
+    """Start rclpy with `args` (None: sys.argv), run `body`, shut down; errors are one line.
+
+    The exit code is `body`'s (0 if None), 2 for a DcurError, 130 for Ctrl-C or SIGTERM.
+    """
+    try:
+        stop = init_ros(args)
+    except Exception as exc:  # rclpy reports bad --ros-args as RCLError and friends
+        print(f"dcur {label}: error: {str(exc).splitlines()[0]}", file=sys.stderr, flush=True)
+        return 2
+    try:
+        return int(body(stop) or 0)
+    except DcurError as exc:
+        print(f"dcur {label}: error: {exc}", file=sys.stderr, flush=True)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        if rclpy.ok():
+            rclpy.try_shutdown()
 
 
 def transition_from_msg(msg: TransitionMsg) -> Transition:
-    return Transition(
-        index=int(msg.index),
-        episode=int(msg.episode),
-        step=int(msg.step),
-        observation=np.asarray(msg.observation, dtype=np.float64),
-        action=np.asarray(msg.action, dtype=np.float64),
-        reward=float(msg.reward),
-        next_observation=np.asarray(msg.next_observation, dtype=np.float64),
-        terminated=bool(msg.terminated),
-        truncated=bool(msg.truncated),
-    )
+    return transition_from_message(msg)
 
 
 def episode_to_msg(e: EpisodeResult) -> EpisodeResultMsg:
-    return EpisodeResultMsg(
-        episode=e.episode,
-        episode_return=float(e.episode_return),
-        length=e.length,
-        first_index=e.first_index,
-        end_index=e.end_index,
-        terminated=e.terminated,
-        truncated=e.truncated,
-        wall_time=float(e.wall_time),
-    )
+    return fill_episode(EpisodeResultMsg(), e)
 
 
 def evaluation_to_msg(e: EvaluationResult) -> EvaluationResultMsg:
-    msg = EvaluationResultMsg()
-    msg.epoch = e.epoch
-    msg.env_steps = e.env_steps
-    msg.gradient_steps = e.gradient_steps
-    msg.episode_returns = [float(x) for x in e.episode_returns]
-    msg.episode_lengths = [int(x) for x in e.episode_lengths]
-    msg.mean_return = e.mean_return
-    msg.std_return = e.std_return
-    msg.min_return = e.min_return
-    msg.max_return = e.max_return
-    msg.mean_length = e.mean_length
-    msg.wall_time = float(e.wall_time)
-    return msg
+    return fill_evaluation(EvaluationResultMsg(), e)

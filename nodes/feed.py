@@ -1,9 +1,12 @@
 """`PlayerFeed`: the student's side of the player protocol (a `StudentData`).
 
-It learns N and the curriculum from the player's latched info, announces each refresh
-step on `{prefix}/student/progress`, and spins until the player's window for that step
-and every batch below its `high` have arrived. Batches are taken as raw CDR and decoded
-with numpy straight into `TeacherData`, whose `append` rejects gaps and duplicates.
+It learns N, the curriculum and the refresh schedule from the player's latched
+`PlayerInfo` (refusing a player that plays another curriculum or schedule, data of
+other dims, or that is taken), announces each refresh step on `student/progress`
+(relative to the node's namespace, like every name of the protocol), and spins until
+the player's window for that step and every batch below its `high` have arrived.
+Batches are taken as raw CDR and decoded with numpy straight into `TeacherData`, whose
+`append` rejects gaps and duplicates.
 """
 
 from __future__ import annotations
@@ -11,9 +14,9 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-from dcur_interfaces.msg import CurriculumWindow, StudentProgress, TransitionBatch
+from dcur_interfaces.msg import CurriculumWindow, PlayerInfo, StudentProgress, TransitionBatch
 from dcur_nodes.common import LOSSLESS_QOS, StopFlag
-from dcur_nodes.player import INFO_QOS, WINDOW_QOS, PlayerTopics, decode_batch
+from dcur_nodes.player import INFO_QOS, WINDOW_QOS, PlayerTopics
 from rclpy.event_handler import QoSLivelinessChangedInfo, SubscriptionEventCallbacks
 from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
@@ -21,6 +24,7 @@ from rclpy.node import Node
 from dcur_ros.buffers import TeacherData
 from dcur_ros.curriculum import Curriculum, CurriculumSchedule
 from dcur_ros.errors import ContinuityError, DcurError, NodeDied
+from dcur_ros.messages import decode_batch
 
 
 class PlayerFeed:
@@ -30,15 +34,13 @@ class PlayerFeed:
     bag with other dims is refused at its first batch. `start_step` and `refresh_every`
     must be the player's (they define the refresh steps); each window the player sends
     is checked against this schedule. `window(t)` blocks only at a new refresh step.
-    `executor` spins `node` (None: a private SingleThreadedExecutor); `prefix` is the
-    player's topic prefix (nodes.common.DEFAULT_PREFIX by default in the nodes).
+    `executor` spins `node` (None: a private SingleThreadedExecutor).
     """
 
     def __init__(
         self,
         node: Node,
         executor: Executor | None,
-        prefix: str,
         expected_dims: tuple[int, int],
         stop: StopFlag | None = None,
         *,
@@ -49,7 +51,7 @@ class PlayerFeed:
         window_timeout_s: float = 60.0,
     ) -> None:
         self.node = node
-        self.topics = PlayerTopics.under(prefix)
+        self.topics = PlayerTopics()
         self.obs_dim, self.act_dim = (int(d) for d in expected_dims)
         self.stop = stop if stop is not None else StopFlag()
         self.window_timeout_s = float(window_timeout_s)
@@ -58,7 +60,7 @@ class PlayerFeed:
             executor.add_node(node)
         self.executor = executor
 
-        self._info: CurriculumWindow | None = None
+        self._info: PlayerInfo | None = None
         self._windows: dict[int, CurriculumWindow] = {}
         self._error: DcurError | None = None
         self._player_alive = False
@@ -70,7 +72,7 @@ class PlayerFeed:
 
         liveliness = SubscriptionEventCallbacks(liveliness=self._on_liveliness)
         self._subscriptions = [
-            node.create_subscription(CurriculumWindow, self.topics.info, self._on_info, INFO_QOS,
+            node.create_subscription(PlayerInfo, self.topics.info, self._on_info, INFO_QOS,
                                      event_callbacks=liveliness),
             node.create_subscription(CurriculumWindow, self.topics.window, self._on_window, WINDOW_QOS),
             node.create_subscription(TransitionBatch, self.topics.batches, self._on_batch, LOSSLESS_QOS,
@@ -90,8 +92,18 @@ class PlayerFeed:
         if curriculum is not None and Curriculum.parse(curriculum) != spec:
             raise DcurError(f"player plays curriculum {spec.spec}, but the student expects "
                             f"{Curriculum.parse(curriculum).spec}")
+        if (int(info.start_step), int(info.refresh_every)) != (int(start_step), int(refresh_every)):
+            raise DcurError(f"the player refreshes the window every {info.refresh_every} steps from step "
+                            f"{info.start_step}, the student every {refresh_every} from {start_step}: "
+                            "update_after or update_every differ between player and student")
+        if (int(info.observation_dim), int(info.action_dim)) != (self.obs_dim, self.act_dim):
+            raise ContinuityError(
+                f"the player's bag {info.bag} has obs_dim={info.observation_dim}, act_dim={info.action_dim}, "
+                f"but the student's environment has obs_dim={self.obs_dim}, act_dim={self.act_dim}"
+            )
         self.total = int(info.total)
         self.curriculum = spec.spec
+        self.bag = str(info.bag)
         self.schedule = CurriculumSchedule(spec, self.total, start_step, refresh_every)
         self.teacher = TeacherData(self.total, self.obs_dim, self.act_dim)
         # Progress is volatile: announcing before the player's reader matched would lose it; and
@@ -142,7 +154,7 @@ class PlayerFeed:
 
     # ------------------------------------------------------------------ callbacks
 
-    def _on_info(self, msg: CurriculumWindow) -> None:
+    def _on_info(self, msg: PlayerInfo) -> None:
         self._info = msg
         self._last_activity = time.monotonic()
 

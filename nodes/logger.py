@@ -4,14 +4,15 @@ It subscribes with reliable, keep-all delivery and takes the messages as raw CDR
 bytes, which go into the bag unchanged. Every transition's index is checked: a gap
 or a duplicate is reported, the bag is closed (what was written stays readable),
 and the node exits non-zero. SIGINT or SIGTERM closes the bag cleanly.
-The number of transitions recorded is published on `{prefix}/logger/recorded` (and of
-evaluations on `{prefix}/logger/evaluations_recorded`), so a driver can wait until
-everything it produced is on disk.
+The number of transitions recorded is published on `logger/recorded` (and of
+evaluations on `logger/evaluations_recorded`), so a driver can wait until everything
+it produced is on disk. Topic names are relative to the node's namespace; the bag
+always uses the canonical names /dcur/transitions, /dcur/episodes, /dcur/evaluations.
+Parameters: see `dcur node logger --help`.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -22,7 +23,16 @@ from dcur_interfaces.msg import EpisodeResult as EpisodeResultMsg
 from dcur_interfaces.msg import EvaluationResult as EvaluationResultMsg
 from dcur_interfaces.msg import Transition as TransitionMsg
 from dcur_interfaces.srv import DescribeEnv
-from dcur_nodes.common import DEFAULT_PREFIX, LATCHED_QOS, LOSSLESS_QOS, init_ros, shutdown_ros
+from dcur_nodes.common import (
+    LATCHED_QOS,
+    LOSSLESS_QOS,
+    StopFlag,
+    declare_parameters,
+    require,
+    run_node,
+    shutdown_ros,
+    warn_undeclared,
+)
 from rclpy.node import Node
 from std_msgs.msg import UInt64
 
@@ -30,6 +40,9 @@ from dcur_ros import __version__
 from dcur_ros.bag.schema import EPISODES_TOPIC, EVALUATIONS_TOPIC, TRANSITIONS_TOPIC
 from dcur_ros.bag.writer import BagWriter
 from dcur_ros.errors import DcurError
+from dcur_ros.launch.nodes import LOGGER
+from dcur_ros.run import spec_provenance
+from dcur_ros.transitions import EnvSpec
 
 EXIT_CONTINUITY = 3
 STREAMS = {
@@ -40,64 +53,61 @@ STREAMS = {
 
 
 class LoggerNode(Node):
-    def __init__(self, defaults: argparse.Namespace) -> None:
+    def __init__(self) -> None:
         super().__init__("logger")
-        self.declare_parameter("out", defaults.out)
-        self.declare_parameter("prefix", defaults.prefix)
-        self.declare_parameter("streams", list(defaults.streams))
-        self.declare_parameter("provenance", defaults.provenance)
-        self.declare_parameter("overwrite", defaults.overwrite)
-        self.declare_parameter("describe_timeout", defaults.describe_timeout)
-        self.prefix = str(self.get_parameter("prefix").value).rstrip("/")
-        self.out = Path(self.get_parameter("out").value)
-        self.streams = list(self.get_parameter("streams").value)
+        values = declare_parameters(self, LOGGER.parameters)
+        warn_undeclared(self)
+        self.out = Path(require(values, "out", "logger"))
+        self.streams = list(values["streams"])
         unknown = sorted(set(self.streams) - set(STREAMS))
         if unknown:
             raise DcurError(f"unknown streams {unknown}; choose from {sorted(STREAMS)}")
         try:
-            self.provenance = json.loads(self.get_parameter("provenance").value or "{}")
+            self.provenance = json.loads(values["provenance"] or "{}")
         except json.JSONDecodeError as exc:
-            raise DcurError(f"--provenance is not valid JSON: {exc}") from None
-        self.overwrite = bool(self.get_parameter("overwrite").value)
-        self.describe_timeout = float(self.get_parameter("describe_timeout").value)
+            raise DcurError(f"parameter provenance is not valid JSON: {exc}") from None
+        if not isinstance(self.provenance, dict):
+            raise DcurError("parameter provenance must be a JSON object")
+        self.overwrite = bool(values["overwrite"])
+        self.describe_timeout = float(values["describe_timeout"])
         self.writer: BagWriter | None = None
         self.error: str | None = None
         self.recorded = 0
         self.evaluations_recorded = 0
         self._published_counts = (-1, -1)
-        self.recorded_pub = self.create_publisher(UInt64, f"{self.prefix}/logger/recorded", LATCHED_QOS)
+        self.recorded_pub = self.create_publisher(UInt64, "logger/recorded", LATCHED_QOS)
         self.evaluations_pub = self.create_publisher(
-            UInt64, f"{self.prefix}/logger/evaluations_recorded", LATCHED_QOS)
+            UInt64, "logger/evaluations_recorded", LATCHED_QOS)
 
     def open_bag(self, stop) -> None:
         """Ask the simulator for its spaces (if it answers), then open the bag."""
         provenance = {"dcur.version": __version__, "dcur.producer": "ros", **self.provenance}
-        client = self.create_client(DescribeEnv, f"{self.prefix}/sim/describe")
+        client = self.create_client(DescribeEnv, "sim/describe")
         if self.describe_timeout > 0 and client.wait_for_service(timeout_sec=self.describe_timeout):
             future = client.call_async(DescribeEnv.Request())
             deadline = time.monotonic() + self.describe_timeout
             while not future.done() and time.monotonic() < deadline and not stop:
                 rclpy.spin_once(self, timeout_sec=0.05)
             if future.done() and future.result() is not None:
-                spec = future.result()
-                provenance.setdefault("dcur.env_id", spec.env_id)
-                provenance.setdefault("dcur.observation_dim", int(spec.observation_dim))
-                provenance.setdefault("dcur.action_dim", int(spec.action_dim))
-                provenance.setdefault("dcur.action_low", [float(x) for x in spec.action_low])
-                provenance.setdefault("dcur.action_high", [float(x) for x in spec.action_high])
-                provenance.setdefault("dcur.seed", int(spec.seed))
-                provenance.setdefault("dcur.max_episode_steps", int(spec.max_episode_steps))
+                answer = future.result()
+                spec = EnvSpec(env_id=answer.env_id, observation_dim=int(answer.observation_dim),
+                               action_dim=int(answer.action_dim),
+                               action_low=tuple(float(x) for x in answer.action_low),
+                               action_high=tuple(float(x) for x in answer.action_high),
+                               max_episode_steps=int(answer.max_episode_steps))
+                for key, value in spec_provenance(spec, int(answer.seed)).items():
+                    provenance.setdefault(key, value)
         self.destroy_client(client)
         self.writer = BagWriter(self.out, provenance, overwrite=self.overwrite)
         for stream in self.streams:
             msg_type, bag_topic = STREAMS[stream]
-            topic = f"{self.prefix}/{stream}"
+            topic = stream
             self.create_subscription(
                 msg_type, topic, self._make_callback(bag_topic), LOSSLESS_QOS, raw=True
             )
         self.create_timer(0.1, self._publish_recorded)
         self._publish_recorded()
-        self.get_logger().info(f"recording {self.streams} under {self.prefix} to {self.out}")
+        self.get_logger().info(f"recording {self.streams} under {self.get_namespace()} to {self.out}")
 
     def _make_callback(self, bag_topic: str):
         is_transition = bag_topic == TRANSITIONS_TOPIC
@@ -131,21 +141,15 @@ class LoggerNode(Node):
             self.writer = None
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", required=True, help="bag directory to create")
-    parser.add_argument("--prefix", default=DEFAULT_PREFIX)
-    parser.add_argument("--streams", nargs="+", default=list(STREAMS), choices=list(STREAMS))
-    parser.add_argument("--provenance", default="{}", help="JSON object for the bag's custom metadata")
-    parser.add_argument("--overwrite", action="store_true")
-    parser.add_argument("--describe-timeout", type=float, default=10.0,
-                        help="seconds to wait for the simulator's describe service (0: do not ask)")
+def main(args: list[str] | None = None) -> int:
+    """`python -m dcur_nodes.logger --ros-args ...` (or `ros2 run dcur_nodes logger`)."""
+    return run_node("logger", _record, args)
 
 
-def main(args: argparse.Namespace, ros_args: list[str]) -> int:
-    stop = init_ros(ros_args)
+def _record(stop: StopFlag) -> int:
     node = None
     try:
-        node = LoggerNode(args)
+        node = LoggerNode()
         node.open_bag(stop)
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
@@ -167,3 +171,7 @@ def main(args: argparse.Namespace, ros_args: list[str]) -> int:
         if node is not None:
             node.close()
         shutdown_ros(node)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,45 +1,50 @@
 """The player node: replays a teacher bag to a student, gated by the data curriculum.
 
-Protocol (prefix `/dcur` by default):
+Protocol (names relative to the node's namespace):
 
-* on start the player loads the bag and publishes, latched, on `{prefix}/player/info`
-  a `CurriculumWindow` with step = low = high = released = 0, total = N and the
-  canonical curriculum spec, so a student learns N before asking for data (after each
-  answer the info repeats that answer, so a second student sees released > 0: one
-  player serves one student run);
-* a student publishes `StudentProgress{step=t}` on `{prefix}/student/progress` when it
-  starts the block of updates at refresh step t;
+* on start the player loads the bag and publishes, latched, a `PlayerInfo` on
+  `player/info`: N, the canonical curriculum spec, the refresh schedule (start_step,
+  refresh_every), the bag's dims and env id, and `released` = 0. After each answer it
+  publishes the info again with `released` > 0, so a second student sees that this
+  player is taken: one player serves one student run;
+* a student publishes `StudentProgress{step=t}` on `student/progress` when it starts
+  the block of updates at refresh step t;
 * the player answers with every not-yet-released index below high(t) as
-  `TransitionBatch` messages on `{prefix}/player/batches` (in order, in chunks), then
+  `TransitionBatch` messages on `player/batches` (in order, in chunks), then
   `CurriculumWindow{step=t, low, high, released, total, curriculum}` on
-  `{prefix}/player/window`. It never releases an index at or above the high of the
-  latest announced step.
+  `player/window`. It never releases an index at or above the high of the latest
+  announced step.
 
-Batches are raw CDR built with numpy (`encode_batch` / `decode_batch`), since
-building rclpy message objects for 1M transitions costs minutes.
+Parameters: see `dcur node player --help`.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from dataclasses import dataclass
 
-import numpy as np
 import rclpy
-from dcur_interfaces.msg import CurriculumWindow, StudentProgress, TransitionBatch
-from dcur_nodes.common import DEFAULT_PREFIX, LATCHED_QOS, LOSSLESS_QOS, init_ros, shutdown_ros
+from dcur_interfaces.msg import CurriculumWindow, PlayerInfo, StudentProgress, TransitionBatch
+from dcur_nodes.common import (
+    LATCHED_QOS,
+    LOSSLESS_QOS,
+    StopFlag,
+    declare_parameters,
+    require,
+    run_node,
+    shutdown_ros,
+    warn_undeclared,
+)
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import LivelinessPolicy, QoSProfile
 
 from dcur_ros.curriculum import Curriculum, CurriculumSchedule
 from dcur_ros.errors import BagError, ContinuityError, DcurError
-from dcur_ros.transitions import TransitionArrays
+from dcur_ros.launch.nodes import PLAYER
+from dcur_ros.messages import encode_batch
 
-DEFAULT_CHUNK = 20_000
-"""Transitions per batch message (~4.4 MB for Hopper); 20k beat 50k, 100k and 200k when measured."""
 LIVELINESS_LEASE_S = 1.0
 """A killed player is noticed after this long (DDS liveliness), not after discovery's 20 s."""
 
@@ -61,146 +66,31 @@ INFO_QOS = _with_liveliness(LATCHED_QOS)
 
 @dataclass(frozen=True)
 class PlayerTopics:
-    batches: str
-    window: str
-    info: str
-    progress: str
+    """The player protocol's names, relative to the namespace of the player and its student."""
 
-    @classmethod
-    def under(cls, prefix: str) -> PlayerTopics:
-        prefix = prefix.rstrip("/")
-        return cls(
-            batches=f"{prefix}/player/batches",
-            window=f"{prefix}/player/window",
-            info=f"{prefix}/player/info",
-            progress=f"{prefix}/student/progress",
-        )
-
-
-# --------------------------------------------------------------------------- wire format
-# TransitionBatch as XCDR1 little-endian: 4-byte encapsulation header, then the fields in
-# .msg order; each primitive is aligned to its size relative to the payload start, and a
-# sequence is a uint32 length followed by its elements (aligned to the element size).
-
-CDR_HEADER = b"\x00\x01\x00\x00"
-_HEADER_LEN = len(CDR_HEADER)
-_FIXED = np.dtype([("first_index", "<u8"), ("count", "<u4"), ("observation_dim", "<u4"),
-                   ("action_dim", "<u4")])
-# (field, element dtype, elements per row: "1", "obs" or "act")
-_SEQUENCES = (
-    ("episode", np.dtype("<u4"), "1"),
-    ("step", np.dtype("<u4"), "1"),
-    ("observations", np.dtype("<f8"), "obs"),
-    ("actions", np.dtype("<f8"), "act"),
-    ("rewards", np.dtype("<f8"), "1"),
-    ("next_observations", np.dtype("<f8"), "obs"),
-    ("terminated", np.dtype("u1"), "1"),
-    ("truncated", np.dtype("u1"), "1"),
-)
-
-
-def _align(pos: int, size: int) -> int:
-    return (pos + size - 1) // size * size
-
-
-def batch_layout(count: int, obs_dim: int, act_dim: int) -> tuple[list[tuple[int, int]], int]:
-    """[(length offset, data offset)] per sequence field (payload-relative) and the payload size."""
-    per_row = {"1": 1, "obs": obs_dim, "act": act_dim}
-    pos = _FIXED.itemsize
-    offsets = []
-    for _name, dtype, width in _SEQUENCES:
-        length_at = _align(pos, 4)
-        elements = count * per_row[width]
-        # Fast CDR aligns a sequence's elements only when there are some.
-        data_at = _align(length_at + 4, dtype.itemsize) if elements else length_at + 4
-        offsets.append((length_at, data_at))
-        pos = data_at + elements * dtype.itemsize
-    return offsets, pos
-
-
-def encode_batch(arrays: TransitionArrays, start: int, stop: int) -> bytes:
-    """Rows [start, stop) of `arrays` as the CDR bytes of one TransitionBatch."""
-    count = stop - start
-    obs_dim, act_dim = arrays.observation_dim, arrays.action_dim
-    offsets, size = batch_layout(count, obs_dim, act_dim)
-    buf = np.zeros(_HEADER_LEN + size, dtype=np.uint8)
-    buf[:_HEADER_LEN] = np.frombuffer(CDR_HEADER, dtype=np.uint8)
-    payload = buf[_HEADER_LEN:]
-    fixed = np.array([(arrays.first_index + start, count, obs_dim, act_dim)], dtype=_FIXED)
-    payload[: _FIXED.itemsize] = fixed.view(np.uint8)
-    rows = slice(start, stop)
-    for (name, dtype, _), (length_at, data_at) in zip(_SEQUENCES, offsets, strict=True):
-        column = getattr(arrays, name)[rows]
-        flat = np.ascontiguousarray(column, dtype=dtype).reshape(-1)
-        payload[length_at : length_at + 4] = np.array([flat.size], dtype="<u4").view(np.uint8)
-        payload[data_at : data_at + flat.nbytes] = flat.view(np.uint8)
-    return buf.tobytes()
-
-
-def decode_batch(data: bytes | memoryview) -> TransitionArrays:
-    """A TransitionBatch's CDR bytes as arrays (views into `data`); ContinuityError if malformed."""
-    if len(data) < _HEADER_LEN + _FIXED.itemsize or bytes(data[:2]) != CDR_HEADER[:2]:
-        raise ContinuityError("TransitionBatch message is not little-endian CDR")
-    fixed = np.frombuffer(data, dtype=_FIXED, count=1, offset=_HEADER_LEN)[0]
-    count, obs_dim, act_dim = int(fixed["count"]), int(fixed["observation_dim"]), int(fixed["action_dim"])
-    offsets, size = batch_layout(count, obs_dim, act_dim)
-    if len(data) < _HEADER_LEN + size:
-        raise ContinuityError(
-            f"TransitionBatch at index {int(fixed['first_index'])} is truncated: "
-            f"{len(data)} bytes for {count} rows"
-        )
-    per_row = {"1": 1, "obs": obs_dim, "act": act_dim}
-    columns: dict[str, np.ndarray] = {}
-    for (name, dtype, width), (length_at, data_at) in zip(_SEQUENCES, offsets, strict=True):
-        length = int(np.frombuffer(data, dtype="<u4", count=1, offset=_HEADER_LEN + length_at)[0])
-        if length != count * per_row[width]:
-            raise ContinuityError(
-                f"TransitionBatch at index {int(fixed['first_index'])}: {name} has {length} values, "
-                f"expected {count * per_row[width]}"
-            )
-        column = np.frombuffer(data, dtype=dtype, count=length, offset=_HEADER_LEN + data_at)
-        columns[name] = column.reshape(count, per_row[width]) if width != "1" else column
-    return TransitionArrays(
-        first_index=int(fixed["first_index"]),
-        episode=columns["episode"],
-        step=columns["step"],
-        observations=columns["observations"],
-        actions=columns["actions"],
-        rewards=columns["rewards"],
-        next_observations=columns["next_observations"],
-        terminated=columns["terminated"].view(bool),
-        truncated=columns["truncated"].view(bool),
-    )
-
-
-def window_msg(step: int, low: int, high: int, released: int, total: int,
-               curriculum: str) -> CurriculumWindow:
-    return CurriculumWindow(step=step, low=low, high=high, released=released, total=total,
-                            curriculum=curriculum)
+    batches: str = "player/batches"
+    window: str = "player/window"
+    info: str = "player/info"
+    progress: str = "student/progress"
 
 
 # --------------------------------------------------------------------------- the node
 
 
 class PlayerNode(Node):
-    def __init__(self, defaults: argparse.Namespace) -> None:
+    def __init__(self) -> None:
         super().__init__("player")
-        self.declare_parameter("bag", defaults.bag)
-        self.declare_parameter("curriculum", defaults.curriculum)
-        self.declare_parameter("start_step", defaults.start_step)
-        self.declare_parameter("refresh_every", defaults.refresh_every)
-        self.declare_parameter("prefix", defaults.prefix)
-        self.declare_parameter("chunk_size", defaults.chunk_size)
-        self.declare_parameter("match_timeout_s", defaults.match_timeout_s)
-        bag_path = str(self.get_parameter("bag").value)
-        curriculum = Curriculum.parse(str(self.get_parameter("curriculum").value))
-        start_step = int(self.get_parameter("start_step").value)
-        refresh_every = int(self.get_parameter("refresh_every").value)
-        self.chunk_size = int(self.get_parameter("chunk_size").value)
-        self.match_timeout_s = float(self.get_parameter("match_timeout_s").value)
+        values = declare_parameters(self, PLAYER.parameters)
+        warn_undeclared(self)
+        bag_path = str(require(values, "bag", "player"))
+        curriculum = Curriculum.parse(str(values["curriculum"]))
+        start_step = int(values["start_step"])
+        refresh_every = int(values["refresh_every"])
+        self.chunk_size = int(values["chunk_size"])
+        self.match_timeout_s = float(values["match_timeout"])
         if self.chunk_size < 1:
             raise DcurError(f"player chunk_size must be >= 1, got {self.chunk_size}")
-        self.topics = PlayerTopics.under(str(self.get_parameter("prefix").value))
+        self.topics = PlayerTopics()
 
         from dcur_ros.bag import load_teacher_bag  # pulls in rosbags; only the player needs it
 
@@ -214,18 +104,23 @@ class PlayerNode(Node):
         self.schedule = CurriculumSchedule(curriculum, self.n, start_step, refresh_every)
         self.spec = curriculum.spec
         self.released = 0
+        provenance = bag.provenance
+        self.info = PlayerInfo(
+            total=self.n, released=0, curriculum=self.spec, start_step=start_step,
+            refresh_every=refresh_every, observation_dim=self.arrays.observation_dim,
+            action_dim=self.arrays.action_dim, env_id=str(provenance.get("dcur.env_id", "")), bag=bag_path,
+        )
 
         self.batches_pub = self.create_publisher(TransitionBatch, self.topics.batches, LOSSLESS_QOS)
         self.window_pub = self.create_publisher(CurriculumWindow, self.topics.window, WINDOW_QOS)
-        self.info_pub = self.create_publisher(CurriculumWindow, self.topics.info, INFO_QOS)
+        self.info_pub = self.create_publisher(PlayerInfo, self.topics.info, INFO_QOS)
         self.create_subscription(StudentProgress, self.topics.progress, self._on_progress, LOSSLESS_QOS)
-        self.info_pub.publish(window_msg(0, 0, 0, 0, self.n, self.spec))
-        provenance = bag.provenance
+        self.info_pub.publish(self.info)
         self.get_logger().info(
-            f"bag {bag_path}: {self.n} transitions of {provenance.get('dcur.env_id', '?')} "
+            f"bag {bag_path}: {self.n} transitions of {self.info.env_id or '?'} "
             f"(obs {self.arrays.observation_dim}, act {self.arrays.action_dim}); curriculum {self.spec}, "
             f"start_step {start_step}, refresh_every {refresh_every}, chunks of {self.chunk_size}; "
-            f"topics under {self.topics.info.rsplit('/', 2)[0]}"
+            f"topics under {self.get_namespace()}"
         )
 
     def _wait_for_student(self) -> None:
@@ -249,43 +144,28 @@ class PlayerNode(Node):
             stop = min(high, self.released + self.chunk_size)
             self.batches_pub.publish(encode_batch(self.arrays, self.released, stop))
             self.released = stop
-        answer = window_msg(step, low, high, self.released, self.n, self.spec)
-        self.window_pub.publish(answer)
+        self.window_pub.publish(CurriculumWindow(step=step, low=low, high=high, released=self.released,
+                                                 total=self.n, curriculum=self.spec))
         # The latched info tells a student that joins later that this player is taken.
-        self.info_pub.publish(answer)
+        self.info.released = self.released
+        self.info_pub.publish(self.info)
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--bag", required=True, help="the teacher's bag directory")
-    parser.add_argument("--curriculum", default="all",
-                        help="e.g. add:f=50K, add:p=800K,f=0, scale:c=1.1, all")
-    parser.add_argument("--start-step", type=int, default=1000, help="student clock start (update_after)")
-    parser.add_argument("--refresh-every", type=int, default=50, help="window refresh period (update_every)")
-    parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="topic prefix")
-    parser.add_argument("--chunk-size", type=int, default=DEFAULT_CHUNK, help="transitions per batch message")
-    parser.add_argument("--match-timeout-s", type=float, default=10.0,
-                        help="how long to wait for the student's readers before releasing")
+def main(args: list[str] | None = None) -> int:
+    """`python -m dcur_nodes.player --ros-args ...` (or `ros2 run dcur_nodes player`)."""
+    def body(stop: StopFlag) -> None:
+        node = None
+        try:
+            node = PlayerNode()
+            executor = rclpy.executors.SingleThreadedExecutor()
+            executor.add_node(node)
+            while not stop:
+                executor.spin_once(timeout_sec=0.1)
+        finally:
+            shutdown_ros(node)
 
-
-def main(args: argparse.Namespace, ros_args: list[str]) -> int:
-    stop = init_ros(ros_args)
-    node = None
-    try:
-        node = PlayerNode(args)
-        executor = rclpy.executors.SingleThreadedExecutor()
-        executor.add_node(node)
-        while not stop:
-            executor.spin_once(timeout_sec=0.1)
-        return 0
-    except DcurError as exc:
-        print(f"dcur player: error: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        shutdown_ros(node)
+    return run_node("player", body, args)
 
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser()
-    add_arguments(parser)
-    known, rest = parser.parse_known_args()
-    sys.exit(main(known, rest))
+    sys.exit(main())

@@ -1,19 +1,19 @@
 """The simulator node: a gymnasium environment answering reset and step requests.
 
-Training steps (`{prefix}/sim/step`) are published on `{prefix}/transitions`, with a
-gap-free index, and finished episodes on `{prefix}/episodes`. A second environment,
-seeded apart, answers `{prefix}/sim/eval/...` for test episodes; it is never
+Training steps (service `sim/step`) are published on `transitions`, with a gap-free
+index, and finished episodes on `episodes`. A second environment, seeded apart,
+answers `sim/eval/reset` and `sim/eval/step` for test episodes; it is never
 published, so evaluation cannot disturb the training episodes or their index.
+`sim/describe` tells the spaces. All names are relative: they resolve in the node's
+namespace (`--ros-args -r __ns:=/lab/run3`). Parameters: see `dcur node simulator --help`.
 
-The node serves its services from a wait set that holds only them (`serve`), built
-once, instead of `executor.spin_once`, which rebuilds a wait set over every entity
-and a timeout timer for each request; the executor still runs whatever else the node
-has (QoS event handlers) whenever the services are idle and every few hundred requests.
+The node serves its services through `dcur_nodes.waitset.serve_services` (`serve`):
+from a wait set that holds only them where rclpy allows, instead of
+`executor.spin_once` per request, with the executor as the fallback.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 import rclpy
@@ -21,39 +21,32 @@ from dcur_interfaces.msg import EpisodeResult as EpisodeResultMsg
 from dcur_interfaces.msg import Transition as TransitionMsg
 from dcur_interfaces.srv import DescribeEnv, ResetEnv, StepEnv
 from dcur_nodes.common import (
-    DEFAULT_PREFIX,
     LOSSLESS_QOS,
     StopFlag,
+    declare_parameters,
     episode_to_msg,
-    fill_transition_msg,
-    init_ros,
+    run_node,
     shutdown_ros,
+    warn_undeclared,
 )
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from dcur_nodes.waitset import serve_services
 from rclpy.node import Node
 
 from dcur_ros.errors import DcurError, InvalidAction
+from dcur_ros.launch.nodes import SIMULATOR
+from dcur_ros.messages import fill_transition
 from dcur_ros.sim import EVAL_SEED_OFFSET, Simulator
-
-IDLE_WAIT_NS = 100_000_000
-"""How long `serve` waits for a request before it checks the stop flag and spins the executor."""
-SPIN_EVERY = 500
-"""`serve` also lets the executor run once every this many requests."""
 
 
 class SimulatorNode(Node):
-    def __init__(self, defaults: argparse.Namespace) -> None:
+    def __init__(self) -> None:
         super().__init__("simulator")
-        self.declare_parameter("env_id", defaults.env)
-        self.declare_parameter("seed", defaults.seed)
-        self.declare_parameter("max_episode_steps", defaults.max_episode_steps)
-        self.declare_parameter("clip_actions", defaults.clip_actions)
-        self.declare_parameter("prefix", defaults.prefix)
-        env_id = self.get_parameter("env_id").value
-        seed = int(self.get_parameter("seed").value)
-        max_steps = int(self.get_parameter("max_episode_steps").value) or None
-        clip = bool(self.get_parameter("clip_actions").value)
-        prefix = str(self.get_parameter("prefix").value).rstrip("/")
+        values = declare_parameters(self, SIMULATOR.parameters)
+        warn_undeclared(self)
+        env_id = str(values["env_id"])
+        seed = int(values["seed"])
+        max_steps = int(values["max_episode_steps"]) or None
+        clip = bool(values["clip_actions"])
 
         self.train_env = Simulator(env_id, seed, max_steps, clip)
         self.eval_env = Simulator(env_id, seed + EVAL_SEED_OFFSET, max_steps, clip)
@@ -62,17 +55,17 @@ class SimulatorNode(Node):
         """When True, training steps queue their messages in `outbox`, to be published once the
         response is on its way (`serve` does this, which takes publishing off the round trip)."""
         self.outbox: list = []
-        self.transitions_pub = self.create_publisher(TransitionMsg, f"{prefix}/transitions", LOSSLESS_QOS)
-        self.episodes_pub = self.create_publisher(EpisodeResultMsg, f"{prefix}/episodes", LOSSLESS_QOS)
-        self.create_service(ResetEnv, f"{prefix}/sim/reset", self._reset_train)
-        self.create_service(StepEnv, f"{prefix}/sim/step", self._step_train)
-        self.create_service(ResetEnv, f"{prefix}/sim/eval/reset", self._reset_eval)
-        self.create_service(StepEnv, f"{prefix}/sim/eval/step", self._step_eval)
-        self.create_service(DescribeEnv, f"{prefix}/sim/describe", self._describe)
+        self.transitions_pub = self.create_publisher(TransitionMsg, "transitions", LOSSLESS_QOS)
+        self.episodes_pub = self.create_publisher(EpisodeResultMsg, "episodes", LOSSLESS_QOS)
+        self.create_service(ResetEnv, "sim/reset", self._reset_train)
+        self.create_service(StepEnv, "sim/step", self._step_train)
+        self.create_service(ResetEnv, "sim/eval/reset", self._reset_eval)
+        self.create_service(StepEnv, "sim/eval/step", self._step_eval)
+        self.create_service(DescribeEnv, "sim/describe", self._describe)
         spec = self.train_env.spec
         self.get_logger().info(
             f"{env_id} (obs {spec.observation_dim}, act {spec.action_dim}), seed {seed}, "
-            f"services under {prefix}/sim"
+            f"services under {self.get_namespace().rstrip('/')}/sim"
         )
 
     def _reset(self, env: Simulator, request: ResetEnv.Request, response: ResetEnv.Response):
@@ -93,7 +86,7 @@ class SimulatorNode(Node):
         except InvalidAction as exc:
             response.success, response.error = False, str(exc)
             return response
-        msg = fill_transition_msg(response.transition, transition)
+        msg = fill_transition(response.transition, transition)
         response.success = True
         if publish:
             outgoing = [(self.transitions_pub, msg)]
@@ -140,67 +133,25 @@ class SimulatorNode(Node):
 
 
 def serve(node: SimulatorNode, executor: rclpy.executors.Executor, stop: StopFlag) -> None:
-    """Answer `node`'s service requests, as the executor would, until `stop` is set.
-
-    Each response is sent before the transition (and episode) it carries is published,
-    so the caller can go on while the simulator publishes; the order on every topic is
-    unchanged.
-    """
+    """Answer `node`'s requests until `stop` is set, each response sent before what it publishes."""
     node.defer_publishing = True
-    context_handle = node.context.handle
-    services: tuple = ()
-    wait_set = None
-    served = 0
-    while not stop:
-        current = tuple(node.services)
-        if wait_set is None or current != services:
-            services = current
-            wait_set = _rclpy.WaitSet(0, 0, 0, 0, len(services), 0, context_handle)
-        taken = []
-        with context_handle:
-            wait_set.clear_entities()
-            for service in services:
-                wait_set.add_service(service.handle)
-            wait_set.wait(IDLE_WAIT_NS)
-            for i, service in enumerate(services):
-                if wait_set.is_ready("service", i):
-                    with service.handle:
-                        request, header = service.handle.service_take_request(service.srv_type.Request)
-                    if header is not None:
-                        taken.append((service, request, header))
-        for service, request, header in taken:
-            service.send_response(service.callback(request, service.srv_type.Response()), header)
-            node.publish_outbox()
-        served += len(taken)
-        if not taken or served >= SPIN_EVERY:
-            served = 0
-            executor.spin_once(timeout_sec=0)
-            node.publish_outbox()
+    serve_services(node, executor, stop, after_response=node.publish_outbox)
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--env", default="Hopper-v5", help="gymnasium environment id")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--max-episode-steps", type=int, default=0, help="0: the environment's own limit")
-    parser.add_argument("--clip-actions", action="store_true", help="clip out-of-bounds actions")
-    parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="topic and service prefix")
+def main(args: list[str] | None = None) -> int:
+    """`python -m dcur_nodes.simulator --ros-args ...` (or `ros2 run dcur_nodes simulator`)."""
+    def body(stop: StopFlag) -> None:
+        node = None
+        try:
+            node = SimulatorNode()
+            executor = rclpy.executors.SingleThreadedExecutor()
+            executor.add_node(node)
+            serve(node, executor, stop)
+        finally:
+            shutdown_ros(node)
 
-
-def main(args: argparse.Namespace, ros_args: list[str]) -> int:
-    stop = init_ros(ros_args)
-    node = None
-    try:
-        node = SimulatorNode(args)
-        executor = rclpy.executors.SingleThreadedExecutor()
-        executor.add_node(node)
-        serve(node, executor, stop)
-        return 0
-    finally:
-        shutdown_ros(node)
+    return run_node("simulator", body, args)
 
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser()
-    add_arguments(parser)
-    known, rest = parser.parse_known_args()
-    sys.exit(main(known, rest))
+    sys.exit(main())

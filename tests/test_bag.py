@@ -28,9 +28,9 @@ from dcur_ros.bag import (
     verify_bag,
 )
 from dcur_ros.bag.reader import scan_mcap
-from dcur_ros.bag.schema import encode_transition, serialize, transition_to_msg
 from dcur_ros.cli import bag as bag_cli
 from dcur_ros.errors import BagError, ContinuityError, DcurError
+from dcur_ros.messages import encode_transition
 from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition
 
 REPO = Path(__file__).resolve().parents[1]
@@ -191,9 +191,9 @@ def test_provenance_round_trip(bag) -> None:
 
 def test_write_raw_equals_typed(tmp_path: Path) -> None:
     transitions, _ = make_history(30)
-    assert encode_transition(transitions[3]) == serialize(
-        transition_to_msg(transitions[3]), "dcur_interfaces/msg/Transition"
-    )
+    from tests.helpers.cdr_reference import encode_transition as handwritten
+
+    assert encode_transition(transitions[3]) == handwritten(transitions[3])
     for name, raw in (("typed", False), ("raw", True)):
         with BagWriter(tmp_path / name, PROVENANCE) as writer:
             for t in transitions:
@@ -338,7 +338,6 @@ def test_cli_functions(bag, tmp_path: Path) -> None:
     assert proc.returncode == 1 and "empty directory" in proc.stdout
 
 
-@pytest.mark.skipif(not (REPO / "dcur_ros" / "cli.py").exists(), reason="main CLI not written yet")
 def test_main_cli(bag, tmp_path: Path) -> None:
     good, _, _ = bag
     proc = _cli("-m", "dcur_ros.cli", "bag", "verify", str(good))

@@ -119,7 +119,7 @@ def test_a_dead_node_stops_the_student_and_keeps_its_csv(teacher_dir, tmp_path, 
             progress = out / "progress.csv"
             return progress.exists() and len(progress.read_text().splitlines()) >= 2
         wait_for(first_epoch, 240, "the student's first epoch")
-        pid = child_running(learn.pid, f"node {victim}")
+        pid = child_running(learn.pid, f"dcur_nodes.{victim}")
         assert pid is not None
         os.kill(pid, signal.SIGKILL)
         _, stderr = learn.communicate(timeout=60)

@@ -83,7 +83,7 @@ def test_logger_exits_non_zero_on_a_gap_and_keeps_the_bag(processes, tmp_path):
     logger = processes.dcur("logger", "node", "logger", "--out", str(bag), "--provenance", provenance,
                             "--describe-timeout", "0")
     with ros_client("gap_publisher") as (node, _executor):
-        publisher = node.create_publisher(TransitionMsg, "/dcur/transitions", LOSSLESS_QOS)
+        publisher = node.create_publisher(TransitionMsg, "transitions", LOSSLESS_QOS)
         wait_for(lambda: publisher.get_subscription_count() >= 1, 60, "the logger to subscribe")
         for index in (0, 1, 2, 4, 5):
             msg = TransitionMsg(index=index, observation=[0.0, 1.0], action=[0.5],

@@ -7,7 +7,8 @@ import math
 import pytest
 
 from dcur_ros.cli import main
-from dcur_ros.results.runlog import read_progress
+from dcur_ros.config import TrainConfig
+from dcur_ros.results.runlog import read_config, read_progress
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -22,11 +23,16 @@ def test_overlap_is_logged_per_epoch_only_when_asked(tmp_path):
     with_overlap, without = tmp_path / "with", tmp_path / "without"
     common = ["learn", "--in-process", "--bag", str(teacher), "--algo", "td3", "--curriculum", "scale:c=1.0",
               "--epochs", "2", *SMALL]
-    assert main([*common, "--out", str(with_overlap), "--set", "overlap_states=400"]) == 0
+    assert main([*common, "--out", str(with_overlap), "--set", "overlap_states=400",
+                 "--set", "overlap_epochs=30"]) == 0
     assert main([*common, "--out", str(without)]) == 0
     rows = read_progress(with_overlap)
     assert len(rows) == 2
     for row in rows:
         assert 0.0 <= row["overlap"] <= 1.0
     assert all(math.isnan(row["overlap"]) for row in read_progress(without))
+    recorded = read_config(with_overlap)["train"]  # the classifier's settings are in config.json
+    assert recorded["overlap_epochs"] == 30 and recorded["overlap_lr"] == TrainConfig.overlap_lr
+    assert recorded["overlap_hidden_sizes"] == list(TrainConfig.overlap_hidden_sizes)
+    assert read_config(without)["train"]["overlap_epochs"] == TrainConfig.overlap_epochs
     assert all(math.isnan(row["overlap"]) for row in read_progress(teacher)), "teachers have no overlap"

@@ -9,22 +9,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from dcur_interfaces.msg import TransitionBatch
 from dcur_nodes.feed import PlayerFeed
-from dcur_nodes.player import CDR_HEADER, batch_layout, decode_batch, encode_batch
-from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from dcur_ros.bag import BagWriter
-from dcur_ros.bag.schema import (
-    TOPIC_TYPES,
-    TRANSITIONS_TOPIC,
-    encode_provenance,
-    encode_transition,
-    get_dcur_typestore,
-)
+from dcur_ros.bag.schema import TOPIC_TYPES, TRANSITIONS_TOPIC, encode_provenance
 from dcur_ros.curriculum import Curriculum, CurriculumSchedule
 from dcur_ros.errors import ContinuityError, DcurError, NodeDied
+from dcur_ros.messages import encode_transition, get_typestore
 from dcur_ros.transitions import Transition, TransitionArrays
 from tests.conftest import run_dcur
 from tests.rosclient import ros_client
@@ -80,7 +72,7 @@ def start_player(processes, bag: Path, curriculum: str, name: str = "player"):
 def make_feed(node, executor, **kwargs) -> PlayerFeed:
     options = {"start_step": START, "refresh_every": EVERY, "startup_timeout_s": 60.0,
                "window_timeout_s": 20.0, **kwargs}
-    return PlayerFeed(node, executor, "/dcur", (OBS, ACT), **options)
+    return PlayerFeed(node, executor, (OBS, ACT), **options)
 
 
 def assert_same_rows(feed: PlayerFeed, arrays: TransitionArrays) -> None:
@@ -93,58 +85,6 @@ def assert_same_rows(feed: PlayerFeed, arrays: TransitionArrays) -> None:
 
 
 # --------------------------------------------------------------------------- wire format
-
-
-def _meaningful(count: int, obs_dim: int, act_dim: int) -> np.ndarray:
-    """A mask of the bytes that are not alignment padding (rclpy leaves padding uninitialised)."""
-    offsets, size = batch_layout(count, obs_dim, act_dim)
-    mask = np.zeros(len(CDR_HEADER) + size, dtype=bool)
-    mask[: len(CDR_HEADER) + 20] = True
-    per_row = (1, 1, obs_dim, act_dim, 1, obs_dim, 1, 1)
-    itemsize = (4, 4, 8, 8, 8, 8, 1, 1)
-    for (length_at, data_at), width, item in zip(offsets, per_row, itemsize, strict=True):
-        mask[4 + length_at : 4 + length_at + 4] = True
-        mask[4 + data_at : 4 + data_at + count * width * item] = True
-    return mask
-
-
-@pytest.mark.parametrize(("count", "obs_dim", "act_dim"), [(0, 11, 3), (1, 11, 3), (5, 3, 1), (7, 2, 2),
-                                                           (64, 17, 6)])
-def test_cdr_encoder_matches_rclpy_serialization(count, obs_dim, act_dim):
-    arrays = random_arrays(count + 3, obs_dim, act_dim, first_index=40, seed=count)
-    mine = encode_batch(arrays, 3, count + 3)
-    msg = TransitionBatch(
-        first_index=43, count=count, observation_dim=obs_dim, action_dim=act_dim,
-        episode=arrays.episode[3:], step=arrays.step[3:], observations=arrays.observations[3:].ravel(),
-        actions=arrays.actions[3:].ravel(), rewards=arrays.rewards[3:],
-        next_observations=arrays.next_observations[3:].ravel(),
-        terminated=arrays.terminated[3:].tolist(), truncated=arrays.truncated[3:].tolist(),
-    )
-    reference = serialize_message(msg)
-    assert mine[:4] == b"\x00\x01\x00\x00"
-    # rclpy's buffer may be longer (an estimated size); every field byte must agree.
-    assert len(reference) >= len(mine)
-    mask = _meaningful(count, obs_dim, act_dim)
-    ours, theirs = np.frombuffer(mine, np.uint8), np.frombuffer(reference, np.uint8)[: len(mine)]
-    assert np.array_equal(ours[mask], theirs[mask])
-
-    back = deserialize_message(mine, TransitionBatch)
-    header = (back.first_index, back.count, back.observation_dim, back.action_dim)
-    assert header == (43, count, obs_dim, act_dim)
-    np.testing.assert_array_equal(back.next_observations, arrays.next_observations[3:].ravel())
-    assert list(back.truncated) == arrays.truncated[3:].tolist()
-
-    decoded = decode_batch(reference)
-    assert decoded.first_index == 43 and len(decoded) == count
-    for name in ("episode", "step", "observations", "actions", "rewards", "next_observations",
-                 "terminated", "truncated"):
-        np.testing.assert_array_equal(getattr(decoded, name), getattr(arrays, name)[3:], err_msg=name)
-
-
-def test_decode_rejects_truncated_message():
-    data = encode_batch(random_arrays(10), 0, 10)
-    with pytest.raises(ContinuityError, match="truncated"):
-        decode_batch(data[:-5])
 
 
 # --------------------------------------------------------------------------- protocol
@@ -194,11 +134,9 @@ def test_a_second_student_is_refused(processes, teacher_bag):
 def test_bag_dims_differing_from_the_env_are_refused(processes, teacher_bag):
     bag, _ = teacher_bag
     start_player(processes, bag, "scale:c=1.0")
-    with ros_client("student_dims") as (node, executor):
-        feed = PlayerFeed(node, executor, "/dcur", (17, 6), start_step=START, refresh_every=EVERY,
-                          startup_timeout_s=60.0)
-        with pytest.raises(ContinuityError, match=r"obs_dim=11, act_dim=3.*obs_dim=17, act_dim=6"):
-            feed.window(START)
+    with ros_client("student_dims") as (node, executor), \
+            pytest.raises(ContinuityError, match=r"obs_dim=11, act_dim=3.*obs_dim=17, act_dim=6"):
+        PlayerFeed(node, executor, (17, 6), start_step=START, refresh_every=EVERY, startup_timeout_s=60.0)
 
 
 # --------------------------------------------------------------------------- faults
@@ -233,7 +171,7 @@ def test_bag_with_a_gap_exits_with_one_line_error(ros_env, tmp_path):
         writer.set_custom_data(key, value)
     writer.open()
     connection = writer.add_connection(TRANSITIONS_TOPIC, TOPIC_TYPES[TRANSITIONS_TOPIC],
-                                       typestore=get_dcur_typestore())
+                                       typestore=get_typestore())
     for i in (0, 1, 3):
         writer.write(connection, 1000 + i, encode_transition(Transition(
             i, 0, i, np.zeros(OBS), np.zeros(ACT), 0.0, np.zeros(OBS), False, False)))

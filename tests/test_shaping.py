@@ -90,7 +90,8 @@ def test_shaping_errors() -> None:
     with pytest.raises(DcurError, match="alpha"):
         RewardShaper(FirstCoordinate(), alpha=0.0)
     with pytest.raises(DcurError, match=r"whole teacher data up front.*--in-process"):
-        make_time_shaper(timed_teacher(100, size=40), 1.0, True, False, epochs=1, seed=0)
+        make_time_shaper(timed_teacher(100, size=40), TrainConfig(time_shaping_alpha=1.0,
+                                                                  time_predictor_epochs=1))
     cfg = RunConfig("td3", TrainConfig(), default_algo_config("td3"))
     for override, match in (("time_shaping_alpha=-1", "time_shaping_alpha"),
                             ("time_predictor_epochs=0", "time_predictor_epochs"),
@@ -101,6 +102,32 @@ def test_shaping_errors() -> None:
                                 "time_shaping_baseline=false", "time_predictor_epochs=3"])
     assert (cfg.train.time_shaping_alpha, cfg.train.time_shaping_sparse, cfg.train.time_shaping_baseline,
             cfg.train.time_predictor_epochs) == (0.5, True, False, 3)
+
+
+def test_time_predictor_settings_come_from_the_config() -> None:
+    teacher = timed_teacher(300)
+    cfg = apply_overrides(RunConfig("td3", TrainConfig(), default_algo_config("td3")), [
+        "time_shaping_alpha=0.5", "time_shaping_baseline=false", "time_predictor_epochs=2",
+        "time_predictor_hidden_sizes=8,4", "time_predictor_lr=3e-3", "time_predictor_batch_size=32",
+        "time_predictor_val_fraction=0", "seed=4",
+    ])
+    shaper = make_time_shaper(teacher, cfg.train)
+    assert (shaper.alpha, shaper.baseline, shaper.sparse) == (0.5, False, False)
+    widths = [m.out_features for m in shaper.predictor.net if isinstance(m, nn.Linear)]
+    assert widths == [8, 4, 1]
+    assert np.isnan(shaper.predictor.val_mse)  # time_predictor_val_fraction=0 holds nothing out
+    again = train_time_predictor(teacher, epochs=2, batch_size=32, lr=3e-3, seed=4, val_fraction=0.0,
+                                 hidden_sizes=(8, 4))
+    for (name, a), (_, b) in zip(shaper.predictor.state_dict().items(), again.state_dict().items(),
+                                 strict=True):
+        assert torch.equal(a, b), name
+    # The defaults of train_time_predictor are TrainConfig's.
+    default = make_time_shaper(teacher, TrainConfig(time_shaping_alpha=1.0, time_predictor_epochs=1))
+    plain = train_time_predictor(teacher, epochs=1)
+    for (name, a), (_, b) in zip(default.predictor.state_dict().items(), plain.state_dict().items(),
+                                 strict=True):
+        assert torch.equal(a, b), name
+    assert [m.out_features for m in plain.net if isinstance(m, nn.Linear)] == [256, 256, 1]
 
 
 def test_student_with_time_shaping(tmp_path_factory: pytest.TempPathFactory, tmp_path: Path,

@@ -15,9 +15,9 @@ pytestmark = pytest.mark.timeout(120)
 def test_wrong_actions_get_error_replies(processes):
     processes.dcur("simulator", "node", "simulator", "--env", "Hopper-v5", "--seed", "3")
     with ros_client("wrong_action_client") as (node, executor):
-        describe = node.create_client(DescribeEnv, "/dcur/sim/describe")
-        reset = node.create_client(ResetEnv, "/dcur/sim/reset")
-        step = node.create_client(StepEnv, "/dcur/sim/step")
+        describe = node.create_client(DescribeEnv, "sim/describe")
+        reset = node.create_client(ResetEnv, "sim/reset")
+        step = node.create_client(StepEnv, "sim/step")
         spec = call(node, executor, describe, DescribeEnv.Request(), timeout=60)
         assert (spec.env_id, spec.observation_dim, spec.action_dim) == ("Hopper-v5", 11, 3)
 
@@ -47,8 +47,8 @@ def test_wrong_actions_get_error_replies(processes):
 def test_clip_actions_clips_instead_of_rejecting(processes):
     processes.dcur("simulator", "node", "simulator", "--env", "Hopper-v5", "--clip-actions")
     with ros_client("clip_client") as (node, executor):
-        reset = node.create_client(ResetEnv, "/dcur/sim/reset")
-        step = node.create_client(StepEnv, "/dcur/sim/step")
+        reset = node.create_client(ResetEnv, "sim/reset")
+        step = node.create_client(StepEnv, "sim/step")
         assert call(node, executor, reset, ResetEnv.Request(seed=5), timeout=60).success
         reply = call(node, executor, step, StepEnv.Request(action=[2.0, -3.0, 0.5]))
         assert reply.success, reply.error

@@ -66,7 +66,7 @@ def test_killing_the_simulator_stops_all_and_keeps_the_bag(tmp_path, ros_env):
     teach = _start_teach(out, ros_env)
     try:
         _wait_for_first_epoch(teach, out)
-        simulator = child_running(teach.pid, "node simulator")
+        simulator = child_running(teach.pid, "dcur_nodes.simulator")
         assert simulator is not None
         os.kill(simulator, signal.SIGKILL)
         _, stderr = teach.communicate(timeout=60)
@@ -77,7 +77,7 @@ def test_killing_the_simulator_stops_all_and_keeps_the_bag(tmp_path, ros_env):
     assert "simulator" in stderr and "SIGKILL" in stderr, stderr
     assert "Traceback" not in stderr
     time.sleep(0.5)
-    assert child_running(teach.pid, "node") is None, "all nodes must have stopped"
+    assert child_running(teach.pid, "dcur_nodes.") is None, "all nodes must have stopped"
 
     bag = out / "bag"
     if not (bag / "metadata.yaml").exists():

@@ -1,1 +1,1 @@
-"""The ideas of the paper's appendix: overlap diagnostic, time-predictor shaping, reordering, noisy rollouts."""
+"""The paper's appendix ideas: overlap diagnostic, time-predictor shaping, reordering, noisy rollouts."""

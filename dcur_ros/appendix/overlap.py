@@ -3,7 +3,9 @@
 A binary classifier (MLP 256x256 like the policy network, one scalar output) learns to
 tell student states from an equal number of teacher states; Acc is its validation
 accuracy once it stops improving. Acc = 0.5 (chance) gives overlap 1 (indistinguishable
-state distributions), Acc = 1 gives overlap 0 (fully separable).
+state distributions), Acc = 1 gives overlap 0 (fully separable). The classifier's
+settings are TrainConfig's `overlap_*` fields (`--set overlap_lr=...`), recorded in each
+run's config.json.
 
 The teacher states come from the curriculum's eligible window at the student's epoch.
 Counts are equalised as the paper says: if the window holds fewer states than the
@@ -14,12 +16,14 @@ teacher window is subsampled to the student count.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
 from dcur_ros.buffers import TeacherData
+from dcur_ros.config import TrainConfig
 from dcur_ros.errors import DcurError
 
 
@@ -64,27 +68,44 @@ def _accuracy(net: nn.Module, x: torch.Tensor, y: torch.Tensor) -> float:
         return float(((net(x).squeeze(-1) > 0).float() == y).float().mean())
 
 
+_DEFAULTS = TrainConfig()
+
+
+def classifier_options(train_cfg: TrainConfig) -> dict[str, Any]:
+    """The keyword arguments of `overlap` from a run's `overlap_*` settings."""
+    return {
+        "val_fraction": train_cfg.overlap_val_fraction,
+        "hidden": train_cfg.overlap_hidden_sizes,
+        "lr": train_cfg.overlap_lr,
+        "batch_size": train_cfg.overlap_batch_size,
+        "max_epochs": train_cfg.overlap_epochs,
+        "patience": train_cfg.overlap_patience,
+        "standardize": train_cfg.overlap_standardize,
+    }
+
+
 def overlap(
     student_states: np.ndarray,
     teacher_states: np.ndarray,
     seed: int = 0,
     *,
-    val_fraction: float = 0.2,
-    hidden: tuple[int, ...] = (256, 256),
-    lr: float = 1e-3,
-    batch_size: int = 256,
-    max_epochs: int = 100,
-    patience: int = 5,
-    standardize: bool = True,
+    val_fraction: float = _DEFAULTS.overlap_val_fraction,
+    hidden: tuple[int, ...] = _DEFAULTS.overlap_hidden_sizes,
+    lr: float = _DEFAULTS.overlap_lr,
+    batch_size: int = _DEFAULTS.overlap_batch_size,
+    max_epochs: int = _DEFAULTS.overlap_epochs,
+    patience: int = _DEFAULTS.overlap_patience,
+    standardize: bool = _DEFAULTS.overlap_standardize,
 ) -> OverlapResult:
     """f_olap between two state sets; counts are equalised first. Deterministic in `seed`.
 
-    Training stops when validation accuracy has not improved for `patience` epochs
-    (or after `max_epochs`); Acc is the best validation accuracy seen. States are
-    standardised with the training split's mean and std because MuJoCo state
-    components differ in scale by orders of magnitude (an implementation choice; the
-    paper does not say). Overlap is clipped to [0, 1]: a validation accuracy a little
-    under chance is noise, not "more than full" overlap.
+    The settings default to TrainConfig's `overlap_*` fields (a run passes its own
+    through `classifier_options`). Training stops when validation accuracy has not
+    improved for `patience` epochs (or after `max_epochs`); Acc is the best validation
+    accuracy seen. With `standardize`, states are standardised with the training split's
+    mean and std because MuJoCo state components differ in scale by orders of magnitude
+    (an implementation choice; the paper does not say). Overlap is clipped to [0, 1]: a
+    validation accuracy a little under chance is noise, not "more than full" overlap.
     """
     rng = np.random.default_rng(seed)
     student_states = np.asarray(student_states, dtype=np.float32)
@@ -162,7 +183,10 @@ def overlap_with_teacher(
     seed: int = 0,
     **kwargs: object,
 ) -> OverlapResult:
-    """f_olap between student states and the teacher states in the curriculum window [low, high)."""
+    """f_olap between student states and the teacher states in the curriculum window [low, high).
+
+    `kwargs` go to `overlap` (e.g. `**classifier_options(train_cfg)`).
+    """
     low, high = window
     if high > teacher.size or low < 0 or high < low:
         raise DcurError(f"overlap window [{low}, {high}) is outside the {teacher.size} teacher states held")

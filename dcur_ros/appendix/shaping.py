@@ -10,6 +10,10 @@ in the teacher's training history. A tuple (s, a, r, s') then gets the reward
 
 As in the paper's equation, h(s') is used as is at terminal states (no zeroing).
 
+The predictor's settings (sizes, learning rate, batch size, epochs, held-out share) are
+TrainConfig's `time_predictor_*` fields (`--set time_predictor_lr=...`), recorded in each
+run's config.json.
+
 `RewardShaper.shape` rewrites *every* row of a minibatch, teacher tuples and the
 student's own online tuples alike: the mixed sampler draws both into one batch, and
 shaping only part of it would mix two reward scales in one critic.
@@ -30,16 +34,10 @@ from torch import nn
 
 from dcur_ros.algos.nets import mlp
 from dcur_ros.buffers import Batch, TeacherData
+from dcur_ros.config import TrainConfig
 from dcur_ros.errors import DcurError
 
-DEFAULT_HIDDEN_SIZES = (256, 256)
-"""Hidden widths of the time predictor (like SpinningUp's policy networks)."""
-DEFAULT_BATCH_SIZE = 256
-"""Minibatch size of the time predictor's regression."""
-DEFAULT_LR = 1e-3
-"""Adam learning rate of the time predictor."""
-DEFAULT_VAL_FRACTION = 0.1
-"""Share of the teacher states held out to measure the predictor's validation MSE."""
+_DEFAULTS = TrainConfig()
 
 
 class TimePredictor(nn.Module):
@@ -50,7 +48,8 @@ class TimePredictor(nn.Module):
     training (`val_mse` is NaN when nothing was held out).
     """
 
-    def __init__(self, obs_dim: int, hidden_sizes: tuple[int, ...] = DEFAULT_HIDDEN_SIZES) -> None:
+    def __init__(self, obs_dim: int,
+                 hidden_sizes: tuple[int, ...] = _DEFAULTS.time_predictor_hidden_sizes) -> None:
         super().__init__()
         if obs_dim < 1:
             raise DcurError(f"time predictor obs_dim must be >= 1, got {obs_dim}")
@@ -80,18 +79,20 @@ def time_labels(size: int, n: int) -> np.ndarray:
 
 def train_time_predictor(
     teacher: TeacherData,
-    epochs: int = 10,
-    batch_size: int = DEFAULT_BATCH_SIZE,
-    lr: float = DEFAULT_LR,
+    epochs: int = _DEFAULTS.time_predictor_epochs,
+    batch_size: int = _DEFAULTS.time_predictor_batch_size,
+    lr: float = _DEFAULTS.time_predictor_lr,
     seed: int = 0,
-    val_fraction: float = DEFAULT_VAL_FRACTION,
-    hidden_sizes: tuple[int, ...] = DEFAULT_HIDDEN_SIZES,
+    val_fraction: float = _DEFAULTS.time_predictor_val_fraction,
+    hidden_sizes: tuple[int, ...] = _DEFAULTS.time_predictor_hidden_sizes,
 ) -> TimePredictor:
     """Fit h(s_i) ~ i / N by MSE on the teacher states held (rows [0, teacher.size)).
 
     N is `teacher.n`, the full size of the teacher data. A random `val_fraction` of the
-    states is held out for `val_mse`. Deterministic given `seed` (and torch's thread
-    count); the global torch RNG is left as it was.
+    states is held out for `val_mse`. The settings default to TrainConfig's
+    `time_predictor_*` fields (a run passes its own through `make_time_shaper`).
+    Deterministic given `seed` (and torch's thread count); the global torch RNG is left
+    as it was.
     """
     if epochs < 1 or batch_size < 1:
         raise DcurError(f"time predictor epochs and batch_size must be >= 1, got {epochs}, {batch_size}")
@@ -174,17 +175,27 @@ class RewardShaper:
         return dataclasses.replace(batch, rew=rew)
 
 
-def make_time_shaper(teacher: TeacherData, alpha: float, baseline: bool, sparse: bool, epochs: int,
-                     seed: int) -> RewardShaper:
+def make_time_shaper(teacher: TeacherData, train_cfg: TrainConfig) -> RewardShaper:
     """Train a time predictor on the whole teacher data and wrap it in a `RewardShaper`.
 
-    Raises DcurError when the teacher data has not fully arrived (over ROS it comes
-    progressively, but h needs all N states up front).
+    Every setting comes from `train_cfg`: `time_shaping_alpha`, `time_shaping_baseline`,
+    `time_shaping_sparse`, the `time_predictor_*` fields, and `seed`. Raises DcurError
+    when the teacher data has not fully arrived (over ROS it comes progressively, but h
+    needs all N states up front).
     """
     if teacher.size < teacher.n:
         raise DcurError(
             f"time-predictor shaping needs the whole teacher data up front (have {teacher.size} of "
             f"{teacher.n} transitions); use --in-process"
         )
-    predictor = train_time_predictor(teacher, epochs=epochs, seed=seed)
-    return RewardShaper(predictor, alpha, baseline=baseline, sparse=sparse)
+    predictor = train_time_predictor(
+        teacher,
+        epochs=train_cfg.time_predictor_epochs,
+        batch_size=train_cfg.time_predictor_batch_size,
+        lr=train_cfg.time_predictor_lr,
+        seed=train_cfg.seed,
+        val_fraction=train_cfg.time_predictor_val_fraction,
+        hidden_sizes=train_cfg.time_predictor_hidden_sizes,
+    )
+    return RewardShaper(predictor, train_cfg.time_shaping_alpha,
+                        baseline=train_cfg.time_shaping_baseline, sparse=train_cfg.time_shaping_sparse)

@@ -3,7 +3,7 @@
 `open_bag` validates the rosbag2 directory with rosbags (metadata.yaml, MCAP summary and
 footer). Bulk data is then read by a linear scan of the MCAP data section
 (`scan_mcap`, plain `struct` over the chunk bytes) and decoded with one numpy
-structured view (`schema.decode_transitions`): rosbags' per-message iterator alone is
+structured view (`dcur_ros.messages.decode_transitions`): rosbags' per-message iterator alone is
 about 5x slower than the whole load (see benchmarks/bench_bag_loader.py).
 
 Every problem is a `BagError` (or `ContinuityError`) with a one-line message.
@@ -21,16 +21,9 @@ import numpy as np
 import yaml
 from rosbags.rosbag2 import Reader
 
-from dcur_ros.bag.schema import (
-    EPISODES_TOPIC,
-    EVALUATIONS_TOPIC,
-    TRANSITIONS_TOPIC,
-    decode_episode,
-    decode_evaluation,
-    decode_provenance,
-    decode_transitions_with_index,
-)
+from dcur_ros.bag.schema import EPISODES_TOPIC, EVALUATIONS_TOPIC, TRANSITIONS_TOPIC, decode_provenance
 from dcur_ros.errors import BagError, ContinuityError
+from dcur_ros.messages import decode_episode, decode_evaluation, decode_transitions_with_index
 from dcur_ros.transitions import EpisodeResult, EvaluationResult, TransitionArrays
 
 T = TypeVar("T")

@@ -27,9 +27,10 @@ from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
 from dcur_ros.bag.reader import _scan_bag, open_bag, read_custom_data, storage_files
-from dcur_ros.bag.schema import PROVENANCE_RECORD, TOPIC_TYPES, TRANSITIONS_TOPIC, peek_transition
+from dcur_ros.bag.schema import PROVENANCE_RECORD, TOPIC_TYPES, TRANSITIONS_TOPIC
 from dcur_ros.bag.writer import BagWriter
 from dcur_ros.errors import BagError, DcurError
+from dcur_ros.messages import peek_transition
 
 WORK_DIR = ".dcur-recover"
 BACKUP_SUFFIX = ".orig"

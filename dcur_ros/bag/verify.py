@@ -24,11 +24,10 @@ from dcur_ros.bag.schema import (
     PROVENANCE_KEYS,
     TOPIC_TYPES,
     TRANSITIONS_TOPIC,
-    decode_episode,
-    decode_evaluation,
     decode_provenance,
 )
 from dcur_ros.errors import BagError, DcurError
+from dcur_ros.messages import decode_episode, decode_evaluation
 from dcur_ros.transitions import EpisodeResult, TransitionArrays
 
 T = TypeVar("T")

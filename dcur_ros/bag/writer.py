@@ -37,14 +37,16 @@ from dcur_ros.bag.schema import (
     PROVENANCE_RECORD,
     TOPIC_TYPES,
     TRANSITIONS_TOPIC,
-    encode_episode,
-    encode_evaluation,
     encode_provenance,
-    encode_transition,
-    get_dcur_typestore,
-    peek_transition,
 )
 from dcur_ros.errors import BagError, ContinuityError, DcurError
+from dcur_ros.messages import (
+    encode_episode,
+    encode_evaluation,
+    encode_transition,
+    get_typestore,
+    peek_transition,
+)
 from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition
 
 ROSBAG2_VERSION = 9
@@ -122,7 +124,7 @@ class BagWriter:
         self._writer = Writer(self.path, version=ROSBAG2_VERSION, storage_plugin=StoragePlugin.MCAP)
         for key, value in custom.items():
             self._writer.set_custom_data(key, value)
-        typestore = get_dcur_typestore()
+        typestore = get_typestore()
         try:
             self._writer.open()
             self._write_provenance_record()

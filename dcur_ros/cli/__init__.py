@@ -7,32 +7,8 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+from dcur_ros.cli.node import run_node
 from dcur_ros.errors import DcurError
-
-NODES = ("simulator", "logger", "teacher", "player", "student")
-
-
-def _node_module(name: str):
-    return importlib.import_module(f"dcur_nodes.{name}")
-
-
-def _run_node(argv: Sequence[str]) -> int:
-    parser = argparse.ArgumentParser(
-        prog="dcur node",
-        description="Run one dcur-ros node in this process. Extra --ros-args are passed to rclpy.",
-    )
-    parser.add_argument("node", choices=NODES)
-    known = parser.parse_args(argv[:1])
-    module = _node_module(known.node)
-    node_parser = argparse.ArgumentParser(prog=f"dcur node {known.node}")
-    module.add_arguments(node_parser)
-    ros_args: list[str] = []
-    own = list(argv[1:])
-    if "--ros-args" in own:
-        cut = own.index("--ros-args")
-        own, ros_args = own[:cut], own[cut:]
-    args = node_parser.parse_args(own)
-    return int(module.main(args, ros_args) or 0)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -44,7 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
     node = sub.add_parser("node", help="run one node (simulator, logger, teacher, player, student)",
                           add_help=False)
     node.add_argument("rest", nargs=argparse.REMAINDER)
-    node.set_defaults(func=lambda args: _run_node(args.rest))
+    node.set_defaults(func=lambda args: run_node(args.rest))
     for module_name, adder in (
         ("dcur_ros.cli.bag", "add_bag_parser"),
         ("dcur_ros.cli.train", "add_teach_parser"),
@@ -52,6 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("dcur_ros.cli.report", "add_report_parser"),
         ("dcur_ros.cli.rollout", "add_rollout_parser"),
         ("dcur_ros.cli.data", "add_data_parser"),
+        ("dcur_ros.cli.config", "add_config_parser"),
 
         ("dcur_ros.cli.demo", "add_demo_parser"),
     ):
@@ -67,9 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:1] == ["node"] and len(argv) > 1 and argv[1] not in ("-h", "--help"):
+    if argv[:1] == ["node"]:
         try:
-            return _run_node(argv[1:])
+            return run_node(argv[1:])
         except DcurError as exc:
             print(f"dcur: error: {exc}", file=sys.stderr)
             return 2

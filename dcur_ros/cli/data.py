@@ -23,10 +23,8 @@ from pathlib import Path
 
 from dcur_ros.appendix.reorder import REORDER_KEYS, reorder
 from dcur_ros.errors import DcurError
+from dcur_ros.run import BAG_SUBDIR
 from dcur_ros.transitions import Transition, TransitionArrays
-
-BAG_SUBDIR = "bag"
-"""Where `dcur data reorder` puts the new bag inside its --out directory."""
 
 
 def add_data_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -62,7 +60,8 @@ def reorder_bag(source: Path | str, out: Path | str, by: str, overwrite: bool = 
     """Write `out`/bag, the teacher data of `source` reordered `by`; returns the new bag's path."""
     from dcur_ros.bag.reader import load_teacher_bag
     from dcur_ros.bag.writer import BagWriter
-    from dcur_ros.cli.train import check_out_dir, resolve_bag_path
+    from dcur_ros.run import prepare_out_dir as check_out_dir
+    from dcur_ros.run import resolve_bag_path
 
     if by not in REORDER_KEYS:
         raise DcurError(f"unknown reorder key {by!r}; choose one of {', '.join(REORDER_KEYS)}")

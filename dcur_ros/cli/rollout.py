@@ -14,8 +14,8 @@ from pathlib import Path
 from typing import Any
 
 from dcur_ros.appendix.rollout import NoiseSpec, RolloutSummary
-from dcur_ros.cli.train import BAG_SUBDIR
 from dcur_ros.errors import DcurError
+from dcur_ros.run import BAG_SUBDIR
 from dcur_ros.sim import Simulator
 
 SUMMARY_FILE = "rollout.json"

@@ -1,1 +1,32 @@
-"""Launching runs: the process environment, the supervisor, and the in-process and ROS launchers."""
+"""Launching runs: the process environment, the supervisor, and the in-process and ROS launchers.
+
+`execute(run)` runs a `TeachRun` or `LearnRun` (dcur_ros.run) the way it says: in this
+process, or as ROS nodes in the run's own namespace.
+"""
+
+from __future__ import annotations
+
+from dcur_ros.run import LearnRun, Run, TeachRun
+
+
+def execute(run: Run, show_progress: bool = True) -> int:
+    """Run `run` to the end; 0 when done, 130 when interrupted (DcurError on a failure)."""
+    if isinstance(run, TeachRun):
+        if run.ros:
+            from dcur_ros.launch.ros import teach_over_ros
+
+            return teach_over_ros(run)
+        from dcur_ros.launch.inprocess import teach_in_process
+
+        teach_in_process(run, show_progress)
+        return 0
+    if isinstance(run, LearnRun):
+        if run.ros:
+            from dcur_ros.launch.ros import learn_over_ros
+
+            return learn_over_ros(run)
+        from dcur_ros.launch.inprocess import learn_in_process
+
+        learn_in_process(run, show_progress)
+        return 0
+    raise TypeError(f"not a run: {type(run).__name__}")

@@ -1,21 +1,28 @@
-"""`dcur teach` and `dcur learn` over ROS: the nodes as separate processes.
+"""Runs over ROS: every node its own process, in the run's own namespace.
 
-The launcher starts the nodes under the `Supervisor`, shows progress from the run's
-progress.csv, and ends with a summary. It never imports rclpy itself.
+`teach_nodes(run)` and `learn_nodes(run)` say which nodes a run starts and with which
+parameters: they write the run's parameters file (OUT/ros/params.yaml) and give each
+node's command line, `python -m dcur_nodes.NAME --ros-args -r __ns:=NS --params-file
+FILE`. `teach_over_ros` and `learn_over_ros` start them under the `Supervisor`, show
+progress from the run's progress.csv and end with a summary. Nothing here imports rclpy.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
+import shlex
 import time
 from pathlib import Path
 
-from dcur_ros.cli.train import BAG_SUBDIR, build_run_config, check_out_dir
-from dcur_ros.config import to_dict
 from dcur_ros.errors import DcurError, NodeDied
-from dcur_ros.launch.supervisor import NodeSpec, Supervisor, dcur_node_argv
+from dcur_ros.launch.nodes import hyperparameter_values, node_command, write_parameters_file
+from dcur_ros.launch.supervisor import NodeSpec, Supervisor
+from dcur_ros.run import LearnRun, TeachRun, prepare_out_dir, teacher_provenance
 from dcur_ros.sim import make_env
+
+PARAMETERS_FILE = Path("ros") / "params.yaml"
+"""Inside a run directory: the parameters of every node of the run."""
+LOGS_DIR = "logs"
 
 
 class ProgressWatcher:
@@ -71,7 +78,8 @@ def supervise(supervisor: Supervisor, watcher: ProgressWatcher, command: str, wh
     return True
 
 
-def _max_episode_steps(env_id: str, max_ep_len: int) -> int:
+def max_episode_steps(env_id: str, max_ep_len: int) -> int:
+    """The simulator's max_episode_steps parameter: max_ep_len when it cuts episodes shorter, else 0."""
     env = make_env(env_id)
     try:
         limit = env.spec.max_episode_steps if env.spec and env.spec.max_episode_steps else max_ep_len
@@ -80,122 +88,125 @@ def _max_episode_steps(env_id: str, max_ep_len: int) -> int:
     return max_ep_len if max_ep_len < limit else 0
 
 
-def teach_over_ros(args: argparse.Namespace) -> int:
-    """Simulator, teacher and logger as three processes; the bag goes to OUT/bag."""
-    cfg = build_run_config(args)
-    out: Path = args.out
-    check_out_dir(out, args.overwrite)
-    out.mkdir(parents=True, exist_ok=True)
-    bag_path = out / BAG_SUBDIR
-    logs = out / "logs"
-    provenance = {
-        "dcur.algo": cfg.algo_name,
-        "dcur.seed": cfg.train.seed,
-        "dcur.hyperparameters": json.dumps(to_dict(cfg), sort_keys=True),
-        "dcur.producer": "ros",
+def _require_namespace(run: TeachRun | LearnRun) -> str:
+    if not run.ros or not run.namespace:
+        raise DcurError("a run over ROS needs a namespace; build it with TeachRun.create / LearnRun.create")
+    return run.namespace
+
+
+def teach_nodes(run: TeachRun) -> list[NodeSpec]:
+    """Simulator, logger and teacher of `run`; writes their parameters to OUT/ros/params.yaml."""
+    namespace = _require_namespace(run)
+    train = run.config.train
+    params = {
+        "simulator": {"env_id": run.env_id, "seed": run.seed,
+                      "max_episode_steps": max_episode_steps(run.env_id, train.max_ep_len)},
+        "logger": {"out": str(run.bag_path.resolve()), "provenance": json.dumps(teacher_provenance(run)),
+                   "overwrite": run.overwrite},
+        # The launcher has prepared the run directory, so the teacher writes its files into it.
+        "teacher": {"algo": run.algo, "env_id": run.env_id, "out": str(run.out.resolve()), "overwrite": True,
+                    "wait_for_logger": True, **hyperparameter_values(run.config)},
     }
-    max_steps = _max_episode_steps(args.env, cfg.train.max_ep_len)
-    prefix = getattr(args, "prefix", None) or "/dcur"
-    teacher_options = [
-        "--algo", cfg.algo_name, "--epochs", str(cfg.train.epochs), "--seed", str(cfg.train.seed),
-        "--out", str(out), "--wait-for-logger", "--prefix", prefix,
-    ]
-    if args.steps_per_epoch is not None:
-        teacher_options += ["--steps-per-epoch", str(args.steps_per_epoch)]
-    for override in args.overrides:
-        teacher_options += ["--set", override]
-    nodes = [
-        NodeSpec("simulator", dcur_node_argv(
-            "simulator", "--env", args.env, "--seed", str(cfg.train.seed),
-            "--max-episode-steps", str(max_steps), "--prefix", prefix), log_path=logs / "simulator.log"),
-        NodeSpec("logger", dcur_node_argv(
-            "logger", "--out", str(bag_path), "--provenance", json.dumps(provenance), "--prefix", prefix,
-            *(["--overwrite"] if args.overwrite else [])), log_path=logs / "logger.log"),
-        NodeSpec("teacher", dcur_node_argv("teacher", *teacher_options), main=True,
+    params_file = write_parameters_file(run.out / PARAMETERS_FILE, params)
+    logs = run.out / LOGS_DIR
+    return [
+        NodeSpec("simulator", node_command("simulator", namespace, params_file),
+                 log_path=logs / "simulator.log"),
+        NodeSpec("logger", node_command("logger", namespace, params_file), log_path=logs / "logger.log"),
+        NodeSpec("teacher", node_command("teacher", namespace, params_file), main=True,
                  log_path=logs / "teacher.log"),
     ]
-    watcher = ProgressWatcher(out / "progress.csv", cfg.train.epochs,
-                              f"teach {cfg.algo_name} {args.env} (ROS)")
+
+
+def learn_nodes(run: LearnRun, env_id: str) -> list[NodeSpec]:
+    """Player, the student's own simulator and the student; parameters to OUT/ros/params.yaml."""
+    namespace = _require_namespace(run)
+    train = run.config.train
+    params = {
+        "player": {"bag": str(run.bag.resolve()), "curriculum": run.curriculum.spec,
+                   "start_step": train.update_after, "refresh_every": train.update_every},
+        "simulator": {"env_id": env_id, "seed": run.seed,
+                      "max_episode_steps": max_episode_steps(env_id, train.max_ep_len)},
+        "student": {"algo": run.algo, "curriculum": run.curriculum.spec, "online": run.online_percent,
+                    "out": str(run.out.resolve()), "overwrite": True, "bag": str(run.bag.resolve()),
+                    **hyperparameter_values(run.config)},
+    }
+    params_file = write_parameters_file(run.out / PARAMETERS_FILE, params)
+    logs = run.out / LOGS_DIR
+    return [
+        NodeSpec("player", node_command("player", namespace, params_file), log_path=logs / "player.log"),
+        NodeSpec("simulator", node_command("simulator", namespace, params_file),
+                 log_path=logs / "simulator.log"),
+        NodeSpec("student", node_command("student", namespace, params_file), main=True,
+                 log_path=logs / "student.log"),
+    ]
+
+
+def format_nodes(nodes: list[NodeSpec]) -> str:
+    """The exact command line of every node, one per line, for a robot's own launch system."""
+    return "\n".join(shlex.join(node.argv) for node in nodes)
+
+
+def teach_over_ros(run: TeachRun, print_nodes: bool = False) -> int:
+    """Simulator, teacher and logger as three processes; the bag goes to OUT/bag."""
+    prepare_out_dir(run.out, run.overwrite)
+    run.out.mkdir(parents=True, exist_ok=True)
+    nodes = teach_nodes(run)
+    if print_nodes:
+        print(format_nodes(nodes))
+        return 0
+    logs = run.out / LOGS_DIR
+    print(f"dcur teach: namespace {run.namespace}; run directory {run.out}", flush=True)
+    watcher = ProgressWatcher(run.out / "progress.csv", run.config.train.epochs,
+                              f"teach {run.algo} {run.env_id} (ROS)")
     supervisor = Supervisor(nodes)
-    if not supervise(supervisor, watcher, "teach", f"the bag so far is in {bag_path} (logs in {logs})"):
+    if not supervise(supervisor, watcher, "teach", f"the bag so far is in {run.bag_path} (logs in {logs})"):
         return 130
     if supervisor.exit_codes.get("logger") != 0:
-        raise DcurError(f"logger did not close {bag_path} cleanly "
+        raise DcurError(f"logger did not close {run.bag_path} cleanly "
                         f"(exit code {supervisor.exit_codes.get('logger')}); see {logs / 'logger.log'}")
-    _print_teach_summary(out, bag_path, watcher)
+    _print_teach_summary(run, watcher)
     return 0
 
 
-def _print_teach_summary(out: Path, bag_path: Path, watcher: ProgressWatcher) -> None:
+def _print_teach_summary(run: TeachRun, watcher: ProgressWatcher) -> None:
     from dcur_ros.bag.reader import open_bag
 
-    info = open_bag(bag_path)
+    info = open_bag(run.bag_path)
     row = watcher.last_row
     elapsed = time.monotonic() - watcher.start
     print(f"teacher done in {elapsed:.0f} s: {row.get('epoch', '?')} epochs, "
           f"{row.get('env_steps', '?')} env steps, final test return "
           f"{float(row.get('test_return_mean', 'nan')):.1f}")
     count = 0 if info.first_index is None else info.last_index - info.first_index + 1
-    print(f"bag: {bag_path} ({count} transitions)")
-    print(f"run: {out} (progress.csv, test_returns.csv, config.json)")
+    print(f"bag: {run.bag_path} ({count} transitions)")
+    print(f"run: {run.out} (progress.csv, test_returns.csv, config.json)")
 
 
-def learn_over_ros(args: argparse.Namespace) -> int:
+def learn_over_ros(run: LearnRun, print_nodes: bool = False) -> int:
     """Player, student and the student's own simulator as separate processes."""
     from dcur_ros.bag.reader import open_bag
-    from dcur_ros.cli.train import resolve_bag_path
-    from dcur_ros.curriculum import Curriculum
-    from dcur_ros.learn import online_interval
 
-    cfg = build_run_config(args)
-    curriculum = Curriculum.parse(args.curriculum)
-    if cfg.train.time_shaping_alpha > 0:
-        raise DcurError("time-predictor shaping trains on the whole teacher data before the first "
-                        "update, which the curriculum-gated player never releases; use --in-process")
-    if args.online:
-        online_interval(args.online)
-    out: Path = args.out
-    check_out_dir(out, args.overwrite)
-    bag_path = resolve_bag_path(args.bag)
-    info = open_bag(bag_path)
-    env_id = getattr(args, "env", None) or info.provenance.get("dcur.env_id")
+    prepare_out_dir(run.out, run.overwrite)
+    info = open_bag(run.bag)
+    env_id = run.env_id or str(info.provenance.get("dcur.env_id") or "")
     if not env_id:
-        raise DcurError(f"bag {bag_path} has no dcur.env_id in its provenance; pass --env")
-    out.mkdir(parents=True, exist_ok=True)
-    logs = out / "logs"
-    prefix = getattr(args, "prefix", None) or "/dcur"
-    student_sim_prefix = f"{prefix.rstrip('/')}/student"
-    max_steps = _max_episode_steps(str(env_id), cfg.train.max_ep_len)
-    student_options = [
-        "--algo", cfg.algo_name, "--curriculum", curriculum.spec, "--online", str(args.online),
-        "--epochs", str(cfg.train.epochs), "--seed", str(cfg.train.seed), "--out", str(out),
-        "--prefix", prefix, "--sim-prefix", student_sim_prefix, "--bag", str(bag_path),
-    ]
-    if args.steps_per_epoch is not None:
-        student_options += ["--steps-per-epoch", str(args.steps_per_epoch)]
-    for override in args.overrides:
-        student_options += ["--set", override]
-    nodes = [
-        NodeSpec("player", dcur_node_argv(
-            "player", "--bag", str(bag_path), "--curriculum", curriculum.spec,
-            "--start-step", str(cfg.train.update_after), "--refresh-every", str(cfg.train.update_every),
-            "--prefix", prefix),
-            log_path=logs / "player.log"),
-        NodeSpec("simulator", dcur_node_argv(
-            "simulator", "--env", str(env_id), "--seed", str(cfg.train.seed),
-            "--max-episode-steps", str(max_steps), "--prefix", student_sim_prefix),
-            log_path=logs / "simulator.log"),
-        NodeSpec("student", dcur_node_argv("student", *student_options), main=True,
-                 log_path=logs / "student.log"),
-    ]
-    watcher = ProgressWatcher(out / "progress.csv", cfg.train.epochs,
-                              f"learn {cfg.algo_name} {curriculum.spec} (ROS)")
+        raise DcurError(f"bag {run.bag} has no dcur.env_id in its provenance; pass --env")
+    run.out.mkdir(parents=True, exist_ok=True)
+    nodes = learn_nodes(run, env_id)
+    if print_nodes:
+        print(format_nodes(nodes))
+        return 0
+    logs = run.out / LOGS_DIR
+    print(f"dcur learn: namespace {run.namespace}; run directory {run.out}", flush=True)
+    watcher = ProgressWatcher(run.out / "progress.csv", run.config.train.epochs,
+                              f"learn {run.algo} {run.curriculum.spec} (ROS)")
     if not supervise(Supervisor(nodes), watcher, "learn",
-                     f"progress so far in {out / 'progress.csv'} (logs in {logs})"):
+                     f"progress so far in {run.out / 'progress.csv'} (logs in {logs})"):
         return 130
     row = watcher.last_row
     print(f"student done in {time.monotonic() - watcher.start:.0f} s: {row.get('epoch', '?')} epochs, "
           f"final test return {float(row.get('test_return_mean', 'nan')):.1f}, "
           f"window [{row.get('window_low')}, {row.get('window_high')})")
-    print(f"run: {out} (progress.csv, test_returns.csv, config.json)")
+    print(f"run: {run.out} (progress.csv, test_returns.csv, config.json)")
     return 0

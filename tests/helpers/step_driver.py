@@ -29,14 +29,16 @@ def main() -> int:
     parser.add_argument("--steps", type=int, default=5000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", required=True)
-    parser.add_argument("--prefix", default="/dcur")
+    parser.add_argument("--prefix", default="",
+                        help="services under PREFIX/sim (default: sim/ in the node's namespace)")
     args = parser.parse_args()
+    base = f"{args.prefix.rstrip('/')}/sim" if args.prefix else "sim"
     stop = init_ros()
     node = rclpy.create_node("step_driver")
     try:
-        describe = node.create_client(DescribeEnv, f"{args.prefix}/sim/describe")
-        reset = node.create_client(ResetEnv, f"{args.prefix}/sim/reset")
-        step = node.create_client(StepEnv, f"{args.prefix}/sim/step")
+        describe = node.create_client(DescribeEnv, f"{base}/describe")
+        reset = node.create_client(ResetEnv, f"{base}/reset")
+        step = node.create_client(StepEnv, f"{base}/step")
         for client in (describe, reset, step):
             if not client.wait_for_service(timeout_sec=30):
                 print("driver: error: simulator services not found", file=sys.stderr)

@@ -1,0 +1,257 @@
+"""The nodes of dcur-ros as data: their names, their ROS parameters, their command lines.
+
+One place says what each node is configured by, for everyone who needs to know:
+the nodes declare exactly these parameters (with these descriptions, read-only);
+the launchers write them to a parameters YAML file and start each node with
+`--ros-args -r __ns:=NAMESPACE --params-file FILE`; `dcur node NAME --help` lists them;
+`dcur teach --print-nodes` prints the command lines, so a robot's own launch system
+can start the nodes instead. Nothing here imports rclpy.
+
+The teacher and the student are also configured by every hyperparameter of their
+run: `train.<field>` for the loop and `<algo>.<field>` (say `td3.gamma`) for the
+algorithm, one parameter per field of `dcur_ros.config`, with the field's doc as its
+description. Unset optional fields (a SAC `target_entropy` of None) are declared
+without a value.
+"""
+
+from __future__ import annotations
+
+import sys
+import typing
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from dcur_ros.config import RunConfig, apply_overrides, config_fields
+from dcur_ros.errors import DcurError
+
+STRING, INTEGER, DOUBLE, BOOL = "string", "integer", "double", "bool"
+STRING_ARRAY, INTEGER_ARRAY, DOUBLE_ARRAY = "string_array", "integer_array", "double_array"
+
+
+@dataclass(frozen=True)
+class NodeParameter:
+    """One declared ROS parameter: name, type, default (None: declared without a value), description."""
+
+    name: str
+    type: str
+    default: Any
+    description: str
+    flag: str = ""
+    """The `dcur node` option that fills it (default: --name with dashes)."""
+
+    @property
+    def option(self) -> str:
+        return self.flag or "--" + self.name.replace("_", "-").replace(".", "-")
+
+
+@dataclass(frozen=True)
+class NodeKind:
+    """A node of dcur-ros: what it does and what configures it."""
+
+    name: str
+    summary: str
+    parameters: tuple[NodeParameter, ...]
+    hyperparameters: bool = False
+    """Also configured by train.* and <algo>.* (teacher, student)."""
+
+    @property
+    def module(self) -> str:
+        return f"dcur_nodes.{self.name}"
+
+    def all_parameters(self, algo: str | None = None) -> list[NodeParameter]:
+        params = list(self.parameters)
+        if self.hyperparameters:
+            params += hyperparameter_parameters(algo or "td3")
+        return params
+
+
+SIMULATOR = NodeKind("simulator", "a gymnasium environment answering sim/reset and sim/step; publishes "
+                     "every training transition on `transitions`", (
+    NodeParameter("env_id", STRING, "Hopper-v5", "gymnasium environment id", "--env"),
+    NodeParameter("seed", INTEGER, 0,
+                  "seed of the training env; the test env (sim/eval/*) uses seed + 10000"),
+    NodeParameter("max_episode_steps", INTEGER, 0, "episode step limit; 0 keeps the environment's own"),
+    NodeParameter("clip_actions", BOOL, False, "clip out-of-bounds actions instead of refusing them"),
+))
+LOGGER = NodeKind("logger", "records `transitions`, `episodes` and `evaluations` losslessly to an MCAP "
+                  "bag; checks index continuity", (
+    NodeParameter("out", STRING, "", "bag directory to create (required)"),
+    NodeParameter("streams", STRING_ARRAY, ["transitions", "episodes", "evaluations"],
+                  "the topics to record"),
+    NodeParameter("provenance", STRING, "{}", "JSON object added to the bag's custom metadata"),
+    NodeParameter("overwrite", BOOL, False, "replace an existing bag directory"),
+    NodeParameter("describe_timeout", DOUBLE, 10.0,
+                  "seconds to wait for sim/describe to fill the environment's provenance (0: do not ask)"),
+))
+TEACHER = NodeKind("teacher", "the TD3/SAC online loop, stepping the simulator; publishes `evaluations`", (
+    NodeParameter("algo", STRING, "td3", "teacher algorithm: td3 or sac"),
+    NodeParameter("env_id", STRING, "", "the environment the simulator must have (empty: any)", "--env"),
+    NodeParameter("out", STRING, "", "run directory for config.json, progress.csv, test_returns.csv and "
+                  "policy.pt (required)"),
+    NodeParameter("overwrite", BOOL, False, "replace the run files in an existing run directory"),
+    NodeParameter("wait_for_logger", BOOL, False, "start once a logger subscribes to the transitions and "
+                  "finish once it has recorded all of them"),
+), hyperparameters=True)
+PLAYER = NodeKind("player", "replays a teacher bag to a student through a curriculum-gated topic", (
+    NodeParameter("bag", STRING, "", "teacher bag directory (required)"),
+    NodeParameter("curriculum", STRING, "all", "data curriculum: add:f=50K, add:p=800K,f=0, scale:c=1.1 "
+                  "or all"),
+    NodeParameter("start_step", INTEGER, 1000, "student clock at the first refresh step (update_after)"),
+    NodeParameter("refresh_every", INTEGER, 50, "the window is refreshed every this many student steps "
+                  "(update_every)"),
+    NodeParameter("chunk_size", INTEGER, 20_000, "transitions per TransitionBatch message"),
+    NodeParameter("match_timeout", DOUBLE, 10.0, "seconds to wait for the student's readers to match "
+                  "before releasing data"),
+))
+STUDENT = NodeKind("student", "the student loop, fed by the player; X% online steps and test episodes on "
+                   "its own simulator", (
+    NodeParameter("algo", STRING, "td3", "student algorithm: td3, sac or bcq"),
+    NodeParameter("curriculum", STRING, "", "the curriculum the player must play (required)"),
+    NodeParameter("online", DOUBLE, 0.0, "X% online: one exploring env step every round(100/X) updates"),
+    NodeParameter("out", STRING, "", "run directory for config.json, progress.csv, test_returns.csv and "
+                  "policy.pt (required)"),
+    NodeParameter("overwrite", BOOL, False, "replace the run files in an existing run directory"),
+    NodeParameter("bag", STRING, "", "the bag the player plays, recorded in config.json "
+                  "(empty: the one the player announces)"),
+), hyperparameters=True)
+
+NODES: dict[str, NodeKind] = {kind.name: kind for kind in (SIMULATOR, LOGGER, TEACHER, PLAYER, STUDENT)}
+
+
+def node_kind(name: str) -> NodeKind:
+    try:
+        return NODES[name]
+    except KeyError:
+        raise DcurError(f"unknown node {name!r}; the nodes are {', '.join(NODES)}") from None
+
+
+# --------------------------------------------------------------------------- hyperparameters
+
+
+def _parameter_type(hint: Any) -> tuple[str, bool]:
+    """(ROS parameter type, optional) of a config field's type hint."""
+    optional = False
+    args = typing.get_args(hint)
+    if type(None) in args:
+        optional = True
+        hint = next(a for a in args if a is not type(None))
+    if typing.get_origin(hint) is tuple:
+        item = typing.get_args(hint)[0]
+        return {int: INTEGER_ARRAY, float: DOUBLE_ARRAY, str: STRING_ARRAY}[item], optional
+    return {int: INTEGER, float: DOUBLE, bool: BOOL, str: STRING}[hint], optional
+
+
+def _parameter_name(key: str, algo: str) -> str:
+    section, _, name = key.partition(".")
+    return f"{algo}.{name}" if section == "algo" else key
+
+
+def hyperparameter_parameters(algo: str) -> list[NodeParameter]:
+    """train.* and <algo>.* parameters of a teacher or student with algorithm `algo`."""
+    params = []
+    for item in config_fields(algo):
+        kind, _ = _parameter_type(item.hint)
+        default = list(item.default) if isinstance(item.default, tuple) else item.default
+        params.append(NodeParameter(_parameter_name(item.key, algo), kind, default, item.doc))
+    return params
+
+
+def hyperparameter_values(cfg: RunConfig) -> dict[str, Any]:
+    """{parameter name: value} of every hyperparameter of `cfg` (None for unset optionals)."""
+    values = {}
+    for item in config_fields(cfg.algo_name):
+        section, _, name = item.key.partition(".")
+        value = getattr(cfg.train if section == "train" else cfg.algo, name)
+        values[_parameter_name(item.key, cfg.algo_name)] = list(value) if isinstance(value, tuple) else value
+    return values
+
+
+def config_from_parameters(algo: str, values: Mapping[str, Any]) -> RunConfig:
+    """The validated RunConfig that the train.* and <algo>.* parameter `values` describe."""
+    from dcur_ros.config import RunConfig, TrainConfig, default_algo_config
+
+    cfg = RunConfig(algo_name=algo, train=TrainConfig(), algo=default_algo_config(algo))
+    overrides = []
+    for item in config_fields(algo):
+        name = _parameter_name(item.key, algo)
+        if name not in values:
+            continue
+        value = values[name]
+        if value is None:
+            text = "none"
+        elif isinstance(value, list | tuple):
+            text = ",".join(str(v) for v in value)
+        else:
+            text = str(value)
+        overrides.append(f"{item.key}={text}")
+    return apply_overrides(cfg, overrides)
+
+
+# --------------------------------------------------------------------------- files and command lines
+
+
+def _nested(values: Mapping[str, Any]) -> dict[str, Any]:
+    tree: dict[str, Any] = {}
+    for name, value in values.items():
+        if value is None:
+            continue  # declared without a value
+        *sections, leaf = name.split(".")
+        node = tree
+        for section in sections:
+            node = node.setdefault(section, {})
+        node[leaf] = value
+    return tree
+
+
+def write_parameters_file(path: Path, nodes: Mapping[str, Mapping[str, Any]]) -> Path:
+    """A ROS 2 parameters YAML: one `/**/<node>` section per node name in `nodes`."""
+    import yaml
+
+    document = {f"/**/{name}": {"ros__parameters": _nested(values)} for name, values in nodes.items()}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(document, sort_keys=False))
+    return path
+
+
+def node_command(name: str, namespace: str, parameters_file: Path | None = None,
+                 ros_args: Sequence[str] = ()) -> list[str]:
+    """The command line that starts node `name` in `namespace` with this interpreter."""
+    node_kind(name)
+    argv = [sys.executable, "-m", f"dcur_nodes.{name}", "--ros-args", "-r", f"__ns:={namespace}"]
+    if parameters_file is not None:
+        argv += ["--params-file", str(parameters_file)]
+    return [*argv, *ros_args]
+
+
+def parameter_argument(name: str, value: Any) -> list[str]:
+    """`-p name:=value` with the value written as YAML, as rcl parses it."""
+    import yaml
+
+    text = yaml.safe_dump(value, default_flow_style=True, width=1 << 30).strip()
+    if text.endswith("\n..."):
+        text = text[: -len("\n...")]
+    elif text.endswith("..."):
+        text = text[:-3].strip()
+    return ["-p", f"{name}:={text}"]
+
+
+def parameter_arguments(values: Mapping[str, Any]) -> list[str]:
+    argv: list[str] = []
+    for name, value in values.items():
+        if value is not None:
+            argv += parameter_argument(name, value)
+    return argv
+
+
+def describe_parameters(params: Iterable[NodeParameter]) -> str:
+    """A terminal table of parameters: name, type, default, description."""
+    rows = [(p.name, p.type, "(unset)" if p.default is None else repr(p.default), p.description)
+            for p in params]
+    width = max((len(r[0]) for r in rows), default=0)
+    lines = []
+    for name, kind, default, description in rows:
+        lines.append(f"  {name:<{width}}  {kind}, default {default}")
+        lines.append(f"  {'':<{width}}  {description}")
+    return "\n".join(lines)
