@@ -33,24 +33,13 @@ sys.path.insert(0, str(ROOT))
 from dcur_ros import messages  # noqa: E402
 from dcur_ros.transitions import Transition, TransitionArrays  # noqa: E402
 from tests.helpers import cdr_reference  # noqa: E402
+from tests.helpers.data import random_arrays  # noqa: E402
 
 OBS, ACT = 11, 3
 
 
 def hopper_arrays(n: int) -> TransitionArrays:
-    rng = np.random.default_rng(0)
-    index = np.arange(n)
-    return TransitionArrays(
-        first_index=0,
-        episode=(index // 1000).astype(np.uint32),
-        step=(index % 1000).astype(np.uint32),
-        observations=rng.standard_normal((n, OBS)),
-        actions=rng.uniform(-1, 1, (n, ACT)),
-        rewards=rng.standard_normal(n),
-        next_observations=rng.standard_normal((n, OBS)),
-        terminated=rng.random(n) < 0.01,
-        truncated=index % 1000 == 999,
-    )
+    return random_arrays(n, OBS, ACT, episode_length=1000, terminal_fraction=0.01)
 
 
 def best_ms(fn: Callable[[], object], repeats: int, number: int = 1) -> float:

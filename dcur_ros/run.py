@@ -106,8 +106,31 @@ def _check_out(out: Path | str | None) -> Path:
     return Path(out)
 
 
+class _RunCommon:
+    """What teach and learn runs share (both are frozen dataclasses with config, ros, ...)."""
+
+    config: RunConfig
+    ros: bool
+
+    @property
+    def algo(self) -> str:
+        return self.config.algo_name
+
+    @property
+    def seed(self) -> int:
+        return self.config.train.seed
+
+    @property
+    def producer(self) -> str:
+        return "ros" if self.ros else "in-process"
+
+    def replace(self, **changes: Any) -> Any:
+        """A copy with `changes`, validated again."""
+        return dataclasses.replace(self, **changes)
+
+
 @dataclass(frozen=True)
-class TeachRun:
+class TeachRun(_RunCommon):
     """A teacher: TD3 or SAC learning `env_id` online; its whole history becomes the bag OUT/bag."""
 
     command: ClassVar[str] = "teach"
@@ -143,20 +166,8 @@ class TeachRun:
                    namespace=namespace or (derived_namespace(out) if ros else ""), overwrite=overwrite)
 
     @property
-    def algo(self) -> str:
-        return self.config.algo_name
-
-    @property
-    def seed(self) -> int:
-        return self.config.train.seed
-
-    @property
     def bag_path(self) -> Path:
         return self.out / BAG_SUBDIR
-
-    @property
-    def producer(self) -> str:
-        return "ros" if self.ros else "in-process"
 
     def to_dict(self) -> dict[str, Any]:
         """The run as JSON-ready data (config.json holds it; `from_dict` reads it back)."""
@@ -172,12 +183,10 @@ class TeachRun:
                    namespace=str(document.get("namespace") or ""),
                    overwrite=bool(document.get("overwrite", False)))
 
-    def replace(self, **changes: Any) -> TeachRun:
-        return dataclasses.replace(self, **changes)
 
 
 @dataclass(frozen=True)
-class LearnRun:
+class LearnRun(_RunCommon):
     """A student: TD3, SAC or BCQ learning from a teacher's bag under a data curriculum."""
 
     command: ClassVar[str] = "learn"
@@ -232,18 +241,6 @@ class LearnRun:
                    online_percent=online_percent, env_id=env_id or "", ros=ros,
                    namespace=namespace or (derived_namespace(out) if ros else ""), overwrite=overwrite)
 
-    @property
-    def algo(self) -> str:
-        return self.config.algo_name
-
-    @property
-    def seed(self) -> int:
-        return self.config.train.seed
-
-    @property
-    def producer(self) -> str:
-        return "ros" if self.ros else "in-process"
-
     def to_dict(self) -> dict[str, Any]:
         return {"command": self.command, "env_id": self.env_id, "bag": str(self.bag),
                 "curriculum": self.curriculum.spec, "online_percent": self.online_percent,
@@ -264,8 +261,6 @@ class LearnRun:
                    overwrite=bool(document.get("overwrite", False)),
                    extra={k: v for k, v in document.items() if k not in known})
 
-    def replace(self, **changes: Any) -> LearnRun:
-        return dataclasses.replace(self, **changes)
 
 
 Run = TeachRun | LearnRun

@@ -19,9 +19,10 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
+from dcur_ros.config import RunConfig
 from dcur_ros.errors import DcurError
 from dcur_ros.launch.environment import apply_localhost_defaults
-from dcur_ros.launch.nodes import NodeParameter
+from dcur_ros.launch.nodes import NodeKind, NodeParameter, config_from_parameters, hyperparameter_parameters
 from dcur_ros.messages import fill_episode, fill_evaluation, transition_from_message
 from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition
 
@@ -121,6 +122,21 @@ def declare_parameters(node: Node, params: Sequence[NodeParameter]) -> dict[str,
         value = node.get_parameter(param.name).value
         values[param.name] = list(value) if param.type.endswith("_array") and value is not None else value
     return values
+
+
+def declare_run_parameters(node: Node, kind: NodeKind,
+                           algos: Sequence[str]) -> tuple[dict[str, Any], RunConfig]:
+    """Declare a teacher's or student's parameters (its own, then its algorithm's hyperparameters).
+
+    Returns the values and the validated RunConfig they describe.
+    """
+    values = declare_parameters(node, kind.parameters)
+    algo = str(values["algo"])
+    if algo not in algos:
+        raise DcurError(f"parameter algo is one of {', '.join(algos)}, got {algo!r}")
+    values.update(declare_parameters(node, hyperparameter_parameters(algo)))
+    warn_undeclared(node)
+    return values, config_from_parameters(algo, values)
 
 
 def warn_undeclared(node: Node) -> None:

@@ -14,14 +14,13 @@ from pathlib import Path
 
 import rclpy
 from dcur_nodes.clients import SimulatorClient
-from dcur_nodes.common import StopFlag, declare_parameters, require, run_node, shutdown_ros, warn_undeclared
+from dcur_nodes.common import StopFlag, declare_run_parameters, require, run_node, shutdown_ros
 from dcur_nodes.feed import PlayerFeed
 from rclpy.node import Node
 
 from dcur_ros.curriculum import Curriculum
-from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord
-from dcur_ros.launch.nodes import STUDENT, config_from_parameters, hyperparameter_parameters
+from dcur_ros.launch.nodes import STUDENT
 from dcur_ros.launch.runs import execute_learn
 from dcur_ros.run import LEARN_ALGOS, LearnRun
 from dcur_ros.transitions import EvaluationResult
@@ -30,13 +29,7 @@ from dcur_ros.transitions import EvaluationResult
 class StudentNode(Node):
     def __init__(self) -> None:
         super().__init__("student")
-        self.values = declare_parameters(self, STUDENT.parameters)
-        algo = str(self.values["algo"])
-        if algo not in LEARN_ALGOS:
-            raise DcurError(f"parameter algo is one of {', '.join(LEARN_ALGOS)}, got {algo!r}")
-        self.values.update(declare_parameters(self, hyperparameter_parameters(algo)))
-        warn_undeclared(self)
-        self.config = config_from_parameters(algo, self.values)
+        self.values, self.config = declare_run_parameters(self, STUDENT, LEARN_ALGOS)
         self.curriculum = Curriculum.parse(str(require(self.values, "curriculum", "student")))
         self.online = float(self.values["online"])
         self.out = Path(require(self.values, "out", "student"))

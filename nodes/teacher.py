@@ -22,19 +22,18 @@ from dcur_nodes.common import (
     LATCHED_QOS,
     LOSSLESS_QOS,
     StopFlag,
-    declare_parameters,
+    declare_run_parameters,
     evaluation_to_msg,
     require,
     run_node,
     shutdown_ros,
-    warn_undeclared,
 )
 from rclpy.node import Node
 from std_msgs.msg import UInt64
 
 from dcur_ros.errors import DcurError, NodeDied
 from dcur_ros.evaluation import EpochRecord
-from dcur_ros.launch.nodes import TEACHER, config_from_parameters, hyperparameter_parameters
+from dcur_ros.launch.nodes import TEACHER
 from dcur_ros.launch.runs import execute_teach
 from dcur_ros.run import TEACH_ALGOS, TeachRun
 from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition
@@ -62,13 +61,7 @@ class EvaluationPublisher:
 class TeacherNode(Node):
     def __init__(self) -> None:
         super().__init__("teacher")
-        self.values = declare_parameters(self, TEACHER.parameters)
-        algo = str(self.values["algo"])
-        if algo not in TEACH_ALGOS:
-            raise DcurError(f"parameter algo is one of {', '.join(TEACH_ALGOS)}, got {algo!r}")
-        self.values.update(declare_parameters(self, hyperparameter_parameters(algo)))
-        warn_undeclared(self)
-        self.config = config_from_parameters(algo, self.values)
+        self.values, self.config = declare_run_parameters(self, TEACHER, TEACH_ALGOS)
         self.out = Path(require(self.values, "out", "teacher"))
         self.wait_for_logger = bool(self.values["wait_for_logger"])
         self.recorded = -1

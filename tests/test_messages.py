@@ -43,26 +43,10 @@ from dcur_ros.messages import (
 )
 from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition, TransitionArrays
 from tests.helpers import cdr_reference
+from tests.helpers.data import random_arrays
 
 ROOT = Path(__file__).resolve().parents[1]
 SHAPES = [(0, 11, 3), (1, 11, 3), (5, 3, 1), (7, 2, 2), (64, 17, 6), (20_000, 11, 3)]
-
-
-def random_arrays(n: int, obs_dim: int, act_dim: int, first_index: int = 0,
-                  seed: int = 0) -> TransitionArrays:
-    rng = np.random.default_rng(seed)
-    index = np.arange(n)
-    return TransitionArrays(
-        first_index=first_index,
-        episode=(index // 400).astype(np.uint32),
-        step=(index % 400).astype(np.uint32),
-        observations=rng.standard_normal((n, obs_dim)),
-        actions=rng.uniform(-1, 1, (n, act_dim)),
-        rewards=rng.standard_normal(n),
-        next_observations=rng.standard_normal((n, obs_dim)),
-        terminated=rng.random(n) < 0.1,
-        truncated=index % 400 == 399,
-    )
 
 
 def random_transition(index: int = 7, obs_dim: int = 11, act_dim: int = 3, seed: int = 0) -> Transition:

@@ -19,29 +19,13 @@ from dcur_ros.errors import ContinuityError, DcurError, NodeDied
 from dcur_ros.messages import encode_transition, get_typestore
 from dcur_ros.transitions import Transition, TransitionArrays
 from tests.conftest import run_dcur
+from tests.helpers.data import random_arrays
 from tests.rosclient import ros_client
 
 pytestmark = pytest.mark.timeout(120)
 
 N, OBS, ACT = 3000, 11, 3
 START, EVERY = 100, 50
-
-
-def random_arrays(n: int, obs_dim: int = OBS, act_dim: int = ACT, first_index: int = 0,
-                  seed: int = 0) -> TransitionArrays:
-    rng = np.random.default_rng(seed)
-    index = np.arange(n)
-    return TransitionArrays(
-        first_index=first_index,
-        episode=(index // 400).astype(np.uint32),
-        step=(index % 400).astype(np.uint32),
-        observations=rng.standard_normal((n, obs_dim)),
-        actions=rng.uniform(-1, 1, (n, act_dim)),
-        rewards=rng.standard_normal(n),
-        next_observations=rng.standard_normal((n, obs_dim)),
-        terminated=rng.random(n) < 0.1,
-        truncated=index % 400 == 399,
-    )
 
 
 def write_bag(path: Path, arrays: TransitionArrays) -> Path:
