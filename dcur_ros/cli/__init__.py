@@ -29,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("dcur_ros.cli.rollout", "add_rollout_parser"),
         ("dcur_ros.cli.data", "add_data_parser"),
         ("dcur_ros.cli.config", "add_config_parser"),
-
+        ("dcur_ros.cli.sweep", "add_sweep_parser"),
         ("dcur_ros.cli.demo", "add_demo_parser"),
     ):
         try:

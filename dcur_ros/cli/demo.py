@@ -45,44 +45,49 @@ def add_demo_parser(subparsers: argparse._SubParsersAction) -> argparse.Argument
     return parser
 
 
+def demo_experiment(args: argparse.Namespace) -> dict:
+    """The demo as an experiment file's contents: one TD3 teacher, students per curriculum and seed."""
+    overrides = [*DEMO_SETTINGS, *args.overrides]
+    return {
+        "name": "demo",
+        "ros": not args.in_process,
+        "defaults": {"steps_per_epoch": args.steps_per_epoch, "set": overrides},
+        "teachers": {"teacher": {"env": args.env, "algo": "td3", "seed": args.teacher_seed,
+                                 "epochs": args.teacher_epochs}},
+        "students": [{"name": "offline", "teacher": "teacher", "algo": "td3",
+                      "curricula": list(args.curricula), "seeds": list(args.seeds),
+                      "epochs": args.student_epochs}],
+    }
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from dcur_ros.cli.report import write_report
-    from dcur_ros.curriculum import Curriculum
-    from dcur_ros.launch import execute
-    from dcur_ros.launch.parallel import NamedRun, run_parallel
-    from dcur_ros.run import LearnRun, TeachRun
+    from dcur_ros.experiment import Experiment
+    from dcur_ros.launch.sweep import LocalEngine, summarize
 
-    curricula = [Curriculum.parse(spec) for spec in args.curricula]
+    experiment = Experiment.from_dict(demo_experiment(args), args.out)
     if args.out.exists():
         if not (args.out / "DEMO").exists():
             raise DcurError(f"{args.out} exists and is not a demo output directory")
         shutil.rmtree(args.out)
     args.out.mkdir(parents=True)
     (args.out / "DEMO").write_text("written by dcur demo; safe to delete\n")
-    overrides = [*DEMO_SETTINGS, *args.overrides]
     mode = "in-process" if args.in_process else "over ROS"
-    ros = not args.in_process
-    teacher = TeachRun.create(env_id=args.env, algo="td3", epochs=args.teacher_epochs, seed=args.teacher_seed,
-                              out=args.out / "teacher", steps_per_epoch=args.steps_per_epoch,
-                              overrides=overrides, ros=ros)
-    students = [
-        NamedRun(name, LearnRun.create(
-            bag=teacher.bag_path, curriculum=curriculum, out=args.out / "students" / name,
-            epochs=args.student_epochs, seed=seed, algo="td3", steps_per_epoch=args.steps_per_epoch,
-            overrides=overrides, ros=ros))
-        for curriculum in curricula for seed in args.seeds
-        for name in [f"{curriculum.spec.replace(':', '_').replace('=', '')}_s{seed}"]
-    ]
+    teacher = experiment.run_named("teachers/teacher").run
+    students = [planned for planned in experiment.runs if planned.kind == "learn"]
     start = time.monotonic()
     print(f"[demo] 1/3 teacher: TD3 on {args.env}, {args.teacher_epochs} epochs x "
           f"{args.steps_per_epoch} steps, {mode}", flush=True)
-    if execute(teacher) != 0:
-        return 130
-    print(f"[demo] 2/3 students: {len(students)} TD3 students ({', '.join(c.spec for c in curricula)}; "
+    print(f"[demo] 2/3 students: {len(students)} TD3 students ({', '.join(args.curricula)}; "
           f"seeds {', '.join(map(str, args.seeds))}), offline, {mode}, {args.jobs} at a time", flush=True)
-    run_parallel(students, args.jobs, args.out, report=lambda line: print(f"[demo]   {line}", flush=True))
+    result = LocalEngine(experiment, args.jobs, report=lambda line: print(f"[demo]   {line}", flush=True),
+                         show_progress=False).run()
+    if result.interrupted:
+        return 130
+    if not result.ok:
+        raise DcurError(summarize(experiment, result).replace("\n", "; "))
     print("[demo] 3/3 report", flush=True)
-    table = write_report([item.run.out for item in students], teacher.out, args.out,
+    table = write_report([planned.run.out for planned in students], teacher.out, args.out,
                          smooth=min(20, max(1, args.student_epochs // 3)),
                          title=f"TD3 students on {args.env} ({mode})")
     print()

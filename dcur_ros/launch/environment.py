@@ -6,7 +6,10 @@ give each run its own ROS_DOMAIN_ID.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
+import sys
 from collections.abc import Mapping
 
 LOCALHOST_DEFAULTS = {
@@ -33,3 +36,16 @@ def apply_localhost_defaults() -> None:
     """Fill in the localhost defaults in this process (before rclpy.init)."""
     for key, value in LOCALHOST_DEFAULTS.items():
         os.environ.setdefault(key, value)
+
+
+def die_with_parent() -> None:
+    """In a child before exec: get SIGTERM when the parent dies (Linux PR_SET_PDEATHSIG).
+
+    A node or a run never outlives what started it, even when that is killed with
+    SIGKILL (a sweep, a Ray worker): the kernel tells the child, which then stops cleanly.
+    """
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)

@@ -57,8 +57,13 @@ def execute_learn(run: LearnRun, data: Any, online_env: EnvPort | None, test_env
     agent = make_agent(run.algo, spec, run.config.algo, run.seed)
     document = {**run.to_dict(), "env_id": spec.env_id, "producer": run.producer,
                 "teacher_size": data.teacher.n}
-    if teacher_provenance is not None:
-        document["teacher_provenance"] = dict(teacher_provenance)
+    if teacher_provenance is None:
+        from dcur_ros.bag.reader import check_bag_dir, read_custom_data
+        from dcur_ros.bag.schema import decode_provenance
+
+        # Over ROS the student never opens the bag; its metadata still names the teacher data.
+        teacher_provenance = decode_provenance(read_custom_data(check_bag_dir(run.bag)))
+    document["teacher_provenance"] = dict(teacher_provenance)
     with RunLog(run.out, document, overwrite=run.overwrite if overwrite is None else overwrite) as runlog:
         def log_epoch(record: EpochRecord, evaluation: EvaluationResult) -> None:
             runlog.write_epoch(record, evaluation)

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from dcur_ros.errors import DcurError, NodeDied
-from dcur_ros.launch.environment import ros_environment
+from dcur_ros.launch.environment import die_with_parent, ros_environment
 
 STOP_GRACE_S = 10.0
 
@@ -96,6 +96,7 @@ class Supervisor:
                 stdout=stdout,
                 stderr=subprocess.STDOUT if stdout is not None else None,
                 start_new_session=True,
+                preexec_fn=die_with_parent,
             )
 
     def run(self, on_poll: Callable[[], None] | None = None) -> None:

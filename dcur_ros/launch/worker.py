@@ -1,23 +1,47 @@
 """`python -m dcur_ros.launch.worker RUN.json`: execute one run described in a file.
 
-The demo (and a sweep) run many runs side by side, each in a process of its own; this
-is that process. The file holds `run.to_dict()`; errors are one line and exit 2.
+The sweep and the demo run many runs side by side, each in a process of its own; this
+is that process. The file holds `run.to_dict()`. When the run has finished, the worker
+writes `status.json` with state "done" into the run directory: the only sign a sweep
+trusts that a run is complete. Errors are one line and exit 2.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import sys
+import time
 from pathlib import Path
+from typing import Any
 
 from dcur_ros.errors import DcurError
 
+STATUS_FILE = "status.json"
 
-def write_run_file(path: Path, run) -> Path:
+
+def write_run_file(path: Path, run: Any) -> Path:
     """Write `run` (a TeachRun or LearnRun) where a worker can read it."""
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(run.to_dict(), indent=2) + "\n")
     return path
+
+
+def write_status(run_dir: Path, state: str, **details: Any) -> None:
+    """Record a run's state (running, done, failed, interrupted) atomically in RUN_DIR/status.json."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    document = {"state": state, "time": time.time(), "pid": os.getpid(), **details}
+    temporary = run_dir / f".{STATUS_FILE}.tmp"
+    temporary.write_text(json.dumps(document) + "\n")
+    os.replace(temporary, run_dir / STATUS_FILE)
+
+
+def read_status(run_dir: Path) -> dict[str, Any] | None:
+    try:
+        document = json.loads((run_dir / STATUS_FILE).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return document if isinstance(document, dict) else None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -33,7 +57,11 @@ def main(argv: list[str] | None = None) -> int:
             document = json.loads(Path(argv[0]).read_text())
         except (OSError, json.JSONDecodeError) as exc:
             raise DcurError(f"cannot read run file {argv[0]}: {exc}") from None
-        return execute(run_from_dict(document), show_progress=False)
+        run = run_from_dict(document)
+        code = execute(run, show_progress=False)
+        if code == 0:
+            write_status(run.out, "done")
+        return code
     except DcurError as exc:
         print(f"dcur: error: {exc}", file=sys.stderr)
         return 2

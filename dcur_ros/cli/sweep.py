@@ -1,0 +1,42 @@
+"""`dcur sweep EXPERIMENT.toml`: run an experiment's grid, N runs at a time, resumably."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+
+def add_sweep_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(
+        "sweep", help="expand an experiment file into runs and run them (resumable)",
+        description="Expand EXPERIMENT.toml (teachers and student blocks; see dcur_ros/experiment.py and "
+                    "experiments/) into runs and run them, teachers before their students, N at a time. "
+                    "Re-running the same command skips finished runs and redoes unfinished ones.")
+    parser.add_argument("experiment", type=Path, help="the experiment file (TOML)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="output directory (default: runs/<experiment name>)")
+    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                        help="runs at a time (default: the number of cores, %(default)s here)")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="print the runs and their cost in gradient steps; run nothing")
+    parser.set_defaults(func=cmd_sweep)
+    return parser
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from dcur_ros.errors import DcurError
+    from dcur_ros.experiment import Experiment
+    from dcur_ros.launch.sweep import plan_table, run_sweep, summarize
+
+    if args.jobs < 1:
+        raise DcurError(f"--jobs must be at least 1, got {args.jobs}")
+    experiment = Experiment.load(args.experiment, args.out)
+    if args.dry_run:
+        print(plan_table(experiment))
+        return 0
+    result = run_sweep(experiment, args.jobs)
+    print(summarize(experiment, result))
+    if result.interrupted:
+        return 130
+    return 0 if result.ok else 1

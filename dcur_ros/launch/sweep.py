@@ -1,0 +1,332 @@
+"""The local sweep engine: an experiment's runs, N at a time on this machine, resumable.
+
+Each run goes to a worker process (`python -m dcur_ros.launch.worker`) with one torch
+thread; over ROS each run has its own namespace, so runs side by side never meet.
+A run starts once the runs it waits for (a student's teacher) are done. Every run
+directory holds `status.json`: the engine writes "running" when it starts the worker
+and "failed" when the worker fails; the worker itself writes "done" when the run has
+finished, so a run is done exactly when its own process said so.
+
+Re-running the same sweep skips the runs that are done and redoes every other one
+from a clean directory (a run that was running when the sweep died, a failed one, one
+never started). A run whose recorded description differs from the experiment's (the
+file was edited) is refused by name, so a sweep directory never mixes two settings.
+Ctrl-C stops every running run (their nodes too) and leaves finished runs intact. A
+failing run is reported with its log path and the others go on; the students of a
+failed teacher are skipped.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from dcur_ros.errors import DcurError
+from dcur_ros.experiment import Experiment, PlannedRun
+from dcur_ros.launch.environment import die_with_parent, ros_environment
+from dcur_ros.launch.worker import STATUS_FILE, read_status, write_run_file, write_status
+
+PLAN_FILE = "plan.json"
+RUNS_DIR = "runs"
+LOGS_DIR = "logs"
+STOP_GRACE_S = 20.0
+IGNORED_FOR_IDENTITY = ("namespace", "overwrite", "out")
+"""A run's description minus these (random or bookkeeping) must match its recorded one."""
+
+
+@dataclass
+class SweepResult:
+    """What a sweep did: names of runs by outcome, and the logs of the failed ones."""
+
+    done: list[str] = field(default_factory=list)
+    already_done: list[str] = field(default_factory=list)
+    failed: dict[str, Path] = field(default_factory=dict)
+    skipped: list[str] = field(default_factory=list)
+    interrupted: bool = False
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed and not self.skipped and not self.interrupted
+
+
+def log_path(experiment: Experiment, planned: PlannedRun) -> Path:
+    return experiment.out / LOGS_DIR / f"{planned.name.replace('/', '__')}.log"
+
+
+def _identity(run_document: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in run_document.items() if k not in IGNORED_FOR_IDENTITY}
+
+
+def is_done(planned: PlannedRun) -> bool:
+    """Whether `planned` has finished: its worker wrote status done and its files are there."""
+    status = read_status(planned.run.out)
+    done = status is not None and status.get("state") == "done"
+    return done and (planned.run.out / "progress.csv").exists()
+
+
+def check_recorded(experiment: Experiment, planned: PlannedRun) -> None:
+    """Refuse a run directory that was made from a different description of the run."""
+    recorded = experiment.out / RUNS_DIR / f"{planned.name}.json"
+    if not recorded.exists() or not planned.run.out.exists():
+        return
+    try:
+        old = _identity(json.loads(recorded.read_text()))
+    except (OSError, json.JSONDecodeError):
+        return
+    new = _identity(json.loads(json.dumps(planned.run.to_dict())))
+    if old != new:
+        differing = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+        detail = differing[0]
+        old_part, new_part = old.get(detail), new.get(detail)
+        if isinstance(old_part, dict) and isinstance(new_part, dict):
+            inner = sorted(k for k in set(old_part) | set(new_part) if old_part.get(k) != new_part.get(k))
+            detail = f"{detail}.{inner[0]}" if inner else detail
+        raise DcurError(f"run {planned.name} in {experiment.out} was made with other settings "
+                        f"({detail}: {_value(old, detail)} there, {_value(new, detail)} now); "
+                        "use another --out, or delete that run's directory to redo it")
+
+
+def _value(document: dict[str, Any], dotted: str) -> Any:
+    value: Any = document
+    for part in dotted.split("."):
+        value = value.get(part) if isinstance(value, dict) else None
+    return value
+
+
+def plan_table(experiment: Experiment) -> str:
+    """The runs of `experiment` with their cost, for --dry-run."""
+    rows = [("run", "kind", "env / teacher", "algo", "curriculum", "online", "seed", "epochs",
+             "grad steps", "status")]
+    for planned in experiment.runs:
+        run = planned.run
+        status = "done" if is_done(planned) else "to do"
+        if planned.kind == "teach":
+            rows.append((planned.name, "teach", run.env_id, run.algo, "", "", str(run.seed),
+                         str(run.config.train.epochs), f"{planned.gradient_steps:,}", status))
+        else:
+            rows.append((planned.name, "learn", planned.labels.get("teacher", ""), run.algo,
+                         run.curriculum.spec, f"{run.online_percent:g}%", str(run.seed),
+                         str(run.config.train.epochs), f"{planned.gradient_steps:,}", status))
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(cell.ljust(width) for cell, width in zip(row, widths, strict=True)).rstrip()
+             for row in rows]
+    total = sum(p.gradient_steps for p in experiment.runs)
+    todo = sum(p.gradient_steps for p in experiment.runs if not is_done(p))
+    teachers = sum(1 for p in experiment.runs if p.kind == "teach")
+    lines.append("")
+    lines.append(f"{len(experiment.runs)} runs ({teachers} teachers, {len(experiment.runs) - teachers} "
+                 f"students): {total:,} gradient steps, {todo:,} still to do; output {experiment.out}")
+    return "\n".join(lines)
+
+
+class LocalEngine:
+    """Runs an experiment's plan on this machine, `jobs` runs at a time."""
+
+    def __init__(self, experiment: Experiment, jobs: int | None = None, poll_s: float = 0.2,
+                 report: Callable[[str], None] | None = None, show_progress: bool = True) -> None:
+        self.experiment = experiment
+        self.jobs = max(1, jobs or os.cpu_count() or 1)
+        self.poll_s = poll_s
+        self.show_progress = show_progress
+        self._report = report
+        self._bar: Any = None
+        self._stop_requested = False
+
+    def report(self, line: str) -> None:
+        if self._report is not None:
+            self._report(line)
+        elif self._bar is not None:
+            self._bar.write(line)
+        else:
+            print(line, flush=True)
+
+    def prepare(self) -> None:
+        """Write the plan and check that every existing run directory matches it."""
+        out = self.experiment.out
+        for planned in self.experiment.runs:
+            check_recorded(self.experiment, planned)
+        out.mkdir(parents=True, exist_ok=True)
+        if self.experiment.source is not None:
+            shutil.copyfile(self.experiment.source, out / "experiment.toml")
+        plan = {"experiment": self.experiment.name,
+                "runs": [{"name": p.name, "kind": p.kind, "after": list(p.after), "dir": str(p.run.out)}
+                         for p in self.experiment.runs]}
+        (out / PLAN_FILE).write_text(json.dumps(plan, indent=2) + "\n")
+
+    def run(self) -> SweepResult:
+        """Run every run that is not done; returns what happened (never raises for a failed run)."""
+        self.prepare()
+        result = SweepResult()
+        pending: list[PlannedRun] = []
+        for planned in self.experiment.runs:
+            if is_done(planned):
+                result.already_done.append(planned.name)
+            else:
+                pending.append(planned)
+        finished = set(result.already_done)
+        running: dict[str, tuple[PlannedRun, subprocess.Popen, float]] = {}
+        self._open_bar(len(self.experiment.runs), len(result.already_done))
+        previous = self._install_signal_handlers()
+        try:
+            while pending or running:
+                if self._stop_requested:
+                    raise KeyboardInterrupt
+                self._start_ready(pending, running, finished, result)
+                self._collect(running, finished, result)
+                self._update_bar(running)
+                if pending and not running and not any(self._ready(p, finished) for p in pending):
+                    break  # what is left waits on runs that will never be done
+                time.sleep(self.poll_s)
+        except KeyboardInterrupt:
+            result.interrupted = True
+            self.report(f"sweep interrupted: stopping {len(running)} running run(s); finished runs are kept")
+        finally:
+            for planned, process, _ in running.values():
+                _stop(process)
+                if result.interrupted:
+                    write_status(planned.run.out, "interrupted")
+            self._restore_signal_handlers(previous)
+            self._close_bar()
+        return result
+
+    # ------------------------------------------------------------------ scheduling
+
+    def _ready(self, planned: PlannedRun, finished: set[str]) -> bool:
+        return all(name in finished for name in planned.after)
+
+    def _start_ready(self, pending: list[PlannedRun], running: dict, finished: set[str],
+                     result: SweepResult) -> None:
+        for planned in list(pending):
+            blocked = [name for name in planned.after if name in result.failed or name in result.skipped]
+            if blocked:
+                pending.remove(planned)
+                result.skipped.append(planned.name)
+                self.report(f"skipped {planned.name}: {blocked[0]} did not finish")
+                self._advance_bar()
+        for planned in list(pending):
+            if len(running) >= self.jobs:
+                return
+            if not self._ready(planned, finished):
+                continue
+            pending.remove(planned)
+            running[planned.name] = (planned, self._start(planned), time.monotonic())
+            self.report(f"started {planned.name}")
+
+    def _start(self, planned: PlannedRun) -> subprocess.Popen:
+        run = planned.run
+        if run.out.exists():
+            shutil.rmtree(run.out)  # a run that is not done starts again from nothing
+        run = run.replace(overwrite=True)
+        run.out.mkdir(parents=True)
+        write_status(run.out, "running")
+        run_file = write_run_file(self.experiment.out / RUNS_DIR / f"{planned.name}.json", run)
+        log = log_path(self.experiment, planned)
+        log.parent.mkdir(parents=True, exist_ok=True)
+        env = ros_environment()
+        env.setdefault("OMP_NUM_THREADS", "1")
+        with open(log, "w") as log_file:
+            return subprocess.Popen([sys.executable, "-m", "dcur_ros.launch.worker", str(run_file)],
+                                    stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                    env=env, start_new_session=True, preexec_fn=die_with_parent)
+
+    def _collect(self, running: dict, finished: set[str], result: SweepResult) -> None:
+        for name, (planned, process, started) in list(running.items()):
+            code = process.poll()
+            if code is None:
+                continue
+            del running[name]
+            elapsed = time.monotonic() - started
+            if code == 0 and is_done(planned):
+                finished.add(name)
+                result.done.append(name)
+                self.report(f"done {name} in {elapsed:.0f} s")
+            else:
+                log = log_path(self.experiment, planned)
+                write_status(planned.run.out, "failed", exit_code=code, log=str(log))
+                result.failed[name] = log
+                self.report(f"FAILED {name} (exit code {code}) after {elapsed:.0f} s; log: {log}")
+            self._advance_bar()
+
+    # ------------------------------------------------------------------ signals and progress
+
+    def _install_signal_handlers(self) -> dict:
+        import threading
+
+        if threading.current_thread() is not threading.main_thread():
+            return {}
+        previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+        def request_stop(*_: Any) -> None:
+            self._stop_requested = True
+
+        for sig in previous:
+            signal.signal(sig, request_stop)
+        return previous
+
+    @staticmethod
+    def _restore_signal_handlers(previous: dict) -> None:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+    def _open_bar(self, total: int, done: int) -> None:
+        if not self.show_progress:
+            return
+        from tqdm import tqdm
+
+        self._bar = tqdm(total=total, initial=done, desc=f"sweep {self.experiment.name}", unit="run",
+                         disable=None)
+
+    def _advance_bar(self) -> None:
+        if self._bar is not None:
+            self._bar.update(1)
+
+    def _update_bar(self, running: dict) -> None:
+        if self._bar is not None:
+            names = ", ".join(name.rsplit("/", 1)[-1] for name in running)
+            self._bar.set_postfix_str(f"running: {names}" if names else "", refresh=True)
+
+    def _close_bar(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+
+
+def run_sweep(experiment: Experiment, jobs: int | None = None, **options: Any) -> SweepResult:
+    """Run `experiment` with the local engine (see `LocalEngine`)."""
+    return LocalEngine(experiment, jobs, **options).run()
+
+
+def summarize(experiment: Experiment, result: SweepResult) -> str:
+    lines = [f"sweep {experiment.name}: {len(result.done)} run(s) done now, {len(result.already_done)} "
+             f"already done, {len(result.failed)} failed, {len(result.skipped)} skipped; "
+             f"output {experiment.out}"]
+    for name, log in result.failed.items():
+        lines.append(f"  failed: {name} (log: {log})")
+    for name in result.skipped:
+        lines.append(f"  skipped: {name}")
+    return "\n".join(lines)
+
+
+def _stop(process: subprocess.Popen) -> None:
+    """SIGINT the worker's process group (its supervisor stops its nodes), SIGKILL after a grace time."""
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(process.pid, signal.SIGINT)
+    try:
+        process.wait(timeout=STOP_GRACE_S)
+    except subprocess.TimeoutExpired:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(process.pid, signal.SIGKILL)
+        process.wait()
+
+
+__all__ = ["STATUS_FILE", "LocalEngine", "SweepResult", "plan_table", "run_sweep", "summarize"]

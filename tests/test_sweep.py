@@ -1,0 +1,201 @@
+"""`dcur sweep`: the grid's expansion, resume after SIGKILL, failures that do not stop the others."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from dcur_ros.errors import DcurError
+from dcur_ros.experiment import Experiment, parse_seeds
+from dcur_ros.results.runlog import read_progress
+from tests.conftest import ROOT, run_dcur
+from tests.csvtools import without_wall_time
+
+pytestmark = pytest.mark.timeout(400)
+
+TINY = """
+name = "tiny"
+ros = false
+[defaults]
+steps_per_epoch = 500
+set = ["update_after=200", "num_test_episodes=2"]
+[teachers.ip]
+env = "InvertedPendulum-v5"
+seed = 3
+epochs = 2
+set = ["start_steps=300", "hidden_sizes=16,16"]
+[[students]]
+name = "offline"
+teacher = "ip"
+curricula = ["all", "scale:c=1.1"]
+seeds = "90-91"
+epochs = 2
+set = ["hidden_sizes=16,16"]
+"""
+
+
+def _experiment(tmp_path: Path, text: str = TINY, name: str = "tiny.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_a_grid_expands_into_named_runs_teachers_first(tmp_path):
+    text = TINY + """
+[teachers.ip_sac]
+env = "InvertedPendulum-v5"
+algo = "sac"
+epochs = 3
+[[students]]
+name = "cross"
+teachers = ["ip", "ip_sac"]
+algos = ["td3", "sac", "bcq"]
+curriculum = "scale:c=1.0"
+seeds = [90, 91]
+online = [0, 2.5, 10]
+epochs = 4
+set = ["batch_size=64"]
+"""
+    experiment = Experiment.load(_experiment(tmp_path, text), tmp_path / "out")
+    names = [planned.name for planned in experiment.runs]
+    assert names[:2] == ["teachers/ip", "teachers/ip_sac"]
+    assert len(names) == 2 + 2 * 2 + 2 * 3 * 1 * 3 * 2
+    assert "students/offline/ip-td3-scale_c1.1-on0-s91" in names
+    assert "students/cross/ip_sac-bcq-scale_c1.0-on2.5-s91" in names
+    run = experiment.run_named("students/cross/ip_sac-bcq-scale_c1.0-on2.5-s91").run
+    assert run.bag == tmp_path / "out" / "teachers" / "ip_sac" / "bag"
+    assert (run.algo, run.online_percent, run.seed, run.config.train.epochs) == ("bcq", 2.5, 91, 4)
+    assert run.config.train.steps_per_epoch == 500 and run.config.algo.batch_size == 64
+    assert run.config.train.update_after == 200, "[defaults] set applies to students too"
+    assert not run.ros and run.extra["sweep"] == {"experiment": "tiny", "block": "cross", "teacher": "ip_sac"}
+    assert experiment.run_named("students/cross/ip-td3-scale_c1.0-on0-s90").after == ("teachers/ip",)
+    teacher = experiment.run_named("teachers/ip_sac").run
+    assert (teacher.algo, teacher.config.train.epochs, teacher.seed) == ("sac", 3, 0)
+
+    dry = run_dcur(["sweep", str(tmp_path / "tiny.toml"), "--out", str(tmp_path / "out"), "--dry-run"])
+    assert dry.returncode == 0, dry.stderr
+    assert "42 runs (2 teachers, 40 students)" in dry.stdout
+    assert not (tmp_path / "out").exists(), "a dry run writes nothing"
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("[teachers.a]\nenv = 'Pendulum-v1'\nepochs = 1\nsed = 3\n", "unknown key 'sed'"),
+    ("[teachers.a]\nepochs = 1\n", "env is required"),
+    ("[teachers.a]\nenv = 'Pendulum-v1'\nepochs = 1\n[[students]]\nteacher = 'b'\ncurriculum = 'all'\n"
+     "seeds = 1\nepochs = 1\n", "no teacher named 'b'"),
+    ("[teachers.a]\nenv = 'Pendulum-v1'\nepochs = 1\n[[students]]\nteacher = 'a'\ncurriculum = 'scale:c=0'\n"
+     "seeds = 1\nepochs = 1\n", "c"),
+    ("[teachers.a]\nenv = 'Pendulum-v1'\nepochs = 1\nset = ['gamma=3']\n", "gamma"),
+    ("name = 'x'\n[teachers", "not valid TOML"),
+])
+def test_bad_experiment_files_are_one_line_errors(tmp_path, text, message):
+    path = _experiment(tmp_path, text, "bad.toml")
+    with pytest.raises(DcurError, match=message):
+        Experiment.load(path)
+    result = run_dcur(["sweep", str(path), "--dry-run"])
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1, result.stderr
+
+
+def test_seed_lists():
+    assert parse_seeds("90-94") == [90, 91, 92, 93, 94]
+    assert parse_seeds("1,3-4") == [1, 3, 4]
+    assert parse_seeds(7) == [7] and parse_seeds([2, 1]) == [2, 1]
+    for bad in ("9-1", "x", [], [1.5], True):
+        with pytest.raises(DcurError):
+            parse_seeds(bad)
+
+
+def _status(run_dir: Path) -> dict:
+    try:
+        return json.loads((run_dir / "status.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}
+
+
+def _student_dirs(out: Path) -> list[Path]:
+    return sorted((out / "students" / "offline").iterdir())
+
+
+def test_a_sweep_killed_with_one_of_its_runs_resumes_and_equals_an_uninterrupted_one(tmp_path):
+    path = _experiment(tmp_path)
+    whole = run_dcur(["sweep", str(path), "--out", str(tmp_path / "whole"), "--jobs", "2"])
+    assert whole.returncode == 0, whole.stdout + whole.stderr
+
+    out = tmp_path / "killed"
+    sweep = subprocess.Popen([sys.executable, "-m", "dcur_ros.cli", "sweep", str(path), "--out", str(out),
+                              "--jobs", "1"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 240
+        victim = None
+        while victim is None:
+            assert time.monotonic() < deadline, "no student ran"
+            assert sweep.poll() is None, sweep.communicate()
+            students = _student_dirs(out) if (out / "students" / "offline").exists() else []
+            done = [d for d in students if _status(d).get("state") == "done"]
+            running = [d for d in students if _status(d).get("state") == "running"]
+            if done and running and (running[0] / "progress.csv").exists():
+                victim = running[0]
+            time.sleep(0.05)
+        worker = subprocess.run(["pgrep", "-f", f"dcur_ros.launch.worker .*{victim.name}"],
+                                capture_output=True, text=True).stdout.split()
+        os.killpg(sweep.pid, signal.SIGKILL)
+        for pid in worker:
+            os.kill(int(pid), signal.SIGKILL)
+        sweep.wait(timeout=30)
+    finally:
+        if sweep.poll() is None:
+            os.killpg(sweep.pid, signal.SIGKILL)
+            sweep.wait()
+    first_done = {d.name: _status(d)["pid"] for d in _student_dirs(out)
+                  if _status(d).get("state") == "done"}
+    assert victim.name not in first_done and first_done
+
+    again = run_dcur(["sweep", str(path), "--out", str(out), "--jobs", "2"])
+    assert again.returncode == 0, again.stdout + again.stderr
+    total = 1 + 4
+    assert "already done" in again.stdout
+    done_now = int(again.stdout.split("sweep tiny: ")[1].split(" run(s) done now")[0])
+    already = int(again.stdout.split("done now, ")[1].split(" already done")[0])
+    assert done_now + already == total and already == len(first_done) + 1  # + the teacher
+    for run_dir in _student_dirs(out):
+        assert _status(run_dir)["state"] == "done"
+        if run_dir.name in first_done:
+            assert _status(run_dir)["pid"] == first_done[run_dir.name], f"{run_dir.name} ran twice"
+        twin = tmp_path / "whole" / "students" / "offline" / run_dir.name
+        assert without_wall_time(read_progress(run_dir)) == without_wall_time(read_progress(twin))
+        assert len(read_progress(run_dir)) == 2
+    leftover = subprocess.run(["pgrep", "-f", f"dcur_ros.launch.worker .*{out}"], capture_output=True)
+    assert leftover.returncode == 1, "no worker outlives its sweep"
+
+
+def test_a_failing_run_is_reported_and_the_others_go_on(tmp_path):
+    text = TINY.replace('curricula = ["all", "scale:c=1.1"]\nseeds = "90-91"',
+                        'curriculum = "all"\nseeds = 90')
+    assert text != TINY
+    text += """
+[[students]]
+name = "wrong_env"
+teacher = "ip"
+curriculum = "all"
+seeds = 91
+epochs = 1
+env = "Hopper-v5"
+"""
+    out = tmp_path / "out"
+    result = run_dcur(["sweep", str(_experiment(tmp_path, text)), "--out", str(out), "--jobs", "2"])
+    assert result.returncode == 1, result.stdout + result.stderr
+    assert "FAILED students/wrong_env/ip-td3-all-on0-s91" in result.stdout
+    log = out / "logs" / "students__wrong_env__ip-td3-all-on0-s91.log"
+    assert f"log: {log}" in result.stdout and "obs_dim" in log.read_text()
+    assert _status(out / "students" / "offline" / "ip-td3-all-on0-s90")["state"] == "done"
+    assert _status(out / "students" / "wrong_env" / "ip-td3-all-on0-s91")["state"] == "failed"
+    assert "1 run(s) failed" not in result.stdout and "1 failed" in result.stdout
