@@ -199,3 +199,15 @@ env = "Hopper-v5"
     assert _status(out / "students" / "offline" / "ip-td3-all-on0-s90")["state"] == "done"
     assert _status(out / "students" / "wrong_env" / "ip-td3-all-on0-s91")["state"] == "failed"
     assert "1 run(s) failed" not in result.stdout and "1 failed" in result.stdout
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "experiments").glob("*.toml")), ids=lambda p: p.name)
+def test_every_experiment_file_expands(path, tmp_path):
+    experiment = Experiment.load(path, tmp_path / "out")
+    teachers = [p for p in experiment.runs if p.kind == "teach"]
+    students = [p for p in experiment.runs if p.kind == "learn"]
+    assert teachers and students
+    assert all(s.after[0] in {t.name for t in teachers} for s in students)
+    if path.stem == "paper_td3":
+        assert len(students) == 4 * 11 * 5
+        assert sum(p.gradient_steps for p in students) == 220 * (250 * 4000 - 1000)
