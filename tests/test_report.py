@@ -1,18 +1,20 @@
-"""RunLog files and overwrite rules; report tables with bolding and the PNG plots."""
+"""RunLog files; reports over run trees: teachers found by bag, refusals, --group-by, files written."""
 
 from __future__ import annotations
 
 import csv
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from dcur_ros import cli
 from dcur_ros.curriculum import Curriculum
 from dcur_ros.errors import DcurError
-from dcur_ros.results import report
+from dcur_ros.results import grouping, report
 from dcur_ros.results.runlog import (
     WALL_TIME_COLUMNS,
     RunLog,
@@ -21,6 +23,7 @@ from dcur_ros.results.runlog import (
     read_progress,
     read_test_returns,
 )
+from tests import fake_runs
 
 
 @dataclass
@@ -34,28 +37,6 @@ class Record:
     loss_pi: float | None
     window_high: int
     wall_time: float
-
-
-def write_run(
-    out: Path, curriculum: str, seed: int, level: float, epochs: int = 30, q_scale: float = 1.0, **config
-) -> Path:
-    rng = np.random.default_rng(seed)
-    with RunLog(out, {"curriculum": curriculum, "seed": seed, **config}, overwrite=False) as log:
-        for epoch in range(epochs):
-            returns = level * (epoch + 1) / epochs + rng.normal(0, 5, size=10)
-            log.write_test_episodes(epoch, returns.tolist(), [1000] * 10)
-            log.write(
-                Record(
-                    epoch,
-                    4000 * (epoch + 1),
-                    float(returns.mean()),
-                    q_scale * (epoch + 1) ** 2,
-                    None if epoch == 0 else 0.5,
-                    1000 + epoch,
-                    0.1 * epoch,
-                )
-            )
-    return out
 
 
 def test_runlog_files(tmp_path: Path) -> None:
@@ -152,78 +133,243 @@ def test_read_progress_drops_torn_last_row(tmp_path: Path) -> None:
         read_progress(tmp_path / "missing.csv")
 
 
-@pytest.fixture
-def runs(tmp_path: Path) -> tuple[list[Path], Path]:
-    dirs = []
-    for spec, level in [("add:f=50K", 1000.0), ("scale:c=1.1", 980.0), ("add:f=1M", 500.0)]:
+# ---------------------------------------------------------------- reports over run trees
+
+
+def _tree(root: Path) -> dict[str, Path]:
+    """Two teachers (Reacher, Hopper) and their students, laid out as a sweep might."""
+    reacher = fake_runs.teacher(root / "teachers" / "reacher", "Reacher-v5", [-30.0, -20.0, -10.0])
+    hopper = fake_runs.teacher(root / "teachers" / "hopper", "Hopper-v5", [100.0, 300.0, 500.0], seed=41)
+    paths = {"reacher": reacher, "hopper": hopper}
+    for env, teacher, base in (("Reacher-v5", reacher, -20.0), ("Hopper-v5", hopper, 200.0)):
+        for curriculum, shift in (("all", 0.0), ("scale:c=1.1", 5.0)):
+            for seed in (90, 91):
+                name = f"{env[:3].lower()}_{curriculum.replace(':', '_')}_s{seed}"
+                paths[name] = fake_runs.student(root / "students" / name, teacher / "bag",
+                                                [base + shift + seed - 90] * 3, curriculum=curriculum,
+                                                seed=seed, env=env)
+    return paths
+
+
+def test_tree_finds_teachers_and_students(tmp_path: Path) -> None:
+    _tree(tmp_path)
+    runs = grouping.collect_runs(tmp_path)
+    assert len(runs.teachers) == 2 and len(runs.students) == 8
+    for student in runs.students:
+        assert student.teacher is not None and student.teacher.env_id == student.env_id
+    # Different environments never pool silently; the error names the field and values.
+    with pytest.raises(DcurError, match=r"env_id \('Hopper-v5' in students/hop_all_s90, 'Reacher-v5'") as err:
+        report.load_report(tmp_path)
+    assert "--group-by env_id" in str(err.value) and "\n" not in str(err.value)
+    built = report.load_report(tmp_path, group_by=["env"])
+    (table,) = built.tables
+    assert table.columns == ["Hopper-v5", "Reacher-v5"]
+    assert [row.label for row in table.rows] == ["C_add(t; f=N)", "C_scale(t; c=1.10)"]
+    hopper_all, reacher_all = table.rows[0].cells
+    assert hopper_all[0].mean == pytest.approx(200.5) and hopper_all[0].n == 2
+    assert reacher_all[0].mean == pytest.approx(-19.5)
+    teacher_hopper, teacher_reacher = table.teacher_row.cells
+    assert table.teacher_row.label == "TD3 Teacher"
+    assert teacher_hopper[1].mean == pytest.approx(300.0) and teacher_reacher[1].mean == pytest.approx(-20.0)
+    assert math.isnan(teacher_hopper[0].se) and not teacher_hopper[0].bold
+
+
+def test_explicit_run_dirs_and_teacher(tmp_path: Path) -> None:
+    paths = _tree(tmp_path)
+    students = [paths["rea_all_s90"], paths["rea_all_s91"]]
+    built = report.load_report(students, teachers=[paths["reacher"]])
+    (table,) = built.tables
+    assert table.teacher_row.cells[0][0].mean == pytest.approx(-20.0)
+    # A teacher whose bag the students did not learn from is refused.
+    with pytest.raises(DcurError, match="not from the bag of --teacher"):
+        report.load_report(students, teachers=[paths["hopper"]])
+    # A teach run given as a run directory is a teacher, not a student row.
+    built = report.load_report([*students, paths["reacher"]])
+    assert [row.label for row in built.tables[0].rows] == ["C_add(t; f=N)"]
+    assert built.tables[0].teacher_row is not None
+
+
+def test_the_issue_case_env_and_online_refused(tmp_path: Path) -> None:
+    """A Reacher offline student and a copy whose config says Hopper-v5 and 10% online."""
+    teacher = fake_runs.teacher(tmp_path / "t")
+    fake_runs.student(tmp_path / "a", teacher / "bag", [1.0, 2.0])
+    fake_runs.student(tmp_path / "b", teacher / "bag", [1.0, 2.0], seed=91, env="Hopper-v5", online=10.0)
+    with pytest.raises(DcurError) as err:
+        report.load_report(tmp_path)
+    message = str(err.value)
+    assert "env_id ('Hopper-v5' in b, 'Reacher-v5' in a)" in message, message
+    assert "online_percent (0.0 in a, 10.0 in b)" in message
+    assert "--group-by env_id,online_percent" in message
+
+
+def test_online_refused_then_split_into_blocks(tmp_path: Path) -> None:
+    teacher = fake_runs.teacher(tmp_path / "t")
+    for online in (0.0, 5.0):
+        for seed in (90, 91):
+            fake_runs.student(tmp_path / f"o{online:g}_s{seed}", teacher / "bag", [online + seed] * 2,
+                              seed=seed, online=online)
+    with pytest.raises(DcurError, match=r"online_percent \(0.0 in o0_s90, 5.0 in o5_s90\)"):
+        report.load_report(tmp_path)
+    (table,) = report.load_report(tmp_path, group_by=["online"]).tables
+    assert [row.label for row in table.rows] == ["C_add(t; f=N); 0%", "C_add(t; f=N); 5%"]
+    assert len(table.sections) == 2 and table.bold_per_section
+    assert table.rows[1].cells[0][0].mean == pytest.approx(95.5)
+
+
+def test_hyperparameter_refused_then_one_table_per_value(tmp_path: Path) -> None:
+    teacher = fake_runs.teacher(tmp_path / "t")
+    for batch in (100, 256):
+        for seed in (90, 91):
+            fake_runs.student(tmp_path / f"b{batch}_s{seed}", teacher / "bag", [batch + seed] * 2, seed=seed,
+                              algo_config={"batch_size": batch})
+    with pytest.raises(DcurError, match=r"algo.batch_size \(100 in b100_s90, 256 in b256_s90\)"):
+        report.load_report(tmp_path)
+    for name in ("batch_size", "algo.batch_size"):
+        tables = report.load_report(tmp_path, group_by=[name]).tables
+        assert [t.title for t in tables] == ["algo.batch_size=100", "algo.batch_size=256"]
+        assert [t.rows[0].cells[0][0].mean for t in tables] == pytest.approx([190.5, 346.5])
+    # A train.* hyperparameter and the epochs are refused the same way.
+    fake_runs.student(tmp_path / "lr", teacher / "bag", [1.0] * 3, seed=95, algo_config={"batch_size": 100})
+    with pytest.raises(DcurError, match=r"train.epochs \(2 in b100_s90, 3 in lr\)"):
+        report.load_report(tmp_path, group_by=["batch_size"])
+    with pytest.raises(DcurError, match="unknown field 'nonsense'"):
+        report.load_report(tmp_path, group_by=["nonsense"])
+    with pytest.raises(DcurError, match="never defines an experiment"):
+        report.load_report(tmp_path, group_by=["seed"])
+
+
+def test_bookkeeping_fields_never_block(tmp_path: Path) -> None:
+    teacher = fake_runs.teacher(tmp_path / "t")
+    a = fake_runs.student(tmp_path / "a", teacher / "bag", [1.0] * 2, seed=90, producer="ros",
+                          sweep={"name": "s", "block": 1})
+    b = fake_runs.student(tmp_path / "b", teacher / "bag", [3.0] * 2, seed=91, ros=False,
+                          producer="in-process", namespace="", overwrite=True, train={"torch_threads": 4},
+                          sweep={"name": "t"})
+    config = json.loads((b / "config.json").read_text())
+    config["versions"]["torch"] = "0.0-other"
+    (b / "config.json").write_text(json.dumps(config))
+    (table,) = report.load_report([a, b]).tables
+    (row,) = table.rows
+    assert row.cells[0][0].n == 2 and row.cells[0][0].mean == pytest.approx(2.0)
+    # An unknown top-level entry does define the experiment, unless ignored.
+    fake_runs.student(tmp_path / "c", teacher / "bag", [1.0] * 2, seed=92, cell="x")
+    with pytest.raises(DcurError, match=r"cell \(None in a, 'x' in c\)"):
+        report.load_report(tmp_path)
+    assert report.load_report(tmp_path, ignore=["cell"]).tables[0].rows[0].cells[0][0].n == 3
+
+
+def test_same_seed_twice_is_refused(tmp_path: Path) -> None:
+    teacher = fake_runs.teacher(tmp_path / "t")
+    fake_runs.student(tmp_path / "a", teacher / "bag", [1.0] * 2)
+    fake_runs.student(tmp_path / "copy", teacher / "bag", [1.0] * 2)
+    with pytest.raises(DcurError, match="two runs of one experiment have seed 90: a and copy"):
+        report.load_report(tmp_path)
+
+
+def test_unfinished_runs_stop_the_report_unless_skipped(tmp_path: Path) -> None:
+    teacher = fake_runs.teacher(tmp_path / "t")
+    fake_runs.student(tmp_path / "done", teacher / "bag", [1.0] * 3, epochs=3)
+    fake_runs.student(tmp_path / "running", teacher / "bag", [5.0], seed=91, epochs=3)
+    with pytest.raises(DcurError, match=r"1 runs are not finished: running \(1 of 3 epochs\)"):
+        report.load_report(tmp_path)
+    built = report.load_report(tmp_path, skip_incomplete=True)
+    assert built.tables[0].rows[0].cells[0][0].n == 1
+    assert "Left out, not finished: running" in built.markdown()
+
+
+def test_cross_algorithm_tables(tmp_path: Path) -> None:
+    td3 = fake_runs.teacher(tmp_path / "td3_teacher", algo="td3")
+    sac = fake_runs.teacher(tmp_path / "sac_teacher", algo="sac", seed=41)
+    for teacher, teacher_algo in ((td3, "td3"), (sac, "sac")):
+        for algo in ("td3", "sac"):
+            fake_runs.student(tmp_path / f"{teacher_algo}_to_{algo}", teacher / "bag", [1.0] * 2, algo=algo,
+                              teacher_algo=teacher_algo)
+    with pytest.raises(DcurError, match="--group-by teacher_algo,algo_name"):
+        report.load_report(tmp_path)
+    tables = report.load_report(tmp_path, group_by=["teacher_algo", "algo"]).tables
+    assert [t.title for t in tables] == ["SAC to SAC teaching", "SAC to TD3 teaching",
+                                         "TD3 to SAC teaching", "TD3 to TD3 teaching"]
+    assert [t.teacher_row.label for t in tables] == ["SAC Teacher"] * 2 + ["TD3 Teacher"] * 2
+
+
+def test_build_report_writes_tables_and_figures(tmp_path: Path) -> None:
+    teacher = fake_runs.teacher(tmp_path / "runs" / "t", returns=[float(e) for e in range(30)])
+    for curriculum, level in (("add:f=50K", 10.0), ("scale:c=1.1", 8.0)):
         for seed in (90, 91, 92):
-            dirs.append(write_run(tmp_path / f"{spec.replace(':', '_')}_{seed}", spec, seed, level))
-    teacher = write_run(tmp_path / "teacher", "all", 0, 1200.0, q_scale=0.5)
-    return dirs, teacher
+            returns = [level * e / 30 + seed - 91 for e in range(30)]
+            fake_runs.student(tmp_path / "runs" / f"{curriculum.replace(':', '_')}_{seed}", teacher / "bag",
+                              returns, curriculum=curriculum, seed=seed,
+                              q1=[float("nan")] + [float(e) ** 2 for e in range(1, 30)])
+    out = tmp_path / "report"
+    built = report.build_report(tmp_path / "runs", out, smooth=5, title="Reacher")
+    names = sorted(p.name for p in built.files)
+    assert names == ["learning_curves.png", "q_values.png", "table.csv", "table.md", "table.tex",
+                     "tables_document.tex", "teachers.png"]  # overlap all NaN: no overlap.png
+    for name in ("learning_curves.png", "q_values.png", "teachers.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and (out / name).stat().st_size > 10_000
+    text = (out / "table.md").read_text()
+    assert text.startswith("# Reacher") and "| C_add(t; f=50K)" in text
+    with open(out / "table.csv") as handle:
+        rows = list(csv.DictReader(handle))
+    assert [r["row"] for r in rows] == ["C_add(t; f=50K)", "C_scale(t; c=1.10)", "TD3 Teacher"]
+    assert rows[2]["is_teacher"] == "True" and rows[2]["m1_se"] == "nan"
+    # Overlap measured on some epochs: the figure appears.
+    fake_runs.student(tmp_path / "runs" / "olap", teacher / "bag", [1.0] * 30, curriculum="all",
+                      overlap=[float("nan")] * 29 + [0.5])
+    built = report.build_report(tmp_path / "runs", tmp_path / "r2", smooth=5)
+    assert (tmp_path / "r2" / "overlap.png").stat().st_size > 5_000
 
 
-def test_collect_and_table(runs: tuple[list[Path], Path], tmp_path: Path) -> None:
-    dirs, teacher = runs
-    results = report.collect(dirs, teacher_dir=teacher)
-    assert list(results.groups) == ["C_add(t; f=50K)", "C_scale(t; c=1.10)", "C_add(t; f=1M)"]
-    group = results.groups["C_add(t; f=50K)"]
-    assert [r.seed for r in group.runs] == [90, 91, 92]
-    # M1 per run = mean of the last 100 episodes = last 10 epochs.
-    run = group.runs[0]
-    assert run.m1 == pytest.approx(run.test_returns[-100:].mean())
-    assert group.m1[0] == pytest.approx(np.mean([r.m1 for r in group.runs]))
-
-    text = report.metrics_table(results)
-    lines = text.strip().splitlines()
-    assert lines[0].startswith("| Curriculum")
-    assert len({len(line) for line in lines}) == 1  # aligned columns
-    teacher_line, add50, _scale, add1m = lines[2:]
-    assert "Teacher" in teacher_line and "**" not in teacher_line and "±" not in teacher_line
-    assert add50.count("**") == 4  # best M1 and M2 bold
-    assert "**" not in add1m  # far below: not bold
-    m1_mean, m1_se = results.groups["C_add(t; f=50K)"].m1
-    assert f"**{m1_mean:.1f} ± {m1_se:.1f}**" in add50
-    rows = report.table_rows(results)
-    best = rows[1]
-    for row in rows[2:]:
-        expected = not (best.m1_mean - best.m1_se > row.m1_mean + row.m1_se)
-        assert row.m1_bold == expected
-        assert (f"**{row.m1_mean:.1f}" in text) == expected
-
-    md = tmp_path / "out" / "table.md"
-    report.write_table(results, md)
-    assert md.read_text() == text
-    with open(md.with_suffix(".csv")) as handle:
-        table = list(csv.DictReader(handle))
-    assert [r["label"] for r in table] == [report.TEACHER_LABEL, *results.groups]
-    assert table[0]["is_teacher"] == "True" and table[1]["m1_bold"] == "True"
+def test_cli_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    _tree(tmp_path / "sweep")
+    assert cli.main(["report", str(tmp_path / "sweep"), "--no-figures"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("dcur: error: runs that would share a table differ in env_id") and "\n" not in err
+    assert cli.main(["report", str(tmp_path / "sweep"), "--group-by", "env", "--conventions", "dcur-code",
+                     "--no-figures"]) == 2
+    assert "M2 skips the first 3 epochs, but the run has only 3" in capsys.readouterr().err
+    assert cli.main(["report", str(tmp_path / "sweep"), "--group-by", "env", "--no-figures"]) == 0
+    printed = capsys.readouterr().out
+    assert "Hopper-v5 M1 (Final)" in printed and (tmp_path / "sweep" / "report" / "table.tex").is_file()
+    assert cli.main(["report", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o")]) == 2
+    assert "not a directory" in capsys.readouterr().err
 
 
-def test_labels_override(runs: tuple[list[Path], Path]) -> None:
-    dirs, _ = runs
-    results = report.collect(dirs[:2], labels=["mine", "mine"])
-    assert list(results.groups) == ["mine"] and len(results.groups["mine"].runs) == 2
-    with pytest.raises(ValueError):
-        report.collect(dirs[:2], labels=["one"])
+def test_demo_write_report_keeps_working(tmp_path: Path) -> None:
+    from dcur_ros.cli.report import write_report
+
+    paths = _tree(tmp_path)
+    students = [paths[f"rea_{c}_s{s}"] for c in ("all", "scale_c=1.1") for s in (90, 91)]
+    text = write_report(students, paths["reacher"], tmp_path / "out", smooth=2, title="demo")
+    assert "C_scale(t; c=1.10)" in text and "TD3 Teacher" in text
+    assert (tmp_path / "out" / "learning_curves.png").is_file()
 
 
-def test_moving_average_shrinks_at_start() -> None:
-    out = report.moving_average(np.array([1.0, 2.0, 3.0, 4.0, 5.0]), 3)
-    assert out.tolist() == pytest.approx([1.0, 1.5, 2.0, 3.0, 4.0])
-    assert report.moving_average(np.array([1.0, 2.0]), 1).tolist() == [1.0, 2.0]
+def test_where_keeps_some_students(tmp_path: Path) -> None:
+    teacher = fake_runs.teacher(tmp_path / "t")
+    for online in (0.0, 10.0):
+        for curriculum in ("all", "add:f=1000K"):
+            fake_runs.student(tmp_path / f"{online:g}_{curriculum}", teacher / "bag", [online + 1] * 2,
+                              curriculum=curriculum, online=online)
+    (table,) = report.load_report(tmp_path, where=["online_percent=0"]).tables
+    assert [row.label for row in table.rows] == ["C_add(t; f=1M)", "C_add(t; f=N)"]
+    assert table.rows[0].cells[0][0].mean == 1.0 and table.teacher_row is not None
+    (table,) = report.load_report(tmp_path, where=["online=10", "curriculum=add:f=1M"]).tables
+    assert [row.label for row in table.rows] == ["C_add(t; f=1M)"] and table.rows[0].cells[0][0].mean == 11.0
+    with pytest.raises(DcurError, match="no student run matches"):
+        report.load_report(tmp_path, where=["env=Hopper-v5"])
+    with pytest.raises(DcurError, match="needs FIELD=VALUE"):
+        report.load_report(tmp_path, where=["online"])
 
 
-def test_plots_written(runs: tuple[list[Path], Path], tmp_path: Path) -> None:
-    dirs, teacher = runs
-    results = report.collect(dirs, teacher_dir=teacher)
-    curves = tmp_path / "plots" / "curves.png"
-    report.plot_learning_curves(results, teacher / "progress.csv", curves, smooth=5, title="HalfCheetah")
-    assert curves.stat().st_size > 10_000
-    assert curves.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    q = tmp_path / "plots" / "q.png"
-    report.plot_q_values(results, q)
-    assert q.stat().st_size > 10_000
-    # Single-kind results and no teacher: one panel.
-    only = report.collect(dirs[:3])
-    report.plot_learning_curves(only, None, tmp_path / "one.png")
-    assert (tmp_path / "one.png").stat().st_size > 5_000
+def test_a_run_without_epochs_yet_is_unfinished(tmp_path: Path) -> None:
+    teacher = fake_runs.teacher(tmp_path / "t")
+    fake_runs.student(tmp_path / "done", teacher / "bag", [1.0] * 2)
+    fake_runs.student(tmp_path / "started", teacher / "bag", [], seed=91, epochs=2)
+    with pytest.raises(DcurError, match=r"started \(0 of 2 epochs\)"):
+        report.load_report(tmp_path)
+    assert report.load_report(tmp_path, skip_incomplete=True).tables[0].rows[0].cells[0][0].n == 1
+    legacy = tmp_path / "legacy"
+    RunLog(legacy, {"curriculum": "all"}).close()
+    with pytest.raises(DcurError, match="no test episodes recorded"):
+        report.load_report([legacy])

@@ -20,6 +20,12 @@ def add_sweep_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
                         help="runs at a time (default: the number of cores, %(default)s here)")
     parser.add_argument("--dry-run", action="store_true",
                         help="print the runs and their cost in gradient steps; run nothing")
+    parser.add_argument("--engine", choices=("local", "ray"), default="local",
+                        help="local: worker processes on this machine; ray: Ray tasks on a cluster")
+    parser.add_argument("--address", default=None,
+                        help="with --engine ray: the Ray cluster (default: a local Ray on loopback)")
+    parser.add_argument("--max-retries", type=int, default=3,
+                        help="with --engine ray: attempts after a Ray worker dies (default %(default)s)")
     parser.set_defaults(func=cmd_sweep)
     return parser
 
@@ -35,7 +41,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.dry_run:
         print(plan_table(experiment))
         return 0
-    result = run_sweep(experiment, args.jobs)
+    if args.engine == "ray":
+        from dcur_ros.launch.ray_engine import RayEngine
+
+        result = RayEngine(experiment, address=args.address, max_retries=args.max_retries,
+                           num_cpus=args.jobs).run()
+    else:
+        result = run_sweep(experiment, args.jobs)
     print(summarize(experiment, result))
     if result.interrupted:
         return 130

@@ -129,8 +129,15 @@ def plan_table(experiment: Experiment) -> str:
     return "\n".join(lines)
 
 
-class LocalEngine:
-    """Runs an experiment's plan on this machine, `jobs` runs at a time."""
+class Engine:
+    """Runs an experiment's plan: scheduling, status files, resume, progress, Ctrl-C.
+
+    Subclasses say how one run is launched, polled and stopped (`launch`, `poll`,
+    `terminate`): `LocalEngine` with worker processes on this machine, the Ray engine
+    (`dcur_ros.launch.ray_engine`) with Ray tasks on a cluster.
+    """
+
+    name = "engine"
 
     def __init__(self, experiment: Experiment, jobs: int | None = None, poll_s: float = 0.2,
                  report: Callable[[str], None] | None = None, show_progress: bool = True) -> None:
@@ -174,7 +181,7 @@ class LocalEngine:
             else:
                 pending.append(planned)
         finished = set(result.already_done)
-        running: dict[str, tuple[PlannedRun, subprocess.Popen, float]] = {}
+        running: dict[str, tuple[PlannedRun, Any, float]] = {}
         self._open_bar(len(self.experiment.runs), len(result.already_done))
         previous = self._install_signal_handlers()
         try:
@@ -191,13 +198,31 @@ class LocalEngine:
             result.interrupted = True
             self.report(f"sweep interrupted: stopping {len(running)} running run(s); finished runs are kept")
         finally:
-            for planned, process, _ in running.values():
-                _stop(process)
+            for planned, handle, _ in running.values():
+                self.terminate(handle)
                 if result.interrupted:
                     write_status(planned.run.out, "interrupted")
             self._restore_signal_handlers(previous)
             self._close_bar()
+            self.close()
         return result
+
+    # ------------------------------------------------------------------ how a run is launched
+
+    def launch(self, planned: PlannedRun, run_file: Path, log: Path) -> Any:
+        """Start the worker of `planned` (its run file and log given); a handle for poll and terminate."""
+        raise NotImplementedError
+
+    def poll(self, handle: Any) -> int | None:
+        """The worker's exit code once it has ended, else None."""
+        raise NotImplementedError
+
+    def terminate(self, handle: Any) -> None:
+        """Stop the worker and everything it started."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release what the engine holds once the sweep ends."""
 
     # ------------------------------------------------------------------ scheduling
 
@@ -222,26 +247,16 @@ class LocalEngine:
             running[planned.name] = (planned, self._start(planned), time.monotonic())
             self.report(f"started {planned.name}")
 
-    def _start(self, planned: PlannedRun) -> subprocess.Popen:
-        run = planned.run
-        if run.out.exists():
-            shutil.rmtree(run.out)  # a run that is not done starts again from nothing
-        run = run.replace(overwrite=True)
-        run.out.mkdir(parents=True)
-        write_status(run.out, "running")
-        run_file = write_run_file(self.experiment.out / RUNS_DIR / f"{planned.name}.json", run)
+    def _start(self, planned: PlannedRun) -> Any:
+        run_file = write_run_file(self.experiment.out / RUNS_DIR / f"{planned.name}.json",
+                                  planned.run.replace(overwrite=True))
         log = log_path(self.experiment, planned)
         log.parent.mkdir(parents=True, exist_ok=True)
-        env = ros_environment()
-        env.setdefault("OMP_NUM_THREADS", "1")
-        with open(log, "w") as log_file:
-            return subprocess.Popen([sys.executable, "-m", "dcur_ros.launch.worker", str(run_file)],
-                                    stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    env=env, start_new_session=True, preexec_fn=die_with_parent)
+        return self.launch(planned, run_file, log)
 
     def _collect(self, running: dict, finished: set[str], result: SweepResult) -> None:
-        for name, (planned, process, started) in list(running.items()):
-            code = process.poll()
+        for name, (planned, handle, started) in list(running.items()):
+            code = self.poll(handle)
             if code is None:
                 continue
             del running[name]
@@ -301,6 +316,69 @@ class LocalEngine:
             self._bar = None
 
 
+class LocalEngine(Engine):
+    """Runs an experiment on this machine: each run a worker process, `jobs` at a time."""
+
+    name = "local"
+
+    def launch(self, planned: PlannedRun, run_file: Path, log: Path) -> subprocess.Popen:
+        return start_worker(run_file, log, planned.run.out)
+
+    def poll(self, handle: subprocess.Popen) -> int | None:
+        return handle.poll()
+
+    def terminate(self, handle: subprocess.Popen) -> None:
+        stop_worker(handle)
+
+
+def start_worker(run_file: Path, log: Path, run_dir: Path) -> subprocess.Popen:
+    """A fresh attempt at a run: clean its directory, mark it running, start its worker process.
+
+    Whatever is left of an earlier attempt (a worker or nodes whose command line names the
+    run's files) is killed first, so two attempts never write to one directory.
+    """
+    kill_leftovers(run_dir, run_file)
+    if run_dir.exists():
+        shutil.rmtree(run_dir)  # a run that is not done starts again from nothing
+    run_dir.mkdir(parents=True)
+    write_status(run_dir, "running")
+    env = ros_environment()
+    env.setdefault("OMP_NUM_THREADS", "1")
+    with open(log, "w") as log_file:
+        return subprocess.Popen([sys.executable, "-m", "dcur_ros.launch.worker", str(run_file)],
+                                stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                env=env, start_new_session=True, preexec_fn=die_with_parent)
+
+
+def kill_leftovers(run_dir: Path, run_file: Path, timeout_s: float = 20.0) -> None:
+    """SIGKILL every process of ours whose command line names `run_dir` or `run_file`; wait for them."""
+    needles = (str(run_dir.resolve()), str(run_file.resolve()), str(run_file))
+    deadline = time.monotonic() + timeout_s
+    while True:
+        found = [pid for pid, cmdline in _processes() if any(n in cmdline for n in needles)]
+        if not found:
+            return
+        for pid in found:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.kill(pid, signal.SIGKILL)
+        if time.monotonic() > deadline:
+            raise DcurError(f"processes {found} of an earlier attempt at {run_dir} do not stop")
+        time.sleep(0.1)
+
+
+def _processes() -> list[tuple[int, str]]:
+    me = os.getpid()
+    found = []
+    for entry in Path("/proc").iterdir() if Path("/proc").is_dir() else ():
+        if not entry.name.isdigit() or int(entry.name) == me:
+            continue
+        with contextlib.suppress(OSError):
+            raw = (entry / "cmdline").read_bytes()
+            if raw:
+                found.append((int(entry.name), raw.replace(b"\0", b" ").decode(errors="replace")))
+    return found
+
+
 def run_sweep(experiment: Experiment, jobs: int | None = None, **options: Any) -> SweepResult:
     """Run `experiment` with the local engine (see `LocalEngine`)."""
     return LocalEngine(experiment, jobs, **options).run()
@@ -317,7 +395,7 @@ def summarize(experiment: Experiment, result: SweepResult) -> str:
     return "\n".join(lines)
 
 
-def _stop(process: subprocess.Popen) -> None:
+def stop_worker(process: subprocess.Popen) -> None:
     """SIGINT the worker's process group (its supervisor stops its nodes), SIGKILL after a grace time."""
     with contextlib.suppress(ProcessLookupError, PermissionError):
         os.killpg(process.pid, signal.SIGINT)
@@ -329,4 +407,4 @@ def _stop(process: subprocess.Popen) -> None:
         process.wait()
 
 
-__all__ = ["STATUS_FILE", "LocalEngine", "SweepResult", "plan_table", "run_sweep", "summarize"]
+__all__ = ["STATUS_FILE", "Engine", "LocalEngine", "SweepResult", "plan_table", "run_sweep", "summarize"]
