@@ -169,46 +169,59 @@ class TrainConfig:
     """Overlap classifier: hidden widths of its MLP (ReLU, one logit out), like the policy
     network. The original DCUR code (DanielTakeshi/DCUR, `OverlapOfflineRL`) also used
     256,256, with two softmax outputs."""
-    overlap_lr: float = 1e-3
-    """Overlap classifier: Adam learning rate (no weight decay). The original DCUR code used
-    1e-4 with weight decay 1e-6."""
-    overlap_batch_size: int = 256
-    """Overlap classifier: minibatch size; each epoch is one shuffled pass over the training
-    split. The original DCUR code drew 100-sample minibatches (half student, half teacher)
-    with replacement."""
-    overlap_epochs: int = 100
-    """Overlap classifier: the most training epochs (early stopping usually ends it sooner,
-    see `overlap_patience`). The original DCUR code trained a fixed 20 epochs."""
-    overlap_patience: int = 5
-    """Overlap classifier: stop once the validation accuracy has not improved for this many
-    epochs; Acc is the best validation accuracy seen. The original DCUR code had no early
-    stopping but also kept the best epoch's accuracy."""
+    overlap_lr: float = 1e-4
+    """Overlap classifier: Adam learning rate; 1e-4 as in the original DCUR code. The
+    project used 1e-3 before (with `overlap_weight_decay=0`)."""
+    overlap_weight_decay: float = 1e-6
+    """Overlap classifier: Adam's weight decay (an L2 term added to the gradient, not
+    AdamW); 1e-6 as in the original DCUR code. 0 turns it off, as the project had it."""
+    overlap_batch_size: int = 100
+    """Overlap classifier: minibatch size; 100 as in the original DCUR code (the project
+    used 256 before). With `overlap_balanced_batches` each minibatch is half student,
+    half teacher states."""
+    overlap_balanced_batches: bool = True
+    """Overlap classifier: draw every minibatch as batch_size // 2 student and as many
+    teacher training states, uniformly with replacement, floor(2 n_train / batch_size)
+    minibatches an epoch, as the original DCUR code did. False: one shuffled pass over
+    the training split per epoch (the project's earlier scheme)."""
+    overlap_epochs: int = 20
+    """Overlap classifier: training epochs; a fixed 20 as in the original DCUR code (or
+    fewer if `overlap_patience` stops it early). The project used up to 100 before."""
+    overlap_patience: int = 0
+    """Overlap classifier: if > 0, stop once the validation accuracy has not improved for
+    this many epochs. 0 never stops early, as in the original DCUR code (the project used
+    5 before). Either way Acc is the best validation accuracy seen."""
     overlap_val_fraction: float = 0.2
     """Overlap classifier: share of each class held out (stratified) to measure the
     validation accuracy Acc. The original DCUR code also held out 20% (train_frac 0.8)."""
-    overlap_standardize: bool = True
-    """Overlap classifier: standardise the states with the training split's mean and std
-    (MuJoCo state components differ in scale by orders of magnitude). The paper does not
-    say; the original DCUR code fed raw states."""
+    overlap_standardize: bool = False
+    """Overlap classifier: standardise the states with the training split's mean and std.
+    False feeds raw states, as the original DCUR code did; the project standardised
+    before (MuJoCo state components differ in scale by orders of magnitude)."""
     time_shaping_alpha: float = 0.0
     """Student (paper appendix, time-based reward shaping): if > 0, a time predictor
     h(s) ~ i/N is first fitted to the teacher states and every sampled minibatch (teacher
-    and student rows) gets r + alpha * (h(s') - h(s)); see `dcur_ros.appendix.shaping`. Needs
+    and student rows) gets r + alpha * (h(s') - h(s)), no bonus on terminal rows (see
+    `time_shaping_zero_terminal`); see `dcur_ros.appendix.shaping`. Needs
     the whole teacher data up front (in-process only). 0 turns it off."""
     time_shaping_baseline: bool = True
     """Time shaping: subtract the baseline h(s); false gives r + alpha * h(s')."""
     time_shaping_sparse: bool = False
     """Time shaping: drop the environment reward (r = 0), learn from the shaping term only."""
-    time_predictor_epochs: int = 10
-    """Time shaping: passes of the time predictor's MSE regression over the teacher states.
-    The original DCUR code trained its time predictor for 80 epochs (its script's setting;
-    the argparse default was 50)."""
+    time_shaping_zero_terminal: bool = True
+    """Time shaping: no bonus on terminal rows (done = terminated, not a time-limit cut), as
+    the original DCUR code did (`offline_utils.get_revised_reward`: `r_extra[d == 1] = 0`).
+    False shapes them too, as the project did before (the paper's equation as written)."""
+    time_predictor_epochs: int = 80
+    """Time shaping: passes of the time predictor's MSE regression over the teacher states;
+    80 as the original DCUR code trained it (`bash/train_predictor_time.sh`, EP=80; the
+    argparse default of `noise_predictor.py` was 50). The project used 10 before."""
     time_predictor_hidden_sizes: tuple[int, ...] = (256, 256)
     """Time shaping: hidden widths of the time predictor h(s) (ReLU, sigmoid output). The
     original DCUR code also used 256,256 (with a linear output)."""
-    time_predictor_lr: float = 1e-3
-    """Time shaping: Adam learning rate of the time predictor. The original DCUR code used
-    1e-4."""
+    time_predictor_lr: float = 1e-4
+    """Time shaping: Adam learning rate of the time predictor; 1e-4 as in the original DCUR
+    code (`noise_predictor.py`). The project used 1e-3 before."""
     time_predictor_batch_size: int = 256
     """Time shaping: minibatch size of the time predictor's regression. The original DCUR
     code used 64."""
@@ -222,15 +235,20 @@ class TrainConfig:
                         update_every=self.update_every, num_test_episodes=self.num_test_episodes,
                         max_ep_len=self.max_ep_len, torch_threads=self.torch_threads,
                         overlap_lr=self.overlap_lr, overlap_batch_size=self.overlap_batch_size,
-                        overlap_epochs=self.overlap_epochs, overlap_patience=self.overlap_patience,
+                        overlap_epochs=self.overlap_epochs,
                         time_predictor_epochs=self.time_predictor_epochs,
                         time_predictor_lr=self.time_predictor_lr,
                         time_predictor_batch_size=self.time_predictor_batch_size)
         _check_nonnegative(start_steps=self.start_steps, update_after=self.update_after,
                            overlap_states=self.overlap_states,
+                           overlap_weight_decay=self.overlap_weight_decay,
+                           overlap_patience=self.overlap_patience,
                            time_shaping_alpha=self.time_shaping_alpha)
         _check_sizes(self.overlap_hidden_sizes, "overlap_hidden_sizes")
         _check_sizes(self.time_predictor_hidden_sizes, "time_predictor_hidden_sizes")
+        if self.overlap_balanced_batches and self.overlap_batch_size < 2:
+            raise DcurError("overlap_balanced_batches needs overlap_batch_size >= 2 (half per class), got "
+                            f"{self.overlap_batch_size}")
         if not 0 < self.overlap_val_fraction < 1:
             raise DcurError(f"overlap_val_fraction must be in (0, 1), got {self.overlap_val_fraction}")
         if not 0 <= self.time_predictor_val_fraction < 1:

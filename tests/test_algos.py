@@ -63,7 +63,7 @@ def test_act_in_bounds_and_float64(algo: str, spec: EnvSpec) -> None:
             assert np.all(a >= low) and np.all(a <= high)
 
 
-@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("algo", ["td3", "sac"])  # BCQ's policy is stochastic (see below)
 def test_deterministic_act_is_deterministic(algo: str) -> None:
     agent = make_agent(algo, SPEC, SMALL[algo], seed=0)
     obs = np.linspace(-1, 1, SPEC.observation_dim)
@@ -71,6 +71,51 @@ def test_deterministic_act_is_deterministic(algo: str) -> None:
     for seed in range(3):
         torch.manual_seed(seed + 100)
         np.testing.assert_array_equal(agent.act(obs, True, np.random.default_rng(seed)), first)
+
+
+def test_bcq_draws_fresh_latents_every_call_from_its_own_generator(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Fujimoto's select_action: vae.decode(state) samples z ~ N(0, 1) clipped to [-0.5, 0.5]
+    # at every call, so two calls on the same state differ.
+    agent = make_agent("bcq", SPEC, SMALL["bcq"], seed=0)
+    obs = np.linspace(-1, 1, SPEC.observation_dim)
+    start = agent.act_generator.get_state()
+    global_before = torch.get_rng_state()
+    first = [agent.act(obs, deterministic, None) for deterministic in (True, True, False)]
+    assert not np.array_equal(first[0], first[1]) and not np.array_equal(first[1], first[2])
+    assert torch.equal(torch.get_rng_state(), global_before)  # the updates' global stream is untouched
+    # The same generator state gives the same actions, whatever the global torch seed or rng.
+    agent.act_generator.set_state(start)
+    torch.manual_seed(123)
+    again = [agent.act(obs, deterministic, np.random.default_rng(9)) for deterministic in (True, False, True)]
+    for a, b in zip(first, again, strict=True):
+        np.testing.assert_array_equal(a, b)
+    # The same seed gives the same agent and the same stream; another seed another stream.
+    twin, other = make_agent("bcq", SPEC, SMALL["bcq"], seed=0), make_agent("bcq", SPEC, SMALL["bcq"], seed=1)
+    np.testing.assert_array_equal(twin.act(obs, True, None), first[0])
+    assert not torch.equal(other.act_generator.get_state(), twin.act_generator.get_state())
+    # The latents: n_act_samples fresh draws, clipped to [-0.5, 0.5].
+    seen = []
+    real_decode = agent.vae.decode
+
+    def spy_decode(state, z=None):
+        seen.append(z)
+        return real_decode(state, z)
+
+    monkeypatch.setattr(agent.vae, "decode", spy_decode)
+    agent.act(obs, True, None)
+    agent.act(obs, True, None)
+    assert seen[0].shape == (agent.config.n_act_samples, agent.latent_dim)
+    assert float(seen[0].abs().max()) <= 0.5 and not torch.equal(seen[0], seen[1])
+
+
+def test_bcq_checkpoint_without_generator_state_still_loads() -> None:
+    a = make_agent("bcq", SPEC, SMALL["bcq"], seed=0)
+    old = {k: v for k, v in a.state_dict().items() if k != "act_generator"}
+    old["eval_latents"] = torch.zeros(3, 6)  # what checkpoints held before
+    b = make_agent("bcq", SPEC, SMALL["bcq"], seed=0)
+    b.load_state_dict(old)
+    obs = np.full(SPEC.observation_dim, 0.3)
+    np.testing.assert_array_equal(a.act(obs, True, None), b.act(obs, True, None))
 
 
 def test_td3_exploration_noise_comes_from_rng() -> None:

@@ -154,7 +154,7 @@ def test_bad_types_raise(key: str, value: object) -> None:
     ("train.overlap_val_fraction", 1.0, "overlap_val_fraction"),
     ("train.overlap_val_fraction", 0.0, "overlap_val_fraction"),
     ("train.overlap_epochs", 0, "overlap_epochs"),
-    ("train.overlap_patience", 0, "overlap_patience"),
+    ("train.overlap_patience", -1, "overlap_patience"),
     ("train.overlap_lr", -1.0, "overlap_lr"),
     ("train.overlap_batch_size", 0, "overlap_batch_size"),
     ("train.overlap_hidden_sizes", [], "overlap_hidden_sizes"),
@@ -227,9 +227,9 @@ def test_overlap_setting_from_set_reaches_the_classifier(monkeypatch: pytest.Mon
         seen["hidden"] = hidden
         return real_classifier(obs_dim, hidden)
 
-    def spy_adam(params, lr):
+    def spy_adam(params, lr, **kwargs):
         seen["lr"] = lr
-        return real_adam(params, lr=lr)
+        return real_adam(params, lr=lr, **kwargs)
 
     def spy_overlap(*args, **kwargs):
         seen["result"] = result = real_overlap(*args, **kwargs)

@@ -87,3 +87,12 @@ def test_the_library_is_grouped_by_layer():
         assert (LIBRARY / package / "__init__.py").exists(), package
     top_level = {path.stem for path in LIBRARY.glob("*.py")}
     assert not {name for name in top_level if name.startswith("cli")}, "CLI modules live in dcur_ros/cli/"
+
+
+def test_every_library_package_is_in_the_wheel():
+    import tomllib
+
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    packages = {_module_name(path.parent / "__init__.py") for path in LIBRARY.rglob("__init__.py")}
+    missing = sorted(packages - listed)
+    assert not missing, f"add {missing} to [tool.setuptools] packages in pyproject.toml"

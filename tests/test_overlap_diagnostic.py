@@ -34,5 +34,8 @@ def test_overlap_is_logged_per_epoch_only_when_asked(tmp_path):
     recorded = read_config(with_overlap)["train"]  # the classifier's settings are in config.json
     assert recorded["overlap_epochs"] == 30 and recorded["overlap_lr"] == TrainConfig.overlap_lr
     assert recorded["overlap_hidden_sizes"] == list(TrainConfig.overlap_hidden_sizes)
+    # The original DCUR code's classifier settings are the defaults (see dcur_ros.appendix.overlap).
+    assert (recorded["overlap_weight_decay"], recorded["overlap_patience"], recorded["overlap_standardize"],
+            recorded["overlap_balanced_batches"]) == (1e-6, 0, False, True)
     assert read_config(without)["train"]["overlap_epochs"] == TrainConfig.overlap_epochs
     assert all(math.isnan(row["overlap"]) for row in read_progress(teacher)), "teachers have no overlap"

@@ -87,11 +87,12 @@ class ListSink:
 
 
 def run(noise: str, steps: int, ep_len: int = 50, seed: int = 0, max_ep_len: int = 1000,
+        filter_noisy: bool = False, sink: object | None = None,
         **env_kwargs: tuple[float, ...]) -> tuple[ListSink, RolloutSummary]:
     env = FakeEnv(ep_len, **env_kwargs)
-    sink = ListSink()
+    sink = ListSink() if sink is None else sink
     summary = rollout(FakeAgent(env.spec), env, NoiseSpec.parse(noise), steps, max_ep_len,
-                      np.random.default_rng(seed), sink)
+                      np.random.default_rng(seed), sink, filter_noisy=filter_noisy)
     return sink, summary
 
 
@@ -227,6 +228,78 @@ def test_same_seed_same_rollout() -> None:
     assert not np.array_equal(a.actions(), c.actions())
 
 
+# ---------------------------------------------------------------- filter mode (noise-free steps only)
+
+WIDE = {"low": (-100.0, -100.0), "high": (100.0, 100.0)}  # no clipping: noisy actions differ from pi(s)
+
+
+def test_filter_stores_only_noise_free_steps_and_counts_them() -> None:
+    sink, summary = run("gaussian:max_std=1,prob=0.5", 300, ep_len=20, filter_noisy=True, **WIDE)
+    # Only pi(s) actions are stored, and `steps` counts stored tuples, as in the original's
+    # `while replay_buffer.size < size` loop.
+    assert len(sink.transitions) == summary.steps == 300
+    np.testing.assert_array_equal(sink.actions(), np.tile(POLICY_ACTION, (300, 1)))
+    assert summary.filter and summary.env_steps == 300 + summary.noisy_steps
+    assert summary.noisy_fraction == pytest.approx(0.5, abs=0.06)
+    assert [t.index for t in sink.transitions] == list(range(300))
+    # Each stored tuple is a real environment step: the fake state is [episode, env step, 1]
+    # and every step adds 1 to the env step.
+    for t in sink.transitions:
+        np.testing.assert_array_equal(t.next_observation - t.observation, [0.0, 1.0, 0.0])
+    # Stored tuples need not chain: a dropped noisy step lies between some consecutive ones.
+    gaps = [b.observation[1] - a.next_observation[1] for a, b in zip(sink.transitions, sink.transitions[1:],
+                                                                     strict=False) if a.episode == b.episode]
+    assert min(gaps) == 0 and max(gaps) > 0
+    data = summary.to_dict()
+    assert data["filter"] is True and data["env_steps"] == summary.env_steps
+    json.dumps(data)
+
+
+def test_filter_stores_the_noise_free_subset_of_the_same_rollout() -> None:
+    # The same seed takes the same environment steps in both modes; filtering only drops some.
+    filtered, fs = run("gaussian:max_std=1,prob=0.6", 250, ep_len=30, seed=3, filter_noisy=True, **WIDE)
+    full, ss = run("gaussian:max_std=1,prob=0.6", fs.env_steps, ep_len=30, seed=3, **WIDE)
+    assert ss.noisy_steps == fs.noisy_steps and ss.episode_noise == fs.episode_noise
+    assert fs.episode_returns == ss.episode_returns and fs.episode_lengths == ss.episode_lengths
+    kept = [t for t in full.transitions if np.array_equal(t.action, POLICY_ACTION)]
+    assert len(kept) == 250
+    for a, b in zip(kept, filtered.transitions, strict=True):
+        np.testing.assert_array_equal(a.observation, b.observation)
+        np.testing.assert_array_equal(a.next_observation, b.next_observation)
+        assert (a.reward, a.terminated, a.truncated) == (b.reward, b.terminated, b.truncated)
+
+
+def test_filter_keeps_the_bag_consistent(tmp_path: Path) -> None:
+    from dcur_ros.bag.reader import read_episodes
+    from dcur_ros.bag.verify import verify_bag
+    from dcur_ros.bag.writer import BagWriter
+
+    # Episodes of 3 steps, each noisy with prob 0.7: many end on a dropped (noisy) step and
+    # about a third have no stored tuple at all.
+    provenance = {"dcur.env_id": "Fake-v0", "dcur.observation_dim": 3, "dcur.action_dim": 2}
+    with BagWriter(tmp_path / "bag", provenance) as bag:
+        _, summary = run("gaussian:max_std=1,prob=0.7", 200, ep_len=3, seed=1, filter_noisy=True,
+                         sink=bag, **WIDE)
+    report = verify_bag(tmp_path / "bag")  # gap-free indices, episodes vs transitions
+    assert report.ok, report.problems
+    assert report.counts["/dcur/transitions"] == 200
+    episodes = read_episodes(tmp_path / "bag")
+    assert len(episodes) == summary.stored_episodes < summary.episodes  # empty episodes have no message
+    assert [e.episode for e in episodes] == list(range(len(episodes)))
+    assert any(e.terminated for e in episodes)  # stored terminal steps keep their flag
+    assert any(not e.terminated and not e.truncated for e in episodes)  # the final step was dropped
+    assert all(e.length <= 3 for e in episodes)
+    stored_in_messages = sum(e.length for e in episodes)
+    assert stored_in_messages + summary.unfinished_steps == 200
+
+
+def test_filter_needs_noise_free_steps() -> None:
+    with pytest.raises(DcurError, match="noisy at every step"):
+        run("gaussian:max_std=0.5,prob=1", 10, filter_noisy=True)
+    run("gaussian:max_std=0.5,prob=1", 10)  # storing every step is fine
+    NoiseSpec.parse("uniform:max_prob=1").check_filterable()
+
+
 def test_bad_arguments() -> None:
     env = FakeEnv(10)
     agent, rng, sink = FakeAgent(env.spec), np.random.default_rng(0), ListSink()
@@ -297,6 +370,27 @@ def test_teach_rollout_learn(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     for name in ("episode", "step", "observations", "actions", "rewards", "next_observations",
                  "terminated", "truncated"):
         np.testing.assert_array_equal(getattr(bag.arrays, name), getattr(other, name), err_msg=name)
+
+    # --filter: only the noise-free steps, 500 of them; the bag is consistent and its
+    # actions are the deterministic policy's.
+    filtered = tmp_path / "F"
+    assert dcur_rollout(*rollout_args, "--filter", "--out", str(filtered)) == 0
+    report = verify_bag(filtered / "bag")
+    assert report.ok, report.problems
+    assert report.counts["/dcur/transitions"] == 500
+    fbag = load_teacher_bag(filtered / "bag")
+    assert fbag.provenance["dcur.rollout_filter"] == "true" and prov["dcur.rollout_filter"] == "false"
+    fsummary = json.loads((filtered / SUMMARY_FILE).read_text())
+    assert fsummary["filter"] is True and fsummary["steps"] == 500
+    assert fsummary["env_steps"] == 500 + fsummary["noisy_steps"] and fsummary["noisy_fraction"] > 0.8
+    from dcur_ros.results.checkpoint import load_agent
+
+    policy = load_agent(teacher)[0]
+    pi = np.stack([policy.act(o, True, None) for o in fbag.arrays.observations])
+    np.testing.assert_allclose(fbag.arrays.actions, pi, atol=1e-6)
+    assert dcur_rollout(*rollout_args[:3], "gaussian:max_std=0.5,prob=1", *rollout_args[4:], "--filter",
+                        "--out", str(tmp_path / "never")) == 2
+    assert not (tmp_path / "never").exists()
 
     # Students learn from it like from a teacher's logged history.
     assert main(["learn", "--in-process", "--bag", str(data), "--algo", "td3", "--curriculum", "all",

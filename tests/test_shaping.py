@@ -78,12 +78,38 @@ def tiny_batch() -> Batch:
     (False, True, [2 * 0.3, 2 * 0.4]),  # 0 + alpha h(s')
 ])
 def test_shaping_formula(baseline: bool, sparse: bool, expected: list[float]) -> None:
+    # zero_terminal=False: the formula on every row, the terminal second row included.
     batch = tiny_batch()
-    shaped = RewardShaper(FirstCoordinate(), alpha=2.0, baseline=baseline, sparse=sparse).shape(batch)
+    shaper = RewardShaper(FirstCoordinate(), alpha=2.0, baseline=baseline, sparse=sparse, zero_terminal=False)
+    shaped = shaper.shape(batch)
     torch.testing.assert_close(shaped.rew, torch.tensor(expected))
     assert shaped.rew.dtype == torch.float32
     assert torch.equal(batch.rew, torch.tensor([1.0, 2.0]))  # the input batch is not modified
     assert shaped.obs is batch.obs and shaped.obs2 is batch.obs2 and shaped.done is batch.done
+
+
+@pytest.mark.parametrize(("baseline", "sparse", "expected"), [
+    (True, False, [1.0 + 2 * 0.2, 2.0]),  # the terminal row keeps r, no bonus
+    (False, False, [1.0 + 2 * 0.3, 2.0]),
+    (True, True, [2 * 0.2, 0.0]),  # sparse: the terminal row's reward is 0
+    (False, True, [2 * 0.3, 0.0]),
+])
+def test_terminal_rows_get_no_bonus_by_default(baseline: bool, sparse: bool, expected: list[float]) -> None:
+    # The original's get_revised_reward: r_extra[d == 1] = 0.0, d the (terminated) done flag.
+    assert TrainConfig().time_shaping_zero_terminal
+    batch = tiny_batch()  # row 0 is not done, row 1 terminated
+    shaper = RewardShaper(FirstCoordinate(), alpha=2.0, baseline=baseline, sparse=sparse)
+    assert shaper.zero_terminal
+    torch.testing.assert_close(shaper.shape(batch).rew, torch.tensor(expected))
+    # A (B, 1) done column is read the same way.
+    column = Batch(batch.obs, batch.act, batch.rew, batch.obs2, batch.done.reshape(-1, 1))
+    torch.testing.assert_close(shaper.shape(column).rew, torch.tensor(expected))
+
+
+def test_time_predictor_defaults_are_the_originals() -> None:
+    # DCUR's bash/train_predictor_time.sh (EP=80) and noise_predictor.py's Adam(lr=1e-4).
+    train = TrainConfig()
+    assert (train.time_predictor_epochs, train.time_predictor_lr) == (80, 1e-4)
 
 
 def test_shaping_errors() -> None:
@@ -112,7 +138,9 @@ def test_time_predictor_settings_come_from_the_config() -> None:
         "time_predictor_val_fraction=0", "seed=4",
     ])
     shaper = make_time_shaper(teacher, cfg.train)
-    assert (shaper.alpha, shaper.baseline, shaper.sparse) == (0.5, False, False)
+    assert (shaper.alpha, shaper.baseline, shaper.sparse, shaper.zero_terminal) == (0.5, False, False, True)
+    old_way = apply_overrides(cfg, ["time_shaping_zero_terminal=false", "time_predictor_epochs=1"])
+    assert not make_time_shaper(teacher, old_way.train).zero_terminal
     widths = [m.out_features for m in shaper.predictor.net if isinstance(m, nn.Linear)]
     assert widths == [8, 4, 1]
     assert np.isnan(shaper.predictor.val_mse)  # time_predictor_val_fraction=0 holds nothing out

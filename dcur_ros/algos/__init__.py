@@ -32,8 +32,10 @@ class Agent(Protocol):
     def act(self, obs: np.ndarray, deterministic: bool, rng: np.random.Generator) -> np.ndarray:
         """An action (float64, within the bounds) for one observation.
 
-        With `deterministic` false TD3 adds N(0, act_noise) noise drawn from `rng`;
-        SAC samples its policy and BCQ its VAE with torch's (seeded) generator.
+        With `deterministic` false TD3 adds N(0, act_noise) noise drawn from `rng` and
+        SAC samples its policy with torch's (seeded) generator. BCQ, as Fujimoto's,
+        decodes fresh latents at every call, deterministic or not, from a generator of
+        its own (seeded with the agent), so acting never moves the global torch RNG.
         """
         ...
 

@@ -3,6 +3,22 @@
 Each update trains the VAE on the batch, the twin critics towards the soft clipped
 double-Q target over `n_sampled_actions` decoded-and-perturbed actions per next state,
 and the perturbation model to maximise Q1; both targets track with rate tau.
+
+Acting is Fujimoto's `BCQ.select_action` (continuous_BCQ/BCQ.py; DCUR's
+`spinup/teaching/train_batchRL_BCQ.py` has the same `select_action`): the state is
+repeated `n_act_samples` (100) times, the VAE decodes one action per copy from a latent
+z ~ N(0, I) clipped to [-0.5, 0.5], the perturbation model nudges each, and the action
+with the highest Q1 is taken. `VAE.decode(state)` with no z draws those latents afresh at
+*every* call, so BCQ's policy is stochastic even at test time; there is no separate
+noise-free mode. This agent does the same: every `act` call draws fresh latents,
+`deterministic` changes nothing (and `rng`, the loop's numpy Generator, is not used).
+The latents come from the agent's own `torch.Generator`, seeded from the agent's seed
+(through `numpy.random.SeedSequence`, so the stream differs from the global torch
+stream that `torch.manual_seed(seed)` starts), and its state is part of `state_dict`:
+the same seed gives the same actions in the same order, acting never moves the global
+torch RNG that the updates draw from, and a restored agent continues the same stream.
+(Fujimoto draws them from the global torch RNG; this project before decoded one fixed
+set of latents for deterministic acting, a deterministic function of the state.)
 """
 
 from __future__ import annotations
@@ -19,6 +35,13 @@ from dcur_ros.algos.td3 import make_adam
 from dcur_ros.buffers import Batch
 from dcur_ros.config import BCQConfig
 from dcur_ros.transitions import EnvSpec
+
+
+def act_seed(seed: int) -> int:
+    """The seed of a BCQ agent's latent generator: a 63-bit number derived from `seed`."""
+    entropy = int(seed) & (2**64 - 1)  # SeedSequence takes non-negative integers
+    state = np.random.SeedSequence(entropy, spawn_key=(0xBC9,)).generate_state(2, np.uint32)
+    return (int(state[0]) << 31) ^ int(state[1])
 
 
 class BCQAgent:
@@ -44,20 +67,23 @@ class BCQAgent:
         self.actor_optimizer = make_adam(self.actor_params, config.actor_lr)
         self.critic_optimizer = make_adam(list(self.critic.parameters()), config.critic_lr)
         self.vae_optimizer = make_adam(list(self.vae.parameters()), config.vae_lr)
-        # Deterministic acting decodes a fixed set of latents, so the policy is a function
-        # of the state; stochastic acting draws fresh ones as Fujimoto's select_action does.
-        generator = torch.Generator().manual_seed(seed)
-        latents = torch.randn(config.n_act_samples, latent_dim, generator=generator)
-        self.eval_latents = latents.clamp(-0.5, 0.5)
+        self.latent_dim = latent_dim
+        # Fresh latents at every act call, as Fujimoto's select_action (see the module docstring).
+        self.act_generator = torch.Generator().manual_seed(act_seed(seed))
 
     @property
     def batch_size(self) -> int:
         return self.config.batch_size
 
     def act(self, obs: np.ndarray, deterministic: bool, rng: np.random.Generator) -> np.ndarray:
+        """Fujimoto's select_action with fresh latents from `act_generator` (every call).
+
+        `deterministic` and `rng` are unused: BCQ's policy is stochastic in both uses.
+        """
+        n = self.config.n_act_samples
         with torch.no_grad():
-            state = to_obs_tensor(obs).reshape(1, -1).repeat(self.config.n_act_samples, 1)
-            z = self.eval_latents if deterministic else None
+            state = to_obs_tensor(obs).reshape(1, -1).repeat(n, 1)
+            z = torch.randn(n, self.latent_dim, generator=self.act_generator).clamp(-0.5, 0.5)
             a = self.actor(state, self.vae.decode(state, z))
             best = self.critic.q(0, state, a).argmax()
             action = a[best].numpy().astype(np.float64)
@@ -115,7 +141,7 @@ class BCQAgent:
             "actor_optimizer": self.actor_optimizer.state_dict(),
             "critic_optimizer": self.critic_optimizer.state_dict(),
             "vae_optimizer": self.vae_optimizer.state_dict(),
-            "eval_latents": self.eval_latents.clone(),
+            "act_generator": self.act_generator.get_state(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -127,4 +153,7 @@ class BCQAgent:
         self.actor_optimizer.load_state_dict(state["actor_optimizer"])
         self.critic_optimizer.load_state_dict(state["critic_optimizer"])
         self.vae_optimizer.load_state_dict(state["vae_optimizer"])
-        self.eval_latents = state["eval_latents"].clone()
+        # Checkpoints from before fresh latents hold "eval_latents" instead; they keep this
+        # agent's own stream.
+        if "act_generator" in state:
+            self.act_generator.set_state(state["act_generator"])

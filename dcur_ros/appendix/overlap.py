@@ -1,8 +1,8 @@
 """The paper's state-overlap metric f_olap = 2 (1 - Acc) (appendix "Overlap Analysis").
 
 A binary classifier (MLP 256x256 like the policy network, one scalar output) learns to
-tell student states from an equal number of teacher states; Acc is its validation
-accuracy once it stops improving. Acc = 0.5 (chance) gives overlap 1 (indistinguishable
+tell student states from an equal number of teacher states; Acc is its best validation
+accuracy over the training epochs. Acc = 0.5 (chance) gives overlap 1 (indistinguishable
 state distributions), Acc = 1 gives overlap 0 (fully separable). The classifier's
 settings are TrainConfig's `overlap_*` fields (`--set overlap_lr=...`), recorded in each
 run's config.json.
@@ -11,6 +11,42 @@ The teacher states come from the curriculum's eligible window at the student's e
 Counts are equalised as the paper says: if the window holds fewer states than the
 student set, all of them are used and the student set is subsampled; otherwise the
 teacher window is subsampled to the student count.
+
+**The defaults are the original DCUR code's** (DanielTakeshi/DCUR,
+`spinup/teaching/overlap.py`, class `OverlapOfflineRL`: `__init__` sets lrate 1e-4,
+l2reg 1e-6, epochs 20, batch_size 100, train_frac 0.8; `compute_overlap` builds a
+`Classifier` with hidden_sizes (256, 256) and Adam(lr, weight_decay); `_sample_batch`
+draws half of each minibatch from each class; `_train` keeps the epoch with the best
+validation accuracy and reports OverlapV = 2 (1 - AccV) of that epoch):
+
+* 256-256 ReLU MLP, Adam with lr 1e-4 and weight decay 1e-6 (Adam's L2 term, not AdamW);
+* 20 epochs and no early stopping (`patience=0`); Acc is the best validation accuracy
+  of the 20;
+* balanced minibatches of 100: each one is 50 student and 50 teacher states drawn
+  uniformly *with replacement* from the training split, and an epoch is
+  floor(2 n_train / 100) such minibatches, n_train the training states per class
+  (`balanced_batches=True`);
+* a per-class 80/20 train/validation split;
+* raw, unscaled states (`standardize=False`).
+
+Where this implementation still differs from that code, on purpose: one logit with a
+sigmoid/BCE loss instead of two softmax outputs with cross-entropy (the paper says "the
+final output is a single scalar"; a 2-way softmax is the sigmoid of the logit
+difference, so both describe the same classifiers); the validation accuracy is taken
+over every validation state (the original dropped the last partial minibatch); the
+reported training accuracy is the whole training split's after the best epoch (the
+original averaged over that epoch's minibatches); an epoch has at least one minibatch
+(the original trained none when fewer than `batch_size` training states existed); and
+f_olap is clipped to [0, 1] (the original reported 2 (1 - AccV) unclipped, above 1 when
+the best validation accuracy was under chance; `OverlapResult.val_accuracy` keeps the
+raw value).
+
+**The project's earlier settings** are one `--set` each away: standardised inputs
+(`overlap_standardize=true`), lr 1e-3 without weight decay (`overlap_lr=1e-3`,
+`overlap_weight_decay=0`), up to 100 epochs stopped after 5 without improvement
+(`overlap_epochs=100`, `overlap_patience=5`), and one shuffled pass over the training
+split per epoch in minibatches of 256 (`overlap_balanced_batches=false`,
+`overlap_batch_size=256`).
 """
 
 from __future__ import annotations
@@ -68,6 +104,27 @@ def _accuracy(net: nn.Module, x: torch.Tensor, y: torch.Tensor) -> float:
         return float(((net(x).squeeze(-1) > 0).float() == y).float().mean())
 
 
+def _balanced_minibatches(n_train: int, batch_size: int, rng: np.random.Generator) -> list[np.ndarray]:
+    """One epoch of the original's minibatches, as rows of the training split.
+
+    The training split holds the student rows [0, n_train) and then the teacher rows
+    [n_train, 2 n_train). Each minibatch is batch_size // 2 rows of each class drawn
+    uniformly with replacement (the original's `np.random.choice(indices, size=num)`),
+    and an epoch has floor(2 n_train / batch_size) of them (at least one).
+    """
+    half = batch_size // 2
+    count = max(1, (2 * n_train) // batch_size)
+    rows = rng.integers(0, n_train, size=(count, 2, half))
+    rows[:, 1] += n_train
+    return list(rows.reshape(count, 2 * half))
+
+
+def _shuffled_minibatches(n_rows: int, batch_size: int, rng: np.random.Generator) -> list[np.ndarray]:
+    """One shuffled pass over all training rows (the project's earlier scheme)."""
+    order = rng.permutation(n_rows)
+    return [order[start : start + batch_size] for start in range(0, n_rows, batch_size)]
+
+
 _DEFAULTS = TrainConfig()
 
 
@@ -77,7 +134,9 @@ def classifier_options(train_cfg: TrainConfig) -> dict[str, Any]:
         "val_fraction": train_cfg.overlap_val_fraction,
         "hidden": train_cfg.overlap_hidden_sizes,
         "lr": train_cfg.overlap_lr,
+        "weight_decay": train_cfg.overlap_weight_decay,
         "batch_size": train_cfg.overlap_batch_size,
+        "balanced_batches": train_cfg.overlap_balanced_batches,
         "max_epochs": train_cfg.overlap_epochs,
         "patience": train_cfg.overlap_patience,
         "standardize": train_cfg.overlap_standardize,
@@ -92,21 +151,34 @@ def overlap(
     val_fraction: float = _DEFAULTS.overlap_val_fraction,
     hidden: tuple[int, ...] = _DEFAULTS.overlap_hidden_sizes,
     lr: float = _DEFAULTS.overlap_lr,
+    weight_decay: float = _DEFAULTS.overlap_weight_decay,
     batch_size: int = _DEFAULTS.overlap_batch_size,
+    balanced_batches: bool = _DEFAULTS.overlap_balanced_batches,
     max_epochs: int = _DEFAULTS.overlap_epochs,
     patience: int = _DEFAULTS.overlap_patience,
     standardize: bool = _DEFAULTS.overlap_standardize,
 ) -> OverlapResult:
     """f_olap between two state sets; counts are equalised first. Deterministic in `seed`.
 
-    The settings default to TrainConfig's `overlap_*` fields (a run passes its own
-    through `classifier_options`). Training stops when validation accuracy has not
-    improved for `patience` epochs (or after `max_epochs`); Acc is the best validation
-    accuracy seen. With `standardize`, states are standardised with the training split's
-    mean and std because MuJoCo state components differ in scale by orders of magnitude
-    (an implementation choice; the paper does not say). Overlap is clipped to [0, 1]: a
-    validation accuracy a little under chance is noise, not "more than full" overlap.
+    The settings default to TrainConfig's `overlap_*` fields, i.e. the original DCUR
+    code's (see the module docstring; a run passes its own through
+    `classifier_options`). The classifier trains for `max_epochs` epochs; with
+    `patience` > 0 it stops early once the validation accuracy has not improved for
+    `patience` epochs (0, the original's behaviour, never stops early). Either way Acc
+    is the best validation accuracy seen and f_olap = 2 (1 - Acc). `balanced_batches`
+    draws every minibatch half from each class with replacement (the original); false
+    makes each epoch one shuffled pass over the training split. With `standardize`,
+    states are standardised with the training split's mean and std because MuJoCo state
+    components differ in scale by orders of magnitude (the original fed raw states).
+    Overlap is clipped to [0, 1]: a best validation accuracy a little under chance is
+    noise, not "more than full" overlap.
     """
+    if balanced_batches and batch_size < 2:
+        raise DcurError(f"balanced overlap minibatches need batch_size >= 2 (half per class), got "
+                        f"{batch_size}")
+    if batch_size < 1 or max_epochs < 1 or patience < 0:
+        raise DcurError(f"overlap needs batch_size >= 1, max_epochs >= 1 and patience >= 0, got "
+                        f"{batch_size}, {max_epochs}, {patience}")
     rng = np.random.default_rng(seed)
     student_states = np.asarray(student_states, dtype=np.float32)
     teacher_states = np.asarray(teacher_states, dtype=np.float32)
@@ -132,7 +204,9 @@ def overlap(
         order = rng.permutation(n) + offset
         val_idx.append(order[:n_val])
         train_idx.append(order[n_val:])
+    # Training rows: the student's [0, n_train), then the teacher's [n_train, 2 n_train).
     val_idx, train_idx = np.concatenate(val_idx), np.concatenate(train_idx)
+    n_train = n - n_val
     x_train, y_train = x_all[train_idx], y_all[train_idx]
     x_val, y_val = x_all[val_idx], y_all[val_idx]
     if standardize:
@@ -145,7 +219,7 @@ def overlap(
         # Seeded initialisation without disturbing the caller's global torch RNG.
         torch.manual_seed(int(rng.integers(0, 2**31 - 1)))
         net = _classifier(x_all.shape[1], hidden)
-    optimizer = torch.optim.Adam(net.parameters(), lr=lr)
+    optimizer = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
     loss_fn = nn.BCEWithLogitsLoss()
     xt, yt = torch.from_numpy(np.ascontiguousarray(x_train)), torch.from_numpy(y_train)
     xv, yv = torch.from_numpy(np.ascontiguousarray(x_val)), torch.from_numpy(y_val)
@@ -153,9 +227,12 @@ def overlap(
     best_val, best_train, best_epoch, epoch = -1.0, 0.0, 0, 0
     for epoch in range(1, max_epochs + 1):
         net.train()
-        order = torch.from_numpy(rng.permutation(len(xt)))
-        for start in range(0, len(order), batch_size):
-            batch = order[start : start + batch_size]
+        if balanced_batches:
+            batches = _balanced_minibatches(n_train, batch_size, rng)
+        else:
+            batches = _shuffled_minibatches(len(xt), batch_size, rng)
+        for rows in batches:
+            batch = torch.from_numpy(rows)
             optimizer.zero_grad()
             loss = loss_fn(net(xt[batch]).squeeze(-1), yt[batch])
             loss.backward()
@@ -164,7 +241,7 @@ def overlap(
         val_acc = _accuracy(net, xv, yv)
         if val_acc > best_val:
             best_val, best_train, best_epoch = val_acc, _accuracy(net, xt, yt), epoch
-        elif epoch - best_epoch >= patience:
+        elif patience and epoch - best_epoch >= patience:
             break
     return OverlapResult(
         overlap=float(np.clip(2.0 * (1.0 - best_val), 0.0, 1.0)),

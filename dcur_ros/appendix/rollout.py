@@ -21,6 +21,40 @@ Gaussian-noised actions are clipped to the action bounds, as TD3's exploration n
 (the paper does not say; without clipping the environment would reject them). Every
 random draw (sigma_k / xi_k, the coin per step, eps_t) comes from the one numpy
 Generator passed to `rollout`, in a fixed order, so the same seed gives the same data.
+
+**What is stored.** By default every environment step is stored, noisy or not, and
+`steps` counts environment steps. With ``filter_noisy=True`` (``dcur rollout
+--filter``) only the noise-free steps are stored and `steps` counts *stored* tuples,
+which is what the original DCUR code did: DanielTakeshi/DCUR,
+`spinup/teaching/load_policy.py`, `run_policy` loops ``while replay_buffer.size <
+size`` and stores ``(o, a, r, o2, d)`` only ``if filter_samples == 'filter' and (not
+random_act)``, where `random_act` is the per-step coin that applied the noise; its
+`sample_varepsilon` asserts that every noise model is run with 'filter' ("The buffer
+should only contain tuples w/NOISE-FREE actions"). Its `uniformeps_0.0_LAMBDA_XI_filter`
+is the Gaussian model here and `nonaddunif_0.0_XI_filter` the uniform one. The noisy
+steps are still taken in the environment, so the stored states are those the noisy
+policy visits; they just never reach the data. The original's buffer was a flat array
+of tuples with no episode structure; a bag also has episodes, and in filter mode they
+are kept consistent this way:
+
+* every stored tuple is an environment transition exactly as the environment returned
+  it, (s_t, pi(s_t), r_t, s_{t+1}, terminated, truncated): a valid transition on its own,
+  with its own true successor state. Consecutive stored tuples need not chain (a dropped
+  noisy step may lie between them, so s' of one is then not s of the next); no tuple is
+  stitched together from two steps;
+* `index` counts stored tuples, gap-free from 0;
+* a bag episode is the stored part of one environment episode; environment episodes
+  with no stored tuple have no bag episode, so `episode` numbers the episodes that have
+  stored tuples, from 0, and `step` counts the tuple's position among its episode's
+  stored tuples (0, 1, ...), not the environment step;
+* an episode message spans its stored tuples: `length` is their number and
+  `episode_return` the sum of their rewards (the noisy steps' rewards are not in the
+  data), and `terminated`/`truncated` are those of its last stored tuple. When the
+  episode's final environment step was noisy, that last stored tuple is neither, and
+  neither is the message: no flag is invented (students bootstrap on `terminated` only,
+  and this s' is a real non-terminal state);
+* the real environment episodes (their full return and length, the behaviour policy's
+  performance, which the original logged as EpRet/EpLen) are in `RolloutSummary`.
 """
 
 from __future__ import annotations
@@ -35,7 +69,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 
 from dcur_ros.errors import DcurError
-from dcur_ros.transitions import EnvPort, EpisodeResult, TransitionSink
+from dcur_ros.transitions import EnvPort, EpisodeResult, Transition, TransitionSink
 
 if TYPE_CHECKING:
     from dcur_ros.algos import Agent
@@ -136,6 +170,16 @@ class NoiseSpec:
     def __str__(self) -> str:
         return self.spec
 
+    def check_filterable(self) -> None:
+        """Raise DcurError if this noise never takes a noise-free step (nothing to store).
+
+        Only Gaussian noise with prob = 1 does: the uniform model's xi_k ~ Unif(0, Xi) is
+        below 1 almost surely.
+        """
+        if self.kind == GAUSSIAN and self.prob == 1:
+            raise DcurError(f"noise {self.spec} is noisy at every step, so storing only the noise-free "
+                            "steps would store nothing; use prob < 1")
+
     def sample_episode(self, rng: np.random.Generator) -> EpisodeNoise:
         """The noise of one episode k: sigma_k ~ Unif(0, Lambda) with xi, or xi_k ~ Unif(0, Xi)."""
         if self.kind == GAUSSIAN:
@@ -186,39 +230,58 @@ class EpisodeNoise:
 
 @dataclass
 class RolloutSummary:
-    """What a rollout produced; `episode_noise[k]` is sigma_k (Gaussian) or xi_k (uniform)."""
+    """What a rollout produced.
+
+    `steps` is the number of transitions stored in the sink. The `episode_*` lists
+    describe the finished *environment* episodes: `episode_returns[k]` and
+    `episode_lengths[k]` are the full return and length of environment episode k
+    (noisy steps included), `episode_noise[k]` its sigma_k (Gaussian) or xi_k (uniform).
+    Without `filter` every environment step is stored, so these equal the bag's episode
+    messages; with `filter` the messages describe only the stored tuples (see the module
+    docstring).
+    """
 
     noise: str
     steps: int
+    filter: bool = False
+    """True when only the noise-free steps were stored (the original's 'filter' mode)."""
+    env_steps: int = 0
+    """Environment steps taken; equals `steps` without `filter`."""
     noisy_steps: int = 0
+    """Environment steps whose action was noisy (with `filter`, none of them is stored)."""
+    stored_episodes: int = 0
+    """Episode messages written to the sink (finished episodes with a stored tuple)."""
     episode_returns: list[float] = field(default_factory=list)
     episode_lengths: list[int] = field(default_factory=list)
     episode_noise: list[float] = field(default_factory=list)
     unfinished_steps: int = 0
-    """Steps of the last episode, cut by `steps` before it ended (no episode message)."""
+    """Stored tuples of the last episode, cut by `steps` before it ended (no episode message)."""
     wall_time: float = 0.0
 
     @property
     def episodes(self) -> int:
-        """Finished episodes (each one has an episode message in the sink)."""
+        """Finished environment episodes (without `filter`, each one has an episode message)."""
         return len(self.episode_returns)
 
     @property
     def mean_return(self) -> float | None:
-        """Mean return of the finished episodes, None when none finished."""
+        """Mean environment return of the finished episodes, None when none finished."""
         return float(np.mean(self.episode_returns)) if self.episode_returns else None
 
     @property
     def noisy_fraction(self) -> float:
-        """Fraction of the steps whose action was noisy."""
-        return self.noisy_steps / self.steps if self.steps else 0.0
+        """Fraction of the environment steps whose action was noisy."""
+        return self.noisy_steps / self.env_steps if self.env_steps else 0.0
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (rollout.json)."""
         return {
             "noise": self.noise,
+            "filter": self.filter,
             "steps": self.steps,
+            "env_steps": self.env_steps,
             "episodes": self.episodes,
+            "stored_episodes": self.stored_episodes,
             "mean_return": self.mean_return,
             "noisy_steps": self.noisy_steps,
             "noisy_fraction": self.noisy_fraction,
@@ -239,18 +302,30 @@ def rollout(
     rng: np.random.Generator,
     sink: TransitionSink,
     on_steps: Callable[[int], None] | None = None,
+    *,
+    filter_noisy: bool = False,
 ) -> RolloutSummary:
-    """Roll out the final teacher policy pi_{theta_T} with `noise` for `steps` env steps.
+    """Roll out the final teacher policy pi_{theta_T} with `noise` until `steps` transitions are stored.
 
     Resets `env`, then steps it with the noisy actions of `noise` (see the module
-    docstring): the per-episode draw (sigma_k or xi_k) happens at every reset. Every
-    transition goes to `sink` as the environment returned it (its gap-free index),
-    and every finished episode as an `EpisodeResult`. An episode ends when the env
-    says so or after `max_ep_len` steps; in the latter case the last transition is
-    marked truncated (the data then bootstraps there, as the teacher loop's cut does).
-    An episode cut by the end of `steps` gets no episode message. `on_steps(n)` is
-    called with the number of steps done since its last call (progress bars).
-    All randomness comes from `rng`.
+    docstring): the per-episode draw (sigma_k or xi_k) happens at every reset. An
+    episode ends when the env says so or after `max_ep_len` steps; in the latter case
+    the last transition is marked truncated (the data then bootstraps there, as the
+    teacher loop's cut does).
+
+    Without `filter_noisy` every environment step is stored, so `steps` is the number
+    of environment steps; every transition goes to `sink` as the environment returned
+    it (its gap-free index), and every finished episode as an `EpisodeResult`. With
+    `filter_noisy` (the original DCUR code's 'filter' mode) only the noise-free steps
+    are stored and `steps` counts stored tuples; they are renumbered (index, episode,
+    step) as the module docstring describes, so the bag stays gap-free and consistent.
+    Raises DcurError if the noise is never noise-free (`NoiseSpec.check_filterable`).
+
+    The rollout ends as soon as the `steps`-th transition is stored; an episode cut
+    there gets no episode message. `on_steps(n)` is called with the number of
+    transitions stored since its last call (progress bars). All randomness comes from
+    `rng`, in the same order in both modes (the same seed takes the same environment
+    steps; filtering only decides which of them are stored).
     """
     from dcur_ros.teach import check_spec
 
@@ -258,11 +333,13 @@ def rollout(
         raise DcurError(f"rollout steps must be positive, got {steps}")
     if max_ep_len <= 0:
         raise DcurError(f"max_ep_len must be positive, got {max_ep_len}")
+    if filter_noisy:
+        noise.check_filterable()
     spec = env.spec
     check_spec(agent, spec, "environment")
     low = np.asarray(spec.action_low, dtype=np.float64)
     high = np.asarray(spec.action_high, dtype=np.float64)
-    summary = RolloutSummary(noise=noise.spec, steps=steps)
+    summary = RolloutSummary(noise=noise.spec, steps=steps, filter=bool(filter_noisy))
     start_time = time.monotonic()
     reported = 0
 
@@ -271,39 +348,59 @@ def rollout(
 
     obs = env.reset()
     episode_noise = noise.sample_episode(rng)
-    ep_ret, ep_len = 0.0, 0
-    for t in range(steps):
+    ep_ret, ep_len = 0.0, 0  # the environment episode
+    stored = 0  # transitions in the sink
+    stored_episodes = 0  # bag episodes begun (numbers 0, 1, ...)
+    ep_stored_ret = 0.0  # filter mode: the reward of this environment episode's stored tuples
+    last: Transition | None = None  # the last stored transition of this environment episode
+    while stored < steps:
         action, noisy = episode_noise.action(policy, obs, low, high, rng)
         summary.noisy_steps += noisy
         transition = env.step(action)
+        summary.env_steps += 1
         ep_ret += transition.reward
         ep_len += 1
         if not transition.done and ep_len >= max_ep_len:
             transition = dataclasses.replace(transition, truncated=True)
-        sink.write_transition(transition)
         obs = transition.next_observation
+        if not (filter_noisy and noisy):
+            if filter_noisy:
+                if last is None:  # this episode's first stored tuple begins a bag episode
+                    stored_episodes += 1
+                transition = dataclasses.replace(
+                    transition, index=stored, episode=stored_episodes - 1,
+                    step=0 if last is None else last.step + 1)
+                ep_stored_ret += transition.reward
+            sink.write_transition(transition)
+            stored += 1
+            last = transition
         if transition.done:
-            sink.write_episode(EpisodeResult(
-                episode=transition.episode,
-                episode_return=ep_ret,
-                length=ep_len,
-                first_index=transition.index - ep_len + 1,
-                end_index=transition.index + 1,
-                terminated=transition.terminated,
-                truncated=transition.truncated,
-                wall_time=time.monotonic() - start_time,
-            ))
+            if last is not None:
+                # Without filtering, last is this very transition and the episode is all of it.
+                length = last.step + 1 if filter_noisy else ep_len
+                sink.write_episode(EpisodeResult(
+                    episode=last.episode,
+                    episode_return=ep_stored_ret if filter_noisy else ep_ret,
+                    length=length,
+                    first_index=last.index - length + 1,
+                    end_index=last.index + 1,
+                    terminated=last.terminated,
+                    truncated=last.truncated,
+                    wall_time=time.monotonic() - start_time,
+                ))
+                summary.stored_episodes += 1
             summary.episode_returns.append(ep_ret)
             summary.episode_lengths.append(ep_len)
             summary.episode_noise.append(episode_noise.parameter)
-            if on_steps is not None:
-                on_steps(t + 1 - reported)
-                reported = t + 1
-            if t + 1 < steps:
+            if on_steps is not None and stored > reported:
+                on_steps(stored - reported)
+                reported = stored
+            if stored < steps:
                 obs = env.reset()
                 episode_noise = noise.sample_episode(rng)
-            ep_ret, ep_len = 0.0, 0
-    summary.unfinished_steps = ep_len
+            ep_ret, ep_len, ep_stored_ret, last = 0.0, 0, 0.0, None
+    if last is not None:  # the last episode was cut by `steps`: its stored tuples have no message
+        summary.unfinished_steps = last.step + 1 if filter_noisy else ep_len
     summary.wall_time = time.monotonic() - start_time
     if on_steps is not None and steps > reported:
         on_steps(steps - reported)

@@ -8,11 +8,24 @@ in the teacher's training history. A tuple (s, a, r, s') then gets the reward
 * ``r + alpha * h(s')`` (the variant without the baseline term; `baseline=False`),
 * and with `sparse=True` the teacher reward is dropped: ``0 + alpha * (...)``.
 
-As in the paper's equation, h(s') is used as is at terminal states (no zeroing).
+**Terminal rows get no bonus** (`zero_terminal=True`, TrainConfig's
+`time_shaping_zero_terminal`), as in the original DCUR code: DanielTakeshi/DCUR,
+`spinup/teaching/offline_utils.py`, `get_revised_reward` computes the bonus for the
+whole minibatch and then sets ``r_extra[d == 1] = 0.0`` ("If certain tuples in the batch
+have done=True, do not assign reward shaping"), before ``r = r + r_extra`` (or
+``r = r_extra`` when sparse). Its `d` is the replay buffer's done flag, which SpinningUp's
+loop stores as ``d = False if ep_len == max_ep_len else d``: a true terminal state, never a
+time-limit cut. Here that flag is `Batch.done`, 1.0 exactly where the transition
+*terminated* (truncated rows keep their bonus, their s' is a real, non-terminal state).
+So a terminal row keeps its environment reward r (and with `sparse` its reward is 0).
+`zero_terminal=False` shapes terminal rows too, with h(s') of the terminal state, as
+the paper's equation is written and as this project did before.
 
 The predictor's settings (sizes, learning rate, batch size, epochs, held-out share) are
 TrainConfig's `time_predictor_*` fields (`--set time_predictor_lr=...`), recorded in each
-run's config.json.
+run's config.json. Their defaults, 80 epochs at Adam lr 1e-4, are the original's
+(`bash/train_predictor_time.sh` runs `noise_predictor.py --epochs 80`, whose
+`Adam(..., lr=1e-4)` trains the predictor); the project used 10 epochs at 1e-3 before.
 
 `RewardShaper.shape` rewrites *every* row of a minibatch, teacher tuples and the
 student's own online tuples alike: the mixed sampler draws both into one batch, and
@@ -147,17 +160,19 @@ class RewardShaper:
     """Rewrites a minibatch's rewards with a time predictor (see the module docstring).
 
     `alpha` > 0 scales the bonus; `baseline` subtracts h(s); `sparse` drops the
-    environment reward. Every row of the batch is shaped.
+    environment reward; `zero_terminal` (the original's behaviour) gives terminal rows
+    (done = 1) no bonus. Every row of the batch is rewritten.
     """
 
     def __init__(self, predictor: TimePredictor, alpha: float, baseline: bool = True,
-                 sparse: bool = False) -> None:
+                 sparse: bool = False, zero_terminal: bool = True) -> None:
         if not (alpha > 0 and math.isfinite(alpha)):
             raise DcurError(f"time shaping alpha must be a finite number > 0, got {alpha}")
         self.predictor = predictor.eval()
         self.alpha = float(alpha)
         self.baseline = bool(baseline)
         self.sparse = bool(sparse)
+        self.zero_terminal = bool(zero_terminal)
 
     def bonus(self, obs: torch.Tensor, obs2: torch.Tensor) -> torch.Tensor:
         """alpha * (h(obs2) - h(obs)), or alpha * h(obs2) without the baseline (float32, (B,))."""
@@ -169,8 +184,14 @@ class RewardShaper:
             return self.alpha * (h[count:] - h[:count])
 
     def shape(self, batch: Batch) -> Batch:
-        """A copy of `batch` with the shaped reward (the other tensors are shared)."""
+        """A copy of `batch` with the shaped reward (the other tensors are shared).
+
+        With `zero_terminal` the bonus is 0 where `batch.done` is 1 (terminated), the
+        original's ``r_extra[d == 1] = 0.0``.
+        """
         bonus = self.bonus(batch.obs, batch.obs2).to(batch.rew.dtype)
+        if self.zero_terminal:
+            bonus = torch.where(batch.done.reshape(bonus.shape) == 1, torch.zeros_like(bonus), bonus)
         rew = bonus if self.sparse else batch.rew + bonus
         return dataclasses.replace(batch, rew=rew)
 
@@ -179,7 +200,8 @@ def make_time_shaper(teacher: TeacherData, train_cfg: TrainConfig) -> RewardShap
     """Train a time predictor on the whole teacher data and wrap it in a `RewardShaper`.
 
     Every setting comes from `train_cfg`: `time_shaping_alpha`, `time_shaping_baseline`,
-    `time_shaping_sparse`, the `time_predictor_*` fields, and `seed`. Raises DcurError
+    `time_shaping_sparse`, `time_shaping_zero_terminal`, the `time_predictor_*` fields,
+    and `seed`. Raises DcurError
     when the teacher data has not fully arrived (over ROS it comes progressively, but h
     needs all N states up front).
     """
@@ -198,4 +220,5 @@ def make_time_shaper(teacher: TeacherData, train_cfg: TrainConfig) -> RewardShap
         hidden_sizes=train_cfg.time_predictor_hidden_sizes,
     )
     return RewardShaper(predictor, train_cfg.time_shaping_alpha,
-                        baseline=train_cfg.time_shaping_baseline, sparse=train_cfg.time_shaping_sparse)
+                        baseline=train_cfg.time_shaping_baseline, sparse=train_cfg.time_shaping_sparse,
+                        zero_terminal=train_cfg.time_shaping_zero_terminal)

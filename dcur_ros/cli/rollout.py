@@ -4,6 +4,14 @@
 (written by ``dcur teach``), rolls the policy out in ``Simulator(env_id, S)`` with the
 paper's Gaussian or uniform noise (`dcur_ros.appendix.rollout`), and writes DIR/bag, a teacher
 bag that ``dcur learn --bag DIR`` accepts, and DIR/rollout.json (the summary).
+
+By default every environment step is recorded and N counts environment steps. With
+``--filter`` only the noise-free steps are recorded and N counts recorded tuples, as in
+the original DCUR code's 'filter' mode (``uniformeps_0.0_0.5_0.9_filter`` there is
+``--noise gaussian:max_std=0.5,prob=0.9 --filter`` here); the bag stays gap-free, with
+episodes made of each environment episode's recorded tuples (see
+`dcur_ros.appendix.rollout`). The bag's provenance records the choice as
+``dcur.rollout_filter`` (true/false), rollout.json as ``filter``.
 """
 
 from __future__ import annotations
@@ -31,14 +39,19 @@ def add_rollout_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
             "'Roll out Snapshot Plus Noise'). Gaussian: per episode sigma_k ~ Unif(0, max_std), "
             "each step a = pi(s) + N(0, sigma_k^2 I) with probability prob (clipped to the "
             "action bounds). Uniform: per episode xi_k ~ Unif(0, max_prob), each step a uniform "
-            "random action with probability xi_k. Otherwise a = pi(s), the deterministic policy."
+            "random action with probability xi_k. Otherwise a = pi(s), the deterministic policy. "
+            "With --filter only the noise-free steps are recorded (the original DCUR code's 'filter' mode)."
         ),
     )
     parser.add_argument("--teacher", required=True, type=Path,
                         help="a `dcur teach` output directory (with policy.pt) or a policy.pt file")
     parser.add_argument("--noise", required=True,
                         help="gaussian:max_std=LAMBDA,prob=XI or uniform:max_prob=XI_MAX")
-    parser.add_argument("--steps", required=True, type=int, help="environment steps to record")
+    parser.add_argument("--steps", required=True, type=int,
+                        help="transitions to record: environment steps, or with --filter noise-free steps")
+    parser.add_argument("--filter", action="store_true",
+                        help="record only the noise-free steps (the original DCUR code's 'filter' mode); "
+                             "the noisy steps are still taken in the environment")
     parser.add_argument("--seed", required=True, type=int,
                         help="seeds the environment, the noise and torch")
     parser.add_argument("--out", required=True, type=Path,
@@ -88,6 +101,8 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     noise = NoiseSpec.parse(args.noise)
     if args.steps <= 0:
         raise DcurError(f"--steps must be positive, got {args.steps}")
+    if args.filter:
+        noise.check_filterable()  # before --out is touched
     teacher: Path = args.teacher
     out: Path = args.out
     _check_out(out, teacher, args.overwrite)
@@ -110,6 +125,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
         "dcur.producer": "in-process",
         "dcur.data_source": "rollout",
         "dcur.noise": noise.spec,
+        "dcur.rollout_filter": bool(args.filter),
         "dcur.teacher_run": str(teacher),
     }
     try:
@@ -117,7 +133,8 @@ def cmd_rollout(args: argparse.Namespace) -> int:
         bar = tqdm(total=args.steps, desc=f"rollout {spec.env_id} {noise.spec}", unit="step", disable=None)
         try:
             with BagWriter(out / BAG_SUBDIR, provenance, overwrite=args.overwrite) as bag:
-                summary = rollout(agent, env, noise, args.steps, max_ep_len, rng, bag, on_steps=bar.update)
+                summary = rollout(agent, env, noise, args.steps, max_ep_len, rng, bag, on_steps=bar.update,
+                                  filter_noisy=args.filter)
         finally:
             bar.close()
     finally:
