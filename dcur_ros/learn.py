@@ -7,17 +7,27 @@ At each t the minibatch is drawn uniformly from the curriculum window of the
 teacher data joined with all of the student's own buffer. With X% online, the
 student also takes one exploring environment step every round(100 / X) updates
 into that buffer, which is never discarded.
+
+Like the teacher's, the loop can be checkpointed every K epochs and resumed
+(`StudentState`): agent (saved by the caller), the student's own buffer, the RNGs, the
+online episode in progress and both environments' `EnvState`.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from typing import TYPE_CHECKING, Protocol
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+import torch
 
 from dcur_ros.buffers import MixedSampler, ReplayBuffer, TeacherData
 from dcur_ros.config import TrainConfig
 from dcur_ros.curriculum import CurriculumSchedule
+from dcur_ros.envstate import CountingEnv, EnvState
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import (
     EpochRecord,
@@ -45,6 +55,27 @@ class StudentData(Protocol):
     teacher: TeacherData
 
     def window(self, t: int) -> tuple[int, int]: ...
+
+
+@dataclass
+class StudentState:
+    """The student loop after `epoch` epochs: everything but the agent needed to continue exactly."""
+
+    epoch: int
+    rng_state: dict[str, Any]
+    torch_rng_state: torch.Tensor
+    elapsed_s: float
+    test_env: EnvState
+    student: ReplayBuffer | None = None
+    """The student's own online buffer (None when offline)."""
+    online_env: EnvState | None = None
+    observation: np.ndarray | None = None
+    ep_ret: float = 0.0
+    ep_len: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+StudentCheckpoint = Callable[[StudentState], None]
 
 
 class InProcessStudentData:
@@ -100,11 +131,17 @@ def run_student(
     online_percent: float,
     test_env: EnvPort,
     on_epoch: OnEpoch | None = None,
+    checkpoint: StudentCheckpoint | None = None,
+    checkpoint_every: int = 1,
+    resume: StudentState | None = None,
 ) -> list[EpochRecord]:
     """Train `agent` from `data` (plus X% online steps in `online_env`); one record per epoch.
 
     `online_percent` 0 is purely offline (then `online_env` may be None). The record
     of each epoch holds the curriculum window of the epoch's last update.
+    Every `checkpoint_every` epochs (0: never) and after the last, `checkpoint` gets the
+    loop's `StudentState`; with `resume` (the agent loaded, the environments restored
+    to its states) the loop continues from it.
     """
     train_cfg.validate()
     spec = test_env.spec
@@ -121,6 +158,22 @@ def run_student(
         capacity = math.ceil((total_steps - train_cfg.update_after) / interval)
         student = ReplayBuffer(spec.observation_dim, spec.action_dim, capacity)
     rng = seed_run(train_cfg)
+    test_env = CountingEnv(test_env)
+    if online_env is not None and student is not None:
+        online_env = CountingEnv(online_env, track_episode=True)
+    first_epoch = 1
+    if resume is not None:
+        if (resume.student is None) != (student is None):
+            raise DcurError("the checkpoint's online setting differs from the run's")
+        if student is not None:
+            if (resume.student.capacity, resume.student.obs_dim) != (student.capacity, student.obs_dim):
+                raise DcurError("the checkpoint's student buffer does not fit this run")
+            student = resume.student
+            online_env.continue_from(resume.online_env)
+        rng.bit_generator.state = resume.rng_state
+        torch.set_rng_state(resume.torch_rng_state)
+        test_env.continue_from(resume.test_env)
+        first_epoch = resume.epoch + 1
     sampler = MixedSampler(data.teacher, student, rng)
     shaper = None
     if train_cfg.time_shaping_alpha > 0:
@@ -129,15 +182,19 @@ def run_student(
         # Leaves the global torch RNG untouched; needs all teacher data (not over ROS).
         shaper = make_time_shaper(data.teacher, train_cfg)
 
-    start_time = time.monotonic()
+    start_time = time.monotonic() - (0.0 if resume is None else resume.elapsed_s)
     records: list[EpochRecord] = []
     stats = UpdateStats()
     online_returns: list[float] = []
     window = data.window(train_cfg.update_after)
+    obs, ep_ret, ep_len = None, 0.0, 0
     if student is not None:
-        obs = online_env.reset()
-        ep_ret, ep_len = 0.0, 0
-    for epoch in range(1, train_cfg.epochs + 1):
+        if resume is None:
+            obs = online_env.reset()
+        else:
+            obs = np.asarray(resume.observation, dtype=np.float64)
+            ep_ret, ep_len = resume.ep_ret, resume.ep_len
+    for epoch in range(first_epoch, train_cfg.epochs + 1):
         epoch_end = epoch * train_cfg.steps_per_epoch
         # Epochs that end before update_after have no updates; they are still evaluated.
         for t in range(max(train_cfg.update_after, epoch_end - train_cfg.steps_per_epoch), epoch_end):
@@ -175,4 +232,12 @@ def run_student(
         online_returns.clear()
         if on_epoch is not None:
             on_epoch(record, evaluation)
+        if checkpoint is not None and checkpoint_every > 0 and (
+                epoch % checkpoint_every == 0 or epoch == train_cfg.epochs):
+            checkpoint(StudentState(
+                epoch=epoch, rng_state=rng.bit_generator.state, torch_rng_state=torch.get_rng_state(),
+                elapsed_s=time.monotonic() - start_time, test_env=test_env.state(), student=student,
+                online_env=None if student is None else online_env.state(obs),
+                observation=None if obs is None else np.array(obs, dtype=np.float64),
+                ep_ret=ep_ret, ep_len=ep_len))
     return records

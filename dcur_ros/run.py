@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import re
 import secrets
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -100,6 +101,11 @@ def _as_override(value: Any) -> str:
     return str(value)
 
 
+def _check_checkpoint_every(every: int) -> None:
+    if not isinstance(every, int) or isinstance(every, bool) or every < 0:
+        raise DcurError(f"checkpoint_every is a whole number of epochs >= 0 (0: never), got {every!r}")
+
+
 def _check_out(out: Path | str | None) -> Path:
     if out is None or str(out) == "":
         raise DcurError("a run needs an output directory (--out)")
@@ -143,9 +149,24 @@ class TeachRun(_RunCommon):
     namespace: str = ""
     """The ROS namespace of the run's nodes (over ROS; filled in by `create` when not given)."""
     overwrite: bool = False
+    tensorboard: bool = True
+    """Also write the progress.csv columns as TensorBoard scalars to OUT/tensorboard/."""
+    checkpoint_every: int = 1
+    """Checkpoint (OUT/checkpoint) every this many epochs and after the last; 0: never."""
+    compression: str = "none"
+    """The bag's MCAP chunk compression: none or zstd."""
+    max_bag_size: int = 0
+    """Split the bag into files of at most this many bytes; 0: one file."""
+    resume: bool = field(default=False, compare=False)
+    """Continue the run in `out` from its last checkpoint (not recorded in config.json)."""
 
     def __post_init__(self) -> None:
+        from dcur_ros.bag.writer import check_compression, check_max_bag_size
+
         object.__setattr__(self, "out", _check_out(self.out))
+        _check_checkpoint_every(self.checkpoint_every)
+        object.__setattr__(self, "compression", check_compression(self.compression))
+        object.__setattr__(self, "max_bag_size", check_max_bag_size(self.max_bag_size))
         if not self.env_id:
             raise DcurError("a teacher needs an environment id (--env)")
         if self.config.algo_name not in TEACH_ALGOS:
@@ -158,12 +179,16 @@ class TeachRun(_RunCommon):
     @classmethod
     def create(cls, *, env_id: str, out: Path | str, epochs: int, seed: int, algo: str = "td3",
                steps_per_epoch: int | None = None, overrides: tuple[str, ...] | list[str] = (),
-               ros: bool = True, namespace: str | None = None, overwrite: bool = False) -> TeachRun:
+               ros: bool = True, namespace: str | None = None, overwrite: bool = False,
+               tensorboard: bool = True, checkpoint_every: int = 1, compression: str = "none",
+               max_bag_size: int = 0) -> TeachRun:
         """A validated teach run; over ROS without a namespace, one of its own is derived from `out`."""
         out = _check_out(out)
         config = build_config(algo, epochs, seed, steps_per_epoch, overrides)
         return cls(env_id=env_id, config=config, out=out, ros=ros,
-                   namespace=namespace or (derived_namespace(out) if ros else ""), overwrite=overwrite)
+                   namespace=namespace or (derived_namespace(out) if ros else ""), overwrite=overwrite,
+                   tensorboard=tensorboard, checkpoint_every=checkpoint_every, compression=compression,
+                   max_bag_size=max_bag_size)
 
     @property
     def bag_path(self) -> Path:
@@ -173,7 +198,8 @@ class TeachRun(_RunCommon):
         """The run as JSON-ready data (config.json holds it; `from_dict` reads it back)."""
         return {"command": self.command, "env_id": self.env_id, "out": str(self.out), "ros": self.ros,
                 "namespace": self.namespace, "overwrite": self.overwrite, "bag": str(self.bag_path),
-                **to_dict(self.config)}
+                "tensorboard": self.tensorboard, "checkpoint_every": self.checkpoint_every,
+                "compression": self.compression, "max_bag_size": self.max_bag_size, **to_dict(self.config)}
 
     @classmethod
     def from_dict(cls, document: dict[str, Any]) -> TeachRun:
@@ -181,7 +207,11 @@ class TeachRun(_RunCommon):
         return cls(env_id=str(document.get("env_id") or ""), config=config_from_dict(document),
                    out=document.get("out"), ros=bool(document.get("ros", True)),
                    namespace=str(document.get("namespace") or ""),
-                   overwrite=bool(document.get("overwrite", False)))
+                   overwrite=bool(document.get("overwrite", False)),
+                   tensorboard=bool(document.get("tensorboard", True)),
+                   checkpoint_every=int(document.get("checkpoint_every", 1)),
+                   compression=str(document.get("compression") or "none"),
+                   max_bag_size=int(document.get("max_bag_size") or 0))
 
 
 
@@ -203,6 +233,12 @@ class LearnRun(_RunCommon):
     ros: bool = True
     namespace: str = ""
     overwrite: bool = False
+    tensorboard: bool = True
+    """Also write the progress.csv columns as TensorBoard scalars to OUT/tensorboard/."""
+    checkpoint_every: int = 1
+    """Checkpoint (OUT/checkpoint) every this many epochs and after the last; 0: never."""
+    resume: bool = field(default=False, compare=False)
+    """Continue the run in `out` from its last checkpoint (not recorded in config.json)."""
     extra: dict[str, Any] = field(default_factory=dict, compare=False)
     """Free-form labels recorded in config.json (a sweep's cell name, say)."""
 
@@ -210,6 +246,7 @@ class LearnRun(_RunCommon):
         from dcur_ros.learn import online_interval
 
         object.__setattr__(self, "out", _check_out(self.out))
+        _check_checkpoint_every(self.checkpoint_every)
         object.__setattr__(self, "bag", resolve_bag_path(Path(self.bag)))
         if isinstance(self.curriculum, str):
             object.__setattr__(self, "curriculum", Curriculum.parse(self.curriculum))
@@ -231,7 +268,7 @@ class LearnRun(_RunCommon):
                seed: int, algo: str = "td3", online_percent: float = 0.0,
                steps_per_epoch: int | None = None, overrides: tuple[str, ...] | list[str] = (),
                env_id: str | None = None, ros: bool = True, namespace: str | None = None,
-               overwrite: bool = False) -> LearnRun:
+               overwrite: bool = False, tensorboard: bool = True, checkpoint_every: int = 1) -> LearnRun:
         """A validated learn run; over ROS without a namespace, one of its own is derived from `out`."""
         out = _check_out(out)
         if isinstance(curriculum, str):
@@ -239,26 +276,30 @@ class LearnRun(_RunCommon):
         config = build_config(algo, epochs, seed, steps_per_epoch, overrides)
         return cls(bag=Path(bag), curriculum=curriculum, config=config, out=out,
                    online_percent=online_percent, env_id=env_id or "", ros=ros,
-                   namespace=namespace or (derived_namespace(out) if ros else ""), overwrite=overwrite)
+                   namespace=namespace or (derived_namespace(out) if ros else ""), overwrite=overwrite,
+                   tensorboard=tensorboard, checkpoint_every=checkpoint_every)
 
     def to_dict(self) -> dict[str, Any]:
         return {"command": self.command, "env_id": self.env_id, "bag": str(self.bag),
                 "curriculum": self.curriculum.spec, "online_percent": self.online_percent,
                 "out": str(self.out), "ros": self.ros, "namespace": self.namespace,
-                "overwrite": self.overwrite, **self.extra, **to_dict(self.config)}
+                "overwrite": self.overwrite, "tensorboard": self.tensorboard,
+                "checkpoint_every": self.checkpoint_every, **self.extra, **to_dict(self.config)}
 
     @classmethod
     def from_dict(cls, document: dict[str, Any]) -> LearnRun:
         _check_command(document, cls.command)
         known = {"command", "env_id", "bag", "curriculum", "online_percent", "out", "ros", "namespace",
-                 "overwrite", "algo_name", "train", "algo", "versions", "producer", "teacher_size",
-                 "teacher_provenance"}
+                 "overwrite", "tensorboard", "checkpoint_every", "algo_name", "train", "algo", "versions",
+                 "producer", "teacher_size", "teacher_provenance"}
         return cls(bag=Path(str(document.get("bag") or "")), curriculum=str(document.get("curriculum", "")),
                    config=config_from_dict(document), out=document.get("out"),
                    online_percent=float(document.get("online_percent") or 0.0),
                    env_id=str(document.get("env_id") or ""), ros=bool(document.get("ros", True)),
                    namespace=str(document.get("namespace") or ""),
                    overwrite=bool(document.get("overwrite", False)),
+                   tensorboard=bool(document.get("tensorboard", True)),
+                   checkpoint_every=int(document.get("checkpoint_every", 1)),
                    extra={k: v for k, v in document.items() if k not in known})
 
 
@@ -266,14 +307,16 @@ class LearnRun(_RunCommon):
 Run = TeachRun | LearnRun
 
 
-def run_from_dict(document: dict[str, Any]) -> Run:
-    """A TeachRun or LearnRun from its `to_dict` form (say, a run file of a sweep)."""
+def run_from_dict(document: dict[str, Any]) -> Run | LearnCohort:
+    """A TeachRun, LearnRun or LearnCohort from its `to_dict` form (say, a run file of a sweep)."""
     command = document.get("command") if isinstance(document, dict) else None
     if command == TeachRun.command:
         return TeachRun.from_dict(document)
     if command == LearnRun.command:
         return LearnRun.from_dict(document)
-    raise DcurError(f"a run description's command is 'teach' or 'learn', got {command!r}")
+    if command == LearnCohort.command:
+        return LearnCohort.from_dict(document)
+    raise DcurError(f"a run description's command is 'teach', 'learn' or 'learn-cohort', got {command!r}")
 
 
 def _check_command(document: dict[str, Any], command: str) -> None:
@@ -333,3 +376,195 @@ def prepare_out_dir(out: Path, overwrite: bool) -> None:
         raise DcurError(f"--out {out} exists and is not a directory")
     if out.is_dir() and any(out.iterdir()) and not overwrite:
         raise DcurError(f"--out {out} exists; pass --overwrite to replace it")
+
+
+# --------------------------------------------------------------------------- cohorts
+
+COHORT_SHARED = ("bag", "env_id", "online_percent", "ros", "tensorboard")
+"""What every member of a cohort shares besides its hyperparameters (all but train.seed)."""
+
+
+def member_name(curriculum: Curriculum | str, seed: int) -> str:
+    """A cohort member's directory name: all_s90, scale_c1.1_s91, add_p800K_f0_s92."""
+    spec = (Curriculum.parse(curriculum) if isinstance(curriculum, str) else curriculum).spec
+    return f"{spec.replace(':', '_').replace('=', '').replace(',', '_')}_s{int(seed)}"
+
+
+def parse_seeds(text: str | int) -> tuple[int, ...]:
+    """"90-94" -> (90, ..., 94); "90,91" -> (90, 91); "90-92,95"; a single seed "90" or 90."""
+    if isinstance(text, int) and not isinstance(text, bool):
+        return (int(text),)
+    seeds: list[int] = []
+    for part in str(text).replace(" ", "").split(","):
+        match = re.fullmatch(r"(-?\d+)(?:-(-?\d+))?", part)
+        if not match:
+            raise DcurError(f"bad seeds {text!r}: use a seed (90), a range (90-94) or a list (90,91)")
+        first = int(match.group(1))
+        last = first if match.group(2) is None else int(match.group(2))
+        if last < first:
+            raise DcurError(f"bad seed range {part!r}: the end is below the start")
+        seeds.extend(range(first, last + 1))
+    if len(set(seeds)) != len(seeds):
+        raise DcurError(f"seeds {text!r} name a seed twice")
+    return tuple(seeds)
+
+
+def split_curricula(text: str) -> tuple[str, ...]:
+    """"all,scale:c=1.1,add:p=800K,f=0" -> ("all", "scale:c=1.1", "add:p=800K,f=0").
+
+    Commas separate curricula, except before a bare key=value (it continues the curriculum
+    before it, as f=0 in add:p=800K,f=0); ';' always separates.
+    """
+    specs: list[str] = []
+    for group in str(text).split(";"):
+        current: list[str] = []
+        for piece in (p.strip() for p in group.split(",")):
+            if current and "=" in piece and ":" not in piece:
+                current[-1] = f"{current[-1]},{piece}"
+            elif piece:
+                current.append(piece)
+        specs += current
+    if not specs:
+        raise DcurError("empty curriculum string (expected e.g. add:f=50K, scale:c=1.1, all)")
+    return tuple(specs)
+
+
+@dataclass(frozen=True)
+class LearnCohort:
+    """Many students trained together in one process: the members of a cohort.
+
+    Each member is a full `LearnRun` (its own curriculum, seed, run directory and, as files,
+    exactly what that run alone would write); they share the teacher bag, the algorithm,
+    every other hyperparameter, the online percentage and the environment, so their
+    networks can be batched (`dcur_ros.cohort`). `out` holds what belongs to the cohort as
+    a whole (cohort.json; over ROS, ros/params.yaml and logs/); the members' directories are
+    usually inside it. `device` is where the networks live: cpu (default), cuda, or auto
+    (cuda when a GPU is visible where the cohort runs). `execute(cohort)` runs it in this
+    process or over ROS (one player, one student node hosting every member, one simulator
+    per member).
+    """
+
+    command: ClassVar[str] = "learn-cohort"
+
+    members: tuple[LearnRun, ...]
+    out: Path
+    ros: bool = True
+    namespace: str = ""
+    """The ROS namespace of the cohort's nodes (over ROS; every member records it)."""
+    device: str = "cpu"
+    overwrite: bool = False
+
+    def __post_init__(self) -> None:
+        from dcur_ros.cohort.agents import check_device
+
+        object.__setattr__(self, "out", _check_out(self.out))
+        members = tuple(self.members)
+        if not members:
+            raise DcurError("a cohort needs at least one member")
+        if not all(isinstance(m, LearnRun) for m in members):
+            raise DcurError("the members of a cohort are LearnRuns")
+        object.__setattr__(self, "device", check_device(self.device))
+        if self.namespace:
+            object.__setattr__(self, "namespace", check_namespace(self.namespace))
+        elif self.ros:
+            object.__setattr__(self, "namespace", derived_namespace(self.out))
+        # Every member records the cohort's way of running and its namespace; a cohort writes
+        # no checkpoints (its members' config.json says checkpoint_every 0).
+        members = tuple(m if (m.ros, m.namespace, m.checkpoint_every) == (self.ros, self.namespace, 0)
+                        else m.replace(ros=self.ros, namespace=self.namespace, checkpoint_every=0)
+                        for m in members)
+        object.__setattr__(self, "members", members)
+        first = members[0]
+        shared_train = dataclasses.replace(first.config.train, seed=0)
+        for m in members:
+            for name in COHORT_SHARED:
+                if getattr(m, name) != getattr(first, name):
+                    raise DcurError(f"the members of a cohort must share {name}: got "
+                                    f"{getattr(first, name)!r} and {getattr(m, name)!r}")
+            if (m.config.algo_name, m.config.algo) != (first.config.algo_name, first.config.algo) or \
+                    dataclasses.replace(m.config.train, seed=0) != shared_train:
+                raise DcurError("the members of a cohort must share the algorithm and every hyperparameter "
+                                f"but the seed ({m.out} differs from {first.out})")
+            if m.resume:
+                raise DcurError("a cohort cannot resume from checkpoints; resume its members one by one")
+        outs = [str(m.out.resolve()) for m in members]
+        if len(set(outs)) != len(outs):
+            raise DcurError("the members of a cohort need run directories of their own")
+
+    @classmethod
+    def create(cls, *, bag: Path | str, curricula: Sequence[str | Curriculum], seeds: Sequence[int],
+               out: Path | str, epochs: int, algo: str = "td3", online_percent: float = 0.0,
+               steps_per_epoch: int | None = None, overrides: tuple[str, ...] | list[str] = (),
+               env_id: str | None = None, ros: bool = True, namespace: str | None = None,
+               overwrite: bool = False, device: str = "cpu", tensorboard: bool = True) -> LearnCohort:
+        """Every (curriculum, seed), curriculum-major, each in OUT/`member_name(curriculum, seed)`."""
+        out = _check_out(out)
+        namespace = namespace or (derived_namespace(out) if ros else "")
+        parsed = [Curriculum.parse(c) if isinstance(c, str) else c for c in curricula]
+        if not parsed or not seeds:
+            raise DcurError("a cohort needs at least one curriculum and one seed")
+        members = tuple(
+            LearnRun.create(bag=bag, curriculum=curriculum, out=out / member_name(curriculum, seed),
+                            epochs=epochs, seed=int(seed), algo=algo, online_percent=online_percent,
+                            steps_per_epoch=steps_per_epoch, overrides=overrides, env_id=env_id, ros=ros,
+                            namespace=namespace, overwrite=overwrite, tensorboard=tensorboard,
+                            checkpoint_every=0)
+            for curriculum in parsed for seed in seeds)
+        return cls(members=members, out=out, ros=ros, namespace=namespace, device=device, overwrite=overwrite)
+
+    @property
+    def algo(self) -> str:
+        return self.members[0].algo
+
+    @property
+    def seeds(self) -> tuple[int, ...]:
+        return tuple(m.seed for m in self.members)
+
+    @property
+    def curricula(self) -> tuple[Curriculum, ...]:
+        return tuple(m.curriculum for m in self.members)
+
+    @property
+    def producer(self) -> str:
+        return "ros" if self.ros else "in-process"
+
+    def replace(self, **changes: Any) -> LearnCohort:
+        """A copy with `changes`, validated again."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"command": self.command, "out": str(self.out), "ros": self.ros, "namespace": self.namespace,
+                "device": self.device, "overwrite": self.overwrite,
+                "members": [m.to_dict() for m in self.members]}
+
+    @classmethod
+    def from_dict(cls, document: dict[str, Any]) -> LearnCohort:
+        _check_command(document, cls.command)
+        members = document.get("members")
+        if not isinstance(members, list):
+            raise DcurError("a cohort description needs a list of members")
+        return cls(members=tuple(LearnRun.from_dict(m) for m in members), out=document.get("out"),
+                   ros=bool(document.get("ros", True)), namespace=str(document.get("namespace") or ""),
+                   device=str(document.get("device") or "cpu"),
+                   overwrite=bool(document.get("overwrite", False)))
+
+
+def cohort_key(run: LearnRun) -> tuple[Any, ...]:
+    """What runs must share to train as one cohort: all but curriculum, seed, out and labels."""
+    import json
+
+    train = dataclasses.replace(run.config.train, seed=0)
+    return (str(run.bag.resolve()), run.env_id, run.online_percent, run.ros, run.tensorboard,
+            run.config.algo_name, json.dumps(to_dict(run.config.algo), sort_keys=True),
+            json.dumps(to_dict(train), sort_keys=True))
+
+
+def cohort_groups(runs: Sequence[LearnRun]) -> list[tuple[LearnRun, ...]]:
+    """`runs` grouped into the cohorts they can form (`cohort_key`), in first-seen order.
+
+    A sweep trains each group as `execute(LearnCohort(members=group, out=...))`.
+    """
+    groups: dict[tuple[Any, ...], list[LearnRun]] = {}
+    for run in runs:
+        groups.setdefault(cohort_key(run), []).append(run)
+    return [tuple(group) for group in groups.values()]

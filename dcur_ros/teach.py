@@ -3,19 +3,28 @@
 Every transition the teacher sees goes to the sink (a bag writer in-process, or
 nothing when the ROS logger records the simulator's topic), so the teacher data of
 DCUR is exactly the teacher's logged environment interaction, in order.
+
+A run can be checkpointed every K epochs and resumed (`TeacherState`): at an epoch
+boundary the loop's whole state is its agent (networks and optimizers, saved by the
+caller), the replay buffer, the numpy Generator and torch's RNG, the counters, and the
+two environments' `EnvState` (resets so far, the current episode's actions; see
+`dcur_ros.envstate`). A loop started from that state continues exactly as the
+uninterrupted one would.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
 from dcur_ros.buffers import ReplayBuffer
 from dcur_ros.config import TrainConfig
+from dcur_ros.envstate import CountingEnv, EnvState
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import NOT_APPLICABLE, EpochRecord, UpdateStats, epoch_record, evaluate, mean_or_nan
 from dcur_ros.transitions import EnvPort, EnvSpec, EpisodeResult, EvaluationResult, TransitionSink
@@ -25,6 +34,34 @@ if TYPE_CHECKING:
 
 OnEpoch = Callable[[EpochRecord, EvaluationResult], None]
 """Called after every epoch with its log row and its test episodes."""
+
+
+@dataclass
+class TeacherState:
+    """The teacher loop after `epoch` epochs: everything but the agent needed to continue exactly."""
+
+    epoch: int
+    buffer: ReplayBuffer
+    rng_state: dict[str, Any]
+    torch_rng_state: torch.Tensor
+    observation: np.ndarray
+    ep_ret: float
+    ep_len: int
+    episodes: int
+    """Training episodes finished so far (and written to the sink)."""
+    gradient_steps: int
+    elapsed_s: float
+    train_env: EnvState
+    test_env: EnvState
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def env_steps(self) -> int:
+        return self.train_env.next_index
+
+
+Checkpoint = Callable[[TeacherState], None]
+"""Called every `checkpoint_every` epochs (after the epoch's `on_epoch`) with the loop's state."""
 
 
 def seed_run(train_cfg: TrainConfig) -> np.random.Generator:
@@ -50,6 +87,9 @@ def run_teacher(
     test_env: EnvPort,
     sink: TransitionSink | None = None,
     on_epoch: OnEpoch | None = None,
+    checkpoint: Checkpoint | None = None,
+    checkpoint_every: int = 1,
+    resume: TeacherState | None = None,
 ) -> list[EpochRecord]:
     """Train `agent` online for epochs * steps_per_epoch environment steps.
 
@@ -58,7 +98,13 @@ def run_teacher(
     `update_every` steps do `update_every` updates on minibatches from the agent's
     own replay buffer (which holds every step); after every epoch, test the
     deterministic policy. Every transition, finished episode and evaluation goes to
-    `sink`. Returns one `EpochRecord` per epoch.
+    `sink`. Returns one `EpochRecord` per epoch (of this call: after `resume`, the
+    epochs after its own).
+
+    Every `checkpoint_every` epochs (0: never) and after the last, `checkpoint` gets
+    the loop's `TeacherState`. With `resume` (such a state, the agent already loaded
+    and both environments restored to its `train_env` and `test_env`) the loop goes on
+    from there.
     """
     train_cfg.validate()
     check_spec(agent, env.spec, "environment")
@@ -66,18 +112,35 @@ def run_teacher(
     rng = seed_run(train_cfg)
     spec = env.spec
     total_steps = train_cfg.epochs * train_cfg.steps_per_epoch
-    buffer = ReplayBuffer(spec.observation_dim, spec.action_dim, total_steps)
     low = np.asarray(spec.action_low, dtype=np.float64)
     high = np.asarray(spec.action_high, dtype=np.float64)
+    env = CountingEnv(env, track_episode=True)
+    test_env = CountingEnv(test_env)
 
-    start_time = time.monotonic()
     records: list[EpochRecord] = []
     stats = UpdateStats()
     train_returns: list[float] = []
-    gradient_steps = 0
-    obs = env.reset()
-    ep_ret, ep_len = 0.0, 0
-    for t in range(total_steps):
+    if resume is None:
+        buffer = ReplayBuffer(spec.observation_dim, spec.action_dim, total_steps)
+        start_time = time.monotonic()
+        gradient_steps, episodes, first_step = 0, 0, 0
+        obs = env.reset()
+        ep_ret, ep_len = 0.0, 0
+    else:
+        buffer = resume.buffer
+        rng.bit_generator.state = resume.rng_state
+        torch.set_rng_state(resume.torch_rng_state)
+        start_time = time.monotonic() - resume.elapsed_s
+        gradient_steps, episodes = resume.gradient_steps, resume.episodes
+        first_step = resume.epoch * train_cfg.steps_per_epoch
+        if resume.env_steps != first_step or buffer.size != first_step:
+            raise DcurError(f"checkpoint of epoch {resume.epoch} holds {resume.env_steps} steps and "
+                            f"{buffer.size} buffered transitions, not {first_step}")
+        env.continue_from(resume.train_env)
+        test_env.continue_from(resume.test_env)
+        obs = np.asarray(resume.observation, dtype=np.float64)
+        ep_ret, ep_len = resume.ep_ret, resume.ep_len
+    for t in range(first_step, total_steps):
         action = rng.uniform(low, high) if t < train_cfg.start_steps else agent.act(obs, False, rng)
         transition = env.step(action)
         if sink is not None:
@@ -90,6 +153,7 @@ def run_teacher(
 
         if transition.done or ep_len >= train_cfg.max_ep_len:
             train_returns.append(ep_ret)
+            episodes += 1
             if sink is not None:
                 sink.write_episode(EpisodeResult(
                     episode=transition.episode,
@@ -123,4 +187,13 @@ def run_teacher(
             train_returns.clear()
             if on_epoch is not None:
                 on_epoch(record, evaluation)
+            epoch = (t + 1) // train_cfg.steps_per_epoch
+            if checkpoint is not None and checkpoint_every > 0 and (
+                    epoch % checkpoint_every == 0 or epoch == train_cfg.epochs):
+                checkpoint(TeacherState(
+                    epoch=epoch, buffer=buffer, rng_state=rng.bit_generator.state,
+                    torch_rng_state=torch.get_rng_state(), observation=np.array(obs, dtype=np.float64),
+                    ep_ret=ep_ret, ep_len=ep_len, episodes=episodes, gradient_steps=gradient_steps,
+                    elapsed_s=time.monotonic() - start_time, train_env=env.state(obs),
+                    test_env=test_env.state()))
     return records

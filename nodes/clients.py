@@ -7,6 +7,15 @@ instead of spinning the caller's executor, whose `spin_once` costs most of a rou
 trip; otherwise, or with `DCUR_RCLPY_FAST_PATH=0`, by spinning the executor. Other
 callbacks of the node run whenever its executor spins next (all of its subscriptions
 are reliable and keep their messages until then).
+
+Given a `dcur_nodes.flow.LoggerWindow` (`flow`), a training client holds each step
+back until the logger is less than the window behind, and counts what it produced.
+
+After this process stalled for `RESYNC_AFTER_STALL_S` or more (SIGSTOP, say; see
+`dcur_nodes.flow.StallWatch`), DDS may drop and then rediscover the simulator (its
+participant lease, 20 s by default, ran out meanwhile). A request sent in between is
+lost, and a step cannot simply be sent again (the simulator may have taken it). So the
+next call first waits for the service to be lost and found again (`_resync`).
 """
 
 from __future__ import annotations
@@ -17,6 +26,7 @@ import numpy as np
 import rclpy
 from dcur_interfaces.srv import DescribeEnv, ResetEnv, StepEnv
 from dcur_nodes.common import StopFlag, transition_from_msg
+from dcur_nodes.flow import LoggerWindow, StallWatch
 from dcur_nodes.waitset import ResponseWaiter
 from rclpy.node import Node
 
@@ -24,15 +34,23 @@ from dcur_ros.errors import DcurError, InvalidAction, NodeDied
 from dcur_ros.transitions import EnvSpec, Transition
 
 SERVICE_WAIT_S = 60.0
+RESYNC_AFTER_STALL_S = 10.0
+"""A stall at least this long makes the next call wait for the service to be rediscovered."""
+RESYNC_LOSS_WAIT_S = 3.0
+"""How long to wait for DDS to notice that the service is gone (it may never be, after a short stall)."""
+RESYNC_SETTLE_S = 1.0
+"""After rediscovery, the server must also have matched this client's response reader again."""
 
 
 class SimulatorClient:
     """`EnvPort` over a simulator node's services (training or test environment)."""
 
     def __init__(self, node: Node, executor: rclpy.executors.Executor, stop: StopFlag,
-                 prefix: str = "", evaluation: bool = False, call_timeout_s: float = 30.0) -> None:
+                 prefix: str = "", evaluation: bool = False, call_timeout_s: float = 30.0,
+                 flow: LoggerWindow | None = None) -> None:
         """Clients of `sim/...` in `node`'s namespace, or of `PREFIX/sim/...` when `prefix` is given."""
         self.node = node
+        self.flow = flow
         self.executor = executor
         self.stop = stop
         self.call_timeout_s = call_timeout_s
@@ -43,6 +61,9 @@ class SimulatorClient:
         self._reset = node.create_client(ResetEnv, f"{env_base}/reset")
         self._step = node.create_client(StepEnv, f"{env_base}/step")
         self._waiter = ResponseWaiter(node, executor)
+        self._stall_watch = StallWatch.shared()
+        self._stalls_seen = self._stall_watch.stalls
+        self._last_call = time.monotonic()
         self.fast_path = self._waiter.fast
         """Whether responses are taken from a private wait set (see `dcur_nodes.waitset`)."""
         for client in (self._describe, self._reset, self._step):
@@ -50,10 +71,33 @@ class SimulatorClient:
                 raise NodeDied(f"{self.name}: service {client.srv_name} not found in {SERVICE_WAIT_S:.0f} s")
         self.spec = self.describe_spec()
 
+    def _resync(self, client) -> None:
+        """After a long stall of this process, wait until `client`'s service was lost and found again."""
+        watch = self._stall_watch
+        idle = time.monotonic() - self._last_call
+        if watch.stalls == self._stalls_seen and idle > RESYNC_AFTER_STALL_S:
+            time.sleep(2 * watch.tick_s)  # a stall that just ended may not have been ticked yet
+        if watch.stalls == self._stalls_seen:
+            return
+        self._stalls_seen = watch.stalls
+        if watch.last_stall_s < RESYNC_AFTER_STALL_S:
+            return
+        self.node.get_logger().warning(f"this process did not run for {watch.last_stall_s:.0f} s; waiting "
+                                       f"for {self.name} to be discovered again before calling it")
+        deadline = time.monotonic() + RESYNC_LOSS_WAIT_S
+        while client.service_is_ready() and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+        if not client.wait_for_service(timeout_sec=SERVICE_WAIT_S):
+            raise NodeDied(f"{self.name}: service {client.srv_name} not found again in "
+                           f"{SERVICE_WAIT_S:.0f} s")
+        time.sleep(RESYNC_SETTLE_S)
+
     def _call(self, client, request):
+        self._resync(client)
         future = client.call_async(request)
         if not future.done():
             self._waiter.wait(client, future, self.stop, self.call_timeout_s, self.name)
+        self._last_call = time.monotonic()
         result = future.result()
         if result is None:
             raise NodeDied(f"{self.name}: {client.srv_name} failed: {future.exception()}")
@@ -82,10 +126,15 @@ class SimulatorClient:
     def step(self, action: np.ndarray) -> Transition:
         request = StepEnv.Request()
         request.action = np.asarray(action, dtype=np.float64)
+        if self.flow is not None:
+            self.flow.before_step()
         answer = self._call(self._step, request)
         if not answer.success:
             raise InvalidAction(f"{self.name}: {answer.error}")
-        return transition_from_msg(answer.transition)
+        transition = transition_from_msg(answer.transition)
+        if self.flow is not None:
+            self.flow.count(transition.done)
+        return transition
 
     def wait_for_transition_subscribers(self, count: int, timeout_s: float = 60.0) -> None:
         """Block until the training transitions publisher has `count` matched subscribers."""
@@ -94,3 +143,21 @@ class SimulatorClient:
             if time.monotonic() > deadline:
                 raise NodeDied(f"{self.name}: no logger subscribed to its transitions in {timeout_s:.0f} s")
             self.executor.spin_once(timeout_sec=0.05)
+
+
+def local_test_env(simulator: SimulatorClient):
+    """The simulator node's test environment, built here from its description (no round trips).
+
+    Same id, seed (+ EVAL_SEED_OFFSET), episode limit and action clipping as the node's
+    `sim/eval` environment, so test episodes give the same results as over the
+    services, and the same as in-process. Returns a `dcur_ros.sim.Simulator`.
+    """
+    from dcur_ros.sim import EVAL_SEED_OFFSET, Simulator
+
+    answer = simulator.describe()
+    env_id, seed, limit = answer.env_id, int(answer.seed), int(answer.max_episode_steps)
+    env = Simulator(env_id, seed + EVAL_SEED_OFFSET, None, bool(answer.clip_actions))
+    if env.spec.max_episode_steps != limit:
+        env.close()
+        env = Simulator(env_id, seed + EVAL_SEED_OFFSET, limit, bool(answer.clip_actions))
+    return env

@@ -7,6 +7,16 @@ other dims, or that is taken), announces each refresh step on `student/progress`
 the player's window for that step and every batch below its `high` have arrived.
 Batches are taken as raw CDR and decoded with numpy straight into `TeacherData`, whose
 `append` rejects gaps and duplicates.
+
+Nothing is lost when the student stalls (the player's docstring has the protocol): the
+feed acknowledges every batch on `student/received` (latched), drops a batch it already
+holds (a re-sent one), asks the player to send again from the first missing index on a
+gap (`student/resend`), and repeats its step announcement when no answer came for
+`REANNOUNCE_S`. After a stall of this process (`dcur_nodes.flow.StallWatch`) the DDS
+liveliness of the player, or its match, may be gone for a moment until discovery runs
+again: then the feed waits up to `PLAYER_LOST_GRACE_S` for the player to come back
+before it calls it stopped (a player that dies while this process runs is still
+noticed within its liveliness lease).
 """
 
 from __future__ import annotations
@@ -14,17 +24,25 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+import numpy as np
 from dcur_interfaces.msg import CurriculumWindow, PlayerInfo, StudentProgress, TransitionBatch
-from dcur_nodes.common import LOSSLESS_QOS, StopFlag
+from dcur_nodes.common import LATCHED_QOS, LOSSLESS_QOS, StopFlag
+from dcur_nodes.flow import StallWatch
 from dcur_nodes.player import INFO_QOS, WINDOW_QOS, PlayerTopics
 from rclpy.event_handler import QoSLivelinessChangedInfo, SubscriptionEventCallbacks
 from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
+from std_msgs.msg import UInt64
 
 from dcur_ros.buffers import TeacherData
-from dcur_ros.curriculum import Curriculum, CurriculumSchedule
+from dcur_ros.cohort.schedule import curricula_spec, parse_curricula, union_schedule
 from dcur_ros.errors import ContinuityError, DcurError, NodeDied
 from dcur_ros.messages import decode_batch
+
+REANNOUNCE_S = 2.0
+"""A step announcement that got no answer (and no batch) for this long is sent again."""
+PLAYER_LOST_GRACE_S = 10.0
+"""How long the player may be lost (liveliness, or no publisher) before the feed gives up."""
 
 
 class PlayerFeed:
@@ -79,6 +97,12 @@ class PlayerFeed:
                                      raw=True),
         ]
         self.progress_pub = node.create_publisher(StudentProgress, self.topics.progress, LOSSLESS_QOS)
+        self.received_pub = node.create_publisher(UInt64, self.topics.received, LATCHED_QOS)
+        self.resend_pub = node.create_publisher(UInt64, self.topics.resend, LOSSLESS_QOS)
+        self._lost_since: float | None = None
+        self._asked_from = -1
+        self._last_announce = time.monotonic()
+        self.stall_watch = StallWatch.shared()
 
         self._spin_until(lambda: self._info is not None, startup_timeout_s,
                          f"no player answered on {self.topics.info} within {startup_timeout_s:g} s")
@@ -88,10 +112,11 @@ class PlayerFeed:
                 f"the player on {self.topics.info} has already released {info.released} transitions "
                 "to another student; restart the player for a new student run"
             )
-        spec = Curriculum.parse(info.curriculum)
-        if curriculum is not None and Curriculum.parse(curriculum) != spec:
-            raise DcurError(f"player plays curriculum {spec.spec}, but the student expects "
-                            f"{Curriculum.parse(curriculum).spec}")
+        # One curriculum, or a cohort's (joined by ';'): then windows are the members' union.
+        played = parse_curricula(info.curriculum)
+        if curriculum is not None and set(parse_curricula(curriculum)) != set(played):
+            raise DcurError(f"player plays curriculum {curricula_spec(played)}, but the student expects "
+                            f"{curricula_spec(parse_curricula(curriculum))}")
         if (int(info.start_step), int(info.refresh_every)) != (int(start_step), int(refresh_every)):
             raise DcurError(f"the player refreshes the window every {info.refresh_every} steps from step "
                             f"{info.start_step}, the student every {refresh_every} from {start_step}: "
@@ -102,9 +127,9 @@ class PlayerFeed:
                 f"but the student's environment has obs_dim={self.obs_dim}, act_dim={self.act_dim}"
             )
         self.total = int(info.total)
-        self.curriculum = spec.spec
+        self.curriculum = curricula_spec(played)
         self.bag = str(info.bag)
-        self.schedule = CurriculumSchedule(spec, self.total, start_step, refresh_every)
+        self.schedule = union_schedule(played, self.total, start_step, refresh_every)
         self.teacher = TeacherData(self.total, self.obs_dim, self.act_dim)
         # Progress is volatile: announcing before the player's reader matched would lose it; and
         # the dead-player check counts window publishers, so the window writer must be known.
@@ -123,11 +148,19 @@ class PlayerFeed:
             return self._window
         started = time.monotonic()
         self.progress_pub.publish(StudentProgress(step=step))
-        self._last_activity = started
+        self._last_activity = self._last_announce = started
 
         def arrived() -> bool:
             msg = self._windows.get(step)
-            return msg is not None and self.teacher.size >= msg.released
+            if msg is not None and self.teacher.size >= msg.released:
+                return True
+            now = time.monotonic()
+            if now - max(self._last_activity, self._last_announce) > REANNOUNCE_S:
+                self.progress_pub.publish(StudentProgress(step=step))  # the answer may have been lost
+                self._last_announce = now
+                self.node.get_logger().info(f"no answer to step {step} for {REANNOUNCE_S:g} s; announced "
+                                            "it again")
+            return False
 
         self._spin_until(arrived, None, f"the player did not answer step {step}")
         msg = self._windows.pop(step)
@@ -175,13 +208,29 @@ class PlayerFeed:
                 )
             if self.teacher is None:
                 raise ContinuityError(f"batch at index {arrays.first_index} arrived before the player's info")
+            size = self.teacher.size
+            end = arrays.first_index + len(arrays)
+            if arrays.first_index > size and self.resend_pub.get_subscription_count() > 0:
+                if self._asked_from != size:  # a gap: ask for what is missing, once per gap
+                    self._asked_from = size
+                    self.node.get_logger().warning(f"player batch at index {arrays.first_index}, expected "
+                                                   f"{size}; asking the player to send again from {size}")
+                    self.resend_pub.publish(UInt64(data=size))
+                return
+            if arrays.first_index < size and len(arrays):
+                if end <= size:
+                    return  # a batch sent again that is already here
+                arrays = arrays.take(np.arange(size - arrays.first_index, len(arrays)), size)
             self.teacher.append(arrays)
+            if len(arrays):
+                self.received_pub.publish(UInt64(data=self.teacher.size))
         except DcurError as exc:
             self._error = exc
 
     def _on_liveliness(self, info: QoSLivelinessChangedInfo) -> None:
         if info.alive_count > 0:
             self._player_alive = True
+            self._player_lost = False
         elif self._player_alive:
             self._player_lost = True
 
@@ -198,17 +247,35 @@ class PlayerFeed:
             if self.stop:
                 raise KeyboardInterrupt
             now = time.monotonic()
+            lost = ""
             if self._player_lost:
-                raise NodeDied(f"player on {self.topics.info} stopped (liveliness lost): {what}")
+                lost = f"player on {self.topics.info} stopped (liveliness lost)"
+            elif (deadline is None and self._info is not None
+                  and self.node.count_publishers(self.topics.window) == 0):
+                lost = f"player on {self.topics.window} stopped (no publisher)"
+            if not lost:
+                self._lost_since = None
+            elif not self._stalled_recently():
+                raise NodeDied(f"{lost}: {what}")
+            elif self._lost_since is None:
+                self._lost_since = now  # only this process stalled, maybe: give discovery time
+                self.node.get_logger().warning(
+                    f"{lost}, but this process itself did not run for {self.stall_watch.last_stall_s:.0f} s; "
+                    f"waiting up to {PLAYER_LOST_GRACE_S:g} s for discovery to find the player again")
+            elif now - self._lost_since > PLAYER_LOST_GRACE_S:
+                raise NodeDied(f"{lost}: {what}")
             if deadline is not None and now > deadline:
                 raise NodeDied(what)
-            if deadline is None:
-                if self._info is not None and self.node.count_publishers(self.topics.window) == 0:
-                    raise NodeDied(f"player on {self.topics.window} stopped (no publisher): {what}")
-                if now - self._last_activity > self.window_timeout_s:
-                    raise NodeDied(f"player stopped: {what} within {self.window_timeout_s:g} s "
-                                   f"({self.teacher.size} transitions arrived)")
+            if deadline is None and now - self._last_activity > self.window_timeout_s:
+                raise NodeDied(f"player stopped: {what} within {self.window_timeout_s:g} s "
+                               f"({self.teacher.size} transitions arrived)")
             self.executor.spin_once(timeout_sec=0.05)
+
+    def _stalled_recently(self) -> bool:
+        if self.stall_watch.recently_stalled(PLAYER_LOST_GRACE_S):
+            return True
+        time.sleep(2 * self.stall_watch.tick_s)  # a stall just ended may not have been ticked yet
+        return self.stall_watch.recently_stalled(PLAYER_LOST_GRACE_S)
 
     def close(self) -> None:
         for subscription in self._subscriptions:

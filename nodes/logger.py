@@ -1,21 +1,68 @@
-"""The logger node: records transitions, episodes and evaluations to an MCAP bag.
+"""The logger node: records transitions, episodes and evaluations to an MCAP bag, losing nothing.
 
 It subscribes with reliable, keep-all delivery and takes the messages as raw CDR
-bytes, which go into the bag unchanged. Every transition's index is checked: a gap
-or a duplicate is reported, the bag is closed (what was written stays readable),
-and the node exits non-zero. SIGINT or SIGTERM closes the bag cleanly.
-The number of transitions recorded is published on `logger/recorded` (and of
-evaluations on `logger/evaluations_recorded`), so a driver can wait until everything
-it produced is on disk. Topic names are relative to the node's namespace; the bag
-always uses the canonical names /dcur/transitions, /dcur/episodes, /dcur/evaluations.
-Parameters: see `dcur node logger --help`.
+bytes, which go into the bag unchanged. Topic names are relative to the node's
+namespace; the bag always uses the canonical names /dcur/transitions, /dcur/episodes,
+/dcur/evaluations. Parameters: see `dcur node logger --help`.
+
+Why reliable keep-all QoS alone still lost data (measured: `dcur teach` over ROS,
+Pendulum-v1, 3 epochs of 2,000 steps, the logger stopped with SIGSTOP for 25 s: the
+teacher finished with 3,351 of 6,000 transitions recorded; the same run with a 12 s
+pause lost nothing). RELIABLE + KEEP_ALL promises delivery only to a *matched* reader,
+and under rmw_fastrtps a reader stays matched only while its participant is alive:
+
+* Fast DDS drops a remote participant whose announcements stop for its lease duration
+  (20 s by default). A stopped process announces nothing, so 20 s into the pause the
+  simulator's transitions writer unmatches the logger's reader, and every sample it
+  held for that reader counts as delivered (no reader is left to wait for).
+* When the logger runs again both sides rediscover each other and rematch, but the
+  topic is VOLATILE: a new match receives only samples written after it. The gap is
+  silent: the transport reports nothing, and the logger saw a clean stream that
+  simply stopped earlier (`dcur bag verify` passed a bag of the first 3,351).
+* Without the lease expiry a keep-all writer must keep every unacknowledged sample.
+  Fast DDS bounds that history (resource limits, 5,000 samples by default); a full
+  history makes `write` block for max_blocking_time and then fail (rmw_fastrtps turns
+  that into an error of `publish`), and a stalled reader's own keep-all history, its
+  socket buffers and the shared-memory port are bounded too (not reached in the
+  measurements above). "Keep all" means "keep all while the reader keeps up": a
+  producer that runs arbitrarily far ahead of its recorder needs unbounded memory
+  somewhere, or loses data.
+
+What is done instead (flow control with acknowledgements and repair, end to end):
+
+* Every stream carries a sequence number: transitions their index, episodes their
+  episode number, evaluations their epoch. The logger checks each against the next it
+  expects. A duplicate (a re-sent message) is dropped. A gap is seen the moment the
+  next message arrives: the logger asks the producer to send the stream again from the
+  first missing number (`logger/resend/<stream>`, std_msgs/UInt64) and drops what
+  follows until the gap is closed. A producer that cannot repair (nobody subscribes to
+  the resend topic), or a gap not closed within `repair_timeout` seconds, fails the
+  logger at once (exit 3; the bag is closed and what was written stays readable).
+* The logger acknowledges what is on disk: after each flush of the bag (every
+  `ack_every` messages and every 0.1 s) it publishes, latched, the counts of
+  transitions, episodes and evaluations written so far on `logger/recorded`,
+  `logger/episodes_recorded` and `logger/evaluations_recorded` (std_msgs/UInt64).
+* Producers keep what is not yet acknowledged (the simulator its transitions and
+  episodes, the teacher its evaluations) and send it again when asked, and when their
+  publisher matches a reader anew (the rematch after a lease expiry). The teacher
+  never steps more than a window W (`logger_window`, default 1,024) of transitions or
+  episodes ahead of the acknowledged counts, so what a producer keeps, and what any
+  DDS history holds, stays below W plus what is in flight, far under the transport's
+  limits; and at the end it waits until every transition, episode and evaluation is
+  acknowledged, the last evaluation included.
+
+SIGINT or SIGTERM closes the bag cleanly. With `append` the logger continues an
+existing closed bag (a resumed run): its counts start at the bag's and new messages go
+to a new storage file.
 """
 
 from __future__ import annotations
 
 import json
+import struct
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import rclpy
@@ -33,6 +80,7 @@ from dcur_nodes.common import (
     shutdown_ros,
     warn_undeclared,
 )
+from dcur_nodes.flow import ACK_TOPICS, RESEND_TOPICS, expected_after
 from rclpy.node import Node
 from std_msgs.msg import UInt64
 
@@ -45,11 +93,46 @@ from dcur_ros.run import spec_provenance
 from dcur_ros.transitions import EnvSpec
 
 EXIT_CONTINUITY = 3
+DRAIN_QUIET_S = 0.3
+DRAIN_MAX_S = 10.0
+"""On SIGINT the logger keeps taking messages until none came for DRAIN_QUIET_S (at most DRAIN_MAX_S)."""
+ACK_PERIOD_S = 0.1
+NACK_REPEAT_S = 1.0
+"""A gap that is still open is asked for again after this long."""
 STREAMS = {
     "transitions": (TransitionMsg, TRANSITIONS_TOPIC),
     "episodes": (EpisodeResultMsg, EPISODES_TOPIC),
     "evaluations": (EvaluationResultMsg, EVALUATIONS_TOPIC),
 }
+_WHAT = {"transitions": "transition index", "episodes": "episode number", "evaluations": "evaluation epoch"}
+
+
+def sequence_number(stream: str, data: bytes | memoryview) -> int:
+    """A raw CDR message's sequence number: transition index, episode number or evaluation epoch."""
+    if len(data) < 12 or bytes(data[:2]) != b"\x00\x01":
+        raise DcurError(f"raw {stream} message is not little-endian CDR")
+    if stream == "transitions":
+        return struct.unpack_from("<Q", data, 4)[0]
+    return struct.unpack_from("<I", data, 4)[0]
+
+
+@dataclass
+class Stream:
+    """The receiving side of one stream."""
+
+    name: str
+    bag_topic: str
+    recorded: int = 0
+    acked: int = -1
+    duplicates: int = 0
+    gap_since: float | None = None
+    gap_got: int = 0
+    last_nack: float = 0.0
+    nacks: int = 0
+
+    @property
+    def expected(self) -> int:
+        return expected_after(self.name, self.recorded)
 
 
 class LoggerNode(Node):
@@ -69,18 +152,28 @@ class LoggerNode(Node):
         if not isinstance(self.provenance, dict):
             raise DcurError("parameter provenance must be a JSON object")
         self.overwrite = bool(values["overwrite"])
+        self.append = bool(values["append"])
+        self.compression = str(values["compression"])
+        self.max_bag_size = int(values["max_bag_size"])
         self.describe_timeout = float(values["describe_timeout"])
+        self.ack_every = max(1, int(values["ack_every"]))
+        self.repair_timeout = float(values["repair_timeout"])
         self.writer: BagWriter | None = None
         self.error: str | None = None
-        self.recorded = 0
-        self.evaluations_recorded = 0
-        self._published_counts = (-1, -1)
-        self.recorded_pub = self.create_publisher(UInt64, "logger/recorded", LATCHED_QOS)
-        self.evaluations_pub = self.create_publisher(
-            UInt64, "logger/evaluations_recorded", LATCHED_QOS)
+        self.state = {name: Stream(name, STREAMS[name][1]) for name in STREAMS}
+        self._unacked = 0
+        self.received = 0
+        self.ack_pubs = {name: self.create_publisher(UInt64, topic, LATCHED_QOS)
+                         for name, topic in ACK_TOPICS.items()}
+        self.resend_pubs = {name: self.create_publisher(UInt64, RESEND_TOPICS[name], LOSSLESS_QOS)
+                            for name in self.streams}
+
+    @property
+    def recorded(self) -> int:
+        return self.state["transitions"].recorded
 
     def open_bag(self, stop) -> None:
-        """Ask the simulator for its spaces (if it answers), then open the bag."""
+        """Ask the simulator for its spaces (if it answers), then open (or continue) the bag."""
         provenance = {"dcur.version": __version__, "dcur.producer": "ros", **self.provenance}
         client = self.create_client(DescribeEnv, "sim/describe")
         if self.describe_timeout > 0 and client.wait_for_service(timeout_sec=self.describe_timeout):
@@ -98,42 +191,100 @@ class LoggerNode(Node):
                 for key, value in spec_provenance(spec, int(answer.seed)).items():
                     provenance.setdefault(key, value)
         self.destroy_client(client)
-        self.writer = BagWriter(self.out, provenance, overwrite=self.overwrite)
+        # The node flushes (and then acknowledges) itself; the writer's own flushes are a backstop.
+        self.writer = BagWriter(self.out, provenance, overwrite=self.overwrite, append=self.append,
+                                compression=self.compression, max_bag_size=self.max_bag_size,
+                                flush_every=max(self.ack_every, 1000))
+        for state in self.state.values():
+            state.recorded = self.writer.counts[state.bag_topic]
         for stream in self.streams:
-            msg_type, bag_topic = STREAMS[stream]
-            topic = stream
-            self.create_subscription(
-                msg_type, topic, self._make_callback(bag_topic), LOSSLESS_QOS, raw=True
-            )
-        self.create_timer(0.1, self._publish_recorded)
-        self._publish_recorded()
-        self.get_logger().info(f"recording {self.streams} under {self.get_namespace()} to {self.out}")
+            msg_type, _ = STREAMS[stream]
+            self.create_subscription(msg_type, stream, self._make_callback(stream), LOSSLESS_QOS, raw=True)
+        self.create_timer(ACK_PERIOD_S, self._on_timer)
+        self.flush_and_acknowledge()
+        continued = f" (continuing {self.recorded} transitions)" if self.append else ""
+        self.get_logger().info(f"recording {self.streams} under {self.get_namespace()} to {self.out}"
+                               f"{continued}")
 
-    def _make_callback(self, bag_topic: str):
-        is_transition = bag_topic == TRANSITIONS_TOPIC
-        is_evaluation = bag_topic == EVALUATIONS_TOPIC
+    def _make_callback(self, stream: str):
+        state = self.state[stream]
 
         def record(data: bytes) -> None:
             if self.error is not None or self.writer is None:
                 return
+            self.received += 1
             try:
-                self.writer.write_raw(bag_topic, data, time.time_ns())
+                number = sequence_number(stream, data)
+                if number < state.expected:
+                    state.duplicates += 1
+                    return
+                if number > state.expected:
+                    self._gap(state, number)
+                    return
+                self.writer.write_raw(state.bag_topic, data, time.time_ns())
             except DcurError as exc:
-                self.error = f"{bag_topic}: {exc}"
+                self.error = f"{state.bag_topic}: {exc}"
                 return
-            if is_transition:
-                self.recorded += 1
-            elif is_evaluation:
-                self.evaluations_recorded += 1
+            state.recorded += 1
+            if state.gap_since is not None:
+                self.get_logger().info(f"{stream}: gap closed at {_WHAT[stream]} {number} after "
+                                       f"{time.monotonic() - state.gap_since:.1f} s")
+                state.gap_since = None
+            self._unacked += 1
+            if self._unacked >= self.ack_every or stream == "evaluations":
+                self.flush_and_acknowledge()
 
         return record
 
-    def _publish_recorded(self) -> None:
-        counts = (self.recorded, self.evaluations_recorded)
-        if counts != self._published_counts:
-            self.recorded_pub.publish(UInt64(data=self.recorded))
-            self.evaluations_pub.publish(UInt64(data=self.evaluations_recorded))
-            self._published_counts = counts
+    def _gap(self, state: Stream, got: int) -> None:
+        """A message beyond the next expected one: ask the producer to re-send, or fail."""
+        what = f"{_WHAT[state.name]} gap: expected {state.expected}, got {got}"
+        if self.resend_pubs[state.name].get_subscription_count() == 0:
+            self.error = f"{state.bag_topic}: {what} (no producer listens on {RESEND_TOPICS[state.name]} "
+            self.error += "to repair it)"
+            return
+        now = time.monotonic()
+        if state.gap_since is None:
+            state.gap_since = now
+            state.gap_got = got
+            self.get_logger().warning(f"{state.name}: {what}; asking the producer to send again from "
+                                      f"{state.expected}")
+        if now - state.last_nack >= NACK_REPEAT_S:
+            self.resend_pubs[state.name].publish(UInt64(data=state.expected))
+            state.last_nack = now
+            state.nacks += 1
+
+    def _on_timer(self) -> None:
+        if self._unacked:
+            self.flush_and_acknowledge()
+        now = time.monotonic()
+        for state in self.state.values():
+            if state.gap_since is None or self.error is not None:
+                continue
+            if now - state.gap_since > self.repair_timeout:
+                self.error = (f"{state.bag_topic}: {_WHAT[state.name]} gap: expected {state.expected}, "
+                              f"got {state.gap_got}; not repaired within {self.repair_timeout:g} s")
+            elif now - state.last_nack >= NACK_REPEAT_S:
+                self.resend_pubs[state.name].publish(UInt64(data=state.expected))
+                state.last_nack = now
+                state.nacks += 1
+
+    def flush_and_acknowledge(self) -> None:
+        """Hand what was written to the OS, then publish the counts on disk."""
+        if self.writer is None or self.writer.closed:
+            return
+        self.writer.flush()
+        self._unacked = 0
+        for name, state in self.state.items():
+            if state.recorded != state.acked:
+                self.ack_pubs[name].publish(UInt64(data=state.recorded))
+                state.acked = state.recorded
+
+    def summary(self) -> str:
+        parts = [f"{s.recorded} {name}" for name, s in self.state.items()]
+        repaired = [f"{s.nacks} re-send request(s) and {s.duplicates} duplicate(s) on {name}"
+                    for name, s in self.state.items() if s.nacks or s.duplicates]
+        return ", ".join(parts) + (f" ({'; '.join(repaired)})" if repaired else "")
 
     def close(self) -> None:
         if self.writer is not None:
@@ -156,16 +307,21 @@ def _record(stop: StopFlag) -> int:
         while not stop and node.error is None:
             executor.spin_once(timeout_sec=0.1)
         if node.error is None:
-            # Take what is already queued before closing.
-            drain_until = time.monotonic() + 0.3
-            while time.monotonic() < drain_until and node.error is None:
+            # Take what is already queued before closing: until nothing came for DRAIN_QUIET_S.
+            deadline = time.monotonic() + DRAIN_MAX_S
+            quiet_since, seen = time.monotonic(), node.received
+            while node.error is None and time.monotonic() < deadline:
                 executor.spin_once(timeout_sec=0.02)
+                if node.received != seen:
+                    quiet_since, seen = time.monotonic(), node.received
+                elif time.monotonic() - quiet_since > DRAIN_QUIET_S:
+                    break
         node.close()
         if node.error is not None:
             print(f"dcur logger: error: {node.error}; bag closed with {node.recorded} transitions",
                   file=sys.stderr, flush=True)
             return EXIT_CONTINUITY
-        node.get_logger().info(f"closed {node.out} with {node.recorded} transitions")
+        node.get_logger().info(f"closed {node.out} with {node.summary()}")
         return 0
     finally:
         if node is not None:

@@ -15,6 +15,20 @@ Protocol (names relative to the node's namespace):
   `player/window`. It never releases an index at or above the high of the latest
   announced step.
 
+A cohort's player (one student node hosting many students, `dcur_ros.run.LearnCohort`)
+plays the members' curricula, given joined by ';' (`all;scale:c=1.1`): its window at a
+step is their union, (min low, max high), so it releases up to the largest member high
+and never past it; each member then samples only its own window.
+
+Flow control, so nothing is lost when the student stalls (see `dcur_nodes.logger` for
+why reliable keep-all QoS alone does not guarantee that): the student acknowledges,
+latched on `student/received` (std_msgs/UInt64), how many transitions it holds; the
+player never has more than `window` transitions released beyond that. It releases
+again from the acknowledged count when the student asks (`student/resend`, UInt64: the
+first missing index), when its batches publisher matches the student anew (after a
+DDS lease expiry), and when the student announces a step it already answered (the
+student repeats a request that got no answer), answering that step's window again.
+
 Parameters: see `dcur node player --help`.
 """
 
@@ -37,10 +51,12 @@ from dcur_nodes.common import (
     warn_undeclared,
 )
 from rclpy.duration import Duration
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import LivelinessPolicy, QoSProfile
+from std_msgs.msg import UInt64
 
-from dcur_ros.curriculum import Curriculum, CurriculumSchedule
+from dcur_ros.cohort.schedule import curricula_spec, parse_curricula, union_schedule
 from dcur_ros.errors import BagError, ContinuityError, DcurError
 from dcur_ros.launch.nodes import PLAYER
 from dcur_ros.messages import encode_batch
@@ -72,6 +88,8 @@ class PlayerTopics:
     window: str = "player/window"
     info: str = "player/info"
     progress: str = "student/progress"
+    received: str = "student/received"
+    resend: str = "student/resend"
 
 
 # --------------------------------------------------------------------------- the node
@@ -83,10 +101,12 @@ class PlayerNode(Node):
         values = declare_parameters(self, PLAYER.parameters)
         warn_undeclared(self)
         bag_path = str(require(values, "bag", "player"))
-        curriculum = Curriculum.parse(str(values["curriculum"]))
+        # One curriculum, or a cohort's joined by ';' (released by their union: the largest high).
+        curricula = parse_curricula(str(values["curriculum"]))
         start_step = int(values["start_step"])
         refresh_every = int(values["refresh_every"])
         self.chunk_size = int(values["chunk_size"])
+        self.window = max(self.chunk_size, int(values["window"]))
         self.match_timeout_s = float(values["match_timeout"])
         if self.chunk_size < 1:
             raise DcurError(f"player chunk_size must be >= 1, got {self.chunk_size}")
@@ -101,9 +121,14 @@ class PlayerNode(Node):
         if self.arrays.first_index != 0:
             raise ContinuityError(f"bag {bag_path} starts at index {self.arrays.first_index}, not 0")
         self.n = len(self.arrays)
-        self.schedule = CurriculumSchedule(curriculum, self.n, start_step, refresh_every)
-        self.spec = curriculum.spec
+        self.schedule = union_schedule(curricula, self.n, start_step, refresh_every)
+        self.spec = curricula_spec(curricula)
         self.released = 0
+        self.acked = 0
+        """Transitions the student has acknowledged (`student/received`)."""
+        self.target: tuple[int, int, int] | None = None
+        """(step, low, high) of the latest announced step, answered once `released` reaches high."""
+        self.answered: tuple[int, int, int] | None = None
         provenance = bag.provenance
         self.info = PlayerInfo(
             total=self.n, released=0, curriculum=self.spec, start_step=start_step,
@@ -111,10 +136,14 @@ class PlayerNode(Node):
             action_dim=self.arrays.action_dim, env_id=str(provenance.get("dcur.env_id", "")), bag=bag_path,
         )
 
-        self.batches_pub = self.create_publisher(TransitionBatch, self.topics.batches, LOSSLESS_QOS)
+        self.batches_pub = self.create_publisher(
+            TransitionBatch, self.topics.batches, LOSSLESS_QOS,
+            event_callbacks=PublisherEventCallbacks(matched=self._on_matched))
         self.window_pub = self.create_publisher(CurriculumWindow, self.topics.window, WINDOW_QOS)
         self.info_pub = self.create_publisher(PlayerInfo, self.topics.info, INFO_QOS)
         self.create_subscription(StudentProgress, self.topics.progress, self._on_progress, LOSSLESS_QOS)
+        self.create_subscription(UInt64, self.topics.received, self._on_received, LATCHED_QOS)
+        self.create_subscription(UInt64, self.topics.resend, self._on_resend, LOSSLESS_QOS)
         self.info_pub.publish(self.info)
         self.get_logger().info(
             f"bag {bag_path}: {self.n} transitions of {self.info.env_id or '?'} "
@@ -135,12 +164,49 @@ class PlayerNode(Node):
 
     def _on_progress(self, msg: StudentProgress) -> None:
         step = int(msg.step)
+        if self.answered is not None and step == self.answered[0]:
+            # The student asks again: it lost the answer (or batches). Send again what it lacks.
+            self._rewind(self.acked, f"step {step} announced again")
+            self.target = self.answered
+            self.answered = None
+            return
         low, high = self.schedule.window_at(step)
         self._wait_for_student()
         # The first answer always carries a batch (maybe empty) so the student can check dims at once.
         if self.released == 0 and high == 0:
             self.batches_pub.publish(encode_batch(self.arrays, 0, 0))
+        self.target = (step, low, high)
+
+    def _on_received(self, msg: UInt64) -> None:
+        self.acked = max(self.acked, min(int(msg.data), self.released))
+
+    def _on_resend(self, msg: UInt64) -> None:
+        self._rewind(int(msg.data), "the student asked")
+
+    def _on_matched(self, info) -> None:
+        if info.total_count_change > 0 and self.released > self.acked:  # a (re)match
+            self._rewind(self.acked, "the student's reader matched anew")
+            if self.answered is not None and self.target is None:
+                self.target, self.answered = self.answered, None
+
+    def _rewind(self, index: int, why: str) -> None:
+        index = max(0, min(index, self.released))
+        if index < self.released:
+            self.get_logger().warning(f"releasing again from index {index} ({self.released - index} "
+                                      f"transitions; {why})")
+            self.released = index
+
+    def pump(self) -> bool:
+        """Release what the latest step allows and the window permits; answer the step when done.
+
+        Returns whether it is waiting for the student's acknowledgement.
+        """
+        if self.target is None:
+            return False
+        step, low, high = self.target
         while self.released < high:
+            if self.released - self.acked >= self.window:
+                return True
             stop = min(high, self.released + self.chunk_size)
             self.batches_pub.publish(encode_batch(self.arrays, self.released, stop))
             self.released = stop
@@ -149,6 +215,8 @@ class PlayerNode(Node):
         # The latched info tells a student that joins later that this player is taken.
         self.info.released = self.released
         self.info_pub.publish(self.info)
+        self.answered, self.target = self.target, None
+        return False
 
 
 def main(args: list[str] | None = None) -> int:
@@ -160,7 +228,8 @@ def main(args: list[str] | None = None) -> int:
             executor = rclpy.executors.SingleThreadedExecutor()
             executor.add_node(node)
             while not stop:
-                executor.spin_once(timeout_sec=0.1)
+                executor.spin_once(timeout_sec=0.01 if node.pump() else 0.1)
+                node.pump()
         finally:
             shutdown_ros(node)
 

@@ -7,6 +7,10 @@ published, so evaluation cannot disturb the training episodes or their index.
 `sim/describe` tells the spaces. All names are relative: they resolve in the node's
 namespace (`--ros-args -r __ns:=/lab/run3`). Parameters: see `dcur node simulator --help`.
 
+Nothing it publishes is lost: every transition and episode is kept until the logger
+acknowledges it, and sent again when the logger asks or rematches
+(`dcur_nodes.flow.RetainedPublisher`; the protocol is in `dcur_nodes.logger`).
+
 The node serves its services through `dcur_nodes.waitset.serve_services` (`serve`):
 from a wait set that holds only them where rclpy allows, instead of
 `executor.spin_once` per request, with the executor as the fallback.
@@ -21,7 +25,6 @@ from dcur_interfaces.msg import EpisodeResult as EpisodeResultMsg
 from dcur_interfaces.msg import Transition as TransitionMsg
 from dcur_interfaces.srv import DescribeEnv, ResetEnv, StepEnv
 from dcur_nodes.common import (
-    LOSSLESS_QOS,
     StopFlag,
     declare_parameters,
     episode_to_msg,
@@ -29,6 +32,7 @@ from dcur_nodes.common import (
     shutdown_ros,
     warn_undeclared,
 )
+from dcur_nodes.flow import RetainedPublisher
 from dcur_nodes.waitset import serve_services
 from rclpy.node import Node
 
@@ -50,13 +54,17 @@ class SimulatorNode(Node):
 
         self.train_env = Simulator(env_id, seed, max_steps, clip)
         self.eval_env = Simulator(env_id, seed + EVAL_SEED_OFFSET, max_steps, clip)
+        restore = str(values["restore"])
+        if restore:
+            self._restore(restore)
         self.seed = seed
         self.defer_publishing = False
         """When True, training steps queue their messages in `outbox`, to be published once the
         response is on its way (`serve` does this, which takes publishing off the round trip)."""
         self.outbox: list = []
-        self.transitions_pub = self.create_publisher(TransitionMsg, "transitions", LOSSLESS_QOS)
-        self.episodes_pub = self.create_publisher(EpisodeResultMsg, "episodes", LOSSLESS_QOS)
+        retain = int(values["retain"])
+        self.transitions_pub = RetainedPublisher(self, TransitionMsg, "transitions", "transitions", retain)
+        self.episodes_pub = RetainedPublisher(self, EpisodeResultMsg, "episodes", "episodes", retain)
         self.create_service(ResetEnv, "sim/reset", self._reset_train)
         self.create_service(StepEnv, "sim/step", self._step_train)
         self.create_service(ResetEnv, "sim/eval/reset", self._reset_eval)
@@ -67,6 +75,18 @@ class SimulatorNode(Node):
             f"{env_id} (obs {spec.observation_dim}, act {spec.action_dim}), seed {seed}, "
             f"services under {self.get_namespace().rstrip('/')}/sim"
         )
+
+    def _restore(self, path: str) -> None:
+        """Replay both environments to a checkpoint's states (see `dcur_ros.envstate`)."""
+        from dcur_ros.envstate import restore_simulator
+        from dcur_ros.results.resume import read_restore_file
+
+        train, evaluation = read_restore_file(path)
+        if train is not None:
+            restore_simulator(self.train_env, train, "training environment")
+        restore_simulator(self.eval_env, evaluation, "test environment")
+        self.get_logger().info(f"restored from {path}: training env at index {self.train_env.next_index}, "
+                               f"episode {self.train_env.episode}; test env after {evaluation.resets} resets")
 
     def _reset(self, env: Simulator, request: ResetEnv.Request, response: ResetEnv.Response):
         try:
@@ -89,22 +109,22 @@ class SimulatorNode(Node):
         msg = fill_transition(response.transition, transition)
         response.success = True
         if publish:
-            outgoing = [(self.transitions_pub, msg)]
+            outgoing = [(self.transitions_pub, transition.index, msg)]
             episode = env.finished_episode(transition)
             if episode is not None:
-                outgoing.append((self.episodes_pub, episode_to_msg(episode)))
+                outgoing.append((self.episodes_pub, episode.episode, episode_to_msg(episode)))
             if self.defer_publishing:
                 self.outbox.extend(outgoing)
             else:
-                for publisher, message in outgoing:
-                    publisher.publish(message)
+                for publisher, number, message in outgoing:
+                    publisher.publish(number, message)
         return response
 
     def publish_outbox(self) -> None:
         """Publish what `_step` deferred, in order (`serve` calls it after sending each response)."""
         outbox, self.outbox = self.outbox, []
-        for publisher, message in outbox:
-            publisher.publish(message)
+        for publisher, number, message in outbox:
+            publisher.publish(number, message)
 
     def _reset_train(self, request, response):
         return self._reset(self.train_env, request, response)

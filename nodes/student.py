@@ -5,10 +5,18 @@ online steps (parameter `online` > 0) and the test episodes go to the student's 
 simulator (`sim/...` in the node's namespace), never the teacher's. It rebuilds the
 run (`dcur_ros.run.LearnRun`) from its parameters and writes the same run files as
 `dcur learn --in-process`. Parameters: see `dcur node student --help`.
+
+With the `cohort` parameter (its members as JSON) one node hosts a whole cohort
+(`dcur_ros.run.LearnCohort`): its player plays the members' curricula (`curriculum` is
+them joined by ';') and releases by their union, each member samples its own window, and
+member i steps online and tests on its own simulator, `m<i>/sim/...` below this node's
+namespace. Each member writes the files of `dcur learn --in-process` for that cohort.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import sys
 from pathlib import Path
 
@@ -18,11 +26,12 @@ from dcur_nodes.common import StopFlag, declare_run_parameters, require, run_nod
 from dcur_nodes.feed import PlayerFeed
 from rclpy.node import Node
 
-from dcur_ros.curriculum import Curriculum
+from dcur_ros.cohort.schedule import parse_curricula
+from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord
 from dcur_ros.launch.nodes import STUDENT
 from dcur_ros.launch.runs import execute_learn
-from dcur_ros.run import LEARN_ALGOS, LearnRun
+from dcur_ros.run import LEARN_ALGOS, LearnCohort, LearnRun
 from dcur_ros.transitions import EvaluationResult
 
 
@@ -30,7 +39,14 @@ class StudentNode(Node):
     def __init__(self) -> None:
         super().__init__("student")
         self.values, self.config = declare_run_parameters(self, STUDENT, LEARN_ALGOS)
-        self.curriculum = Curriculum.parse(str(require(self.values, "curriculum", "student")))
+        # One curriculum, or a cohort's joined by ';' (with the cohort parameter).
+        self.curriculum_text = str(require(self.values, "curriculum", "student"))
+        self.curricula = parse_curricula(self.curriculum_text)
+        self.curriculum = self.curricula[0]
+        self.is_cohort = bool(str(self.values.get("cohort") or "").strip())
+        if len(self.curricula) > 1 and not self.is_cohort:
+            raise DcurError(f"curriculum {self.curriculum_text!r} names several curricula: that is a cohort, "
+                            "which needs the cohort parameter (its members)")
         self.online = float(self.values["online"])
         self.out = Path(require(self.values, "out", "student"))
 
@@ -38,7 +54,67 @@ class StudentNode(Node):
         """The run these parameters describe, on `env_id`, from the player's `bag`."""
         return LearnRun(bag=Path(str(self.values["bag"]) or bag), curriculum=self.curriculum,
                         config=self.config, out=self.out, online_percent=self.online, env_id=env_id,
-                        ros=True, namespace=self.get_namespace(), overwrite=bool(self.values["overwrite"]))
+                        ros=True, namespace=self.get_namespace(), overwrite=bool(self.values["overwrite"]),
+                        tensorboard=bool(self.values["tensorboard"]),
+                        checkpoint_every=int(self.values["checkpoint_every"]),
+                        resume=bool(self.values["resume"]))
+
+
+    def cohort_for(self, env_id: str, bag: str) -> LearnCohort:
+        """The cohort these parameters describe (member i: the i-th entry of the cohort parameter)."""
+        try:
+            entries = json.loads(str(self.values["cohort"]))
+            curricula = [str(e["curriculum"]) for e in entries]
+            seeds = [int(e["seed"]) for e in entries]
+            outs = [str(e["out"]) for e in entries]
+        except (ValueError, TypeError, KeyError):
+            raise DcurError("parameter cohort must be a JSON list of members, each with curriculum, seed "
+                            f"and out; got {self.values['cohort']!r}") from None
+        if not entries:
+            raise DcurError("parameter cohort names no members")
+        if set(parse_curricula(";".join(curricula))) != set(self.curricula):
+            raise DcurError(f"curriculum {self.curriculum_text!r} is not the union of the cohort's "
+                            f"curricula {curricula}")
+        members = tuple(
+            LearnRun(bag=Path(str(self.values["bag"]) or bag or "."), curriculum=curriculum,
+                     config=dataclasses.replace(self.config, train=dataclasses.replace(self.config.train,
+                                                                                       seed=int(seed))),
+                     out=Path(out), online_percent=self.online, env_id=env_id, ros=True,
+                     namespace=self.get_namespace(), overwrite=True,
+                     tensorboard=bool(self.values["tensorboard"]), checkpoint_every=0)
+            for curriculum, seed, out in zip(curricula, seeds, outs, strict=True))
+        return LearnCohort(members=members, out=self.out, ros=True, namespace=self.get_namespace(),
+                           device=str(self.values["device"]), overwrite=True)
+
+
+def _learn_cohort(node: StudentNode, stop: StopFlag) -> int:
+    """Every member of the cohort in this node; member i uses the simulator in namespace m<i>."""
+    from dcur_ros.cohort.data import GatedCohortData
+    from dcur_ros.launch.cohort import execute_cohort
+
+    cohort = node.cohort_for("", "")  # validates before any ROS traffic
+    executor = rclpy.executors.SingleThreadedExecutor()
+    executor.add_node(node)
+    count = len(cohort.members)
+    test_envs = [SimulatorClient(node, executor, stop, prefix=f"m{i}", evaluation=True) for i in range(count)]
+    online_envs = [SimulatorClient(node, executor, stop, prefix=f"m{i}") for i in range(count)] \
+        if node.online else None
+    spec = test_envs[0].spec
+    train = node.config.train
+    feed = PlayerFeed(node, executor, (spec.observation_dim, spec.action_dim), stop,
+                      start_step=train.update_after, refresh_every=train.update_every,
+                      curriculum=node.curriculum_text)
+    cohort = node.cohort_for(spec.env_id, feed.bag)
+    data = GatedCohortData(feed, cohort.curricula, train.update_after, train.update_every)
+
+    def on_epoch(m: int, record: EpochRecord, _evaluation: EvaluationResult) -> None:
+        node.get_logger().info(
+            f"member {m} ({cohort.members[m].curriculum.spec}, seed {cohort.members[m].seed}) epoch "
+            f"{record.epoch}: window [{record.window_low}, {record.window_high}), test return "
+            f"{record.test_return_mean:.1f}")
+
+    execute_cohort(cohort, data, online_envs, test_envs, on_epoch=on_epoch)
+    return 0
 
 
 def main(args: list[str] | None = None) -> int:
@@ -50,6 +126,8 @@ def _learn(stop: StopFlag) -> int:
     node = None
     try:
         node = StudentNode()
+        if node.is_cohort:
+            return _learn_cohort(node, stop)
         # Validates the online percentage and the rest before any ROS traffic.
         LearnRun(bag=Path("."), curriculum=node.curriculum, config=node.config, out=node.out,
                  online_percent=node.online)
@@ -70,7 +148,11 @@ def _learn(stop: StopFlag) -> int:
                 f"test return {record.test_return_mean:.1f}"
             )
 
-        execute_learn(run, feed, online_env, test_env, on_epoch=on_epoch)
+        # A resumed student continues OUT/checkpoint (its simulator was restored from it).
+        from dcur_ros.results.resume import load_checkpoint
+
+        loaded = load_checkpoint(run.out, "student") if run.resume else None
+        execute_learn(run, feed, online_env, test_env, on_epoch=on_epoch, resume=loaded)
         return 0
     finally:
         shutdown_ros(node)

@@ -1,26 +1,36 @@
 """The teacher node: the TD3/SAC online loop of `dcur_ros.teach`, driving a simulator.
 
-It steps the simulator node's training environment (`sim/step`) and tests on its
-evaluation environment (`sim/eval/step`), both through `SimulatorClient`, so a real
-robot's driver could stand in. The simulator publishes every transition (the logger
-records them); this node publishes the per-epoch evaluations on `evaluations`, and
-writes the same run files as `dcur teach --in-process`: it rebuilds the run
-(`dcur_ros.run.TeachRun`) from its parameters and hands it to the shared loop.
+It steps the simulator node's training environment (`sim/step`) through
+`SimulatorClient`, so a real robot's driver could stand in. The test episodes run, by
+default (`evaluator: local`), on a copy of the simulator's test environment in this
+process, built from `sim/describe` (same id, seed, limit and clipping, so the same
+results as over the services, with no round trip per test step); `evaluator:
+simulator` runs them on the node's `sim/eval/*` services instead. The simulator
+publishes every transition (the logger records them); this node publishes the
+per-epoch evaluations on `evaluations`, and writes the same run files as
+`dcur teach --in-process`: it rebuilds the run (`dcur_ros.run.TeachRun`) from its
+parameters and hands it to the shared loop.
 Parameters (algo, out, train.*, td3.* or sac.*): see `dcur node teacher --help`.
+
+With `wait_for_logger` nothing the run produces is lost (`dcur_nodes.logger` explains
+the protocol): the teacher never steps more than `logger_window` transitions (or
+episodes) ahead of what the logger has acknowledged on disk, keeps its evaluations
+until they are acknowledged (and sends them again when asked), waits for the logger
+before each checkpoint, and finishes only when everything, the last evaluation
+included, is on disk. With `resume` it continues from OUT/checkpoint; the simulator
+must have been restored from the same checkpoint (its `restore` parameter) and the
+logger must continue the bag (`append`).
 """
 
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 
 import rclpy
 from dcur_interfaces.msg import EvaluationResult as EvaluationResultMsg
-from dcur_nodes.clients import SimulatorClient
+from dcur_nodes.clients import SimulatorClient, local_test_env
 from dcur_nodes.common import (
-    LATCHED_QOS,
-    LOSSLESS_QOS,
     StopFlag,
     declare_run_parameters,
     evaluation_to_msg,
@@ -28,17 +38,15 @@ from dcur_nodes.common import (
     run_node,
     shutdown_ros,
 )
+from dcur_nodes.flow import LoggerWindow, RetainedPublisher
 from rclpy.node import Node
-from std_msgs.msg import UInt64
 
-from dcur_ros.errors import DcurError, NodeDied
+from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord
 from dcur_ros.launch.nodes import TEACHER
 from dcur_ros.launch.runs import execute_teach
 from dcur_ros.run import TEACH_ALGOS, TeachRun
 from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition
-
-LOGGER_WAIT_S = 60.0
 
 
 class EvaluationPublisher:
@@ -46,7 +54,7 @@ class EvaluationPublisher:
     published by the simulator, so only evaluations go out from here."""
 
     def __init__(self, node: Node) -> None:
-        self.publisher = node.create_publisher(EvaluationResultMsg, "evaluations", LOSSLESS_QOS)
+        self.publisher = RetainedPublisher(node, EvaluationResultMsg, "evaluations", "evaluations")
 
     def write_transition(self, transition: Transition) -> None:
         pass
@@ -55,7 +63,7 @@ class EvaluationPublisher:
         pass
 
     def write_evaluation(self, evaluation: EvaluationResult) -> None:
-        self.publisher.publish(evaluation_to_msg(evaluation))
+        self.publisher.publish(evaluation.epoch, evaluation_to_msg(evaluation))
 
 
 class TeacherNode(Node):
@@ -64,11 +72,7 @@ class TeacherNode(Node):
         self.values, self.config = declare_run_parameters(self, TEACHER, TEACH_ALGOS)
         self.out = Path(require(self.values, "out", "teacher"))
         self.wait_for_logger = bool(self.values["wait_for_logger"])
-        self.recorded = -1
-        self.evaluations_recorded = -1
-        self.create_subscription(UInt64, "logger/recorded", self._on_recorded, LATCHED_QOS)
-        self.create_subscription(UInt64, "logger/evaluations_recorded", self._on_evaluations_recorded,
-                                 LATCHED_QOS)
+        self.resume = bool(self.values["resume"])
 
     def run_for(self, env_id: str) -> TeachRun:
         """The run these parameters describe, on the simulator's environment `env_id`."""
@@ -76,13 +80,11 @@ class TeacherNode(Node):
         if expected and expected != env_id:
             raise DcurError(f"parameter env_id is {expected}, but the simulator runs {env_id}")
         return TeachRun(env_id=env_id, config=self.config, out=self.out, ros=True,
-                        namespace=self.get_namespace(), overwrite=bool(self.values["overwrite"]))
-
-    def _on_recorded(self, msg: UInt64) -> None:
-        self.recorded = int(msg.data)
-
-    def _on_evaluations_recorded(self, msg: UInt64) -> None:
-        self.evaluations_recorded = int(msg.data)
+                        namespace=self.get_namespace(), overwrite=bool(self.values["overwrite"]),
+                        tensorboard=bool(self.values["tensorboard"]),
+                        checkpoint_every=int(self.values["checkpoint_every"]), resume=self.resume,
+                        compression=str(self.values["compression"]),
+                        max_bag_size=int(self.values["max_bag_size"]))
 
 
 def main(args: list[str] | None = None) -> int:
@@ -90,43 +92,62 @@ def main(args: list[str] | None = None) -> int:
     return run_node("teacher", _teach, args)
 
 
+def make_test_env(node: Node, executor, stop: StopFlag, env: SimulatorClient):
+    """The test environment the `evaluator` parameter names: local (default) or the simulator's."""
+    evaluator = str(node.values["evaluator"])
+    if evaluator == "simulator":
+        return SimulatorClient(node, executor, stop, evaluation=True)
+    if evaluator != "local":
+        raise DcurError(f"parameter evaluator is local or simulator, got {evaluator!r}")
+    return local_test_env(env)
+
+
 def _teach(stop: StopFlag) -> int:
+    from dcur_ros.results.resume import load_checkpoint
+
     node = None
     try:
         node = TeacherNode()
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
-        env = SimulatorClient(node, executor, stop)
-        test_env = SimulatorClient(node, executor, stop, evaluation=True)
-        run = node.run_for(env.spec.env_id)
+        window = None
         if node.wait_for_logger:
-            env.wait_for_transition_subscribers(1, LOGGER_WAIT_S)
+            window = LoggerWindow(node, lambda timeout: executor.spin_once(timeout_sec=timeout), stop,
+                                  window=int(node.values["logger_window"]),
+                                  stall_timeout_s=float(node.values["logger_timeout"]))
+        env = SimulatorClient(node, executor, stop, flow=window)
+        test_env = make_test_env(node, executor, stop, env)
+        run = node.run_for(env.spec.env_id)
+        loaded = load_checkpoint(run.out, "teacher") if node.resume else None
+        if loaded is not None and not isinstance(test_env, SimulatorClient):
+            from dcur_ros.envstate import restore_simulator
+
+            restore_simulator(test_env, loaded.loop.test_env, "test environment")
+        if window is not None:
+            env.wait_for_transition_subscribers(1, 60.0)
+            if loaded is not None:
+                window.start_at(loaded.bag["transitions"], loaded.bag["episodes"])
 
         def on_epoch(record: EpochRecord, _evaluation: EvaluationResult) -> None:
             node.get_logger().info(
                 f"epoch {record.epoch}: {record.env_steps} steps, test return {record.test_return_mean:.1f}"
             )
 
-        execute_teach(run, env, test_env, sink=EvaluationPublisher(node), on_epoch=on_epoch)
-        if node.wait_for_logger:
-            _wait_until_recorded(node, executor, stop, run)
+        def before_checkpoint(state) -> None:
+            # A checkpoint may only point at what the logger has on disk.
+            if window is not None:
+                window.wait_until(state.env_steps, window.sent["episodes"], state.epoch,
+                                  "the checkpoint's messages")
+
+        execute_teach(run, env, test_env, sink=EvaluationPublisher(node), on_epoch=on_epoch, resume=loaded,
+                      before_checkpoint=before_checkpoint)
+        if window is not None:
+            train = run.config.train
+            window.wait_until(train.epochs * train.steps_per_epoch, window.sent["episodes"], train.epochs,
+                              "the last messages")
         return 0
     finally:
         shutdown_ros(node)
-
-
-def _wait_until_recorded(node: TeacherNode, executor, stop: StopFlag, run: TeachRun) -> None:
-    """Return once the logger has every transition and evaluation of the run on disk."""
-    train = run.config.train
-    total = train.epochs * train.steps_per_epoch
-    deadline = time.monotonic() + LOGGER_WAIT_S
-    while node.recorded < total or node.evaluations_recorded < train.epochs:
-        if stop:
-            raise KeyboardInterrupt
-        if time.monotonic() > deadline:
-            raise NodeDied(f"logger recorded {node.recorded} of {total} transitions and "
-                           f"{node.evaluations_recorded} of {train.epochs} evaluations")
-        executor.spin_once(timeout_sec=0.05)
 
 
 if __name__ == "__main__":

@@ -25,7 +25,7 @@ deps_stamp="$VENV/.dcur-deps-$deps_hash"
 if [[ ! -f "$deps_stamp" ]]; then
   log "installing wheels (ROS 2 Jazzy, torch CPU, gymnasium, rosbags, mcap)"
   "$PY" -m pip install --quiet --disable-pip-version-check --upgrade pip
-  "$PY" -m pip install --quiet --disable-pip-version-check -e "$ROOT[interfaces,dev]"
+  "$PY" -m pip install --quiet --disable-pip-version-check -e "$ROOT[interfaces,dev,ray]"
   rm -f "$VENV"/.dcur-deps-*
   touch "$deps_stamp"
 else

@@ -13,6 +13,11 @@ curriculum to the new order. In the new bag:
   contiguous runs of indices (and for `episode_return` their numbers would no longer
   count up in index order), so they would not describe the new bag;
 * the teacher's evaluation results are copied unchanged (they describe the teacher).
+
+`dcur data export BAG --format minari|hdf5 --out PATH` writes the bag as a Minari
+dataset directory or a D4RL-style HDF5 file; `dcur data import DATASET --out BAG
+[--env ENV]` writes a Minari dataset (a directory, or an id in a local data path) or
+such an HDF5 file as a dcur bag, in its stored order. Formats: `dcur_ros.datasets`.
 """
 
 from __future__ import annotations
@@ -30,8 +35,9 @@ from dcur_ros.transitions import Transition, TransitionArrays
 def add_data_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register `dcur data` and its subcommands."""
     parser = subparsers.add_parser(
-        "data", help="derive teacher data sets from a teacher bag (reorder)",
-        description="Derive new teacher data sets from a teacher bag.",
+        "data", help="derive teacher data sets from a bag (reorder), export and import datasets",
+        description="Derive new teacher data sets from a teacher bag; export a bag as a Minari dataset or "
+                    "a D4RL-style HDF5 file, and import one as a bag.",
     )
     sub = parser.add_subparsers(dest="data_command", required=True)
     reorder_parser = sub.add_parser(
@@ -47,7 +53,76 @@ def add_data_parser(subparsers: argparse._SubParsersAction) -> argparse.Argument
     reorder_parser.add_argument("--out", required=True, type=Path, help="output directory (gets OUT/bag)")
     reorder_parser.add_argument("--overwrite", action="store_true", help="replace an existing OUT/bag")
     reorder_parser.set_defaults(func=cmd_reorder)
+    _add_export_parser(sub)
+    _add_import_parser(sub)
     return parser
+
+
+def _add_export_parser(sub: argparse._SubParsersAction) -> None:
+    from dcur_ros.datasets import EXPORT_FORMATS
+
+    parser = sub.add_parser(
+        "export", help="write a bag as a Minari dataset or a D4RL-style HDF5 file",
+        description="Write the bag's transitions, in the teacher's time order, with its provenance: "
+                    "--format minari writes the Minari dataset directory PATH (its name is the dataset id, "
+                    "NAME-vN); --format hdf5 writes the HDF5 file PATH with D4RL's keys (observations, "
+                    "actions, rewards, next_observations, terminals, timeouts) plus index, episode, step.",
+    )
+    parser.add_argument("source", type=Path, metavar="BAG",
+                        help="bag directory (or a `dcur teach` output directory)")
+    parser.add_argument("--format", required=True, choices=EXPORT_FORMATS, dest="fmt")
+    parser.add_argument("--out", required=True, type=Path, metavar="PATH",
+                        help="Minari dataset directory (e.g. datasets/hopper-td3-v0) or HDF5 file")
+    parser.add_argument("--dataset-id", default=None, metavar="ID",
+                        help="Minari dataset id, (namespace/)name-vN; PATH must end with it "
+                             "(default: PATH's name)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset at PATH")
+    parser.set_defaults(func=cmd_export)
+
+
+def _add_import_parser(sub: argparse._SubParsersAction) -> None:
+    from dcur_ros.datasets import IMPORT_FORMATS
+
+    parser = sub.add_parser(
+        "import", help="write a Minari dataset or a D4RL-style HDF5 file as a bag",
+        description="Write DATASET's transitions, in their stored order, as the bag BAG, for "
+                    "`dcur learn --bag BAG` with any curriculum. Nothing is downloaded.",
+    )
+    parser.add_argument("dataset", metavar="DATASET",
+                        help="Minari dataset directory, Minari dataset id in a local data path, or HDF5 file")
+    parser.add_argument("--out", required=True, type=Path, metavar="BAG", help="bag directory to create")
+    parser.add_argument("--env", default=None,
+                        help="the data's env id: required when the dataset names none, checked when it does")
+    parser.add_argument("--format", default="auto", choices=IMPORT_FORMATS, dest="fmt",
+                        help="auto (default): a file is HDF5, a directory or an id is Minari")
+    parser.add_argument("--minari-path", type=Path, default=None, metavar="DIR",
+                        help="local Minari data path for a dataset id (default: $MINARI_DATASETS_PATH, "
+                             "else ~/.minari/datasets)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing bag at BAG")
+    parser.set_defaults(func=cmd_import)
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """`dcur data export`: see `dcur_ros.datasets`."""
+    from dcur_ros.datasets import export_bag
+
+    summary = export_bag(args.source, args.fmt, args.out, dataset_id=args.dataset_id,
+                         overwrite=args.overwrite)
+    label = f"Minari dataset {summary.dataset_id} at" if args.fmt == "minari" else "HDF5 file"
+    print(f"wrote {label} {summary.path}: {summary.transitions} transitions, {summary.episodes} episodes "
+          f"({summary.unfinished} unfinished)")
+    return 0
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    """`dcur data import`: see `dcur_ros.datasets`."""
+    from dcur_ros.datasets import import_dataset
+
+    summary = import_dataset(args.dataset, args.out, fmt=args.fmt, env=args.env, data_path=args.minari_path,
+                             overwrite=args.overwrite)
+    print(f"wrote bag {summary.path}: {summary.transitions} transitions, {summary.episodes} episodes "
+          f"({summary.unfinished} unfinished)")
+    return 0
 
 
 def cmd_reorder(args: argparse.Namespace) -> int:

@@ -3,6 +3,10 @@
 Over ROS (the default) the nodes start in the run's own namespace, derived from --out
 unless --namespace names one, so runs started side by side never see each other.
 `--in-process` runs the very same loops in this process.
+
+`--resume OUT` continues the run in OUT from its last checkpoint (written every
+`--checkpoint-every` epochs): the run is read from OUT/config.json, so no other run
+option is given with it.
 """
 
 from __future__ import annotations
@@ -11,7 +15,20 @@ import argparse
 from pathlib import Path
 
 from dcur_ros.config import TrainConfig
-from dcur_ros.run import LEARN_ALGOS, TEACH_ALGOS, LearnRun, TeachRun
+from dcur_ros.errors import DcurError
+from dcur_ros.run import (
+    LEARN_ALGOS,
+    TEACH_ALGOS,
+    LearnCohort,
+    LearnRun,
+    TeachRun,
+    parse_seeds,
+    split_curricula,
+)
+
+RUN_REQUIRED = {"teach": ("env", "epochs", "seed", "out"),
+                "learn": ("bag", "curriculum", "epochs", "seed", "out")}
+"""Options a new run needs (a resumed one reads them from OUT/config.json)."""
 
 
 def add_teach_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -19,9 +36,14 @@ def add_teach_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
         "teach", help="train a TD3/SAC teacher online and record its history as a bag",
         description="Train a teacher online (SpinningUp loop) and record every transition to OUT/bag.",
     )
-    parser.add_argument("--env", required=True, help="gymnasium id, e.g. Hopper-v5")
+    parser.add_argument("--env", help="gymnasium id, e.g. Hopper-v5 (required)")
     parser.add_argument("--algo", choices=TEACH_ALGOS, default="td3")
     _add_common(parser)
+    bag = parser.add_argument_group("the bag")
+    bag.add_argument("--compression", choices=("none", "zstd"), default="none",
+                     help="MCAP chunk compression of the bag (default none)")
+    bag.add_argument("--max-bag-size", type=int, default=0, metavar="BYTES",
+                     help="split the bag into files of at most BYTES bytes (default 0: one file)")
     parser.set_defaults(func=cmd_teach)
     return parser
 
@@ -31,24 +53,38 @@ def add_learn_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
         "learn", help="train a student from a teacher bag under a data curriculum",
         description="Train a TD3/SAC/BCQ student from a teacher's bag with a data curriculum.",
     )
-    parser.add_argument("--bag", required=True, type=Path,
-                        help="teacher bag directory (or a `dcur teach` output directory)")
+    parser.add_argument("--bag", type=Path,
+                        help="teacher bag directory (or a `dcur teach` output directory) (required)")
     parser.add_argument("--algo", choices=LEARN_ALGOS, default="td3")
-    parser.add_argument("--curriculum", required=True,
-                        help="data curriculum: add:f=50K, add:p=800K,f=0, scale:c=1.1 or all")
+    parser.add_argument("--curriculum",
+                        help="data curriculum: add:f=50K, add:p=800K,f=0, scale:c=1.1 or all (required)")
     parser.add_argument("--online", type=float, default=0.0, metavar="X",
                         help="X%% online: one exploring env step every round(100/X) updates (default 0)")
     parser.add_argument("--env", default=None,
                         help="the student's env id (default: the bag's)")
     _add_common(parser)
+    cohort = parser.add_argument_group(
+        "cohorts", "several curricula (--curriculum all,scale:c=1.1) or seeds (--seeds 90-94) train every "
+        "(curriculum, seed) as one cohort in one process, each member in OUT/<curriculum>_s<seed>")
+    cohort.add_argument("--seeds", default=None, metavar="SEEDS",
+                        help="seeds instead of --seed: 90-94, 90,91 or 90-92,95")
+    cohort.add_argument("--device", default="cpu", metavar="DEVICE",
+                        help="where the students' networks live: cpu (default), cuda or auto "
+                             "(cuda when a GPU is visible)")
     parser.set_defaults(func=cmd_learn)
     return parser
 
 
 def _add_common(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--epochs", type=int, required=True)
-    parser.add_argument("--seed", type=int, required=True)
-    parser.add_argument("--out", type=Path, required=True, help="run output directory")
+    parser.add_argument("--epochs", type=int, help="(required)")
+    parser.add_argument("--seed", type=int, help="(required)")
+    parser.add_argument("--out", type=Path, help="run output directory (required)")
+    parser.add_argument("--resume", type=Path, metavar="OUT", default=None,
+                        help="continue the run in OUT from its last checkpoint (the run is read from "
+                             "OUT/config.json; give no other run option)")
+    parser.add_argument("--checkpoint-every", type=int, default=1, metavar="K",
+                        help="checkpoint every K epochs and after the last, for --resume "
+                             "(default 1; 0: never)")
     parser.add_argument("--steps-per-epoch", type=int, default=None,
                         help=f"steps per epoch (default {TrainConfig.steps_per_epoch})")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
@@ -57,6 +93,8 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     parser.add_argument("--in-process", action="store_true",
                         help="run in this process (default: start ROS nodes)")
+    parser.add_argument("--no-tensorboard", action="store_true",
+                        help="do not write TensorBoard scalars to OUT/tensorboard/ (default: write them)")
     ros = parser.add_argument_group("over ROS")
     ros.add_argument("--namespace", default=None,
                      help="ROS namespace of the run's nodes (default: /dcur/<out name>_<random suffix>)")
@@ -65,17 +103,73 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
                           "this run would start, without starting them")
 
 
+def _check_new_run(args: argparse.Namespace, command: str) -> None:
+    missing = [f"--{name.replace('_', '-')}" for name in RUN_REQUIRED[command] if getattr(args, name) is None]
+    if missing:
+        raise DcurError(f"the following arguments are required: {', '.join(missing)} (or --resume OUT)")
+
+
+def resumed_run(args: argparse.Namespace, command: str) -> TeachRun | LearnRun:
+    """The run recorded in OUT/config.json, to continue from its last checkpoint."""
+    from dcur_ros.results.runlog import read_config
+    from dcur_ros.run import run_from_dict
+
+    given = [f"--{name.replace('_', '-')}" for name in RUN_REQUIRED[command]
+             if getattr(args, name) is not None]
+    if given or args.overrides:
+        raise DcurError(f"--resume reads the run from {args.resume}/config.json; do not also give "
+                        f"{', '.join(given) or '--set'}")
+    out = Path(args.resume)
+    if not (out / "config.json").is_file():
+        raise DcurError(f"--resume {out}: no config.json there; it is not a run directory")
+    run = run_from_dict(read_config(out))
+    if run.command != command:
+        raise DcurError(f"--resume {out} is a `dcur {run.command}` run, not a `dcur {command}` run")
+    return run.replace(out=out, resume=True)
+
+
 def build_teach_run(args: argparse.Namespace) -> TeachRun:
+    if args.resume is not None:
+        return resumed_run(args, "teach")
+    _check_new_run(args, "teach")
     return TeachRun.create(env_id=args.env, algo=args.algo, epochs=args.epochs, seed=args.seed, out=args.out,
                            steps_per_epoch=args.steps_per_epoch, overrides=args.overrides,
-                           ros=not args.in_process, namespace=args.namespace, overwrite=args.overwrite)
+                           ros=not args.in_process, namespace=args.namespace, overwrite=args.overwrite,
+                           tensorboard=not args.no_tensorboard, checkpoint_every=args.checkpoint_every,
+                           compression=args.compression, max_bag_size=args.max_bag_size)
 
 
-def build_learn_run(args: argparse.Namespace) -> LearnRun:
+def build_learn_run(args: argparse.Namespace) -> LearnRun | LearnCohort:
+    """One curriculum and one seed on the CPU: a LearnRun, as always; more: a LearnCohort."""
+    if args.resume is not None:
+        return resumed_run(args, "learn")
+    seeds = None
+    if getattr(args, "seeds", None) is not None:
+        if args.seed is not None:
+            raise DcurError("give --seed or --seeds, not both")
+        seeds = parse_seeds(args.seeds)
+        args.seed = seeds[0]
+    _check_new_run(args, "learn")
+    curricula = split_curricula(args.curriculum)
+    device = getattr(args, "device", "cpu")
+    if (seeds is None or len(seeds) == 1) and len(curricula) == 1 and device == "cpu":
+        args.curriculum = curricula[0]
+        return _single_learn_run(args)
+    if args.checkpoint_every != 1:
+        raise DcurError("a cohort writes no checkpoints; --checkpoint-every applies to single runs")
+    return LearnCohort.create(bag=args.bag, curricula=curricula, seeds=seeds or (args.seed,), out=args.out,
+                              epochs=args.epochs, algo=args.algo, online_percent=args.online,
+                              steps_per_epoch=args.steps_per_epoch, overrides=args.overrides, env_id=args.env,
+                              ros=not args.in_process, namespace=args.namespace, overwrite=args.overwrite,
+                              device=device, tensorboard=not args.no_tensorboard)
+
+
+def _single_learn_run(args: argparse.Namespace) -> LearnRun:
     return LearnRun.create(bag=args.bag, curriculum=args.curriculum, out=args.out, epochs=args.epochs,
                            seed=args.seed, algo=args.algo, online_percent=args.online,
                            steps_per_epoch=args.steps_per_epoch, overrides=args.overrides, env_id=args.env,
-                           ros=not args.in_process, namespace=args.namespace, overwrite=args.overwrite)
+                           ros=not args.in_process, namespace=args.namespace, overwrite=args.overwrite,
+                           tensorboard=not args.no_tensorboard, checkpoint_every=args.checkpoint_every)
 
 
 def cmd_teach(args: argparse.Namespace) -> int:
@@ -91,6 +185,10 @@ def cmd_teach(args: argparse.Namespace) -> int:
 
 def cmd_learn(args: argparse.Namespace) -> int:
     run = build_learn_run(args)
+    if args.print_nodes and run.ros and isinstance(run, LearnCohort):
+        from dcur_ros.launch.ros import cohort_over_ros
+
+        return cohort_over_ros(run, print_nodes=True)
     if args.print_nodes and run.ros:
         from dcur_ros.launch.ros import learn_over_ros
 

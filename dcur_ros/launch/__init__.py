@@ -1,16 +1,29 @@
 """Launching runs: the process environment, the supervisor, and the in-process and ROS launchers.
 
-`execute(run)` runs a `TeachRun` or `LearnRun` (dcur_ros.run) the way it says: in this
-process, or as ROS nodes in the run's own namespace.
+`execute(run)` runs a `TeachRun`, `LearnRun` or `LearnCohort` (dcur_ros.run) the way it
+says: in this process, or as ROS nodes in the run's own namespace.
 """
 
 from __future__ import annotations
 
-from dcur_ros.run import LearnRun, Run, TeachRun
+from dcur_ros.run import LearnCohort, LearnRun, Run, TeachRun
 
 
-def execute(run: Run, show_progress: bool = True) -> int:
-    """Run `run` to the end; 0 when done, 130 when interrupted (DcurError on a failure)."""
+def execute(run: Run | LearnCohort, show_progress: bool = True) -> int:
+    """Run `run` to the end; 0 when done, 130 when interrupted (DcurError on a failure).
+
+    A `LearnCohort` trains all its members in one process (`dcur_ros.launch.cohort`), or
+    over ROS with one player, one student node for every member and a simulator each.
+    """
+    if isinstance(run, LearnCohort):
+        if run.ros:
+            from dcur_ros.launch.ros import cohort_over_ros
+
+            return cohort_over_ros(run)
+        from dcur_ros.launch.cohort import cohort_in_process
+
+        cohort_in_process(run, show_progress)
+        return 0
     if isinstance(run, TeachRun):
         if run.ros:
             from dcur_ros.launch.ros import teach_over_ros

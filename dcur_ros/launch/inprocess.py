@@ -3,12 +3,18 @@
 `teach_in_process(run)` writes OUT/bag (the teacher's full history) and the run files;
 `learn_in_process(run)` loads the whole bag and trains the student under its
 curriculum. With the same seed the results equal the same run over ROS.
+
+A run with `resume` continues from OUT/checkpoint (`dcur_ros.results.resume`): the
+environments are replayed to the checkpoint's state, the bag is recovered if its writer
+died and cut back to the checkpoint, and the bag writer continues it (a new storage
+file). Without a checkpoint the run starts again from the beginning.
 """
 
 from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable, Iterator
+from typing import Any
 
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord
@@ -31,11 +37,12 @@ def make_envs(env_id: str, seed: int, max_ep_len: int) -> tuple[Simulator, Simul
 
 
 @contextlib.contextmanager
-def progress_bar(epochs: int, desc: str, show: bool = True) -> Iterator[Callable[[EpochRecord], None]]:
+def progress_bar(epochs: int, desc: str, show: bool = True,
+                 initial: int = 0) -> Iterator[Callable[[EpochRecord], None]]:
     """A tqdm bar over epochs that shows the latest test return; yields its update callback."""
     from tqdm import tqdm
 
-    bar = tqdm(total=epochs, desc=desc, unit="epoch", disable=None if show else True)
+    bar = tqdm(total=epochs, initial=initial, desc=desc, unit="epoch", disable=None if show else True)
 
     def update(record: EpochRecord) -> None:
         bar.set_postfix(test_return=f"{record.test_return_mean:.1f}", refresh=False)
@@ -47,20 +54,55 @@ def progress_bar(epochs: int, desc: str, show: bool = True) -> Iterator[Callable
         bar.close()
 
 
+def resume_checkpoint(run: TeachRun | LearnRun) -> Any:
+    """The checkpoint a run with `resume` continues from (None: none yet, start again)."""
+    from dcur_ros.results.resume import load_checkpoint
+
+    if not run.resume:
+        return None
+    loaded = load_checkpoint(run.out, "teacher" if isinstance(run, TeachRun) else "student")
+    if loaded is None:
+        print(f"dcur {run.command}: no checkpoint in {run.out}; starting the run again", flush=True)
+    elif is_complete(run, loaded):
+        print(f"dcur {run.command}: {run.out} is complete ({loaded.epoch} epochs); nothing to resume",
+              flush=True)
+    else:
+        print(f"dcur {run.command}: resuming {run.out} after epoch {loaded.epoch}", flush=True)
+    return loaded
+
+
+def is_complete(run: TeachRun | LearnRun, loaded: Any) -> bool:
+    """Whether the checkpoint is the run's last epoch (a resume has nothing left to do)."""
+    return loaded is not None and loaded.epoch >= run.config.train.epochs
+
+
 def teach_in_process(run: TeachRun, show_progress: bool = True) -> None:
     from dcur_ros.bag.writer import BagWriter
+    from dcur_ros.envstate import restore_simulator
+    from dcur_ros.results.resume import prepare_bag
 
     if run.ros:
         run = run.replace(ros=False, namespace="")
-    prepare_out_dir(run.out, run.overwrite)
+    loaded = resume_checkpoint(run)
+    if is_complete(run, loaded):
+        return
+    if loaded is None:
+        prepare_out_dir(run.out, run.overwrite or run.resume)
     env, test_env = make_envs(run.env_id, run.seed, run.config.train.max_ep_len)
     try:
-        with BagWriter(run.bag_path, teacher_provenance(run, env.spec), overwrite=run.overwrite) as bag, \
-                progress_bar(run.config.train.epochs, f"teach {run.algo} {run.env_id}", show_progress) as bar:
+        if loaded is not None:
+            restore_simulator(env, loaded.loop.train_env, "training environment")
+            restore_simulator(test_env, loaded.loop.test_env, "test environment")
+            prepare_bag(run.bag_path, loaded)
+        with BagWriter(run.bag_path, teacher_provenance(run, env.spec), overwrite=run.overwrite or run.resume,
+                       append=loaded is not None, compression=run.compression,
+                       max_bag_size=run.max_bag_size) as bag, \
+                progress_bar(run.config.train.epochs, f"teach {run.algo} {run.env_id}", show_progress,
+                             initial=0 if loaded is None else loaded.epoch) as bar:
             def on_epoch(record: EpochRecord, _evaluation: EvaluationResult) -> None:
                 bar(record)
 
-            execute_teach(run, env, test_env, sink=bag, on_epoch=on_epoch, overwrite=True)
+            execute_teach(run, env, test_env, sink=bag, on_epoch=on_epoch, overwrite=True, resume=loaded)
     finally:
         env.close()
         test_env.close()
@@ -70,11 +112,16 @@ def learn_in_process(run: LearnRun, show_progress: bool = True) -> None:
     from dcur_ros.bag.reader import load_teacher_bag
     from dcur_ros.buffers import TeacherData
     from dcur_ros.curriculum import CurriculumSchedule
+    from dcur_ros.envstate import restore_simulator
     from dcur_ros.learn import InProcessStudentData, check_teacher_data
 
     if run.ros:
         run = run.replace(ros=False, namespace="")
-    prepare_out_dir(run.out, run.overwrite)
+    loaded = resume_checkpoint(run)
+    if is_complete(run, loaded):
+        return
+    if loaded is None:
+        prepare_out_dir(run.out, run.overwrite or run.resume)
     bag = load_teacher_bag(run.bag)
     env_id = run.env_id or str(bag.provenance.get("dcur.env_id") or "")
     if not env_id:
@@ -86,12 +133,18 @@ def learn_in_process(run: LearnRun, show_progress: bool = True) -> None:
         check_teacher_data(teacher, test_env.spec)
         schedule = CurriculumSchedule(run.curriculum, n=teacher.n, start_step=train.update_after,
                                       refresh_every=train.update_every)
-        with progress_bar(train.epochs, f"learn {run.algo} {run.curriculum.spec}", show_progress) as bar:
+        if loaded is not None:
+            if loaded.loop.online_env is not None:
+                restore_simulator(env, loaded.loop.online_env, "online environment")
+            restore_simulator(test_env, loaded.loop.test_env, "test environment")
+        with progress_bar(train.epochs, f"learn {run.algo} {run.curriculum.spec}", show_progress,
+                          initial=0 if loaded is None else loaded.epoch) as bar:
             def on_epoch(record: EpochRecord, _evaluation: EvaluationResult) -> None:
                 bar(record)
 
             execute_learn(run, InProcessStudentData(teacher, schedule), env, test_env,
-                          teacher_provenance=bag.provenance, on_epoch=on_epoch)
+                          teacher_provenance=bag.provenance, on_epoch=on_epoch,
+                          overwrite=True if run.resume else None, resume=loaded)
     finally:
         env.close()
         test_env.close()

@@ -74,6 +74,10 @@ SIMULATOR = NodeKind("simulator", "a gymnasium environment answering sim/reset a
                   "seed of the training env; the test env (sim/eval/*) uses seed + 10000"),
     NodeParameter("max_episode_steps", INTEGER, 0, "episode step limit; 0 keeps the environment's own"),
     NodeParameter("clip_actions", BOOL, False, "clip out-of-bounds actions instead of refusing them"),
+    NodeParameter("retain", INTEGER, 8192, "transitions (and episodes) kept until the logger acknowledges "
+                  "them, to be sent again on request"),
+    NodeParameter("restore", STRING, "", "resume: restore both environments from this state file of a "
+                  "teacher's or student's checkpoint (empty: start fresh)"),
 ))
 LOGGER = NodeKind("logger", "records `transitions`, `episodes` and `evaluations` losslessly to an MCAP "
                   "bag; checks index continuity", (
@@ -84,6 +88,14 @@ LOGGER = NodeKind("logger", "records `transitions`, `episodes` and `evaluations`
     NodeParameter("overwrite", BOOL, False, "replace an existing bag directory"),
     NodeParameter("describe_timeout", DOUBLE, 10.0,
                   "seconds to wait for sim/describe to fill the environment's provenance (0: do not ask)"),
+    NodeParameter("append", BOOL, False, "continue the existing closed bag at out (a resumed run)"),
+    NodeParameter("compression", STRING, "none", "MCAP chunk compression: none or zstd"),
+    NodeParameter("max_bag_size", INTEGER, 0, "split the bag into files of at most this many bytes "
+                  "(0: one file)"),
+    NodeParameter("ack_every", INTEGER, 256, "flush the bag and acknowledge on logger/recorded (and "
+                  "logger/episodes_recorded, logger/evaluations_recorded) every this many messages"),
+    NodeParameter("repair_timeout", DOUBLE, 10.0, "seconds a gap may stay open, after the producer was "
+                  "asked to send again, before the logger fails"),
 ))
 TEACHER = NodeKind("teacher", "the TD3/SAC online loop, stepping the simulator; publishes `evaluations`", (
     NodeParameter("algo", STRING, "td3", "teacher algorithm: td3 or sac"),
@@ -92,16 +104,35 @@ TEACHER = NodeKind("teacher", "the TD3/SAC online loop, stepping the simulator; 
                   "policy.pt (required)"),
     NodeParameter("overwrite", BOOL, False, "replace the run files in an existing run directory"),
     NodeParameter("wait_for_logger", BOOL, False, "start once a logger subscribes to the transitions and "
-                  "finish once it has recorded all of them"),
+                  "finish once it has recorded all of them; never step more than logger_window ahead of it"),
+    NodeParameter("logger_window", INTEGER, 1024, "transitions (or episodes) the teacher may be ahead of "
+                  "the logger's acknowledgement (with wait_for_logger)"),
+    NodeParameter("logger_timeout", DOUBLE, 300.0, "fail when the logger acknowledges nothing new for this "
+                  "many seconds while the teacher waits for it (0: wait for ever)"),
+    NodeParameter("resume", BOOL, False, "continue from the last checkpoint in out (the simulator must be "
+                  "restored from it too)"),
+    NodeParameter("checkpoint_every", INTEGER, 1, "checkpoint to out/checkpoint every this many epochs and "
+                  "after the last (0: never)"),
+    NodeParameter("evaluator", STRING, "local", "where the test episodes run: local (a copy of the "
+                  "simulator's test environment in this process, built from sim/describe) or simulator "
+                  "(sim/eval/* round trips, e.g. for a robot's driver)"),
+    NodeParameter("compression", STRING, "none", "the bag's chunk compression, recorded in config.json "
+                  "(the logger applies it)"),
+    NodeParameter("max_bag_size", INTEGER, 0, "the bag's split size, recorded in config.json (the logger "
+                  "applies it)"),
+    NodeParameter("tensorboard", BOOL, True, "also write the progress.csv columns as TensorBoard scalars to "
+                  "OUT/tensorboard/"),
 ), hyperparameters=True)
 PLAYER = NodeKind("player", "replays a teacher bag to a student through a curriculum-gated topic", (
     NodeParameter("bag", STRING, "", "teacher bag directory (required)"),
     NodeParameter("curriculum", STRING, "all", "data curriculum: add:f=50K, add:p=800K,f=0, scale:c=1.1 "
-                  "or all"),
+                  "or all; a cohort's curricula joined by ';' are released by their union"),
     NodeParameter("start_step", INTEGER, 1000, "student clock at the first refresh step (update_after)"),
     NodeParameter("refresh_every", INTEGER, 50, "the window is refreshed every this many student steps "
                   "(update_every)"),
     NodeParameter("chunk_size", INTEGER, 20_000, "transitions per TransitionBatch message"),
+    NodeParameter("window", INTEGER, 100_000, "transitions released beyond what the student has "
+                  "acknowledged (student/received), at most; at least chunk_size"),
     NodeParameter("match_timeout", DOUBLE, 10.0, "seconds to wait for the student's readers to match "
                   "before releasing data"),
 ))
@@ -115,6 +146,18 @@ STUDENT = NodeKind("student", "the student loop, fed by the player; X% online st
     NodeParameter("overwrite", BOOL, False, "replace the run files in an existing run directory"),
     NodeParameter("bag", STRING, "", "the bag the player plays, recorded in config.json "
                   "(empty: the one the player announces)"),
+    NodeParameter("tensorboard", BOOL, True, "also write the progress.csv columns as TensorBoard scalars to "
+                  "OUT/tensorboard/"),
+    NodeParameter("checkpoint_every", INTEGER, 1, "checkpoint to out/checkpoint every this many epochs and "
+                  "after the last (0: never)"),
+    NodeParameter("resume", BOOL, False, "continue from the last checkpoint in out (the simulator must be "
+                  "restored from it too)"),
+    NodeParameter("device", STRING, "cpu", "where the networks live: cpu, cuda or auto (cuda when a GPU is "
+                  "visible)"),
+    NodeParameter("cohort", STRING, "", "a cohort in this one node: a JSON list of its members, "
+                  '[{"curriculum": "all", "seed": 90, "out": "runs/c/all_s90"}, ...] (empty: one student; '
+                  "then out is the cohort's directory, curriculum the members' joined by ';', and member i "
+                  "tests and steps online on the simulator in namespace m<i> below this node's)"),
 ), hyperparameters=True)
 
 NODES: dict[str, NodeKind] = {kind.name: kind for kind in (SIMULATOR, LOGGER, TEACHER, PLAYER, STUDENT)}

@@ -5,6 +5,11 @@ parameters: they write the run's parameters file (OUT/ros/params.yaml) and give 
 node's command line, `python -m dcur_nodes.NAME --ros-args -r __ns:=NS --params-file
 FILE`. `teach_over_ros` and `learn_over_ros` start them under the `Supervisor`, show
 progress from the run's progress.csv and end with a summary. Nothing here imports rclpy.
+
+A run with `resume` continues from OUT/checkpoint: the launcher cuts the bag back to
+the checkpoint (recovering it first if the logger died), writes the environments'
+states for the simulator (`restore`), and starts the logger continuing the bag
+(`append`) and the teacher or student resuming (`resume`).
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ from pathlib import Path
 from dcur_ros.errors import DcurError, NodeDied
 from dcur_ros.launch.nodes import hyperparameter_values, node_command, write_parameters_file
 from dcur_ros.launch.supervisor import NodeSpec, Supervisor
-from dcur_ros.run import LearnRun, TeachRun, prepare_out_dir, teacher_provenance
+from dcur_ros.run import LearnCohort, LearnRun, TeachRun, prepare_out_dir, teacher_provenance
 from dcur_ros.sim import make_env
 
 PARAMETERS_FILE = Path("ros") / "params.yaml"
@@ -94,18 +99,28 @@ def _require_namespace(run: TeachRun | LearnRun) -> str:
     return run.namespace
 
 
-def teach_nodes(run: TeachRun) -> list[NodeSpec]:
-    """Simulator, logger and teacher of `run`; writes their parameters to OUT/ros/params.yaml."""
+def teach_nodes(run: TeachRun, restore: Path | None = None) -> list[NodeSpec]:
+    """Simulator, logger and teacher of `run`; writes their parameters to OUT/ros/params.yaml.
+
+    `restore` (a resumed run): the checkpoint's environment states for the simulator;
+    the logger then continues the bag and the teacher its checkpoint.
+    """
     namespace = _require_namespace(run)
     train = run.config.train
     params = {
         "simulator": {"env_id": run.env_id, "seed": run.seed,
-                      "max_episode_steps": max_episode_steps(run.env_id, train.max_ep_len)},
+                      "max_episode_steps": max_episode_steps(run.env_id, train.max_ep_len),
+                      "restore": "" if restore is None else str(restore.resolve())},
         "logger": {"out": str(run.bag_path.resolve()), "provenance": json.dumps(teacher_provenance(run)),
-                   "overwrite": run.overwrite},
+                   "overwrite": (run.overwrite or run.resume) and restore is None,
+                   "append": restore is not None, "compression": run.compression,
+                   "max_bag_size": run.max_bag_size},
         # The launcher has prepared the run directory, so the teacher writes its files into it.
         "teacher": {"algo": run.algo, "env_id": run.env_id, "out": str(run.out.resolve()), "overwrite": True,
-                    "wait_for_logger": True, **hyperparameter_values(run.config)},
+                    "wait_for_logger": True, "tensorboard": run.tensorboard,
+                    "checkpoint_every": run.checkpoint_every, "resume": restore is not None,
+                    "compression": run.compression, "max_bag_size": run.max_bag_size,
+                    **hyperparameter_values(run.config)},
     }
     params_file = write_parameters_file(run.out / PARAMETERS_FILE, params)
     logs = run.out / LOGS_DIR
@@ -118,18 +133,24 @@ def teach_nodes(run: TeachRun) -> list[NodeSpec]:
     ]
 
 
-def learn_nodes(run: LearnRun, env_id: str) -> list[NodeSpec]:
-    """Player, the student's own simulator and the student; parameters to OUT/ros/params.yaml."""
+def learn_nodes(run: LearnRun, env_id: str, restore: Path | None = None) -> list[NodeSpec]:
+    """Player, the student's own simulator and the student; parameters to OUT/ros/params.yaml.
+
+    `restore` (a resumed run): the checkpoint's environment states for the simulator;
+    the student then continues its checkpoint.
+    """
     namespace = _require_namespace(run)
     train = run.config.train
     params = {
         "player": {"bag": str(run.bag.resolve()), "curriculum": run.curriculum.spec,
                    "start_step": train.update_after, "refresh_every": train.update_every},
         "simulator": {"env_id": env_id, "seed": run.seed,
-                      "max_episode_steps": max_episode_steps(env_id, train.max_ep_len)},
+                      "max_episode_steps": max_episode_steps(env_id, train.max_ep_len),
+                      "restore": "" if restore is None else str(restore.resolve())},
         "student": {"algo": run.algo, "curriculum": run.curriculum.spec, "online": run.online_percent,
                     "out": str(run.out.resolve()), "overwrite": True, "bag": str(run.bag.resolve()),
-                    **hyperparameter_values(run.config)},
+                    "tensorboard": run.tensorboard, "checkpoint_every": run.checkpoint_every,
+                    "resume": restore is not None, **hyperparameter_values(run.config)},
     }
     params_file = write_parameters_file(run.out / PARAMETERS_FILE, params)
     logs = run.out / LOGS_DIR
@@ -149,9 +170,20 @@ def format_nodes(nodes: list[NodeSpec]) -> str:
 
 def teach_over_ros(run: TeachRun, print_nodes: bool = False) -> int:
     """Simulator, teacher and logger as three processes; the bag goes to OUT/bag."""
-    prepare_out_dir(run.out, run.overwrite)
+    from dcur_ros.launch.inprocess import is_complete, resume_checkpoint
+    from dcur_ros.results.resume import prepare_bag, write_restore_file
+
+    restore = None
+    loaded = None if print_nodes else resume_checkpoint(run)
+    if is_complete(run, loaded):
+        return 0
+    if loaded is None:
+        prepare_out_dir(run.out, run.overwrite or run.resume)
+    else:
+        prepare_bag(run.bag_path, loaded)
+        restore = write_restore_file(run.out, loaded)
     run.out.mkdir(parents=True, exist_ok=True)
-    nodes = teach_nodes(run)
+    nodes = teach_nodes(run, restore)
     if print_nodes:
         print(format_nodes(nodes))
         return 0
@@ -186,14 +218,20 @@ def _print_teach_summary(run: TeachRun, watcher: ProgressWatcher) -> None:
 def learn_over_ros(run: LearnRun, print_nodes: bool = False) -> int:
     """Player, student and the student's own simulator as separate processes."""
     from dcur_ros.bag.reader import open_bag
+    from dcur_ros.launch.inprocess import is_complete, resume_checkpoint
+    from dcur_ros.results.resume import write_restore_file
 
-    prepare_out_dir(run.out, run.overwrite)
+    loaded = None if print_nodes else resume_checkpoint(run)
+    if is_complete(run, loaded):
+        return 0
+    if loaded is None:
+        prepare_out_dir(run.out, run.overwrite or run.resume)
     info = open_bag(run.bag)
     env_id = run.env_id or str(info.provenance.get("dcur.env_id") or "")
     if not env_id:
         raise DcurError(f"bag {run.bag} has no dcur.env_id in its provenance; pass --env")
     run.out.mkdir(parents=True, exist_ok=True)
-    nodes = learn_nodes(run, env_id)
+    nodes = learn_nodes(run, env_id, None if loaded is None else write_restore_file(run.out, loaded))
     if print_nodes:
         print(format_nodes(nodes))
         return 0
@@ -209,4 +247,77 @@ def learn_over_ros(run: LearnRun, print_nodes: bool = False) -> int:
           f"final test return {float(row.get('test_return_mean', 'nan')):.1f}, "
           f"window [{row.get('window_low')}, {row.get('window_high')})")
     print(f"run: {run.out} (progress.csv, test_returns.csv, config.json)")
+    return 0
+
+
+def cohort_nodes(cohort: LearnCohort, env_id: str) -> list[NodeSpec]:
+    """One player, one simulator per member (namespace NS/m<i>) and one student node for all of them.
+
+    The player plays the members' curricula joined by ';' and releases by their union; the
+    student's `cohort` parameter names each member's curriculum, seed and run directory.
+    Parameters go to OUT/ros/params.yaml (player, student) and OUT/ros/simulator_m<i>.yaml.
+    """
+    from dcur_ros.cohort.schedule import curricula_spec
+
+    namespace = _require_namespace(cohort)
+    first = cohort.members[0]
+    train = first.config.train
+    curricula = curricula_spec(cohort.curricula)
+    params = {
+        "player": {"bag": str(first.bag.resolve()), "curriculum": curricula,
+                   "start_step": train.update_after, "refresh_every": train.update_every},
+        "student": {"algo": first.algo, "curriculum": curricula, "online": first.online_percent,
+                    "out": str(cohort.out.resolve()), "overwrite": True, "bag": str(first.bag.resolve()),
+                    "tensorboard": first.tensorboard, "checkpoint_every": 0, "resume": False,
+                    "device": cohort.device,
+                    "cohort": json.dumps([{"curriculum": m.curriculum.spec, "seed": m.seed,
+                                           "out": str(m.out.resolve())} for m in cohort.members]),
+                    **hyperparameter_values(first.config)},
+    }
+    params_file = write_parameters_file(cohort.out / PARAMETERS_FILE, params)
+    logs = cohort.out / LOGS_DIR
+    limit = max_episode_steps(env_id, train.max_ep_len)
+    nodes = [NodeSpec("player", node_command("player", namespace, params_file), log_path=logs / "player.log")]
+    for i, member in enumerate(cohort.members):
+        sim_file = write_parameters_file(cohort.out / PARAMETERS_FILE.parent / f"simulator_m{i}.yaml", {
+            "simulator": {"env_id": env_id, "seed": member.seed, "max_episode_steps": limit}})
+        member_ns = f"{namespace.rstrip('/')}/m{i}"
+        nodes.append(NodeSpec(f"simulator_m{i}", node_command("simulator", member_ns, sim_file),
+                              log_path=logs / f"simulator_m{i}.log"))
+    nodes.append(NodeSpec("student", node_command("student", namespace, params_file), main=True,
+                          log_path=logs / "student.log"))
+    return nodes
+
+
+def cohort_over_ros(cohort: LearnCohort, print_nodes: bool = False) -> int:
+    """A cohort over ROS: its player, its members' simulators and one student node, as processes."""
+    from dcur_ros.bag.reader import open_bag
+    from dcur_ros.launch.cohort import prepare_cohort_dirs, write_cohort_file
+
+    if not print_nodes:
+        prepare_cohort_dirs(cohort)
+    first = cohort.members[0]
+    info = open_bag(first.bag)
+    env_id = first.env_id or str(info.provenance.get("dcur.env_id") or "")
+    if not env_id:
+        raise DcurError(f"bag {first.bag} has no dcur.env_id in its provenance; pass --env")
+    cohort.out.mkdir(parents=True, exist_ok=True)
+    nodes = cohort_nodes(cohort, env_id)
+    if print_nodes:
+        print(format_nodes(nodes))
+        return 0
+    write_cohort_file(cohort)
+    logs = cohort.out / LOGS_DIR
+    count = len(cohort.members)
+    print(f"dcur learn: cohort of {count}; namespace {cohort.namespace}; directory {cohort.out}", flush=True)
+    # Members finish each epoch together; the last one's log is written last.
+    watcher = ProgressWatcher(cohort.members[-1].out / "progress.csv", first.config.train.epochs,
+                              f"learn {first.algo} cohort of {count} (ROS)")
+    if not supervise(Supervisor(nodes), watcher, "learn", f"progress so far in each member's progress.csv "
+                     f"under {cohort.out} (logs in {logs})"):
+        return 130
+    print(f"cohort done in {time.monotonic() - watcher.start:.0f} s: {count} members, "
+          f"{watcher.last_row.get('epoch', '?')} epochs each")
+    for member in cohort.members:
+        print(f"run: {member.out} ({member.curriculum.spec}, seed {member.seed})")
     return 0

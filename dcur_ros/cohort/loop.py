@@ -1,0 +1,175 @@
+"""The student loop of `dcur_ros.learn.run_student`, for every member of a cohort at once.
+
+The members share the student clock t (update_after to epochs * steps_per_epoch) and
+everything else of the loop; each has its own curriculum window, buffer, environments,
+seed and random streams. Per step, as in a single run: the online step (every member
+acts in one batched call, then steps its own online environment), each member's
+minibatch from its own window (`CohortSampler`), and one batched update. After every
+epoch the members' test episodes run together (`evaluate_cohort`) and each member's
+epoch record goes to `on_epoch(m, record, evaluation)`.
+
+What each member's single run draws, and from where, is kept per member:
+numpy `Generator(seed)`: online exploration noise (TD3), then minibatch indices;
+torch `Generator(seed)` (in `CohortAgent`): the agent's torch noise, in its order;
+its own online env (seed) and test env (seed + 10000). The global torch generator is
+never used, except that around a member's overlap measurement (a single-run function
+that reseeds and draws from it) the member's torch stream is swapped in and back out.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from collections.abc import Callable, Iterator, Sequence
+
+import numpy as np
+import torch
+
+from dcur_ros.buffers import ReplayBuffer
+from dcur_ros.cohort.agents import CohortAgent
+from dcur_ros.cohort.data import CohortData, CohortSampler
+from dcur_ros.cohort.evaluation import evaluate_cohort
+from dcur_ros.config import TrainConfig
+from dcur_ros.errors import DcurError
+from dcur_ros.evaluation import EpochRecord, epoch_record, mean_or_nan
+from dcur_ros.learn import check_teacher_data, measure_overlap, online_interval
+from dcur_ros.teach import check_spec
+from dcur_ros.transitions import EnvPort, EvaluationResult
+
+OnMemberEpoch = Callable[[int, EpochRecord, EvaluationResult], None]
+"""Called after every epoch for every member m with its log row and its test episodes."""
+
+SHARED_TRAIN_FIELDS = ("epochs", "steps_per_epoch", "update_after", "update_every", "num_test_episodes",
+                       "max_ep_len", "torch_threads", "overlap_states")
+"""TrainConfig fields every member of a cohort must share (the loop is one)."""
+
+
+def check_members(train_cfgs: Sequence[TrainConfig]) -> None:
+    """DcurError unless the members' loop settings agree on SHARED_TRAIN_FIELDS."""
+    if not train_cfgs:
+        raise DcurError("a cohort needs at least one member")
+    first = train_cfgs[0]
+    for cfg in train_cfgs:
+        cfg.validate()
+        for name in SHARED_TRAIN_FIELDS:
+            if getattr(cfg, name) != getattr(first, name):
+                raise DcurError(f"the members of a cohort must share {name}: got {getattr(first, name)} "
+                                f"and {getattr(cfg, name)}")
+
+
+@contextlib.contextmanager
+def member_global_rng(generator: torch.Generator) -> Iterator[None]:
+    """The global CPU torch generator runs member `generator`'s stream inside the block."""
+    if generator.device.type != "cpu":
+        yield
+        return
+    saved = torch.random.get_rng_state()
+    torch.random.set_rng_state(generator.get_state())
+    try:
+        yield
+    finally:
+        generator.set_state(torch.random.get_rng_state())
+        torch.random.set_rng_state(saved)
+
+
+def run_cohort(
+    agent: CohortAgent,
+    train_cfgs: Sequence[TrainConfig],
+    data: CohortData,
+    online_envs: Sequence[EnvPort] | None,
+    online_percent: float,
+    test_envs: Sequence[EnvPort],
+    on_epoch: OnMemberEpoch | None = None,
+) -> list[list[EpochRecord]]:
+    """Train every member of `agent` (member m with `train_cfgs[m]`, `test_envs[m]`, ...).
+
+    Returns each member's epoch records; they equal `run_student`'s for that member alone
+    (see `dcur_ros.cohort` for when they are bitwise equal).
+    """
+    members = agent.members
+    check_members(train_cfgs)
+    if len(train_cfgs) != members or len(test_envs) != members:
+        raise DcurError(f"a cohort of {members} needs {members} configs and test environments, got "
+                        f"{len(train_cfgs)} and {len(test_envs)}")
+    cfg = train_cfgs[0]
+    spec = test_envs[0].spec
+    for env in test_envs:
+        check_spec(agent, env.spec, "test environment")
+    check_teacher_data(data.teacher, spec)
+    interval = 0
+    students: list[ReplayBuffer | None] = [None] * members
+    total_steps = cfg.epochs * cfg.steps_per_epoch
+    online = bool(online_percent)
+    if online:
+        interval = online_interval(online_percent)
+        if online_envs is None or len(online_envs) != members:
+            raise DcurError(f"{online_percent}% online needs an online environment per member")
+        for env in online_envs:
+            check_spec(agent, env.spec, "online environment")
+        capacity = math.ceil((total_steps - cfg.update_after) / interval)
+        students = [ReplayBuffer(spec.observation_dim, spec.action_dim, capacity) for _ in range(members)]
+    torch.set_num_threads(cfg.torch_threads)
+    rngs = [np.random.default_rng(c.seed) for c in train_cfgs]
+    sampler = CohortSampler(data.teacher, students, rngs, agent.batch_size, agent.device)
+    shapers = None
+    if any(c.time_shaping_alpha > 0 for c in train_cfgs):
+        from dcur_ros.appendix.shaping import make_time_shaper
+
+        # Each member's own predictor (its seed); leaves every torch stream untouched.
+        shapers = [make_time_shaper(data.teacher, c) if c.time_shaping_alpha > 0 else None
+                   for c in train_cfgs]
+
+    start_time = time.monotonic()
+    records: list[list[EpochRecord]] = [[] for _ in range(members)]
+    online_returns: list[list[float]] = [[] for _ in range(members)]
+    windows = data.windows(cfg.update_after)
+    obs = np.zeros((members, spec.observation_dim), dtype=np.float64)
+    ep_ret, ep_len = [0.0] * members, [0] * members
+    if online:
+        for m in range(members):
+            obs[m] = online_envs[m].reset()
+    for epoch in range(1, cfg.epochs + 1):
+        epoch_end = epoch * cfg.steps_per_epoch
+        for t in range(max(cfg.update_after, epoch_end - cfg.steps_per_epoch), epoch_end):
+            if online and (t - cfg.update_after) % interval == 0:
+                actions = agent.act(obs, False, rngs)
+                for m in range(members):
+                    transition = online_envs[m].step(actions[m])
+                    students[m].add(transition.observation, transition.action, transition.reward,
+                                    transition.next_observation, transition.terminated)
+                    ep_ret[m] += transition.reward
+                    ep_len[m] += 1
+                    obs[m] = transition.next_observation
+                    if transition.done or ep_len[m] >= cfg.max_ep_len:
+                        online_returns[m].append(ep_ret[m])
+                        obs[m] = online_envs[m].reset()
+                        ep_ret[m], ep_len[m] = 0.0, 0
+
+            windows = data.windows(t)
+            columns = sampler.draw(windows)
+            if shapers is not None:
+                for m, shaper in enumerate(shapers):
+                    if shaper is not None:
+                        columns[2][m] = shaper.shape(sampler.member_batch(columns, m)).rew.numpy()
+            agent.update(sampler.upload(columns), t)
+
+        stats = agent.stats.take()
+        sizes = [0 if s is None else s.size for s in students]
+        evaluations = evaluate_cohort(agent, test_envs, cfg.num_test_episodes, cfg.max_ep_len, epoch=epoch,
+                                      env_steps=sizes, gradient_steps=max(0, epoch_end - cfg.update_after),
+                                      start_time=start_time)
+        for m in range(members):
+            overlap = math.nan
+            if train_cfgs[m].overlap_states > 0:
+                with member_global_rng(agent.generators[m]):
+                    overlap = measure_overlap(agent.member_agent(m), test_envs[m], data.teacher, windows[m],
+                                              train_cfgs[m], seed=train_cfgs[m].seed + epoch)
+                agent.reclaim(m)
+            record = epoch_record(evaluations[m], stats[m], windows[m], sizes[m],
+                                  mean_or_nan(online_returns[m]), overlap)
+            records[m].append(record)
+            online_returns[m].clear()
+            if on_epoch is not None:
+                on_epoch(m, record, evaluations[m])
+    return records

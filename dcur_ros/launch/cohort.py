@@ -1,0 +1,134 @@
+"""A cohort's loop with its files: what the in-process launcher and the ROS student node share.
+
+`execute_cohort` builds the cohort agent, opens every member's run log (config.json,
+progress.csv, test_returns.csv and, unless turned off, TensorBoard scalars) in the
+member's own directory, runs `dcur_ros.cohort.loop.run_cohort` against whatever teacher
+data and environments it is handed (gymnasium here, or the player and the members'
+simulator nodes over ROS), and saves each member's final policy (policy.pt). A member's
+directory then holds the files its single run would write, with one more key in
+config.json, "cohort", naming the cohort it was trained in.
+
+`cohort_in_process` is the in-process launcher: the bag is loaded once, every member
+gets its own training and test environment, seeded as its single run's.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from dcur_ros.errors import DcurError
+from dcur_ros.evaluation import EpochRecord
+from dcur_ros.run import LearnCohort, prepare_out_dir
+from dcur_ros.transitions import EnvPort, EvaluationResult
+
+COHORT_FILE = "cohort.json"
+"""In a cohort's directory: the cohort's description (`LearnCohort.to_dict`)."""
+
+OnMemberEpoch = Callable[[int, EpochRecord, EvaluationResult], None]
+
+
+def write_cohort_file(cohort: LearnCohort) -> None:
+    cohort.out.mkdir(parents=True, exist_ok=True)
+    (cohort.out / COHORT_FILE).write_text(json.dumps(cohort.to_dict(), indent=2) + "\n")
+
+
+def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort] | None,
+                   test_envs: Sequence[EnvPort], teacher_provenance: dict[str, Any] | None = None,
+                   on_epoch: OnMemberEpoch | None = None) -> list[list[EpochRecord]]:
+    """Train every member from `data` (a `CohortData`); member m tests in `test_envs[m]`."""
+    from dcur_ros.cohort.agents import make_cohort_agent, resolve_device
+    from dcur_ros.cohort.loop import run_cohort
+    from dcur_ros.results.checkpoint import POLICY_FILE, save_agent
+    from dcur_ros.results.runlog import RunLog
+    from dcur_ros.results.tensorboard import open_tensorboard
+
+    members = cohort.members
+    if len(test_envs) != len(members):
+        raise DcurError(f"a cohort of {len(members)} needs as many test environments, got {len(test_envs)}")
+    spec = test_envs[0].spec
+    device = resolve_device(cohort.device)
+    first = members[0]
+    agent = make_cohort_agent(first.algo, spec, first.config.algo, cohort.seeds, device)
+    if teacher_provenance is None:
+        from dcur_ros.bag.reader import check_bag_dir, read_custom_data
+        from dcur_ros.bag.schema import decode_provenance
+
+        # Over ROS the student never opens the bag; its metadata still names the teacher data.
+        teacher_provenance = decode_provenance(read_custom_data(check_bag_dir(first.bag)))
+    with contextlib.ExitStack() as stack:
+        logs = []
+        for index, member in enumerate(members):
+            document = {**member.to_dict(), "env_id": spec.env_id, "producer": member.producer,
+                        "teacher_size": data.teacher.n, "teacher_provenance": dict(teacher_provenance),
+                        "cohort": {"out": str(cohort.out), "members": len(members), "index": index,
+                                   "device": str(device)}}
+            # Member directories were prepared with the cohort's (see cohort_in_process / the launcher).
+            runlog = stack.enter_context(RunLog(member.out, document, overwrite=True))
+            board = stack.enter_context(open_tensorboard(member.out, member.tensorboard, True))
+            logs.append((runlog, board))
+
+        def log_epoch(m: int, record: EpochRecord, evaluation: EvaluationResult) -> None:
+            runlog, board = logs[m]
+            runlog.write_epoch(record, evaluation)
+            board.write_epoch(record)
+            if on_epoch is not None:
+                on_epoch(m, record, evaluation)
+
+        records = run_cohort(agent, [m.config.train for m in members], data,
+                             online_envs if first.online_percent else None, first.online_percent, test_envs,
+                             on_epoch=log_epoch)
+    for index, member in enumerate(members):
+        save_agent(member.out / POLICY_FILE, agent.member_agent(index), member.config, spec)
+    return records
+
+
+def prepare_cohort_dirs(cohort: LearnCohort) -> None:
+    """Refuse to write over the cohort's or a member's directory with files, unless `overwrite`."""
+    prepare_out_dir(cohort.out, cohort.overwrite)
+    for member in cohort.members:
+        if not member.out.resolve().is_relative_to(cohort.out.resolve()):
+            prepare_out_dir(member.out, cohort.overwrite or member.overwrite)
+
+
+def cohort_in_process(cohort: LearnCohort, show_progress: bool = True) -> None:
+    """Run `cohort` in this process: the bag loaded once, two gymnasium envs per member."""
+    from dcur_ros.bag.reader import load_teacher_bag
+    from dcur_ros.buffers import TeacherData
+    from dcur_ros.cohort.data import InProcessCohortData
+    from dcur_ros.curriculum import CurriculumSchedule
+    from dcur_ros.launch.inprocess import make_envs, progress_bar
+    from dcur_ros.learn import check_teacher_data
+
+    if cohort.ros:
+        cohort = cohort.replace(ros=False, namespace="")
+    prepare_cohort_dirs(cohort)
+    first = cohort.members[0]
+    bag = load_teacher_bag(first.bag)
+    env_id = first.env_id or str(bag.provenance.get("dcur.env_id") or "")
+    if not env_id:
+        raise DcurError(f"bag {first.bag} has no dcur.env_id in its provenance")
+    train = first.config.train
+    envs = []
+    try:
+        for member in cohort.members:
+            envs.append(make_envs(env_id, member.seed, train.max_ep_len))
+        teacher = TeacherData.from_arrays(bag.arrays)
+        check_teacher_data(teacher, envs[0][1].spec)
+        schedules = [CurriculumSchedule(m.curriculum, n=teacher.n, start_step=train.update_after,
+                                        refresh_every=train.update_every) for m in cohort.members]
+        write_cohort_file(cohort)
+        desc = f"learn {first.algo} cohort of {len(cohort.members)}"
+        with progress_bar(train.epochs, desc, show_progress) as bar:
+            def on_epoch(m: int, record: EpochRecord, _evaluation: EvaluationResult) -> None:
+                if m == len(cohort.members) - 1:
+                    bar(record)
+
+            execute_cohort(cohort, InProcessCohortData(teacher, schedules), [env for env, _ in envs],
+                           [test for _, test in envs], teacher_provenance=bag.provenance, on_epoch=on_epoch)
+    finally:
+        for env, test_env in envs:
+            env.close()
+            test_env.close()

@@ -1,0 +1,282 @@
+"""Checkpoints of teachers and students, and what a resumed run needs to continue exactly.
+
+A checkpoint lives in OUT/checkpoint/:
+
+* `state.pt`: the agent's state dict (networks, targets, optimizers), the loop's state
+  (`dcur_ros.teach.TeacherState` / `dcur_ros.learn.StudentState` without its buffer:
+  numpy Generator and torch RNG states, counters, the episode in progress, both
+  environments' `EnvState`), the number of buffer rows it covers and, for a teacher,
+  the bag's position (transitions, episodes, evaluations). Written to a temporary
+  file, synced, then renamed: a kill at any moment leaves the previous checkpoint or
+  the new one, never half of one.
+* `buffer.f32`: the replay buffer (the teacher's, or the student's own online one) as
+  float32 rows, appended at each checkpoint with only the rows that are new (the
+  buffers of these loops never wrap), synced before `state.pt` is replaced. Rows past
+  the checkpoint's count (a later checkpoint that died half-way) are ignored and cut
+  off when the run continues.
+
+`resume_position` tells the launcher where a run stands; `prepare_bag` brings the
+teacher's bag back to the checkpoint (recovering it first if its writer died);
+`reopen_runlog` keeps the CSV rows up to the checkpoint's epoch and continues them.
+Over ROS the simulator is restored from `RESTORE_FILE` (both environments' states),
+which `write_restore_file` extracts from the checkpoint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from dcur_ros.buffers import ReplayBuffer
+from dcur_ros.envstate import EnvState
+from dcur_ros.errors import DcurError
+
+CHECKPOINT_DIR = "checkpoint"
+STATE_FILE = "state.pt"
+BUFFER_FILE = "buffer.f32"
+RESTORE_FILE = "restore.json"
+FORMAT = 1
+
+
+def _fsync_dir(directory: Path) -> None:
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _row_width(obs_dim: int, act_dim: int) -> int:
+    return 2 * obs_dim + act_dim + 2
+
+
+def _buffer_rows(buffer: ReplayBuffer, start: int, stop: int) -> np.ndarray:
+    rows = slice(start, stop)
+    return np.concatenate([buffer.obs_buf[rows], buffer.act_buf[rows], buffer.rew_buf[rows, None],
+                           buffer.obs2_buf[rows], buffer.done_buf[rows, None]], axis=1).astype(np.float32)
+
+
+def _check_unwrapped(buffer: ReplayBuffer) -> None:
+    if buffer.ptr != buffer.size % buffer.capacity:
+        raise DcurError("a replay buffer that has wrapped around cannot be checkpointed incrementally")
+
+
+@dataclass
+class Loaded:
+    """A checkpoint read back: its kind, epoch, agent state, loop state (buffer included) and extras."""
+
+    kind: str
+    epoch: int
+    agent_state: dict[str, Any]
+    loop: Any
+    """A TeacherState or StudentState, its buffer filled."""
+    bag: dict[str, int]
+    """Teacher: transitions, episodes, evaluations the bag holds at the checkpoint."""
+    path: Path
+
+
+class Checkpointer:
+    """The `checkpoint` callback of the teacher or student loop, writing OUT/checkpoint.
+
+    `before(state)` runs first (over ROS: wait until the logger has the checkpoint's
+    messages on disk). `start` is the checkpoint the run resumed from (its buffer rows
+    are on disk already).
+    """
+
+    def __init__(self, out: Path, agent: Any, kind: str, *, before: Callable[[Any], None] | None = None,
+                 start: Loaded | None = None, meta: Mapping[str, Any] | None = None) -> None:
+        if kind not in ("teacher", "student"):
+            raise ValueError(f"kind is teacher or student, got {kind!r}")
+        self.directory = Path(out) / CHECKPOINT_DIR
+        self.agent = agent
+        self.kind = kind
+        self.before = before
+        self.meta = dict(meta or {})
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.rows_on_disk = 0
+        self.saved: list[int] = []
+        buffer_file = self.directory / BUFFER_FILE
+        buffer = None if start is None else _loop_buffer(start.loop)
+        if start is None:
+            # A fresh run: whatever an earlier run left here is not its checkpoint.
+            for name in (STATE_FILE, BUFFER_FILE, RESTORE_FILE):
+                (self.directory / name).unlink(missing_ok=True)
+        elif buffer is not None and buffer_file.exists():
+            self.rows_on_disk = buffer.size
+            with buffer_file.open("r+b") as handle:
+                handle.truncate(buffer.size * _row_width(buffer.obs_dim, buffer.act_dim) * 4)
+
+    def __call__(self, state: Any) -> None:
+        if self.before is not None:
+            self.before(state)
+        buffer = _loop_buffer(state)
+        rows = 0
+        if buffer is not None:
+            _check_unwrapped(buffer)
+            rows = buffer.size
+            if rows > self.rows_on_disk:
+                with (self.directory / BUFFER_FILE).open("ab") as handle:
+                    handle.write(_buffer_rows(buffer, self.rows_on_disk, rows).tobytes())
+                    handle.flush()
+                    os.fsync(handle.fileno())
+                self.rows_on_disk = rows
+        loop = {f.name: getattr(state, f.name) for f in dataclasses.fields(state)
+                if f.name not in ("buffer", "student")}
+        for key in ("train_env", "test_env", "online_env"):
+            if isinstance(loop.get(key), EnvState):
+                loop[key] = loop[key].to_dict()
+        dims = None if buffer is None else [buffer.obs_dim, buffer.act_dim, buffer.capacity]
+        payload = {"format": FORMAT, "kind": self.kind, "epoch": int(state.epoch),
+                   "agent": self.agent.state_dict(), "loop": loop, "buffer_rows": rows, "buffer_dims": dims,
+                   **self.meta}
+        if self.kind == "teacher":
+            payload["bag"] = {"transitions": int(state.env_steps), "episodes": int(state.episodes),
+                              "evaluations": int(state.epoch)}
+        target = self.directory / STATE_FILE
+        tmp = self.directory / (STATE_FILE + ".tmp")
+        with tmp.open("wb") as handle:
+            torch.save(payload, handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        tmp.replace(target)
+        _fsync_dir(self.directory)
+        self.saved.append(int(state.epoch))
+
+
+def _loop_buffer(state: Any) -> ReplayBuffer | None:
+    """The teacher's replay buffer, or the student's own online buffer (None when offline)."""
+    return state.buffer if hasattr(state, "buffer") else state.student
+
+
+def checkpoint_path(out: Path) -> Path:
+    return Path(out) / CHECKPOINT_DIR / STATE_FILE
+
+
+def load_checkpoint(out: Path, kind: str) -> Loaded | None:
+    """The checkpoint in OUT/checkpoint (None when there is none); DcurError when it is unreadable."""
+    from dcur_ros.learn import StudentState
+    from dcur_ros.teach import TeacherState
+
+    path = checkpoint_path(out)
+    if not path.exists():
+        return None
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # a foreign or damaged file: say so in one line
+        raise DcurError(f"cannot read checkpoint {path}: {' '.join(str(exc).split())[:200]}") from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise DcurError(f"{path} is not a dcur checkpoint (format {FORMAT})")
+    if payload.get("kind") != kind:
+        raise DcurError(f"{path} is a {payload.get('kind')} checkpoint, not a {kind}'s")
+    loop = dict(payload["loop"])
+    for key in ("train_env", "test_env", "online_env"):
+        if isinstance(loop.get(key), dict):
+            loop[key] = EnvState.from_dict(loop[key])
+    buffer = None
+    if payload.get("buffer_dims") is not None:
+        obs_dim, act_dim, capacity = (int(x) for x in payload["buffer_dims"])
+        rows = int(payload["buffer_rows"])
+        buffer = _read_buffer(path.parent / BUFFER_FILE, obs_dim, act_dim, capacity, rows)
+    state: Any = TeacherState(buffer=buffer, **loop) if kind == "teacher" else StudentState(student=buffer,
+                                                                                              **loop)
+    return Loaded(kind=kind, epoch=int(payload["epoch"]), agent_state=payload["agent"], loop=state,
+                  bag=dict(payload.get("bag") or {}), path=path)
+
+
+def _read_buffer(file: Path, obs_dim: int, act_dim: int, capacity: int, rows: int) -> ReplayBuffer:
+    width = _row_width(obs_dim, act_dim)
+    count = rows * width
+    try:
+        data = np.fromfile(file, dtype=np.float32, count=count) if rows else np.empty(0, np.float32)
+    except OSError as exc:
+        raise DcurError(f"cannot read {file}: {exc}") from None
+    if data.size != count:
+        raise DcurError(f"{file} holds {data.size // width} buffer rows, the checkpoint needs {rows}")
+    table = data.reshape(rows, width)
+    buffer = ReplayBuffer(obs_dim, act_dim, capacity)
+    columns = np.cumsum([0, obs_dim, act_dim, 1, obs_dim, 1])
+    buffer.obs_buf[:rows] = table[:, columns[0]:columns[1]]
+    buffer.act_buf[:rows] = table[:, columns[1]:columns[2]]
+    buffer.rew_buf[:rows] = table[:, columns[2]]
+    buffer.obs2_buf[:rows] = table[:, columns[3]:columns[4]]
+    buffer.done_buf[:rows] = table[:, columns[4]]
+    buffer.size = rows
+    buffer.ptr = rows % capacity
+    return buffer
+
+
+def write_restore_file(out: Path, loaded: Loaded) -> Path:
+    """OUT/checkpoint/restore.json: the environments' states, for the simulator node to restore."""
+    loop = loaded.loop
+    train = getattr(loop, "train_env", None) or getattr(loop, "online_env", None)
+    document = {"epoch": loaded.epoch, "train": None if train is None else train.to_dict(),
+                "eval": loop.test_env.to_dict()}
+    path = Path(out) / CHECKPOINT_DIR / RESTORE_FILE
+    path.write_text(json.dumps(document) + "\n")
+    return path
+
+
+def read_restore_file(path: Path | str) -> tuple[EnvState | None, EnvState]:
+    """(training env state or None, test env state) from a `write_restore_file` file."""
+    path = Path(path)
+    try:
+        document = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise DcurError(f"cannot read restore file {path}: {exc}") from None
+    train = document.get("train")
+    return (None if train is None else EnvState.from_dict(train)), EnvState.from_dict(document["eval"])
+
+
+def prepare_bag(bag: Path, loaded: Loaded | None) -> None:
+    """Bring a teacher's bag to the checkpoint: recover it if needed, drop what came after."""
+    from dcur_ros.bag.recover import truncate_bag
+
+    if loaded is None:
+        return
+    counts = loaded.bag
+    if not Path(bag).exists():
+        raise DcurError(f"bag {bag} is missing; the checkpoint of epoch {loaded.epoch} needs it")
+    truncate_bag(bag, counts["transitions"], counts["episodes"], counts["evaluations"])
+
+
+def reopen_runlog(out: Path, document: Mapping[str, Any], epoch: int, board: Any = None) -> Any:
+    """The run log of a resumed run: progress.csv and test_returns.csv keep epochs 1..`epoch`.
+
+    The kept rows are written again in order (to `board`, a TensorBoard log, too); the
+    run then appends its next epochs as usual.
+    """
+    from dcur_ros.evaluation import EpochRecord
+    from dcur_ros.results.runlog import RunLog, read_progress, read_test_returns
+
+    out = Path(out)
+    rows = read_progress(out) if (out / "progress.csv").exists() else []
+    rows = [row for row in rows if int(row["epoch"]) <= epoch]
+    if len(rows) != epoch:
+        raise DcurError(f"{out / 'progress.csv'} has {len(rows)} of the {epoch} epochs the checkpoint "
+                        "covers; cannot resume")
+    tests: dict[int, list[tuple[float, int]]] = {}
+    if (out / "test_returns.csv").exists():
+        epochs, returns, lengths = read_test_returns(out)
+        for e, r, n in zip(epochs.tolist(), returns.tolist(), lengths.tolist(), strict=True):
+            if e <= epoch:
+                tests.setdefault(int(e), []).append((float(r), int(n)))
+    runlog = RunLog(out, dict(document), overwrite=True)
+    fields = [f.name for f in dataclasses.fields(EpochRecord)]
+    for row in rows:
+        runlog.write(row)
+        episodes = tests.get(int(row["epoch"]), [])
+        runlog.write_test_episodes(int(row["epoch"]), [r for r, _ in episodes], [n for _, n in episodes])
+        if board is not None and set(fields) <= set(row):
+            board.write_epoch(EpochRecord(**{name: row[name] for name in fields}))
+    return runlog

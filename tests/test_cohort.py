@@ -1,0 +1,248 @@
+"""Student cohorts in one process: equal to their members' single runs, bit for bit, on CPU.
+
+Why bitwise (not just close): on CPU each member's batched matrix products use the same
+gemm as its single run (`dcur_ros.cohort.nets` falls back to the single op per member where
+torch's bmm would not), element-wise ops and per-member reductions give the same values
+wherever a member sits, the position-dependent kernels (fused Adam, lerp, softplus) see
+each member's block as its own tensor, and every random number a member draws comes from
+its own stream in its single run's order. So a cohort of one gives exactly the single
+run's CSVs, and so does every member of a larger cohort; these tests assert exact
+equality (wall times aside). On a GPU the same code is only close (not tested here).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F  # noqa: N812
+
+from dcur_ros.cli import main
+from dcur_ros.cohort.nets import member_linear, member_matmul
+from dcur_ros.cohort.schedule import UnionSchedule, curricula_spec, parse_curricula, union_schedule
+from dcur_ros.curriculum import Curriculum, CurriculumSchedule
+from dcur_ros.errors import DcurError
+from dcur_ros.launch import execute
+from dcur_ros.results.checkpoint import load_agent
+from dcur_ros.results.runlog import read_progress
+from dcur_ros.run import LearnCohort, LearnRun, member_name, parse_seeds, run_from_dict, split_curricula
+from tests.csvtools import without_wall_time
+
+torch.set_num_threads(1)
+
+TINY = ["--epochs", "2", "--steps-per-epoch", "200", "--set", "update_after=100",
+        "--set", "num_test_episodes=2", "--set", "max_ep_len=100"]
+TEACHER = [*TINY, "--set", "start_steps=200", "--set", "hidden_sizes=32,32"]
+STUDENT = ["epochs=2", "steps_per_epoch=200", "update_after=100", "num_test_episodes=2", "max_ep_len=100"]
+NETS = {"td3": ["hidden_sizes=32,32"], "sac": ["hidden_sizes=32,32"],
+        "bcq": ["actor_hidden_sizes=32,32", "critic_hidden_sizes=32,32", "vae_hidden_sizes=32,32",
+                "n_act_samples=10"]}
+# (curricula, seeds, online %, extra settings): TD3 plain with online steps; SAC with a
+# learned temperature and time shaping; BCQ with the overlap diagnostic (its act latents).
+CASES = {
+    "td3": (["all", "scale:c=1.1"], [90, 91], 10.0, []),
+    "sac": (["scale:c=1.1"], [90, 91], 0.0, ["learn_alpha=true", "time_shaping_alpha=1.0",
+                                             "time_predictor_epochs=1"]),
+    "bcq": (["all", "add:p=150,f=50"], [90], 0.0, ["overlap_states=100", "overlap_epochs=2"]),
+}
+
+
+@pytest.fixture(scope="module")
+def bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("cohort") / "teacher"
+    # InvertedPendulum's episodes end when the pole falls: members' test episodes differ in length.
+    assert main(["teach", "--in-process", "--env", "InvertedPendulum-v5", "--seed", "3", "--out", str(out),
+                 *TEACHER]) == 0
+    return out
+
+
+def _overrides(algo: str) -> list[str]:
+    return [*STUDENT, *NETS[algo], *CASES[algo][3]]
+
+
+def _single(bag: Path, out: Path, algo: str, curriculum: str, seed: int) -> Path:
+    online = CASES[algo][2]
+    run = LearnRun.create(bag=bag, curriculum=curriculum, out=out, epochs=2, seed=seed, algo=algo,
+                          online_percent=online, overrides=_overrides(algo), ros=False)
+    assert execute(run, show_progress=False) == 0
+    return out
+
+
+def _same_run(a: Path, b: Path) -> None:
+    rows = read_progress(a)
+    assert rows and without_wall_time(rows) == without_wall_time(read_progress(b)), (a, b)
+    assert (a / "test_returns.csv").read_text() == (b / "test_returns.csv").read_text()
+    agent_a, _, _ = load_agent(a)
+    agent_b, _, _ = load_agent(b)
+    for key, value in agent_a.state_dict().items():
+        other = agent_b.state_dict()[key]
+        if isinstance(value, dict) and "state" in value:  # an optimizer: its moments
+            for pid, state in value["state"].items():
+                for name, tensor in state.items():
+                    assert torch.equal(tensor, other["state"][pid][name]), (key, name)
+        elif isinstance(value, dict):
+            for name, tensor in value.items():
+                assert torch.equal(tensor, other[name]), (key, name)
+
+
+@pytest.mark.parametrize("algo", ["td3", "sac", "bcq"])
+def test_cohort_members_equal_their_single_runs(bag: Path, tmp_path: Path, algo: str) -> None:
+    curricula, seeds, online, _ = CASES[algo]
+    cohort = LearnCohort.create(bag=bag, curricula=curricula, seeds=seeds, out=tmp_path / "cohort", epochs=2,
+                                algo=algo, online_percent=online, overrides=_overrides(algo), ros=False)
+    assert len(cohort.members) == len(curricula) * len(seeds) >= 2
+    assert execute(cohort, show_progress=False) == 0
+    for member in cohort.members:
+        single = _single(bag, tmp_path / "single" / member.out.name, algo, member.curriculum.spec,
+                         member.seed)
+        _same_run(single, member.out)
+        assert sorted(p.name for p in single.iterdir() if p.name in {"config.json", "progress.csv",
+                                                                      "test_returns.csv", "policy.pt"}) == \
+            sorted(p.name for p in member.out.iterdir() if p.suffix in {".json", ".csv", ".pt"})
+    rows = [read_progress(m.out)[-1] for m in cohort.members]
+    if algo == "td3":
+        assert {r["student_buffer_size"] for r in rows} == {(400 - 100) // 10}
+    if algo == "bcq":
+        assert rows[1]["window_low"] > 0 and rows[0]["window_low"] == 0, "each member has its own window"
+        assert not math.isnan(rows[0]["overlap"])
+
+    # A cohort of one is the single run.
+    first = cohort.members[0]
+    alone = LearnCohort(members=(first.replace(out=tmp_path / "alone" / "m"),), out=tmp_path / "alone",
+                        ros=False)
+    assert execute(alone, show_progress=False) == 0
+    _same_run(tmp_path / "single" / first.out.name, alone.members[0].out)
+
+
+def test_the_cli_trains_a_cohort_and_one_value_each_is_a_single_run(bag: Path, tmp_path: Path) -> None:
+    common = ["learn", "--in-process", "--bag", str(bag), *TINY, "--set", "hidden_sizes=32,32"]
+    assert main([*common, "--seeds", "90,91", "--curriculum", "all,add:p=300,f=100", "--out",
+                 str(tmp_path / "c")]) == 0
+    names = sorted(p.name for p in (tmp_path / "c").iterdir() if p.is_dir())
+    assert names == ["add_p300_f100_s90", "add_p300_f100_s91", "all_s90", "all_s91"]
+    assert main([*common, "--seed", "91", "--curriculum", "add:p=300,f=100",
+                 "--out", str(tmp_path / "s")]) == 0
+    _same_run(tmp_path / "s", tmp_path / "c" / "add_p300_f100_s91")
+    cohort = run_from_dict(json.loads((tmp_path / "c" / "cohort.json").read_text()))
+    assert isinstance(cohort, LearnCohort) and cohort.seeds == (90, 91, 90, 91)
+
+
+def test_batched_products_equal_the_single_ops() -> None:
+    rng = torch.Generator().manual_seed(0)
+    for rows, fan_in, fan_out in [(100, 11, 256), (100, 256, 1), (1, 4, 32), (1, 256, 3), (1000, 17, 400),
+                                  (100, 3, 2)]:
+        members = 3
+        w = torch.randn(members, fan_out, fan_in, generator=rng)
+        b = torch.randn(members, fan_out, generator=rng)
+        x = torch.randn(members, rows, fan_in, generator=rng)
+        single = torch.stack([F.linear(x[m], w[m], b[m]) for m in range(members)])
+        assert torch.equal(single, member_linear(x, w, b[:, None])), (rows, fan_in, fan_out)
+        vector = torch.stack([F.linear(x[m, 0], w[m], b[m]) for m in range(members)])
+        assert torch.equal(vector, member_linear(x[:, :1], w, b[:, None], vector=True)[:, 0])
+        wt = w.transpose(1, 2).contiguous()
+        q = torch.stack([torch.addmm(b[m][None], x[m], wt[m]) for m in range(members)])
+        assert torch.equal(q, member_matmul(x, wt, b[:, None]))
+
+
+def test_the_cohort_sampler_draws_each_members_single_batch() -> None:
+    from dcur_ros.buffers import MixedSampler, ReplayBuffer, TeacherData
+    from dcur_ros.cohort.data import CohortSampler
+    from tests.helpers.data import random_arrays
+
+    teacher = TeacherData.from_arrays(random_arrays(500, 3, 1, seed=2))
+    students = [None, ReplayBuffer(3, 1, 50), ReplayBuffer(3, 1, 50)]
+    rows = random_arrays(20, 3, 1, seed=4)
+    for i in range(20):
+        students[1].add(rows.observations[i], rows.actions[i], rows.rewards[i], rows.next_observations[i],
+                        False)
+    windows = [(0, 400), (100, 300), (0, 0)]
+    students[2].add(rows.observations[0], rows.actions[0], 1.0, rows.next_observations[0], True)
+    sampler = CohortSampler(teacher, students, [np.random.default_rng(s) for s in (1, 2, 3)], 64,
+                            torch.device("cpu"))
+    singles = [MixedSampler(teacher, s, np.random.default_rng(seed)) for s, seed in zip(students, (1, 2, 3),
+                                                                                      strict=True)]
+    for _ in range(3):
+        batch = sampler.upload(sampler.draw(windows))
+        for m, single in enumerate(singles):
+            expected, indices = single.sample(64, *windows[m])
+            for name in ("obs", "act", "rew", "obs2", "done"):
+                assert torch.equal(getattr(batch, name)[m], getattr(expected, name)), (m, name)
+            assert np.array_equal(sampler.teacher_indices[m], indices)
+
+
+def test_union_of_curricula() -> None:
+    curricula = parse_curricula("scale:c=1.1;add:p=300,f=100;scale:c=1.1")
+    assert [c.spec for c in curricula] == ["scale:c=1.1", "add:p=300,f=100"]
+    assert curricula_spec(curricula) == "scale:c=1.1;add:p=300,f=100"
+    assert isinstance(union_schedule(curricula[:1], 5000, 100, 50), CurriculumSchedule)
+    union = union_schedule(curricula, 5000, 100, 50)
+    assert isinstance(union, UnionSchedule)
+    for t in (100, 149, 150, 1000, 4999):
+        windows = union.windows_at(t)
+        assert union.window_at(t) == (min(w[0] for w in windows), max(w[1] for w in windows))
+        assert windows == [CurriculumSchedule(c, 5000, 100, 50).window_at(t) for c in curricula]
+    assert union.window_at(1000) == (0, 1100)  # add: [700, 1100), scale: [0, 1100)
+
+
+def test_seeds_curricula_and_names() -> None:
+    assert parse_seeds("90-94") == (90, 91, 92, 93, 94)
+    assert parse_seeds("90,91") == parse_seeds("90-91") == (90, 91)
+    assert parse_seeds(7) == (7,)
+    for bad in ("90-", "a", "94-90", "90,90"):
+        with pytest.raises(DcurError):
+            parse_seeds(bad)
+    assert split_curricula("all,scale:c=1.1,add:p=800K,f=0") == ("all", "scale:c=1.1", "add:p=800K,f=0")
+    assert split_curricula("add:f=50K; all") == ("add:f=50K", "all")
+    assert member_name(Curriculum.parse("add:p=800K,f=0"), 90) == "add_p800K_f0_s90"
+
+
+def test_cohort_description(bag: Path, tmp_path: Path) -> None:
+    cohort = LearnCohort.create(bag=bag, curricula=["all", "scale:c=1.1"], seeds=[1, 2], out=tmp_path / "c",
+                                epochs=2, overrides=STUDENT, ros=True)
+    assert cohort.namespace.startswith("/dcur/c_")
+    assert {m.namespace for m in cohort.members} == {cohort.namespace}
+    assert {m.checkpoint_every for m in cohort.members} == {0}
+    again = LearnCohort.from_dict(cohort.to_dict())
+    assert again.members == cohort.members and again.device == "cpu"
+    first, second = cohort.members[:2]
+    for bad, message in [
+        (dict(members=()), "at least one member"),
+        (dict(members=(first, first.replace(online_percent=5.0))), "online_percent"),
+        (dict(members=(first, second.replace(config=first.config.__class__(
+            algo_name="td3", train=first.config.train, algo=first.config.algo.__class__(gamma=0.9))))),
+         "hyperparameter"),
+        (dict(members=(first, first)), "directories of their own"),
+        (dict(members=(first,), device="gpu"), "device"),
+    ]:
+        with pytest.raises(DcurError, match=message):
+            LearnCohort(out=tmp_path / "c", ros=False, **bad)
+
+
+def test_devices() -> None:
+    from dcur_ros.cohort.agents import resolve_device
+
+    assert resolve_device("cpu").type == "cpu"
+    if not torch.cuda.is_available():
+        assert resolve_device("auto").type == "cpu"
+        with pytest.raises(DcurError, match="no CUDA"):
+            resolve_device("cuda")
+    with pytest.raises(DcurError):
+        resolve_device("tpu")
+
+
+def test_a_sweep_groups_its_runs_into_cohorts(bag: Path, tmp_path: Path) -> None:
+    from dcur_ros.run import cohort_groups
+
+    def run(name: str, seed: int, online: float = 0.0, curriculum: str = "all") -> LearnRun:
+        return LearnRun.create(bag=bag, curriculum=curriculum, out=tmp_path / name, epochs=2, seed=seed,
+                               online_percent=online, overrides=STUDENT, ros=False)
+
+    runs = [run("a", 1), run("b", 2, curriculum="scale:c=1.1"), run("c", 1, online=10.0), run("d", 3)]
+    groups = cohort_groups(runs)
+    assert [[r.out.name for r in group] for group in groups] == [["a", "b", "d"], ["c"]]
+    cohort = LearnCohort(members=groups[0], out=tmp_path / "cohort", ros=True)
+    assert cohort.namespace.startswith("/dcur/cohort_")

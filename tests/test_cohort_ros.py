@@ -1,0 +1,70 @@
+"""A cohort over ROS: one player, one student node hosting every member, one simulator each.
+
+The player plays the members' curricula and releases by their union (never past the
+largest high); each member samples only its own window and steps online and tests on
+its own simulator. The same seeds give the same CSVs as the cohort in-process, which
+equal the members' single runs (tests/test_cohort.py).
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from dcur_ros.results.runlog import read_config, read_progress
+from tests.conftest import run_dcur
+from tests.csvtools import without_wall_time
+
+pytestmark = pytest.mark.timeout(400)
+
+STEPS = ["--steps-per-epoch", "300", "--set", "update_after=100", "--set", "hidden_sizes=32,32",
+         "--set", "num_test_episodes=2"]
+CURRICULA = "scale:c=1.0,add:p=300,f=100"
+MEMBERS = ("scale_c1.0_s91", "add_p300_f100_s91", "scale_c1.0_s92", "add_p300_f100_s92")
+
+
+@pytest.fixture(scope="module")
+def teacher_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cohort_teacher") / "run"
+    result = run_dcur(["teach", "--in-process", "--env", "InvertedPendulum-v5", "--seed", "5", *STEPS,
+                       "--set", "start_steps=200", "--epochs", "2", "--out", str(out)])
+    assert result.returncode == 0, result.stderr
+    return out
+
+
+def test_ros_cohort_equals_in_process(teacher_dir, tmp_path, ros_env):
+    common = ["learn", "--bag", str(teacher_dir), "--algo", "td3", *STEPS, "--epochs", "2",
+              "--curriculum", CURRICULA, "--seeds", "91,92", "--online", "10"]
+    ros = run_dcur([*common, "--out", str(tmp_path / "ros")], env=ros_env)
+    assert ros.returncode == 0, ros.stdout + ros.stderr
+    local = run_dcur([*common, "--in-process", "--out", str(tmp_path / "local")], env=ros_env)
+    assert local.returncode == 0, local.stdout + local.stderr
+    for name in MEMBERS:
+        ros_rows = read_progress(tmp_path / "ros" / name)
+        local_rows = read_progress(tmp_path / "local" / name)
+        assert len(ros_rows) == 2
+        assert without_wall_time(ros_rows) == without_wall_time(local_rows), name
+        assert ((tmp_path / "ros" / name / "test_returns.csv").read_text()
+                == (tmp_path / "local" / name / "test_returns.csv").read_text())
+        assert ros_rows[-1]["student_buffer_size"] == (600 - 100) // 10
+        config = read_config(tmp_path / "ros" / name)
+        assert config["producer"] == "ros" and config["cohort"]["members"] == 4
+    # Each member sampled its own window: C_add with p drops old indices, C_scale does not.
+    assert read_progress(tmp_path / "ros" / MEMBERS[1])[-1]["window_low"] > 0
+    assert read_progress(tmp_path / "ros" / MEMBERS[0])[-1]["window_low"] == 0
+    logs = sorted(p.name for p in (tmp_path / "ros" / "logs").iterdir())
+    assert logs == ["player.log", "simulator_m0.log", "simulator_m1.log", "simulator_m2.log",
+                    "simulator_m3.log", "student.log"]
+
+
+def test_print_nodes_of_a_cohort(teacher_dir, tmp_path):
+    out = tmp_path / "c"
+    result = run_dcur(["learn", "--bag", str(teacher_dir), *STEPS, "--epochs", "2", "--curriculum", "all",
+                       "--seeds", "90-91", "--out", str(out), "--namespace", "/lab/c", "--print-nodes"])
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.splitlines()
+    assert [line.split()[2] for line in lines] == ["dcur_nodes.player", "dcur_nodes.simulator",
+                                                   "dcur_nodes.simulator", "dcur_nodes.student"]
+    assert "__ns:=/lab/c/m0" in lines[1] and "__ns:=/lab/c/m1" in lines[2] and "__ns:=/lab/c" in lines[3]
+    params = (out / "ros" / "params.yaml").read_text()
+    assert "curriculum: all" in params and "cohort: '[{\"curriculum\": \"all\", \"seed\": 90" in params
+    assert "seed: 91" in (out / "ros" / "simulator_m1.yaml").read_text()
