@@ -12,6 +12,7 @@ of every node once a second, and prints at the end:
 
     python benchmarks/soak_teach.py                       # 1M transitions
     python benchmarks/soak_teach.py --steps 100000 --compression zstd --json soak.json
+    python benchmarks/soak_teach.py --out DIR --resume    # continue an interrupted soak (same --steps)
 
 Exit code 1 when anything was lost or the bag does not verify.
 """
@@ -46,6 +47,7 @@ def rss_mib(pid: int) -> float | None:
 
 def main() -> int:
     from dcur_ros.bag import open_bag, verify_bag
+    from dcur_ros.bag.recover import chunk_compression
     from tests.proctools import child_running
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -55,6 +57,8 @@ def main() -> int:
     parser.add_argument("--max-bag-size", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None, help="run directory (default: a temporary one)")
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the interrupted soak in --out from its last checkpoint")
     args = parser.parse_args()
     if args.steps % args.steps_per_epoch:
         parser.error("--steps must be a multiple of --steps-per-epoch")
@@ -66,6 +70,10 @@ def main() -> int:
                "--set", "hidden_sizes=32,32", "--set", "num_test_episodes=1", "--no-tensorboard",
                "--checkpoint-every", "10", "--compression", args.compression,
                "--max-bag-size", str(args.max_bag_size), "--out", str(out), "--overwrite"]
+    if args.resume:
+        if args.out is None:
+            parser.error("--resume needs --out")
+        command = [sys.executable, "-m", "dcur_ros.cli", "teach", "--resume", str(out)]
     env = dict(os.environ, ROS_DOMAIN_ID=os.environ.get("ROS_DOMAIN_ID", str(100 + os.getpid() % 100)))
     print(f"soak: {args.steps} transitions in {epochs} epochs over ROS; run directory {out}", flush=True)
     start = time.monotonic()
@@ -97,6 +105,10 @@ def main() -> int:
         return 1
 
     bag = out / "bag"
+    first = 0
+    restore = out / "checkpoint" / "restore.json"
+    if args.resume and restore.exists():
+        first = int(json.loads(restore.read_text())["epoch"]) * args.steps_per_epoch
     info = open_bag(bag)
     report = verify_bag(bag)
     recorded = info.transition_count
@@ -104,8 +116,12 @@ def main() -> int:
     size = sum(f.stat().st_size for f in bag.iterdir() if f.is_file())
     print(f"transitions lost: {lost} (recorded {recorded} of {args.steps}); bag verify: "
           f"{'OK' if report.ok else 'FAILED ' + '; '.join(report.problems[:3])}")
-    print(f"bag: {size / 2**20:.1f} MiB in {len(info.storage_files)} file(s), compression {args.compression}")
-    print(f"wall time {elapsed:.0f} s, {args.steps / elapsed:.0f} steps/s (start-up included)")
+    compression = chunk_compression(info.storage_files[0])
+    print(f"bag: {size / 2**20:.1f} MiB in {len(info.storage_files)} file(s), "
+          f"chunk compression {compression}")
+    resumed = f", resumed at step {first}" if first else ""
+    print(f"wall time {elapsed:.0f} s for {args.steps - first} steps, {(args.steps - first) / elapsed:.0f} "
+          f"steps/s (start-up included{resumed})")
     print("peak RSS (MiB): " + ", ".join(f"{node} {peaks[node]:.0f}" for node in NODES))
     print("RSS over time (MiB):")
     print(f"  {'t (s)':>7}  " + "  ".join(f"{node:>9}" for node in NODES))
@@ -117,7 +133,8 @@ def main() -> int:
     if args.json is not None:
         args.json.write_text(json.dumps({
             "steps": args.steps, "recorded": recorded, "lost": lost, "verify_ok": report.ok,
-            "bag_bytes": size, "bag_files": len(info.storage_files), "compression": args.compression,
+            "bag_bytes": size, "bag_files": len(info.storage_files), "compression": compression,
+            "resumed_at": first,
             "wall_s": elapsed, "peak_rss_mib": peaks, "rss_samples": samples}, indent=1))
     return 0 if lost == 0 and report.ok else 1
 

@@ -141,7 +141,8 @@ def test_ros_teacher_killed_at_epoch_2_resumes_to_the_same_result(reference, tmp
     _same_teacher(reference, out)
     assert "continuing" in (out / "logs" / "logger.log").read_text()
     files = open_bag(out / "bag").storage_files
-    assert all(chunk_compression(f) == "zstd" for f in files) and len(files) >= 3
+    assert all(chunk_compression(f) == "zstd" for f in files) and len(files) >= 2
+    assert all(f.stat().st_size < 65536 + 20_000 for f in files[:-1]), "split at --max-bag-size"
 
 
 def test_resume_without_a_checkpoint_starts_again_and_bad_input_is_one_line(tmp_path):

@@ -30,14 +30,15 @@ import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
-from dcur_ros.buffers import ReplayBuffer
 from dcur_ros.envstate import EnvState
 from dcur_ros.errors import DcurError
+
+if TYPE_CHECKING:  # torch is imported only where a checkpoint is written or read
+    from dcur_ros.buffers import ReplayBuffer
 
 CHECKPOINT_DIR = "checkpoint"
 STATE_FILE = "state.pt"
@@ -143,6 +144,8 @@ class Checkpointer:
         if self.kind == "teacher":
             payload["bag"] = {"transitions": int(state.env_steps), "episodes": int(state.episodes),
                               "evaluations": int(state.epoch)}
+        import torch
+
         target = self.directory / STATE_FILE
         tmp = self.directory / (STATE_FILE + ".tmp")
         with tmp.open("wb") as handle:
@@ -165,6 +168,8 @@ def checkpoint_path(out: Path) -> Path:
 
 def load_checkpoint(out: Path, kind: str) -> Loaded | None:
     """The checkpoint in OUT/checkpoint (None when there is none); DcurError when it is unreadable."""
+    import torch
+
     from dcur_ros.learn import StudentState
     from dcur_ros.teach import TeacherState
 
@@ -195,6 +200,8 @@ def load_checkpoint(out: Path, kind: str) -> Loaded | None:
 
 
 def _read_buffer(file: Path, obs_dim: int, act_dim: int, capacity: int, rows: int) -> ReplayBuffer:
+    from dcur_ros.buffers import ReplayBuffer
+
     width = _row_width(obs_dim, act_dim)
     count = rows * width
     try:
