@@ -8,6 +8,7 @@ which is why the same loop gives the same result in-process and over ROS.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -158,6 +159,22 @@ class TransitionArrays:
             terminated=self.terminated[rows],
             truncated=self.truncated[rows],
         )
+
+    def transitions(self) -> Iterator[Transition]:
+        """The rows as Transitions with indices first_index, first_index + 1, ... (the inverse
+        of `from_transitions`)."""
+        for row in range(len(self)):
+            yield Transition(
+                index=self.first_index + row,
+                episode=int(self.episode[row]),
+                step=int(self.step[row]),
+                observation=self.observations[row],
+                action=self.actions[row],
+                reward=float(self.rewards[row]),
+                next_observation=self.next_observations[row],
+                terminated=bool(self.terminated[row]),
+                truncated=bool(self.truncated[row]),
+            )
 
     @classmethod
     def from_transitions(cls, transitions: list[Transition]) -> TransitionArrays:

@@ -23,13 +23,11 @@ such an HDF5 file as a dcur bag, in its stored order. Formats: `dcur_ros.dataset
 from __future__ import annotations
 
 import argparse
-from collections.abc import Iterator
 from pathlib import Path
 
 from dcur_ros.appendix.reorder import REORDER_KEYS, reorder
 from dcur_ros.errors import DcurError
 from dcur_ros.run import BAG_SUBDIR
-from dcur_ros.transitions import Transition, TransitionArrays
 
 
 def add_data_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -155,24 +153,8 @@ def reorder_bag(source: Path | str, out: Path | str, by: str, overwrite: bool = 
     target = out / BAG_SUBDIR
     out.mkdir(parents=True, exist_ok=True)
     with BagWriter(target, provenance, overwrite=overwrite) as writer:
-        for transition in _transitions(arrays):
+        for transition in arrays.transitions():
             writer.write_transition(transition)
         for evaluation in bag.evaluations:
             writer.write_evaluation(evaluation)
     return target
-
-
-def _transitions(arrays: TransitionArrays) -> Iterator[Transition]:
-    """The rows of `arrays` as Transitions with indices first_index, first_index + 1, ..."""
-    for row in range(len(arrays)):
-        yield Transition(
-            index=arrays.first_index + row,
-            episode=int(arrays.episode[row]),
-            step=int(arrays.step[row]),
-            observation=arrays.observations[row],
-            action=arrays.actions[row],
-            reward=float(arrays.rewards[row]),
-            next_observation=arrays.next_observations[row],
-            terminated=bool(arrays.terminated[row]),
-            truncated=bool(arrays.truncated[row]),
-        )

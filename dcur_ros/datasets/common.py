@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from dcur_ros.errors import DcurError
-from dcur_ros.transitions import Transition, TransitionArrays
+from dcur_ros.transitions import TransitionArrays
 
 REORDERED_KEY = "dcur.reordered_by"
 """Provenance key of a bag written by `dcur data reorder`: its episode/step fields are not a time order."""
@@ -219,25 +219,9 @@ def write_bag(out: Path | str, custom_data: dict[str, str], arrays: TransitionAr
         raise DcurError(f"--out {out} exists; pass --overwrite to replace it")
     out.parent.mkdir(parents=True, exist_ok=True)
     with BagWriter(out, dict(custom_data), overwrite=overwrite) as writer:
-        for transition in iter_transitions(arrays):
+        for transition in arrays.transitions():
             writer.write_transition(transition)
     return out
-
-
-def iter_transitions(arrays: TransitionArrays) -> Iterator[Transition]:
-    """The rows of `arrays` as Transitions with indices first_index, first_index + 1, ..."""
-    for row in range(len(arrays)):
-        yield Transition(
-            index=arrays.first_index + row,
-            episode=int(arrays.episode[row]),
-            step=int(arrays.step[row]),
-            observation=arrays.observations[row],
-            action=arrays.actions[row],
-            reward=float(arrays.rewards[row]),
-            next_observation=arrays.next_observations[row],
-            terminated=bool(arrays.terminated[row]),
-            truncated=bool(arrays.truncated[row]),
-        )
 
 
 @contextlib.contextmanager
