@@ -114,7 +114,9 @@ def test_a_killed_ray_worker_is_retried_and_every_run_finishes_once(tmp_path, ro
             assert time.monotonic() < deadline, "the student never ran"
             assert sweep.poll() is None, sweep.communicate()
             if _status(victim_run).get("state") == "running" and (victim_run / "progress.csv").exists():
-                workers = _processes_naming("ip-td3-all-on0-s90.json")
+                # One CPU: the two students train as one cohort, in one worker process.
+                workers = [w for w in _processes_naming("dcur_ros.launch.worker") if "cohorts" in w[2]
+                           and str(out) in w[2]]
                 if workers:
                     killed = workers[0][1]  # the Ray worker that runs the task
                     parent = Path(f"/proc/{killed}/cmdline").read_bytes().decode(errors="replace")

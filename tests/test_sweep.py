@@ -14,6 +14,7 @@ import pytest
 
 from dcur_ros.errors import DcurError
 from dcur_ros.experiment import Experiment, parse_seeds
+from dcur_ros.launch.sweep import plan_units
 from dcur_ros.results.runlog import read_progress
 from tests.conftest import ROOT, run_dcur
 from tests.csvtools import without_wall_time
@@ -124,15 +125,47 @@ def _student_dirs(out: Path) -> list[Path]:
     return sorted((out / "students" / "offline").iterdir())
 
 
+def test_students_are_grouped_into_cohorts_by_what_they_share(tmp_path):
+    text = TINY + """
+[[students]]
+name = "wide"
+teacher = "ip"
+algos = ["td3", "sac"]
+curricula = ["all", "scale:c=1.0", "scale:c=1.1"]
+seeds = "90-93"
+epochs = 2
+"""
+    experiment = Experiment.load(_experiment(tmp_path, text), tmp_path / "out")
+    units = plan_units(experiment, list(experiment.runs), slots=2, max_cohort=5)
+    assert [u.name for u in units[:1]] == ["teachers/ip"] and not units[0].is_cohort
+    cohorts = [u for u in units if u.is_cohort]
+    # offline: 4 students, 2 slots -> 2 cohorts of 2; wide: 12 per algo, size min(5, 6) -> 3 cohorts of 4
+    assert [len(u.members) for u in cohorts] == [2, 2, 4, 4, 4, 4, 4, 4]
+    assert sum(len(u.members) for u in units) == len(experiment.runs)
+    for unit in cohorts:
+        assert len({m.run.algo for m in unit.members}) == 1 and unit.after == ("teachers/ip",)
+        assert unit.out.parent.parent == tmp_path / "out" / "cohorts"
+        assert [m.out for m in unit.run.members] == [p.run.out for p in unit.members]
+    assert cohorts[0].name == "cohorts/offline/ip-td3-all-on0-s90+1"
+    singles = plan_units(experiment, list(experiment.runs), slots=2, cohorts=False)
+    assert len(singles) == len(experiment.runs) and not any(u.is_cohort for u in singles)
+    assert [len(u.members) for u in plan_units(experiment, list(experiment.runs[:3]), slots=2)] == [1, 1, 1]
+
+
 def test_a_sweep_killed_with_one_of_its_runs_resumes_and_equals_an_uninterrupted_one(tmp_path):
+    """The uninterrupted sweep trains its students as cohorts, the killed one each alone, and
+    its killed run resumes from its checkpoint: the results are the same, bit for bit."""
     path = _experiment(tmp_path)
-    whole = run_dcur(["sweep", str(path), "--out", str(tmp_path / "whole"), "--jobs", "2"])
+    whole = run_dcur(["sweep", str(path), "--out", str(tmp_path / "whole"), "--jobs", "1"])
     assert whole.returncode == 0, whole.stdout + whole.stderr
+    assert "started cohorts/offline/ip-td3-all-on0-s90+3 (4 students)" in whole.stdout
+    cohort_file = tmp_path / "whole" / "cohorts" / "offline" / "ip-td3-all-on0-s90+3" / "cohort.json"
+    assert len(json.loads(cohort_file.read_text())["members"]) == 4
 
     out = tmp_path / "killed"
     sweep = subprocess.Popen([sys.executable, "-m", "dcur_ros.cli", "sweep", str(path), "--out", str(out),
-                              "--jobs", "1"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             text=True, start_new_session=True)
+                              "--jobs", "1", "--no-cohorts"], cwd=ROOT, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         deadline = time.monotonic() + 240
         victim = None
@@ -142,7 +175,7 @@ def test_a_sweep_killed_with_one_of_its_runs_resumes_and_equals_an_uninterrupted
             students = _student_dirs(out) if (out / "students" / "offline").exists() else []
             done = [d for d in students if _status(d).get("state") == "done"]
             running = [d for d in students if _status(d).get("state") == "running"]
-            if done and running and (running[0] / "progress.csv").exists():
+            if done and running and (running[0] / "checkpoint" / "state.pt").exists():
                 victim = running[0]
             time.sleep(0.05)
         worker = subprocess.run(["pgrep", "-f", f"dcur_ros.launch.worker .*{victim.name}"],
@@ -173,6 +206,8 @@ def test_a_sweep_killed_with_one_of_its_runs_resumes_and_equals_an_uninterrupted
         twin = tmp_path / "whole" / "students" / "offline" / run_dir.name
         assert without_wall_time(read_progress(run_dir)) == without_wall_time(read_progress(twin))
         assert len(read_progress(run_dir)) == 2
+    resumed_log = (out / "logs" / f"students__offline__{victim.name}.log").read_text()
+    assert "resuming" in resumed_log or "nothing to resume" in resumed_log, "the killed run continues"
     leftover = subprocess.run(["pgrep", "-f", f"dcur_ros.launch.worker .*{out}"], capture_output=True)
     assert leftover.returncode == 1, "no worker outlives its sweep"
 

@@ -24,6 +24,13 @@ def add_sweep_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
                         help="local: worker processes on this machine; ray: Ray tasks on a cluster")
     parser.add_argument("--address", default=None,
                         help="with --engine ray: the Ray cluster (default: a local Ray on loopback)")
+    parser.add_argument("--no-cohorts", action="store_true",
+                        help="train every student alone (default: students that differ only in curriculum "
+                             "and seed train together as cohorts, with identical results)")
+    parser.add_argument("--max-cohort", type=int, default=20, metavar="N",
+                        help="students per cohort at most (default %(default)s)")
+    parser.add_argument("--device", default="cpu", choices=("cpu", "cuda", "auto"),
+                        help="where cohorts keep their networks (default %(default)s)")
     parser.add_argument("--max-retries", type=int, default=3,
                         help="with --engine ray: attempts after a Ray worker dies (default %(default)s)")
     parser.set_defaults(func=cmd_sweep)
@@ -37,17 +44,20 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     if args.jobs < 1:
         raise DcurError(f"--jobs must be at least 1, got {args.jobs}")
+    if args.max_cohort < 1:
+        raise DcurError(f"--max-cohort must be at least 1, got {args.max_cohort}")
     experiment = Experiment.load(args.experiment, args.out)
+    grouping = {"cohorts": not args.no_cohorts, "max_cohort": args.max_cohort}
     if args.dry_run:
-        print(plan_table(experiment))
+        print(plan_table(experiment, args.jobs, **grouping))
         return 0
     if args.engine == "ray":
         from dcur_ros.launch.ray_engine import RayEngine
 
         result = RayEngine(experiment, address=args.address, max_retries=args.max_retries,
-                           num_cpus=args.jobs).run()
+                           num_cpus=args.jobs, device=args.device, **grouping).run()
     else:
-        result = run_sweep(experiment, args.jobs)
+        result = run_sweep(experiment, args.jobs, device=args.device, **grouping)
     print(summarize(experiment, result))
     if result.interrupted:
         return 130

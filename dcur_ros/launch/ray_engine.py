@@ -1,10 +1,11 @@
 """The Ray sweep engine: the same experiment, the same run directories, on a Ray cluster.
 
-`dcur sweep EXPERIMENT.toml --engine ray [--address ADDRESS]` hands each run to Ray as
-a task that declares its resources (one CPU). Everything else is the local engine's
-(`dcur_ros.launch.sweep.Engine`): teachers before students, status files, skipping
-done runs and redoing the rest, refusing a run directory made with other settings,
-Ctrl-C. The output directory must be on storage that every node of the cluster sees.
+`dcur sweep EXPERIMENT.toml --engine ray [--address ADDRESS]` hands each run, or each
+cohort of students, to Ray as a task that declares its resources (one CPU; a cohort on
+cuda one GPU too). Cohorts are cut so that the cluster's CPUs all have one. Everything
+else is the local engine's (`dcur_ros.launch.sweep.Engine`): teachers before students,
+status files, skipping done runs and redoing the rest, refusing a run directory made
+with other settings, Ctrl-C. The output directory must be on storage that every node of the cluster sees.
 
 A task runs the run's worker process (`python -m dcur_ros.launch.worker`) in a
 session of its own and waits for it:
@@ -31,8 +32,9 @@ from pathlib import Path
 from typing import Any
 
 from dcur_ros.errors import DcurError
-from dcur_ros.experiment import Experiment, PlannedRun
-from dcur_ros.launch.sweep import Engine, start_worker, stop_worker
+from dcur_ros.experiment import Experiment
+from dcur_ros.launch.sweep import Engine, Unit, start_worker, stop_worker
+from dcur_ros.run import LearnCohort
 
 DEFAULT_MAX_RETRIES = 3
 
@@ -45,9 +47,9 @@ def _import_ray() -> Any:
     return ray
 
 
-def run_task(run_file: str, log: str, run_dir: str) -> int:
-    """The body of one Ray task: one attempt at a run, in a worker process; its exit code."""
-    process = start_worker(Path(run_file), Path(log), Path(run_dir))
+def run_task(run_file: str, log: str, run_dir: str, member_dirs: tuple[str, ...] = ()) -> int:
+    """The body of one Ray task: one attempt at a run or cohort, in a worker process; its exit code."""
+    process = start_worker(Path(run_file), Path(log), Path(run_dir), [Path(d) for d in member_dirs])
     try:
         return process.wait()
     except BaseException:
@@ -81,12 +83,23 @@ class RayEngine(Engine):
                                 f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
             self._started_ray = True
         self._ray = ray
+        self._cpus_per_run = cpus_per_run
         self._task = ray.remote(num_cpus=cpus_per_run, max_retries=max_retries)(run_task)
         # Ray queues tasks by their resources; the engine need not hold any back.
         super().__init__(experiment, jobs=1 << 30, **options)
 
-    def launch(self, planned: PlannedRun, run_file: Path, log: Path) -> Any:
-        return self._task.remote(str(run_file.resolve()), str(log.resolve()), str(planned.run.out.resolve()))
+    @property
+    def slots(self) -> int:
+        """Runs the cluster can hold at once: its CPUs over the CPUs a run declares."""
+        cpus = float(self._ray.cluster_resources().get("CPU", 1))
+        return max(1, int(cpus // self._cpus_per_run))
+
+    def launch(self, unit: Unit, run_file: Path, log: Path) -> Any:
+        task = self._task
+        if isinstance(unit.run, LearnCohort) and unit.run.device == "cuda":
+            task = task.options(num_gpus=1)
+        return task.remote(str(run_file.resolve()), str(log.resolve()), str(unit.out.resolve()),
+                           tuple(str(d.resolve()) for d in unit.member_dirs))
 
     def poll(self, handle: Any) -> int | None:
         ready, _ = self._ray.wait([handle], timeout=0)

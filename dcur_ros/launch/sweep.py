@@ -7,13 +7,25 @@ directory holds `status.json`: the engine writes "running" when it starts the wo
 and "failed" when the worker fails; the worker itself writes "done" when the run has
 finished, so a run is done exactly when its own process said so.
 
-Re-running the same sweep skips the runs that are done and redoes every other one
-from a clean directory (a run that was running when the sweep died, a failed one, one
-never started). A run whose recorded description differs from the experiment's (the
-file was edited) is refused by name, so a sweep directory never mixes two settings.
+Re-running the same sweep skips the runs that are done, continues a run that left a
+checkpoint (`--resume`: teachers and students checkpoint every epoch by default, and a
+resumed run equals an uninterrupted one) and redoes every other one from a clean
+directory (a failed run without a checkpoint, one never started). A run whose
+recorded description differs from the experiment's (the file was edited) is refused
+by name, so a sweep directory never mixes two settings.
 Ctrl-C stops every running run (their nodes too) and leaves finished runs intact. A
 failing run is reported with its log path and the others go on; the students of a
 failed teacher are skipped.
+
+Students that share a teacher, an algorithm, every hyperparameter but the seed, the
+online percentage and the way of running train together as cohorts
+(`dcur_ros.run.LearnCohort`: one process, networks batched over a member axis, each
+member bit for bit its single run on CPU), unless `cohorts=False`. A group is split
+into cohorts of at most `max_cohort` members, and into at least as many cohorts as
+there are job slots, so every core has work. A cohort is one unit of the schedule:
+its members' directories are where their single runs' would be, each with its own
+status.json, and the worker marks each member done. A cohort writes no checkpoints,
+so an interrupted cohort is redone from the start.
 """
 
 from __future__ import annotations
@@ -35,6 +47,7 @@ from dcur_ros.errors import DcurError
 from dcur_ros.experiment import Experiment, PlannedRun
 from dcur_ros.launch.environment import die_with_parent, ros_environment
 from dcur_ros.launch.worker import STATUS_FILE, read_status, write_run_file, write_status
+from dcur_ros.run import LearnCohort, LearnRun, Run, cohort_key
 
 PLAN_FILE = "plan.json"
 RUNS_DIR = "runs"
@@ -42,6 +55,79 @@ LOGS_DIR = "logs"
 STOP_GRACE_S = 20.0
 IGNORED_FOR_IDENTITY = ("namespace", "overwrite", "out")
 """A run's description minus these (random or bookkeeping) must match its recorded one."""
+COHORTS_DIR = "cohorts"
+DEFAULT_MAX_COHORT = 20
+"""Members per cohort at most: about where a CPU core's gain from batching levels off."""
+
+
+@dataclass(frozen=True)
+class Unit:
+    """What one worker process runs: one planned run, or a cohort of planned students."""
+
+    name: str
+    members: tuple[PlannedRun, ...]
+    run: Run | LearnCohort
+    after: tuple[str, ...] = ()
+
+    @property
+    def out(self) -> Path:
+        return self.run.out
+
+    @property
+    def is_cohort(self) -> bool:
+        return isinstance(self.run, LearnCohort)
+
+    @property
+    def member_dirs(self) -> tuple[Path, ...]:
+        """The members' run directories, when they are not the unit's own (a cohort's)."""
+        return tuple(m.run.out for m in self.members) if self.is_cohort else ()
+
+
+def plan_units(experiment: Experiment, runs: list[PlannedRun], slots: int, cohorts: bool = True,
+               max_cohort: int = DEFAULT_MAX_COHORT, device: str = "cpu") -> list[Unit]:
+    """`runs` as units of the schedule, in plan order: teachers alone, students in cohorts.
+
+    Students group by what a cohort shares (`dcur_ros.run.cohort_key`) and the runs they
+    wait for (one with a checkpoint resumes alone); a group of n is cut into ceil(n / size)
+    cohorts of near-equal size, where size = min(max_cohort, ceil(n / slots)). A cohort of
+    one is trained as its plain run.
+    """
+    if max_cohort < 1:
+        raise DcurError(f"the largest cohort must have at least 1 member, got {max_cohort}")
+    groups: dict[tuple, list[PlannedRun]] = {}
+    order: list[tuple] = []
+    for planned in runs:
+        if cohorts and isinstance(planned.run, LearnRun) and not resumable(planned.run.out):
+            key: tuple = ("cohort", planned.after, cohort_key(planned.run))
+        else:
+            key = ("single", planned.name)
+        if key not in groups:
+            groups[key] = []
+            order.append(key)
+        groups[key].append(planned)
+    units = []
+    for key in order:
+        group = groups[key]
+        if key[0] == "single":
+            units.append(Unit(group[0].name, (group[0],), group[0].run, group[0].after))
+            continue
+        size = min(max_cohort, -(-len(group) // max(1, slots)))
+        count = -(-len(group) // size)
+        for index in range(count):
+            chunk = group[index * len(group) // count:(index + 1) * len(group) // count]
+            if len(chunk) == 1:
+                units.append(Unit(chunk[0].name, (chunk[0],), chunk[0].run, chunk[0].after))
+                continue
+            units.append(_cohort_unit(experiment, tuple(chunk), device))
+    return units
+
+
+def _cohort_unit(experiment: Experiment, members: tuple[PlannedRun, ...], device: str) -> Unit:
+    first = members[0]
+    name = f"{COHORTS_DIR}/{first.name.removeprefix('students/')}+{len(members) - 1}"
+    cohort = LearnCohort(members=tuple(m.run.replace(overwrite=True) for m in members),
+                         out=experiment.out / name, ros=first.run.ros, device=device, overwrite=True)
+    return Unit(name, members, cohort, first.after)
 
 
 @dataclass
@@ -59,8 +145,9 @@ class SweepResult:
         return not self.failed and not self.skipped and not self.interrupted
 
 
-def log_path(experiment: Experiment, planned: PlannedRun) -> Path:
+def log_path(experiment: Experiment, planned: PlannedRun | Unit) -> Path:
     return experiment.out / LOGS_DIR / f"{planned.name.replace('/', '__')}.log"
+
 
 
 def _identity(run_document: dict[str, Any]) -> dict[str, Any]:
@@ -72,6 +159,13 @@ def is_done(planned: PlannedRun) -> bool:
     status = read_status(planned.run.out)
     done = status is not None and status.get("state") == "done"
     return done and (planned.run.out / "progress.csv").exists()
+
+
+def resumable(run_dir: Path) -> bool:
+    """Whether a run that is not done left a checkpoint to continue from."""
+    from dcur_ros.results.resume import checkpoint_path
+
+    return checkpoint_path(run_dir).exists()
 
 
 def check_recorded(experiment: Experiment, planned: PlannedRun) -> None:
@@ -103,8 +197,9 @@ def _value(document: dict[str, Any], dotted: str) -> Any:
     return value
 
 
-def plan_table(experiment: Experiment) -> str:
-    """The runs of `experiment` with their cost, for --dry-run."""
+def plan_table(experiment: Experiment, slots: int = 1, cohorts: bool = True,
+               max_cohort: int = DEFAULT_MAX_COHORT) -> str:
+    """The runs of `experiment` with their cost and, for the runs to do, how they are grouped."""
     rows = [("run", "kind", "env / teacher", "algo", "curriculum", "online", "seed", "epochs",
              "grad steps", "status")]
     for planned in experiment.runs:
@@ -126,6 +221,11 @@ def plan_table(experiment: Experiment) -> str:
     lines.append("")
     lines.append(f"{len(experiment.runs)} runs ({teachers} teachers, {len(experiment.runs) - teachers} "
                  f"students): {total:,} gradient steps, {todo:,} still to do; output {experiment.out}")
+    units = plan_units(experiment, [p for p in experiment.runs if not is_done(p)], slots, cohorts, max_cohort)
+    sizes = [len(u.members) for u in units if u.is_cohort]
+    if sizes:
+        lines.append(f"{sum(sizes)} students to do train in {len(sizes)} cohorts of "
+                     f"{', '.join(str(n) for n in sizes)}; --no-cohorts trains each alone")
     return "\n".join(lines)
 
 
@@ -140,9 +240,13 @@ class Engine:
     name = "engine"
 
     def __init__(self, experiment: Experiment, jobs: int | None = None, poll_s: float = 0.2,
-                 report: Callable[[str], None] | None = None, show_progress: bool = True) -> None:
+                 report: Callable[[str], None] | None = None, show_progress: bool = True,
+                 cohorts: bool = True, max_cohort: int = DEFAULT_MAX_COHORT, device: str = "cpu") -> None:
         self.experiment = experiment
         self.jobs = max(1, jobs or os.cpu_count() or 1)
+        self.cohorts = cohorts
+        self.max_cohort = max_cohort
+        self.device = device
         self.poll_s = poll_s
         self.show_progress = show_progress
         self._report = report
@@ -170,18 +274,24 @@ class Engine:
                          for p in self.experiment.runs]}
         (out / PLAN_FILE).write_text(json.dumps(plan, indent=2) + "\n")
 
+    @property
+    def slots(self) -> int:
+        """How many units run at once (cohorts are cut so that each slot has one)."""
+        return self.jobs
+
     def run(self) -> SweepResult:
         """Run every run that is not done; returns what happened (never raises for a failed run)."""
         self.prepare()
         result = SweepResult()
-        pending: list[PlannedRun] = []
+        todo: list[PlannedRun] = []
         for planned in self.experiment.runs:
             if is_done(planned):
                 result.already_done.append(planned.name)
             else:
-                pending.append(planned)
+                todo.append(planned)
+        pending = plan_units(self.experiment, todo, self.slots, self.cohorts, self.max_cohort, self.device)
         finished = set(result.already_done)
-        running: dict[str, tuple[PlannedRun, Any, float]] = {}
+        running: dict[str, tuple[Unit, Any, float]] = {}
         self._open_bar(len(self.experiment.runs), len(result.already_done))
         previous = self._install_signal_handlers()
         try:
@@ -191,17 +301,18 @@ class Engine:
                 self._start_ready(pending, running, finished, result)
                 self._collect(running, finished, result)
                 self._update_bar(running)
-                if pending and not running and not any(self._ready(p, finished) for p in pending):
+                if pending and not running and not any(self._ready(u, finished) for u in pending):
                     break  # what is left waits on runs that will never be done
                 time.sleep(self.poll_s)
         except KeyboardInterrupt:
             result.interrupted = True
             self.report(f"sweep interrupted: stopping {len(running)} running run(s); finished runs are kept")
         finally:
-            for planned, handle, _ in running.values():
+            for unit, handle, _ in running.values():
                 self.terminate(handle)
                 if result.interrupted:
-                    write_status(planned.run.out, "interrupted")
+                    for planned in unit.members:
+                        write_status(planned.run.out, "interrupted")
             self._restore_signal_handlers(previous)
             self._close_bar()
             self.close()
@@ -209,8 +320,8 @@ class Engine:
 
     # ------------------------------------------------------------------ how a run is launched
 
-    def launch(self, planned: PlannedRun, run_file: Path, log: Path) -> Any:
-        """Start the worker of `planned` (its run file and log given); a handle for poll and terminate."""
+    def launch(self, unit: Unit, run_file: Path, log: Path) -> Any:
+        """Start the worker of `unit` (its run file and log given); a handle for poll and terminate."""
         raise NotImplementedError
 
     def poll(self, handle: Any) -> int | None:
@@ -226,51 +337,58 @@ class Engine:
 
     # ------------------------------------------------------------------ scheduling
 
-    def _ready(self, planned: PlannedRun, finished: set[str]) -> bool:
-        return all(name in finished for name in planned.after)
+    def _ready(self, unit: Unit, finished: set[str]) -> bool:
+        return all(name in finished for name in unit.after)
 
-    def _start_ready(self, pending: list[PlannedRun], running: dict, finished: set[str],
+    def _start_ready(self, pending: list[Unit], running: dict, finished: set[str],
                      result: SweepResult) -> None:
-        for planned in list(pending):
-            blocked = [name for name in planned.after if name in result.failed or name in result.skipped]
+        for unit in list(pending):
+            blocked = [name for name in unit.after if name in result.failed or name in result.skipped]
             if blocked:
-                pending.remove(planned)
-                result.skipped.append(planned.name)
-                self.report(f"skipped {planned.name}: {blocked[0]} did not finish")
-                self._advance_bar()
-        for planned in list(pending):
+                pending.remove(unit)
+                for planned in unit.members:
+                    result.skipped.append(planned.name)
+                    self.report(f"skipped {planned.name}: {blocked[0]} did not finish")
+                    self._advance_bar()
+        for unit in list(pending):
             if len(running) >= self.jobs:
                 return
-            if not self._ready(planned, finished):
+            if not self._ready(unit, finished):
                 continue
-            pending.remove(planned)
-            running[planned.name] = (planned, self._start(planned), time.monotonic())
-            self.report(f"started {planned.name}")
+            pending.remove(unit)
+            running[unit.name] = (unit, self._start(unit), time.monotonic())
+            what = f" ({len(unit.members)} students)" if unit.is_cohort else ""
+            self.report(f"started {unit.name}{what}")
 
-    def _start(self, planned: PlannedRun) -> Any:
-        run_file = write_run_file(self.experiment.out / RUNS_DIR / f"{planned.name}.json",
-                                  planned.run.replace(overwrite=True))
-        log = log_path(self.experiment, planned)
+    def _start(self, unit: Unit) -> Any:
+        runs_dir = self.experiment.out / RUNS_DIR
+        for planned in unit.members:  # each run's own description, what a later sweep checks against
+            write_run_file(runs_dir / f"{planned.name}.json", planned.run.replace(overwrite=True))
+        run_file = runs_dir / f"{unit.name}.json"
+        if unit.is_cohort:
+            write_run_file(run_file, unit.run)
+        log = log_path(self.experiment, unit)
         log.parent.mkdir(parents=True, exist_ok=True)
-        return self.launch(planned, run_file, log)
+        return self.launch(unit, run_file, log)
 
     def _collect(self, running: dict, finished: set[str], result: SweepResult) -> None:
-        for name, (planned, handle, started) in list(running.items()):
+        for name, (unit, handle, started) in list(running.items()):
             code = self.poll(handle)
             if code is None:
                 continue
             del running[name]
             elapsed = time.monotonic() - started
-            if code == 0 and is_done(planned):
-                finished.add(name)
-                result.done.append(name)
-                self.report(f"done {name} in {elapsed:.0f} s")
-            else:
-                log = log_path(self.experiment, planned)
-                write_status(planned.run.out, "failed", exit_code=code, log=str(log))
-                result.failed[name] = log
-                self.report(f"FAILED {name} (exit code {code}) after {elapsed:.0f} s; log: {log}")
-            self._advance_bar()
+            log = log_path(self.experiment, unit)
+            for planned in unit.members:
+                if code == 0 and is_done(planned):
+                    finished.add(planned.name)
+                    result.done.append(planned.name)
+                    self.report(f"done {planned.name} in {elapsed:.0f} s")
+                else:
+                    write_status(planned.run.out, "failed", exit_code=code, log=str(log))
+                    result.failed[planned.name] = log
+                    self.report(f"FAILED {planned.name} (exit code {code}) after {elapsed:.0f} s; log: {log}")
+                self._advance_bar()
 
     # ------------------------------------------------------------------ signals and progress
 
@@ -321,8 +439,8 @@ class LocalEngine(Engine):
 
     name = "local"
 
-    def launch(self, planned: PlannedRun, run_file: Path, log: Path) -> subprocess.Popen:
-        return start_worker(run_file, log, planned.run.out)
+    def launch(self, unit: Unit, run_file: Path, log: Path) -> subprocess.Popen:
+        return start_worker(run_file, log, unit.out, unit.member_dirs)
 
     def poll(self, handle: subprocess.Popen) -> int | None:
         return handle.poll()
@@ -331,21 +449,27 @@ class LocalEngine(Engine):
         stop_worker(handle)
 
 
-def start_worker(run_file: Path, log: Path, run_dir: Path) -> subprocess.Popen:
+def start_worker(run_file: Path, log: Path, run_dir: Path,
+                 member_dirs: tuple[Path, ...] | list[Path] = ()) -> subprocess.Popen:
     """A fresh attempt at a run: clean its directory, mark it running, start its worker process.
 
     Whatever is left of an earlier attempt (a worker or nodes whose command line names the
-    run's files) is killed first, so two attempts never write to one directory.
+    run's files) is killed first, so two attempts never write to one directory. A run with
+    a checkpoint continues from it (`--resume`); any other starts again from a clean
+    directory. A cohort's member directories (`member_dirs`) are cleaned and marked too.
     """
     kill_leftovers(run_dir, run_file)
-    if run_dir.exists():
-        shutil.rmtree(run_dir)  # a run that is not done starts again from nothing
-    run_dir.mkdir(parents=True)
-    write_status(run_dir, "running")
+    resume = resumable(run_dir) and not member_dirs
+    for directory in (run_dir, *member_dirs):
+        if directory.exists() and not resume:
+            shutil.rmtree(directory)  # a run that is not done and has no checkpoint starts again
+        directory.mkdir(parents=True, exist_ok=True)
+        write_status(directory, "running", resumed=resume)
     env = ros_environment()
     env.setdefault("OMP_NUM_THREADS", "1")
     with open(log, "w") as log_file:
-        return subprocess.Popen([sys.executable, "-m", "dcur_ros.launch.worker", str(run_file)],
+        return subprocess.Popen([sys.executable, "-m", "dcur_ros.launch.worker", str(run_file),
+                                 *(["--resume"] if resume else [])],
                                 stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 env=env, start_new_session=True, preexec_fn=die_with_parent)
 
@@ -407,4 +531,5 @@ def stop_worker(process: subprocess.Popen) -> None:
         process.wait()
 
 
-__all__ = ["STATUS_FILE", "Engine", "LocalEngine", "SweepResult", "plan_table", "run_sweep", "summarize"]
+__all__ = ["STATUS_FILE", "Engine", "LocalEngine", "SweepResult", "Unit", "plan_table", "plan_units",
+           "run_sweep", "summarize"]

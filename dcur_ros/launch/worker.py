@@ -1,9 +1,10 @@
-"""`python -m dcur_ros.launch.worker RUN.json`: execute one run described in a file.
+"""`python -m dcur_ros.launch.worker RUN.json [--resume]`: execute one run described in a file.
 
 The sweep and the demo run many runs side by side, each in a process of its own; this
 is that process. The file holds `run.to_dict()`. When the run has finished, the worker
 writes `status.json` with state "done" into the run directory: the only sign a sweep
-trusts that a run is complete. Errors are one line and exit 2.
+trusts that a run is complete (for a cohort, in every member's directory too). Errors
+are one line and exit 2.
 """
 
 from __future__ import annotations
@@ -49,8 +50,10 @@ def main(argv: list[str] | None = None) -> int:
     from dcur_ros.run import run_from_dict
 
     argv = list(sys.argv[1:] if argv is None else argv)
+    resume = "--resume" in argv
+    argv = [a for a in argv if a != "--resume"]
     if len(argv) != 1:
-        print("usage: python -m dcur_ros.launch.worker RUN.json", file=sys.stderr)
+        print("usage: python -m dcur_ros.launch.worker RUN.json [--resume]", file=sys.stderr)
         return 2
     try:
         try:
@@ -58,8 +61,14 @@ def main(argv: list[str] | None = None) -> int:
         except (OSError, json.JSONDecodeError) as exc:
             raise DcurError(f"cannot read run file {argv[0]}: {exc}") from None
         run = run_from_dict(document)
+        if resume:
+            if not hasattr(run, "resume"):
+                raise DcurError("a cohort cannot resume; resume its members one by one")
+            run = run.replace(resume=True)
         code = execute(run, show_progress=False)
         if code == 0:
+            for member in getattr(run, "members", ()):
+                write_status(member.out, "done")
             write_status(run.out, "done")
         return code
     except DcurError as exc:
