@@ -11,10 +11,15 @@ into that buffer, which is never discarded.
 Like the teacher's, the loop can be checkpointed every K epochs and resumed
 (`StudentState`): agent (saved by the caller), the student's own buffer, the RNGs, the
 online episode in progress and both environments' `EnvState`.
+
+Test episodes (and the overlap measurement) run on an `Evaluator`
+(`dcur_ros.evaluator`), inline or beside the next epoch's training, with the same
+results and the same order of effects as the teacher's (see `dcur_ros.teach`).
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from collections.abc import Callable
@@ -29,16 +34,10 @@ from dcur_ros.config import TrainConfig
 from dcur_ros.curriculum import CurriculumSchedule
 from dcur_ros.envstate import CountingEnv, EnvState
 from dcur_ros.errors import DcurError
-from dcur_ros.evaluation import (
-    EpochRecord,
-    UpdateStats,
-    collect_states,
-    epoch_record,
-    evaluate,
-    mean_or_nan,
-)
+from dcur_ros.evaluation import EpochRecord, UpdateStats, collect_states, epoch_record, evaluate, mean_or_nan
+from dcur_ros.evaluator import Evaluated, Evaluator, check_evaluation_mode, policy_snapshot
 from dcur_ros.teach import OnEpoch, check_spec, seed_run
-from dcur_ros.transitions import EnvPort, EnvSpec
+from dcur_ros.transitions import EnvPort, EnvSpec, EvaluationResult
 
 if TYPE_CHECKING:
     from dcur_ros.algos import Agent
@@ -65,7 +64,8 @@ class StudentState:
     rng_state: dict[str, Any]
     torch_rng_state: torch.Tensor
     elapsed_s: float
-    test_env: EnvState
+    test_env: EnvState | None
+    """The test environment after this epoch's evaluation (filled in when that is done)."""
     student: ReplayBuffer | None = None
     """The student's own online buffer (None when offline)."""
     online_env: EnvState | None = None
@@ -73,6 +73,8 @@ class StudentState:
     ep_ret: float = 0.0
     ep_len: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
+    agent_state: dict[str, Any] | None = None
+    """The agent's state dict at this epoch (None: the caller's agent as it is); not stored as loop state."""
 
 
 StudentCheckpoint = Callable[[StudentState], None]
@@ -134,6 +136,7 @@ def run_student(
     checkpoint: StudentCheckpoint | None = None,
     checkpoint_every: int = 1,
     resume: StudentState | None = None,
+    evaluation: str = "inline",
 ) -> list[EpochRecord]:
     """Train `agent` from `data` (plus X% online steps in `online_env`); one record per epoch.
 
@@ -141,9 +144,16 @@ def run_student(
     of each epoch holds the curriculum window of the epoch's last update.
     Every `checkpoint_every` epochs (0: never) and after the last, `checkpoint` gets the
     loop's `StudentState`; with `resume` (the agent loaded, the environments restored
-    to its states) the loop continues from it.
+    to its states) the loop continues from it. `evaluation` (inline, concurrent or auto)
+    says where the test episodes run; with the overlap measurement
+    (`overlap_states` > 0), which is not thread-safe, it is always inline.
     """
     train_cfg.validate()
+    if train_cfg.overlap_states > 0:
+        if check_evaluation_mode(evaluation) == "concurrent":
+            raise DcurError("the overlap measurement (overlap_states > 0) runs inline; "
+                            "use evaluation inline or auto")
+        evaluation = "inline"
     spec = test_env.spec
     check_spec(agent, spec, "test environment")
     check_teacher_data(data.teacher, spec)
@@ -186,6 +196,35 @@ def run_student(
     records: list[EpochRecord] = []
     stats = UpdateStats()
     online_returns: list[float] = []
+
+    def evaluate_epoch(epoch: int, student_size: int, window: tuple[int, int]) -> Callable:
+        """Epoch `epoch`'s job: its test episodes, then (when measured) the overlap."""
+        gradient_steps = max(0, epoch * train_cfg.steps_per_epoch - train_cfg.update_after)
+
+        def job(policy: Agent, test_env: CountingEnv) -> tuple[EvaluationResult, float]:
+            evaluation = evaluate(policy, test_env, train_cfg.num_test_episodes, train_cfg.max_ep_len,
+                                  epoch=epoch, env_steps=student_size, gradient_steps=gradient_steps,
+                                  start_time=start_time)
+            overlap = math.nan
+            if train_cfg.overlap_states > 0:
+                overlap = measure_overlap(policy, test_env, data.teacher, window, train_cfg,
+                                          seed=train_cfg.seed + epoch)
+            return evaluation, overlap
+
+        return job
+
+    def finish_epoch(done: Evaluated) -> None:
+        """Epoch k's effects, once its evaluation is done: record, on_epoch, checkpoint."""
+        evaluation, overlap = done.result
+        epoch_stats, window, student_size, online_return_mean, state = done.context
+        record = epoch_record(evaluation, epoch_stats, window, student_size, online_return_mean, overlap)
+        records.append(record)
+        if on_epoch is not None:
+            on_epoch(record, evaluation)
+        if state is not None:
+            state.test_env = done.test_env
+            checkpoint(state)
+
     window = data.window(train_cfg.update_after)
     obs, ep_ret, ep_len = None, 0.0, 0
     if student is not None:
@@ -194,50 +233,45 @@ def run_student(
         else:
             obs = np.asarray(resume.observation, dtype=np.float64)
             ep_ret, ep_len = resume.ep_ret, resume.ep_len
-    for epoch in range(first_epoch, train_cfg.epochs + 1):
-        epoch_end = epoch * train_cfg.steps_per_epoch
-        # Epochs that end before update_after have no updates; they are still evaluated.
-        for t in range(max(train_cfg.update_after, epoch_end - train_cfg.steps_per_epoch), epoch_end):
-            if student is not None and (t - train_cfg.update_after) % interval == 0:
-                transition = online_env.step(agent.act(obs, False, rng))
-                student.add(transition.observation, transition.action, transition.reward,
-                            transition.next_observation, transition.terminated)
-                ep_ret += transition.reward
-                ep_len += 1
-                obs = transition.next_observation
-                if transition.done or ep_len >= train_cfg.max_ep_len:
-                    online_returns.append(ep_ret)
-                    obs = online_env.reset()
-                    ep_ret, ep_len = 0.0, 0
+    # Closing the evaluator waits for the evaluations still running: no record is lost.
+    with Evaluator(test_env, evaluation, finish_epoch) as evaluator:
+        for epoch in range(first_epoch, train_cfg.epochs + 1):
+            epoch_end = epoch * train_cfg.steps_per_epoch
+            # Epochs that end before update_after have no updates; they are still evaluated.
+            for t in range(max(train_cfg.update_after, epoch_end - train_cfg.steps_per_epoch), epoch_end):
+                if student is not None and (t - train_cfg.update_after) % interval == 0:
+                    transition = online_env.step(agent.act(obs, False, rng))
+                    student.add(transition.observation, transition.action, transition.reward,
+                                transition.next_observation, transition.terminated)
+                    ep_ret += transition.reward
+                    ep_len += 1
+                    obs = transition.next_observation
+                    if transition.done or ep_len >= train_cfg.max_ep_len:
+                        online_returns.append(ep_ret)
+                        obs = online_env.reset()
+                        ep_ret, ep_len = 0.0, 0
 
-            window = data.window(t)
-            batch, _ = sampler.sample(agent.batch_size, *window)
-            if shaper is not None:
-                batch = shaper.shape(batch)
-            stats.add(agent.update(batch, t))
+                window = data.window(t)
+                batch, _ = sampler.sample(agent.batch_size, *window)
+                if shaper is not None:
+                    batch = shaper.shape(batch)
+                stats.add(agent.update(batch, t))
+                evaluator.deliver()
 
-        student_size = 0 if student is None else student.size
-        evaluation = evaluate(agent, test_env, train_cfg.num_test_episodes, train_cfg.max_ep_len,
-                              epoch=epoch, env_steps=student_size,
-                              gradient_steps=max(0, epoch_end - train_cfg.update_after),
-                              start_time=start_time)
-        overlap = math.nan
-        if train_cfg.overlap_states > 0:
-            overlap = measure_overlap(agent, test_env, data.teacher, window, train_cfg,
-                                      seed=train_cfg.seed + epoch)
-        record = epoch_record(evaluation, stats, window, student_size, mean_or_nan(online_returns),
-                              overlap)
-        records.append(record)
-        stats.clear()
-        online_returns.clear()
-        if on_epoch is not None:
-            on_epoch(record, evaluation)
-        if checkpoint is not None and checkpoint_every > 0 and (
-                epoch % checkpoint_every == 0 or epoch == train_cfg.epochs):
-            checkpoint(StudentState(
-                epoch=epoch, rng_state=rng.bit_generator.state, torch_rng_state=torch.get_rng_state(),
-                elapsed_s=time.monotonic() - start_time, test_env=test_env.state(), student=student,
-                online_env=None if student is None else online_env.state(obs),
-                observation=None if obs is None else np.array(obs, dtype=np.float64),
-                ep_ret=ep_ret, ep_len=ep_len))
+            student_size = 0 if student is None else student.size
+            policy, agent_state = policy_snapshot(agent, train_cfg.seed, epoch)
+            state = None
+            if checkpoint is not None and checkpoint_every > 0 and (
+                    epoch % checkpoint_every == 0 or epoch == train_cfg.epochs):
+                state = StudentState(
+                    epoch=epoch, rng_state=rng.bit_generator.state, torch_rng_state=torch.get_rng_state(),
+                    elapsed_s=time.monotonic() - start_time, test_env=None,
+                    # copy.copy(student): its first rows, which never change (the buffer only appends).
+                    student=copy.copy(student), online_env=None if student is None else online_env.state(obs),
+                    observation=None if obs is None else np.array(obs, dtype=np.float64),
+                    ep_ret=ep_ret, ep_len=ep_len, agent_state=agent_state)
+            evaluator.submit(epoch, policy, evaluate_epoch(epoch, student_size, window),
+                             (stats, window, student_size, mean_or_nan(online_returns), state))
+            stats, online_returns = UpdateStats(), []
+            evaluator.deliver()
     return records

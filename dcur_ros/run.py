@@ -27,6 +27,7 @@ from typing import Any, ClassVar
 from dcur_ros.config import RunConfig, TrainConfig, apply_overrides, default_algo_config, to_dict
 from dcur_ros.curriculum import Curriculum
 from dcur_ros.errors import DcurError
+from dcur_ros.evaluator import check_evaluation_mode
 from dcur_ros.transitions import EnvSpec
 
 TEACH_ALGOS = ("td3", "sac")
@@ -157,6 +158,9 @@ class TeachRun(_RunCommon):
     """The bag's MCAP chunk compression: none or zstd."""
     max_bag_size: int = 0
     """Split the bag into files of at most this many bytes; 0: one file."""
+    evaluation: str = "inline"
+    """Where the test episodes run: inline, concurrent (beside the next epoch's training) or auto
+    (concurrent with 2 usable cores); the same results (`dcur_ros.evaluator`). Not a hyperparameter."""
     resume: bool = field(default=False, compare=False)
     """Continue the run in `out` from its last checkpoint (not recorded in config.json)."""
 
@@ -165,6 +169,7 @@ class TeachRun(_RunCommon):
 
         object.__setattr__(self, "out", _check_out(self.out))
         _check_checkpoint_every(self.checkpoint_every)
+        check_evaluation_mode(self.evaluation)
         object.__setattr__(self, "compression", check_compression(self.compression))
         object.__setattr__(self, "max_bag_size", check_max_bag_size(self.max_bag_size))
         if not self.env_id:
@@ -181,14 +186,14 @@ class TeachRun(_RunCommon):
                steps_per_epoch: int | None = None, overrides: tuple[str, ...] | list[str] = (),
                ros: bool = True, namespace: str | None = None, overwrite: bool = False,
                tensorboard: bool = True, checkpoint_every: int = 1, compression: str = "none",
-               max_bag_size: int = 0) -> TeachRun:
+               max_bag_size: int = 0, evaluation: str = "inline") -> TeachRun:
         """A validated teach run; over ROS without a namespace, one of its own is derived from `out`."""
         out = _check_out(out)
         config = build_config(algo, epochs, seed, steps_per_epoch, overrides)
         return cls(env_id=env_id, config=config, out=out, ros=ros,
                    namespace=namespace or (derived_namespace(out) if ros else ""), overwrite=overwrite,
                    tensorboard=tensorboard, checkpoint_every=checkpoint_every, compression=compression,
-                   max_bag_size=max_bag_size)
+                   max_bag_size=max_bag_size, evaluation=evaluation)
 
     @property
     def bag_path(self) -> Path:
@@ -199,7 +204,8 @@ class TeachRun(_RunCommon):
         return {"command": self.command, "env_id": self.env_id, "out": str(self.out), "ros": self.ros,
                 "namespace": self.namespace, "overwrite": self.overwrite, "bag": str(self.bag_path),
                 "tensorboard": self.tensorboard, "checkpoint_every": self.checkpoint_every,
-                "compression": self.compression, "max_bag_size": self.max_bag_size, **to_dict(self.config)}
+                "compression": self.compression, "max_bag_size": self.max_bag_size,
+                "evaluation": self.evaluation, **to_dict(self.config)}
 
     @classmethod
     def from_dict(cls, document: dict[str, Any]) -> TeachRun:
@@ -211,7 +217,8 @@ class TeachRun(_RunCommon):
                    tensorboard=bool(document.get("tensorboard", True)),
                    checkpoint_every=int(document.get("checkpoint_every", 1)),
                    compression=str(document.get("compression") or "none"),
-                   max_bag_size=int(document.get("max_bag_size") or 0))
+                   max_bag_size=int(document.get("max_bag_size") or 0),
+                   evaluation=str(document.get("evaluation") or "inline"))
 
 
 
@@ -237,6 +244,9 @@ class LearnRun(_RunCommon):
     """Also write the progress.csv columns as TensorBoard scalars to OUT/tensorboard/."""
     checkpoint_every: int = 1
     """Checkpoint (OUT/checkpoint) every this many epochs and after the last; 0: never."""
+    evaluation: str = "inline"
+    """Where the test episodes run: inline, concurrent (beside the next epoch's training) or auto
+    (concurrent with 2 usable cores); the same results (`dcur_ros.evaluator`). Not a hyperparameter."""
     resume: bool = field(default=False, compare=False)
     """Continue the run in `out` from its last checkpoint (not recorded in config.json)."""
     extra: dict[str, Any] = field(default_factory=dict, compare=False)
@@ -247,6 +257,7 @@ class LearnRun(_RunCommon):
 
         object.__setattr__(self, "out", _check_out(self.out))
         _check_checkpoint_every(self.checkpoint_every)
+        check_evaluation_mode(self.evaluation)
         object.__setattr__(self, "bag", resolve_bag_path(Path(self.bag)))
         if isinstance(self.curriculum, str):
             object.__setattr__(self, "curriculum", Curriculum.parse(self.curriculum))
@@ -257,6 +268,9 @@ class LearnRun(_RunCommon):
         object.__setattr__(self, "online_percent", float(self.online_percent))
         if self.online_percent:
             online_interval(self.online_percent)
+        if self.evaluation == "concurrent" and self.config.train.overlap_states > 0:
+            raise DcurError("the overlap measurement (overlap_states > 0) runs inline; "
+                            "use --evaluation inline or auto")
         if self.ros and self.config.train.time_shaping_alpha > 0:
             raise DcurError("time-predictor shaping trains on the whole teacher data before the first "
                             "update, which the curriculum-gated player never releases; use --in-process")
@@ -268,7 +282,8 @@ class LearnRun(_RunCommon):
                seed: int, algo: str = "td3", online_percent: float = 0.0,
                steps_per_epoch: int | None = None, overrides: tuple[str, ...] | list[str] = (),
                env_id: str | None = None, ros: bool = True, namespace: str | None = None,
-               overwrite: bool = False, tensorboard: bool = True, checkpoint_every: int = 1) -> LearnRun:
+               overwrite: bool = False, tensorboard: bool = True, checkpoint_every: int = 1,
+               evaluation: str = "inline") -> LearnRun:
         """A validated learn run; over ROS without a namespace, one of its own is derived from `out`."""
         out = _check_out(out)
         if isinstance(curriculum, str):
@@ -277,20 +292,22 @@ class LearnRun(_RunCommon):
         return cls(bag=Path(bag), curriculum=curriculum, config=config, out=out,
                    online_percent=online_percent, env_id=env_id or "", ros=ros,
                    namespace=namespace or (derived_namespace(out) if ros else ""), overwrite=overwrite,
-                   tensorboard=tensorboard, checkpoint_every=checkpoint_every)
+                   tensorboard=tensorboard, checkpoint_every=checkpoint_every, evaluation=evaluation)
 
     def to_dict(self) -> dict[str, Any]:
         return {"command": self.command, "env_id": self.env_id, "bag": str(self.bag),
                 "curriculum": self.curriculum.spec, "online_percent": self.online_percent,
                 "out": str(self.out), "ros": self.ros, "namespace": self.namespace,
                 "overwrite": self.overwrite, "tensorboard": self.tensorboard,
-                "checkpoint_every": self.checkpoint_every, **self.extra, **to_dict(self.config)}
+                "checkpoint_every": self.checkpoint_every, "evaluation": self.evaluation, **self.extra,
+                **to_dict(self.config)}
 
     @classmethod
     def from_dict(cls, document: dict[str, Any]) -> LearnRun:
         _check_command(document, cls.command)
         known = {"command", "env_id", "bag", "curriculum", "online_percent", "out", "ros", "namespace",
-                 "overwrite", "tensorboard", "checkpoint_every", "algo_name", "train", "algo", "versions",
+                 "overwrite", "tensorboard", "checkpoint_every", "evaluation", "algo_name", "train", "algo",
+                 "versions",
                  "producer", "teacher_size", "teacher_provenance"}
         return cls(bag=Path(str(document.get("bag") or "")), curriculum=str(document.get("curriculum", "")),
                    config=config_from_dict(document), out=document.get("out"),
@@ -300,6 +317,7 @@ class LearnRun(_RunCommon):
                    overwrite=bool(document.get("overwrite", False)),
                    tensorboard=bool(document.get("tensorboard", True)),
                    checkpoint_every=int(document.get("checkpoint_every", 1)),
+                   evaluation=str(document.get("evaluation") or "inline"),
                    extra={k: v for k, v in document.items() if k not in known})
 
 

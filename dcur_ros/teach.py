@@ -10,10 +10,21 @@ caller), the replay buffer, the numpy Generator and torch's RNG, the counters, a
 two environments' `EnvState` (resets so far, the current episode's actions; see
 `dcur_ros.envstate`). A loop started from that state continues exactly as the
 uninterrupted one would.
+
+The test episodes of epoch k run on an `Evaluator` (`dcur_ros.evaluator`) with the
+policy snapshot of the end of epoch k: inline, or on a thread beside epoch k+1's
+training. Either way epoch k's effects (the sink's evaluation, the record, `on_epoch`,
+then its checkpoint) happen once its evaluation is done, in epoch order, from the
+loop's thread, and all of them before the loop returns or raises. A checkpoint of
+epoch k holds the loop's state at the end of epoch k (the agent's state from the
+snapshot, a view of the first rows of the buffer) and the test environment after
+evaluation k; with concurrent evaluation it is written during epoch k+1, when
+evaluation k is done, so a run killed meanwhile resumes from epoch k-1's checkpoint.
 """
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -26,7 +37,8 @@ from dcur_ros.buffers import ReplayBuffer
 from dcur_ros.config import TrainConfig
 from dcur_ros.envstate import CountingEnv, EnvState
 from dcur_ros.errors import DcurError
-from dcur_ros.evaluation import NOT_APPLICABLE, EpochRecord, UpdateStats, epoch_record, evaluate, mean_or_nan
+from dcur_ros.evaluation import NOT_APPLICABLE, EpochRecord, UpdateStats, epoch_record, mean_or_nan
+from dcur_ros.evaluator import Evaluated, Evaluator, policy_snapshot, test_episodes
 from dcur_ros.transitions import EnvPort, EnvSpec, EpisodeResult, EvaluationResult, TransitionSink
 
 if TYPE_CHECKING:
@@ -52,8 +64,11 @@ class TeacherState:
     gradient_steps: int
     elapsed_s: float
     train_env: EnvState
-    test_env: EnvState
+    test_env: EnvState | None
+    """The test environment after this epoch's evaluation (filled in when that is done)."""
     extra: dict[str, Any] = field(default_factory=dict)
+    agent_state: dict[str, Any] | None = None
+    """The agent's state dict at this epoch (None: the caller's agent as it is); not stored as loop state."""
 
     @property
     def env_steps(self) -> int:
@@ -90,6 +105,7 @@ def run_teacher(
     checkpoint: Checkpoint | None = None,
     checkpoint_every: int = 1,
     resume: TeacherState | None = None,
+    evaluation: str = "inline",
 ) -> list[EpochRecord]:
     """Train `agent` online for epochs * steps_per_epoch environment steps.
 
@@ -104,7 +120,8 @@ def run_teacher(
     Every `checkpoint_every` epochs (0: never) and after the last, `checkpoint` gets
     the loop's `TeacherState`. With `resume` (such a state, the agent already loaded
     and both environments restored to its `train_env` and `test_env`) the loop goes on
-    from there.
+    from there. `evaluation` (inline, concurrent or auto) says where the test episodes
+    run (see the module docstring); the results are the same.
     """
     train_cfg.validate()
     check_spec(agent, env.spec, "environment")
@@ -120,6 +137,21 @@ def run_teacher(
     records: list[EpochRecord] = []
     stats = UpdateStats()
     train_returns: list[float] = []
+
+    def finish_epoch(done: Evaluated) -> None:
+        """Epoch k's effects, once its evaluation is done: sink, record, on_epoch, checkpoint."""
+        epoch_stats, train_return_mean, state = done.context
+        if sink is not None:
+            sink.write_evaluation(done.result)
+        record = epoch_record(done.result, epoch_stats, (NOT_APPLICABLE, NOT_APPLICABLE), NOT_APPLICABLE,
+                              train_return_mean)
+        records.append(record)
+        if on_epoch is not None:
+            on_epoch(record, done.result)
+        if state is not None:
+            state.test_env = done.test_env
+            checkpoint(state)
+
     if resume is None:
         buffer = ReplayBuffer(spec.observation_dim, spec.action_dim, total_steps)
         start_time = time.monotonic()
@@ -140,60 +172,58 @@ def run_teacher(
         test_env.continue_from(resume.test_env)
         obs = np.asarray(resume.observation, dtype=np.float64)
         ep_ret, ep_len = resume.ep_ret, resume.ep_len
-    for t in range(first_step, total_steps):
-        action = rng.uniform(low, high) if t < train_cfg.start_steps else agent.act(obs, False, rng)
-        transition = env.step(action)
-        if sink is not None:
-            sink.write_transition(transition)
-        ep_ret += transition.reward
-        ep_len += 1
-        buffer.add(transition.observation, transition.action, transition.reward,
-                   transition.next_observation, transition.terminated)
-        obs = transition.next_observation
-
-        if transition.done or ep_len >= train_cfg.max_ep_len:
-            train_returns.append(ep_ret)
-            episodes += 1
+    # Closing the evaluator waits for the evaluations still running: no record is lost.
+    with Evaluator(test_env, evaluation, finish_epoch) as evaluator:
+        for t in range(first_step, total_steps):
+            action = rng.uniform(low, high) if t < train_cfg.start_steps else agent.act(obs, False, rng)
+            transition = env.step(action)
             if sink is not None:
-                sink.write_episode(EpisodeResult(
-                    episode=transition.episode,
-                    episode_return=ep_ret,
-                    length=ep_len,
-                    first_index=transition.index - ep_len + 1,
-                    end_index=transition.index + 1,
-                    terminated=transition.terminated,
-                    truncated=not transition.terminated,
-                    wall_time=time.monotonic() - start_time,
-                ))
-            obs = env.reset()
-            ep_ret, ep_len = 0.0, 0
+                sink.write_transition(transition)
+            ep_ret += transition.reward
+            ep_len += 1
+            buffer.add(transition.observation, transition.action, transition.reward,
+                       transition.next_observation, transition.terminated)
+            obs = transition.next_observation
 
-        if t >= train_cfg.update_after and t % train_cfg.update_every == 0:
-            for j in range(train_cfg.update_every):
-                # SpinningUp passes the block-local j as TD3's policy-delay timer.
-                stats.add(agent.update(buffer.sample(agent.batch_size, rng), j))
-            gradient_steps += train_cfg.update_every
+            if transition.done or ep_len >= train_cfg.max_ep_len:
+                train_returns.append(ep_ret)
+                episodes += 1
+                if sink is not None:
+                    sink.write_episode(EpisodeResult(
+                        episode=transition.episode,
+                        episode_return=ep_ret,
+                        length=ep_len,
+                        first_index=transition.index - ep_len + 1,
+                        end_index=transition.index + 1,
+                        terminated=transition.terminated,
+                        truncated=not transition.terminated,
+                        wall_time=time.monotonic() - start_time,
+                    ))
+                obs = env.reset()
+                ep_ret, ep_len = 0.0, 0
 
-        if (t + 1) % train_cfg.steps_per_epoch == 0:
-            evaluation = evaluate(agent, test_env, train_cfg.num_test_episodes, train_cfg.max_ep_len,
-                                  epoch=(t + 1) // train_cfg.steps_per_epoch, env_steps=t + 1,
-                                  gradient_steps=gradient_steps, start_time=start_time)
-            if sink is not None:
-                sink.write_evaluation(evaluation)
-            record = epoch_record(evaluation, stats, (NOT_APPLICABLE, NOT_APPLICABLE), NOT_APPLICABLE,
-                                  mean_or_nan(train_returns))
-            records.append(record)
-            stats.clear()
-            train_returns.clear()
-            if on_epoch is not None:
-                on_epoch(record, evaluation)
-            epoch = (t + 1) // train_cfg.steps_per_epoch
-            if checkpoint is not None and checkpoint_every > 0 and (
-                    epoch % checkpoint_every == 0 or epoch == train_cfg.epochs):
-                checkpoint(TeacherState(
-                    epoch=epoch, buffer=buffer, rng_state=rng.bit_generator.state,
-                    torch_rng_state=torch.get_rng_state(), observation=np.array(obs, dtype=np.float64),
-                    ep_ret=ep_ret, ep_len=ep_len, episodes=episodes, gradient_steps=gradient_steps,
-                    elapsed_s=time.monotonic() - start_time, train_env=env.state(obs),
-                    test_env=test_env.state()))
+            if t >= train_cfg.update_after and t % train_cfg.update_every == 0:
+                for j in range(train_cfg.update_every):
+                    # SpinningUp passes the block-local j as TD3's policy-delay timer.
+                    stats.add(agent.update(buffer.sample(agent.batch_size, rng), j))
+                gradient_steps += train_cfg.update_every
+
+            if (t + 1) % train_cfg.steps_per_epoch == 0:
+                epoch = (t + 1) // train_cfg.steps_per_epoch
+                policy, agent_state = policy_snapshot(agent, train_cfg.seed, epoch)
+                state = None
+                if checkpoint is not None and checkpoint_every > 0 and (
+                        epoch % checkpoint_every == 0 or epoch == train_cfg.epochs):
+                    # copy.copy(buffer): its first rows, which never change (the buffer only appends).
+                    state = TeacherState(
+                        epoch=epoch, buffer=copy.copy(buffer), rng_state=rng.bit_generator.state,
+                        torch_rng_state=torch.get_rng_state(), observation=np.array(obs, dtype=np.float64),
+                        ep_ret=ep_ret, ep_len=ep_len, episodes=episodes, gradient_steps=gradient_steps,
+                        elapsed_s=time.monotonic() - start_time, train_env=env.state(obs), test_env=None,
+                        agent_state=agent_state)
+                job = test_episodes(train_cfg.num_test_episodes, train_cfg.max_ep_len, epoch=epoch,
+                                    env_steps=t + 1, gradient_steps=gradient_steps, start_time=start_time)
+                evaluator.submit(epoch, policy, job, (stats, mean_or_nan(train_returns), state))
+                stats, train_returns = UpdateStats(), []
+            evaluator.deliver()
     return records

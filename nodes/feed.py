@@ -207,7 +207,9 @@ class PlayerFeed:
                     f"but the student's environment has obs_dim={self.obs_dim}, act_dim={self.act_dim}"
                 )
             if self.teacher is None:
-                raise ContinuityError(f"batch at index {arrays.first_index} arrived before the player's info")
+                # Not for this student: the player releases only after it has our announcement, which
+                # follows its info; a batch before that went to another student, and the info says so.
+                return
             size = self.teacher.size
             end = arrays.first_index + len(arrays)
             if arrays.first_index > size and self.resend_pub.get_subscription_count() > 0:

@@ -57,7 +57,7 @@ class StudentNode(Node):
                         ros=True, namespace=self.get_namespace(), overwrite=bool(self.values["overwrite"]),
                         tensorboard=bool(self.values["tensorboard"]),
                         checkpoint_every=int(self.values["checkpoint_every"]),
-                        resume=bool(self.values["resume"]))
+                        resume=bool(self.values["resume"]), evaluation=str(self.values["evaluation"]))
 
 
     def cohort_for(self, env_id: str, bag: str) -> LearnCohort:
@@ -141,6 +141,11 @@ def _learn(stop: StopFlag) -> int:
                           start_step=train.update_after, refresh_every=train.update_every,
                           curriculum=node.curriculum.spec)
         run = node.run_for(spec.env_id, feed.bag)
+        if run.evaluation == "concurrent":
+            raise DcurError("evaluation concurrent: this node tests on the simulator's sim/eval/* services, "
+                            "which share its executor with training; use inline or auto")
+        # Test episodes over the services are called from the training thread: always inline.
+        run = run.replace(evaluation="inline")
 
         def on_epoch(record: EpochRecord, _evaluation: EvaluationResult) -> None:
             node.get_logger().info(

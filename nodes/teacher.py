@@ -84,7 +84,8 @@ class TeacherNode(Node):
                         tensorboard=bool(self.values["tensorboard"]),
                         checkpoint_every=int(self.values["checkpoint_every"]), resume=self.resume,
                         compression=str(self.values["compression"]),
-                        max_bag_size=int(self.values["max_bag_size"]))
+                        max_bag_size=int(self.values["max_bag_size"]),
+                        evaluation=str(self.values["evaluation"]))
 
 
 def main(args: list[str] | None = None) -> int:
@@ -100,6 +101,14 @@ def make_test_env(node: Node, executor, stop: StopFlag, env: SimulatorClient):
     if evaluator != "local":
         raise DcurError(f"parameter evaluator is local or simulator, got {evaluator!r}")
     return local_test_env(env)
+
+
+def services_evaluate_inline(run: TeachRun) -> TeachRun:
+    """Test episodes over sim/eval/* share this node's executor with training: always inline."""
+    if run.evaluation == "concurrent":
+        raise DcurError("evaluation concurrent needs evaluator local (the simulator's services are "
+                        "called from the training thread)")
+    return run.replace(evaluation="inline")
 
 
 def _teach(stop: StopFlag) -> int:
@@ -118,6 +127,8 @@ def _teach(stop: StopFlag) -> int:
         env = SimulatorClient(node, executor, stop, flow=window)
         test_env = make_test_env(node, executor, stop, env)
         run = node.run_for(env.spec.env_id)
+        if isinstance(test_env, SimulatorClient):
+            run = services_evaluate_inline(run)
         loaded = load_checkpoint(run.out, "teacher") if node.resume else None
         if loaded is not None and not isinstance(test_env, SimulatorClient):
             from dcur_ros.envstate import restore_simulator

@@ -17,7 +17,17 @@ import pytest
 from dcur_ros.launch.environment import ros_environment
 
 ROOT = Path(__file__).resolve().parents[1]
-_domain_ids = itertools.count((os.getpid() % 40) * 5 + 10)
+DOMAINS_PER_WORKER = 50
+"""ROS domain IDs 1-200: pytest-xdist worker k (gwK) takes 1 + 50k .. 50 + 50k, so tests
+running side by side in other workers never share a domain (up to 4 workers)."""
+
+
+def _worker_index() -> int:
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    return int(worker[2:]) % 4 if worker[2:].isdigit() else 0
+
+
+_domain_ids = itertools.count()
 
 
 class ProcessGroup:
@@ -70,7 +80,7 @@ class ProcessGroup:
 
 @pytest.fixture
 def domain_id() -> int:
-    return next(_domain_ids) % 200 + 1
+    return 1 + _worker_index() * DOMAINS_PER_WORKER + next(_domain_ids) % DOMAINS_PER_WORKER
 
 
 @pytest.fixture
@@ -94,3 +104,16 @@ def run_dcur(args: list[str], env: dict[str, str] | None = None,
     """`dcur ARGS` as a separate process, output captured."""
     return subprocess.run([sys.executable, "-m", "dcur_ros.cli", *args], env=env, capture_output=True,
                           text=True, timeout=timeout, cwd=ROOT)
+
+
+SLOW_FIRST = ("test_learning_pendulum", "test_resume", "test_ray", "test_learn_ros", "test_flow_control",
+              "test_sweep", "test_teach_ros", "test_isolation", "test_concurrent_eval", "test_player")
+"""Files that take longest, started first so that `pytest -n N --dist loadfile` ends them early."""
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    def rank(item: pytest.Item) -> int:
+        stem = Path(str(item.fspath)).stem
+        return SLOW_FIRST.index(stem) if stem in SLOW_FIRST else len(SLOW_FIRST)
+
+    items.sort(key=rank)  # stable: the order within a file is kept

@@ -5,14 +5,22 @@ Criterion (for every run): the mean of the test-return means of the last two epo
 the best epoch keeps the check honest; using two rather than one averages over more
 start states of the test environment. Seeds are fixed, so each run is reproducible.
 
-Teachers: SpinningUp defaults (256x256 nets) with 15 epochs of 1,000 steps and
-start_steps = 1,000: 15,000 environment steps, 14,000 updates. Students: 15 epochs of
-1,000 clock steps from t = 1,000 (14,000 updates) on the TD3 teacher's bag with the
-curriculum `all`. The BCQ student uses 256x256 networks everywhere instead of
-Fujimoto's 400x300 / 750x750, and 10 decoded actions when acting, only to keep this
-CPU test to a few minutes; the algorithm is otherwise unchanged.
+Teachers: SpinningUp's loop and hyperparameters except 64x64 networks (SpinningUp uses
+256x256), with 10 epochs of 1,000 steps and start_steps = 1,000: 10,000 environment
+steps, 9,000 updates. TD3 student: 10 epochs of 1,000 clock steps from t = 1,000 (9,000
+updates) on the TD3 teacher's bag with the curriculum `all`. BCQ student: the same for
+15 epochs (14,000 updates), with 64x64 networks everywhere instead of Fujimoto's 400x300
+/ 750x750 and 10 decoded actions when acting. The small networks only keep this CPU test
+to a minute or two; the algorithms are otherwise unchanged (the paper-sized networks are
+what the experiments in experiments/ use).
 
-The runs go two at a time, one per core; the module takes a few minutes.
+BCQ's threshold is lower. On Pendulum its test return swings from epoch to epoch: in a
+25-epoch trial on this bag (seed 1) the epoch means went between -250 and -740 from
+epoch 5 on, with every two-epoch mean above -700. A random policy scores about -1,300.
+So the check for BCQ is that it has clearly learned from the bag (above -800), not that
+it matches TD3.
+
+The runs go two at a time, one per core.
 """
 
 from __future__ import annotations
@@ -26,18 +34,20 @@ import pytest
 from dcur_ros.results.runlog import read_progress
 from tests.conftest import ROOT
 
-pytestmark = pytest.mark.timeout(1200)
+pytestmark = pytest.mark.timeout(900)
 
-EPOCHS = ["--epochs", "15", "--steps-per-epoch", "1000"]
+EPOCHS = 10
+BCQ_EPOCHS = 15
+SMALL = ["--set", "hidden_sizes=64,64"]
 TEACHER_THRESHOLD = -300.0
-STUDENT_THRESHOLD = -400.0
-BCQ_FOR_CPU = ["--set", "actor_hidden_sizes=256,256", "--set", "critic_hidden_sizes=256,256",
-               "--set", "vae_hidden_sizes=256,256", "--set", "n_act_samples=10"]
+STUDENT_THRESHOLD = {"td3": -400.0, "bcq": -800.0}
+BCQ_FOR_CPU = ["--set", "actor_hidden_sizes=64,64", "--set", "critic_hidden_sizes=64,64",
+               "--set", "vae_hidden_sizes=64,64", "--set", "n_act_samples=10"]
 
 
-def final_return(run_dir: Path) -> float:
+def final_return(run_dir: Path, epochs: int = EPOCHS) -> float:
     rows = read_progress(run_dir)
-    assert len(rows) == 15
+    assert len(rows) == epochs
     return sum(row["test_return_mean"] for row in rows[-2:]) / 2
 
 
@@ -53,13 +63,15 @@ def finish(process: subprocess.Popen, log: Path) -> None:
 
 def teach_argv(out: Path, algo: str) -> list[str]:
     return ["teach", "--in-process", "--env", "Pendulum-v1", "--algo", algo, "--seed", "0",
-            "--out", str(out), *EPOCHS, "--set", "start_steps=1000"]
+            "--out", str(out), "--epochs", str(EPOCHS), "--steps-per-epoch", "1000", *SMALL,
+            "--set", "start_steps=1000"]
 
 
 def learn_argv(bag: Path, out: Path, algo: str) -> list[str]:
+    epochs = BCQ_EPOCHS if algo == "bcq" else EPOCHS
     argv = ["learn", "--in-process", "--bag", str(bag), "--algo", algo, "--curriculum", "all",
-            "--seed", "1", "--out", str(out), *EPOCHS]
-    return argv + BCQ_FOR_CPU if algo == "bcq" else argv
+            "--seed", "1", "--out", str(out), "--epochs", str(epochs), "--steps-per-epoch", "1000"]
+    return argv + (BCQ_FOR_CPU if algo == "bcq" else SMALL)
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +96,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 def test_teacher_learns(algo: str, runs: dict[str, Path]) -> None:
     run = runs[f"{algo}_teacher"]
     rows = read_progress(run)
-    assert rows[-1]["env_steps"] == 15_000 and rows[-1]["gradient_steps"] == 14_000
+    assert rows[-1]["env_steps"] == 10_000 and rows[-1]["gradient_steps"] == 9_000
     score = final_return(run)
     assert score >= TEACHER_THRESHOLD, f"{algo} teacher: mean test return of the last 2 epochs {score:.1f}"
 
@@ -93,7 +105,9 @@ def test_teacher_learns(algo: str, runs: dict[str, Path]) -> None:
 def test_student_learns_offline(algo: str, runs: dict[str, Path]) -> None:
     out = runs[f"{algo}_student"]
     rows = read_progress(out)
-    assert rows[-1]["gradient_steps"] == 14_000 and rows[-1]["student_buffer_size"] == 0
-    assert (rows[-1]["window_low"], rows[-1]["window_high"]) == (0, 15_000)
-    score = final_return(out)
-    assert score >= STUDENT_THRESHOLD, f"{algo} student: mean test return of the last 2 epochs {score:.1f}"
+    epochs = BCQ_EPOCHS if algo == "bcq" else EPOCHS
+    assert rows[-1]["gradient_steps"] == epochs * 1000 - 1000 and rows[-1]["student_buffer_size"] == 0
+    assert (rows[-1]["window_low"], rows[-1]["window_high"]) == (0, 10_000)
+    score = final_return(out, epochs)
+    assert score >= STUDENT_THRESHOLD[algo], (
+        f"{algo} student: mean test return of the last 2 epochs {score:.1f}")

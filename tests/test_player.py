@@ -176,4 +176,5 @@ def test_killed_player_raises_node_died(processes, teacher_bag):
         start = time.monotonic()
         with pytest.raises(NodeDied, match="player"):
             feed.window(START + 4 * EVERY)
-        assert time.monotonic() - start < 6.0
+        # Not a speed check: without liveliness the feed would wait forever (slow under load).
+        assert time.monotonic() - start < 60.0

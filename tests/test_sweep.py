@@ -178,7 +178,7 @@ def test_a_sweep_killed_with_one_of_its_runs_resumes_and_equals_an_uninterrupted
             if done and running and (running[0] / "checkpoint" / "state.pt").exists():
                 victim = running[0]
             time.sleep(0.05)
-        worker = subprocess.run(["pgrep", "-f", f"dcur_ros.launch.worker .*{victim.name}"],
+        worker = subprocess.run(["pgrep", "-f", f"dcur_ros.launch.worker {out}/.*{victim.name}"],
                                 capture_output=True, text=True).stdout.split()
         os.killpg(sweep.pid, signal.SIGKILL)
         for pid in worker:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from dcur_ros.config import TrainConfig
 from dcur_ros.errors import DcurError
+from dcur_ros.evaluator import EVALUATION_MODES
 from dcur_ros.run import (
     LEARN_ALGOS,
     TEACH_ALGOS,
@@ -95,6 +96,10 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
                         help="run in this process (default: start ROS nodes)")
     parser.add_argument("--no-tensorboard", action="store_true",
                         help="do not write TensorBoard scalars to OUT/tensorboard/ (default: write them)")
+    parser.add_argument("--evaluation", choices=EVALUATION_MODES, default=None,
+                        help="when the test episodes run: inline (default; at each epoch's end), concurrent "
+                             "(on a thread beside the next epoch's training) or auto (concurrent when this "
+                             "process may use 2 cores); the results are identical (--resume: the run's)")
     ros = parser.add_argument_group("over ROS")
     ros.add_argument("--namespace", default=None,
                      help="ROS namespace of the run's nodes (default: /dcur/<out name>_<random suffix>)")
@@ -125,7 +130,8 @@ def resumed_run(args: argparse.Namespace, command: str) -> TeachRun | LearnRun:
     run = run_from_dict(read_config(out))
     if run.command != command:
         raise DcurError(f"--resume {out} is a `dcur {run.command}` run, not a `dcur {command}` run")
-    return run.replace(out=out, resume=True)
+    # Where the test episodes run changes no result, so a resumed run may choose anew.
+    return run.replace(out=out, resume=True, evaluation=args.evaluation or run.evaluation)
 
 
 def build_teach_run(args: argparse.Namespace) -> TeachRun:
@@ -136,7 +142,8 @@ def build_teach_run(args: argparse.Namespace) -> TeachRun:
                            steps_per_epoch=args.steps_per_epoch, overrides=args.overrides,
                            ros=not args.in_process, namespace=args.namespace, overwrite=args.overwrite,
                            tensorboard=not args.no_tensorboard, checkpoint_every=args.checkpoint_every,
-                           compression=args.compression, max_bag_size=args.max_bag_size)
+                           compression=args.compression, max_bag_size=args.max_bag_size,
+                           evaluation=args.evaluation or "inline")
 
 
 def build_learn_run(args: argparse.Namespace) -> LearnRun | LearnCohort:
@@ -157,6 +164,8 @@ def build_learn_run(args: argparse.Namespace) -> LearnRun | LearnCohort:
         return _single_learn_run(args)
     if args.checkpoint_every != 1:
         raise DcurError("a cohort writes no checkpoints; --checkpoint-every applies to single runs")
+    if args.evaluation not in (None, "inline"):
+        raise DcurError("a cohort tests its members inline; --evaluation applies to single runs")
     return LearnCohort.create(bag=args.bag, curricula=curricula, seeds=seeds or (args.seed,), out=args.out,
                               epochs=args.epochs, algo=args.algo, online_percent=args.online,
                               steps_per_epoch=args.steps_per_epoch, overrides=args.overrides, env_id=args.env,
@@ -169,7 +178,8 @@ def _single_learn_run(args: argparse.Namespace) -> LearnRun:
                            seed=args.seed, algo=args.algo, online_percent=args.online,
                            steps_per_epoch=args.steps_per_epoch, overrides=args.overrides, env_id=args.env,
                            ros=not args.in_process, namespace=args.namespace, overwrite=args.overwrite,
-                           tensorboard=not args.no_tensorboard, checkpoint_every=args.checkpoint_every)
+                           tensorboard=not args.no_tensorboard, checkpoint_every=args.checkpoint_every,
+                           evaluation=args.evaluation or "inline")
 
 
 def cmd_teach(args: argparse.Namespace) -> int:

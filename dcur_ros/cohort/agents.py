@@ -126,7 +126,8 @@ class CohortAgent:
         self.act_limit = self.spec.act_limit
         self.low = np.asarray(self.spec.action_low, dtype=np.float64)
         self.high = np.asarray(self.spec.action_high, dtype=np.float64)
-        self.generators = [torch.Generator(device=self.device).manual_seed(int(seed)) for seed in seeds]
+        self.seeds = tuple(int(seed) for seed in seeds)
+        self.generators = [torch.Generator(device=self.device).manual_seed(seed) for seed in self.seeds]
         self.stats = CohortStats(self.members, self.device)
         self._exports: list[tuple[Binding, list[torch.optim.Optimizer], MemberAdam | None]] = []
         self._obs_staging: torch.Tensor | None = None

@@ -5,7 +5,10 @@ Each member runs its `episodes` deterministic test episodes in its own test envi
 for one agent; at every step the members still testing act together through one
 `CohortAgent.act` call (one forward for all, and on a GPU one host sync), then each
 steps its own environment. A member that has finished its episodes draws no more
-random numbers, so each member's results equal its own evaluation.
+random numbers, so each member's results equal its own evaluation. BCQ draws its test
+latents, as a single run's test episodes do (`dcur_ros.evaluator.policy_snapshot`), from
+generators seeded with `evaluation_seed(member seed, epoch)`, leaving the members' own
+acting streams alone.
 """
 
 from __future__ import annotations
@@ -14,8 +17,10 @@ import time
 from collections.abc import Sequence
 
 import numpy as np
+import torch
 
 from dcur_ros.cohort.agents import CohortAgent
+from dcur_ros.evaluator import evaluation_seed
 from dcur_ros.transitions import EnvPort, EvaluationResult
 
 
@@ -23,6 +28,21 @@ def evaluate_cohort(agent: CohortAgent, test_envs: Sequence[EnvPort], episodes: 
                     epoch: int, env_steps: Sequence[int], gradient_steps: int,
                     start_time: float) -> list[EvaluationResult]:
     """One `EvaluationResult` per member, as `evaluate` gives it for that member alone."""
+    own_generators = getattr(agent, "act_generators", None)
+    if own_generators is not None:
+        agent.act_generators = [torch.Generator(device=g.device).manual_seed(evaluation_seed(seed, epoch))
+                                for g, seed in zip(own_generators, agent.seeds, strict=True)]
+    try:
+        return _test_episodes(agent, test_envs, episodes, max_ep_len, epoch, env_steps, gradient_steps,
+                              start_time)
+    finally:
+        if own_generators is not None:
+            agent.act_generators = own_generators
+
+
+def _test_episodes(agent: CohortAgent, test_envs: Sequence[EnvPort], episodes: int, max_ep_len: int,
+                   epoch: int, env_steps: Sequence[int], gradient_steps: int,
+                   start_time: float) -> list[EvaluationResult]:
     members = len(test_envs)
     unused = [np.random.default_rng(0)] * members  # deterministic actions draw nothing from these
     returns: list[list[float]] = [[] for _ in range(members)]

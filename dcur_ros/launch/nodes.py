@@ -116,6 +116,9 @@ TEACHER = NodeKind("teacher", "the TD3/SAC online loop, stepping the simulator; 
     NodeParameter("evaluator", STRING, "local", "where the test episodes run: local (a copy of the "
                   "simulator's test environment in this process, built from sim/describe) or simulator "
                   "(sim/eval/* round trips, e.g. for a robot's driver)"),
+    NodeParameter("evaluation", STRING, "inline", "when the test episodes run: inline (at the end of each "
+                  "epoch), concurrent (on a thread beside the next epoch's training; same results) or auto "
+                  "(concurrent when this process may use 2 cores)"),
     NodeParameter("compression", STRING, "none", "the bag's chunk compression, recorded in config.json "
                   "(the logger applies it)"),
     NodeParameter("max_bag_size", INTEGER, 0, "the bag's split size, recorded in config.json (the logger "
@@ -152,6 +155,9 @@ STUDENT = NodeKind("student", "the student loop, fed by the player; X% online st
                   "after the last (0: never)"),
     NodeParameter("resume", BOOL, False, "continue from the last checkpoint in out (the simulator must be "
                   "restored from it too)"),
+    NodeParameter("evaluation", STRING, "inline", "when the test episodes run: inline (at the end of each "
+                  "epoch), concurrent (on a thread beside the next epoch's training; same results) or auto "
+                  "(concurrent when this process may use 2 cores)"),
     NodeParameter("device", STRING, "cpu", "where the networks live: cpu, cuda or auto (cuda when a GPU is "
                   "visible)"),
     NodeParameter("cohort", STRING, "", "a cohort in this one node: a JSON list of its members, "

@@ -120,7 +120,7 @@ def teach_nodes(run: TeachRun, restore: Path | None = None) -> list[NodeSpec]:
                     "wait_for_logger": True, "tensorboard": run.tensorboard,
                     "checkpoint_every": run.checkpoint_every, "resume": restore is not None,
                     "compression": run.compression, "max_bag_size": run.max_bag_size,
-                    **hyperparameter_values(run.config)},
+                    "evaluation": run.evaluation, **hyperparameter_values(run.config)},
     }
     params_file = write_parameters_file(run.out / PARAMETERS_FILE, params)
     logs = run.out / LOGS_DIR
@@ -150,7 +150,8 @@ def learn_nodes(run: LearnRun, env_id: str, restore: Path | None = None) -> list
         "student": {"algo": run.algo, "curriculum": run.curriculum.spec, "online": run.online_percent,
                     "out": str(run.out.resolve()), "overwrite": True, "bag": str(run.bag.resolve()),
                     "tensorboard": run.tensorboard, "checkpoint_every": run.checkpoint_every,
-                    "resume": restore is not None, **hyperparameter_values(run.config)},
+                    "resume": restore is not None, "evaluation": run.evaluation,
+                    **hyperparameter_values(run.config)},
     }
     params_file = write_parameters_file(run.out / PARAMETERS_FILE, params)
     logs = run.out / LOGS_DIR

@@ -78,7 +78,7 @@ def execute_teach(run: TeachRun, env: EnvPort, test_env: EnvPort, sink: Transiti
             checkpoint = Checkpointer(run.out, agent, "teacher", before=before_checkpoint, start=resume)
         records = run_teacher(agent, run.config.train, env, test_env, sink=sink, on_epoch=log_epoch,
                               checkpoint=checkpoint, checkpoint_every=run.checkpoint_every,
-                              resume=None if resume is None else resume.loop)
+                              resume=None if resume is None else resume.loop, evaluation=run.evaluation)
     save_agent(run.out / POLICY_FILE, agent, run.config, spec)
     return records
 
@@ -124,6 +124,6 @@ def execute_learn(run: LearnRun, data: Any, online_env: EnvPort | None, test_env
         records = run_student(agent, run.config.train, data, online_env if run.online_percent else None,
                               run.online_percent, test_env, on_epoch=log_epoch, checkpoint=checkpoint,
                               checkpoint_every=run.checkpoint_every,
-                              resume=None if resume is None else resume.loop)
+                              resume=None if resume is None else resume.loop, evaluation=run.evaluation)
     save_agent(run.out / POLICY_FILE, agent, run.config, spec)
     return records

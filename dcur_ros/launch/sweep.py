@@ -53,8 +53,8 @@ PLAN_FILE = "plan.json"
 RUNS_DIR = "runs"
 LOGS_DIR = "logs"
 STOP_GRACE_S = 20.0
-IGNORED_FOR_IDENTITY = ("namespace", "overwrite", "out")
-"""A run's description minus these (random or bookkeeping) must match its recorded one."""
+IGNORED_FOR_IDENTITY = ("namespace", "overwrite", "out", "evaluation")
+"""A run's description minus these (random, bookkeeping, or how it ran) must match its recorded one."""
 COHORTS_DIR = "cohorts"
 DEFAULT_MAX_COHORT = 20
 """Members per cohort at most: about where a CPU core's gain from batching levels off."""

@@ -18,7 +18,8 @@ they are the same experiment:
 
 Fields in `NON_DEFINING` never block pooling: where the run was written (out,
 namespace, overwrite), how it ran (ros, producer: ROS and in-process give identical
-results), versions, a sweep's bookkeeping ("sweep"), torch_threads and the seed.
+results), versions, a sweep's bookkeeping ("sweep"), torch_threads, where the test
+episodes ran ("evaluation": inline and concurrent give identical results) and the seed.
 
 `plan` splits students into tables: runs that would share a table must agree on every
 field except curriculum and seed, unless `group_by` names the fields to split by.
@@ -59,7 +60,7 @@ STUDENT_ALGO = "algo_name"
 
 NON_DEFINING = frozenset({
     "command", "out", "namespace", "overwrite", "ros", "producer", "versions", "sweep", "seed",
-    "train.seed", "train.torch_threads", "teacher_provenance",
+    "train.seed", "train.torch_threads", "teacher_provenance", "evaluation",
 })
 """Config entries that never block pooling (teacher_provenance is read into teacher_algo)."""
 

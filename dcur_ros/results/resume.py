@@ -91,8 +91,9 @@ class Checkpointer:
     """The `checkpoint` callback of the teacher or student loop, writing OUT/checkpoint.
 
     `before(state)` runs first (over ROS: wait until the logger has the checkpoint's
-    messages on disk). `start` is the checkpoint the run resumed from (its buffer rows
-    are on disk already).
+    messages on disk). The agent saved is `state.agent_state` when the loop set it (the
+    agent at the epoch's end, as its evaluation's snapshot holds it), else `agent` now.
+    `start` is the checkpoint the run resumed from (its buffer rows are on disk already).
     """
 
     def __init__(self, out: Path, agent: Any, kind: str, *, before: Callable[[Any], None] | None = None,
@@ -133,13 +134,15 @@ class Checkpointer:
                     os.fsync(handle.fileno())
                 self.rows_on_disk = rows
         loop = {f.name: getattr(state, f.name) for f in dataclasses.fields(state)
-                if f.name not in ("buffer", "student")}
+                if f.name not in ("buffer", "student", "agent_state")}
         for key in ("train_env", "test_env", "online_env"):
             if isinstance(loop.get(key), EnvState):
                 loop[key] = loop[key].to_dict()
         dims = None if buffer is None else [buffer.obs_dim, buffer.act_dim, buffer.capacity]
+        # The loops hand over the agent as it was at the epoch's end (training may have gone on).
+        agent_state = self.agent.state_dict() if state.agent_state is None else state.agent_state
         payload = {"format": FORMAT, "kind": self.kind, "epoch": int(state.epoch),
-                   "agent": self.agent.state_dict(), "loop": loop, "buffer_rows": rows, "buffer_dims": dims,
+                   "agent": agent_state, "loop": loop, "buffer_rows": rows, "buffer_dims": dims,
                    **self.meta}
         if self.kind == "teacher":
             payload["bag"] = {"transitions": int(state.env_steps), "episodes": int(state.episodes),

@@ -1,0 +1,191 @@
+"""Test episodes off the training path: an evaluator that owns the test environment.
+
+At the end of epoch k the loop hands the evaluator a *policy snapshot* (a deep copy of
+the agent, taken right then) and a job (the test episodes, for a student maybe the
+overlap measurement). The evaluator runs the job on its own test environment and
+gives back, in epoch order, what the job returned together with the test
+environment's `EnvState` after it. Two kinds:
+
+* `inline`: the job runs at once, in the caller's thread (what the loops always did).
+* `concurrent`: the job runs on one background thread while epoch k+1 trains. At most
+  one job runs at a time, in submission order, so the test environment sees exactly
+  the episodes it would see inline.
+
+Why a thread and not a process: the heavy parts of both sides release the GIL
+(torch's kernels in the updates and in `act`, MuJoCo's `mj_step`), and a thread shares
+the test environment object the launcher already built and restored (in-process, and
+the ROS nodes' local copy built from the simulator's description) with no pickling of
+snapshots, no second interpreter and no environment to rebuild and replay in a child.
+Measured on Hopper-v5 (TD3, 256x256, one torch thread), training steps beside a
+stream of test steps: a thread and a forked process did the same work in the same
+wall time, so the process buys nothing for its cost. Neither helps when no core is
+free (a sweep running N jobs on N cores): two busy threads on one core only add
+switching; hence `auto` and the run option `evaluation` (`dcur_ros.run`).
+
+Identical results in both modes, bit for bit:
+
+* the snapshot is taken at the same point (the end of the epoch's last update) and
+  the job only reads it, so training never sees the evaluation and vice versa;
+* evaluation draws from none of the training streams: TD3's and SAC's deterministic
+  `act` draws nothing, and BCQ's `act`, which draws fresh latents at every call from
+  the agent's own `act_generator`, acts on a snapshot whose generator is reseeded
+  with `evaluation_seed(seed, epoch)`, in both modes. (Before this module, inline
+  evaluation advanced the same generator the online student explores with; now the
+  test latents of epoch k are their own stream and online BCQ exploration is not
+  shifted by test episodes.)
+* the results are emitted by the caller's thread, in epoch order, so the CSV rows,
+  the bag's evaluation messages and `on_epoch` see the same sequence.
+
+Not thread-safe, hence always inline: the student's overlap measurement
+(`train.overlap_states > 0`), whose classifier seeds its initialisation through
+`torch.random.fork_rng`, a change of the global torch RNG the training thread draws
+from; and test episodes over the simulator's services (`evaluator: simulator` over
+ROS), which share the node's executor with the training environment.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from collections import deque
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
+
+import numpy as np
+
+from dcur_ros.envstate import CountingEnv, EnvState
+from dcur_ros.errors import DcurError
+
+if TYPE_CHECKING:
+    from dcur_ros.algos import Agent
+
+EVALUATION_MODES = ("inline", "concurrent", "auto")
+"""`inline`: test episodes at the end of each epoch; `concurrent`: beside the next epoch's
+training; `auto`: concurrent when this process may use at least two cores."""
+
+Result = TypeVar("Result")
+Job = Callable[["Agent", CountingEnv], Result]
+"""What runs on the test environment: `job(policy_snapshot, test_env)`."""
+
+
+def check_evaluation_mode(mode: str) -> str:
+    """`mode` if it is one of EVALUATION_MODES; DcurError otherwise."""
+    if mode not in EVALUATION_MODES:
+        raise DcurError(f"evaluation is one of {', '.join(EVALUATION_MODES)}, got {mode!r}")
+    return mode
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def resolve_evaluation_mode(mode: str, cores: int | None = None) -> str:
+    """`inline` or `concurrent`: `auto` is concurrent when at least 2 cores are usable."""
+    check_evaluation_mode(mode)
+    if mode != "auto":
+        return mode
+    return "concurrent" if (usable_cores() if cores is None else cores) >= 2 else "inline"
+
+
+def evaluation_seed(seed: int, epoch: int) -> int:
+    """The seed of epoch `epoch`'s test-time randomness (BCQ's latents): 63 bits from (seed, epoch)."""
+    entropy = int(seed) & (2**64 - 1)
+    state = np.random.SeedSequence(entropy, spawn_key=(0xE7A1, int(epoch))).generate_state(2, np.uint32)
+    return (int(state[0]) << 31) ^ int(state[1])
+
+
+def policy_snapshot(agent: Agent, seed: int, epoch: int) -> tuple[Agent, dict[str, Any]]:
+    """A deep copy of `agent` to test with, and the agent's state dict at this moment.
+
+    The state dict (for a checkpoint of this epoch) refers to the copy's tensors, which
+    acting never changes. A BCQ copy's latent generator then restarts from
+    `evaluation_seed(seed, epoch)`, so test episodes leave the agent's own stream alone.
+    """
+    snapshot = copy.deepcopy(agent)
+    agent_state = snapshot.state_dict()
+    act_generator = getattr(snapshot, "act_generator", None)
+    if act_generator is not None:
+        act_generator.manual_seed(evaluation_seed(seed, epoch))
+    return snapshot, agent_state
+
+
+@dataclass
+class Evaluated(Generic[Result]):
+    """A finished job: its epoch, what it returned, the test env after it, the caller's context."""
+
+    epoch: int
+    result: Result
+    test_env: EnvState
+    context: Any
+
+
+class Evaluator(Generic[Result]):
+    """Runs jobs on `test_env`, inline or on a background thread; `on_done` gets them in order.
+
+    `submit` hands over a job; `deliver()` passes every job done so far, oldest first,
+    to `on_done` (never waiting); `close()` waits for the rest and delivers them too.
+    As a context manager it closes on the way out, also when the loop raised: the
+    evaluation in flight is finished and delivered, never lost.
+    """
+
+    def __init__(self, test_env: CountingEnv, mode: str, on_done: Callable[[Evaluated], None]) -> None:
+        self.test_env = test_env
+        self.mode = resolve_evaluation_mode(mode)
+        self.on_done = on_done
+        self.pending: deque[tuple[int, Future, Any]] = deque()
+        self.pool = None
+        if self.mode == "concurrent":
+            self.pool = ThreadPoolExecutor(1, thread_name_prefix="dcur-eval")
+
+    def _run(self, job: Job, policy: Agent) -> tuple[Result, EnvState]:
+        result = job(policy, self.test_env)
+        return result, self.test_env.state()
+
+    def submit(self, epoch: int, policy: Agent, job: Job, context: Any = None) -> None:
+        """Run `job(policy, test_env)`: now (inline), or after the jobs before it (on the thread)."""
+        if self.pool is not None:
+            future = self.pool.submit(self._run, job, policy)
+        else:
+            future = Future()
+            future.set_result(self._run(job, policy))
+        self.pending.append((epoch, future, context))
+
+    def deliver(self, wait: bool = False) -> None:
+        """Hand the jobs done so far (all of them with `wait`) to `on_done`; a job's error is raised here."""
+        while self.pending and (wait or self.pending[0][1].done()):
+            epoch, future, context = self.pending[0]
+            result, test_env = future.result()
+            self.pending.popleft()
+            self.on_done(Evaluated(epoch, result, test_env, context))
+
+    def close(self) -> None:
+        """Wait for every job, deliver it, end the thread."""
+        try:
+            self.deliver(wait=True)
+        finally:
+            if self.pool is not None:
+                self.pool.shutdown(wait=True)
+
+    def __enter__(self) -> Evaluator:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def test_episodes(episodes: int, max_ep_len: int, epoch: int, env_steps: int, gradient_steps: int,
+                  start_time: float) -> Job:
+    """The job of an epoch's test episodes: `evaluate` with the epoch's counters fixed now."""
+    from dcur_ros.evaluation import evaluate
+
+    def job(policy: Agent, test_env: CountingEnv) -> Any:
+        return evaluate(policy, test_env, episodes, max_ep_len, epoch=epoch, env_steps=env_steps,
+                        gradient_steps=gradient_steps, start_time=start_time)
+
+    return job
