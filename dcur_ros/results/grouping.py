@@ -19,7 +19,9 @@ they are the same experiment:
 Fields in `NON_DEFINING` never block pooling: where the run was written (out,
 namespace, overwrite), how it ran (ros, producer: ROS and in-process give identical
 results), versions, a sweep's bookkeeping ("sweep"), torch_threads, where the test
-episodes ran ("evaluation": inline and concurrent give identical results) and the seed.
+episodes ran ("evaluation": inline and concurrent give identical results), whether it
+trained in a cohort ("cohort": on CPU a member equals its single run), checkpointing,
+TensorBoard, and the seed.
 
 `plan` splits students into tables: runs that would share a table must agree on every
 field except curriculum and seed, unless `group_by` names the fields to split by.
@@ -60,9 +62,11 @@ STUDENT_ALGO = "algo_name"
 
 NON_DEFINING = frozenset({
     "command", "out", "namespace", "overwrite", "ros", "producer", "versions", "sweep", "seed",
-    "train.seed", "train.torch_threads", "teacher_provenance", "evaluation",
+    "train.seed", "train.torch_threads", "teacher_provenance", "evaluation", "cohort", "checkpoint_every",
+    "tensorboard",
 })
-"""Config entries that never block pooling (teacher_provenance is read into teacher_algo)."""
+"""Config entries that never block pooling (teacher_provenance is read into teacher_algo): how a run
+was trained (alone or in a cohort, checkpointed, logged to TensorBoard) changes none of its results."""
 
 ALIASES = {
     "env": ENV, "online": ONLINE, "algo": STUDENT_ALGO, "student_algo": STUDENT_ALGO,
