@@ -216,6 +216,22 @@ def test_online_refused_then_split_into_blocks(tmp_path: Path) -> None:
     assert table.rows[1].cells[0][0].mean == pytest.approx(95.5)
 
 
+def test_cohort_members_pool_with_single_runs(tmp_path: Path) -> None:
+    """How a run trained (in a cohort, checkpointed, with TensorBoard, evaluation thread) splits nothing."""
+    teacher = fake_runs.teacher(tmp_path / "t")
+    fake_runs.student(tmp_path / "alone", teacher / "bag", [1.0] * 2, seed=90, checkpoint_every=1,
+                      tensorboard=True, evaluation="inline")
+    fake_runs.student(tmp_path / "member", teacher / "bag", [3.0] * 2, seed=91, checkpoint_every=0,
+                      tensorboard=False, evaluation="concurrent",
+                      cohort={"out": str(tmp_path / "c"), "members": 2, "index": 1, "device": "cpu"})
+    (table,) = report.load_report(tmp_path).tables
+    assert len(table.rows) == 1 and table.rows[0].cells[0][0].mean == pytest.approx(2.0)
+    # A field that does define the experiment still refuses.
+    fake_runs.student(tmp_path / "other", teacher / "bag", [5.0] * 2, seed=92, algo_config={"gamma": 0.9})
+    with pytest.raises(DcurError, match=r"algo\.gamma"):
+        report.load_report(tmp_path)
+
+
 def test_hyperparameter_refused_then_one_table_per_value(tmp_path: Path) -> None:
     teacher = fake_runs.teacher(tmp_path / "t")
     for batch in (100, 256):
