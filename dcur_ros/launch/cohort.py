@@ -15,6 +15,7 @@ gets its own training and test environment, seeded as its single run's.
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -41,9 +42,8 @@ def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort
     """Train every member from `data` (a `CohortData`); member m tests in `test_envs[m]`."""
     from dcur_ros.cohort.agents import make_cohort_agent, resolve_device
     from dcur_ros.cohort.loop import run_cohort
+    from dcur_ros.launch.runs import epoch_logger
     from dcur_ros.results.checkpoint import POLICY_FILE, save_agent
-    from dcur_ros.results.runlog import RunLog
-    from dcur_ros.results.tensorboard import open_tensorboard
 
     members = cohort.members
     if len(test_envs) != len(members):
@@ -53,29 +53,22 @@ def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort
     first = members[0]
     agent = make_cohort_agent(first.algo, spec, first.config.algo, cohort.seeds, device)
     if teacher_provenance is None:
-        from dcur_ros.bag.reader import check_bag_dir, read_custom_data
-        from dcur_ros.bag.schema import decode_provenance
+        from dcur_ros.launch.runs import bag_provenance
 
-        # Over ROS the student never opens the bag; its metadata still names the teacher data.
-        teacher_provenance = decode_provenance(read_custom_data(check_bag_dir(first.bag)))
+        teacher_provenance = bag_provenance(first.bag)
     with contextlib.ExitStack() as stack:
-        logs = []
+        writers = []
         for index, member in enumerate(members):
             document = {**member.to_dict(), "env_id": spec.env_id, "producer": member.producer,
                         "teacher_size": data.teacher.n, "teacher_provenance": dict(teacher_provenance),
                         "cohort": {"out": str(cohort.out), "members": len(members), "index": index,
                                    "device": str(device)}}
+            passed_on = None if on_epoch is None else functools.partial(on_epoch, index)
             # Member directories were prepared with the cohort's (see cohort_in_process / the launcher).
-            runlog = stack.enter_context(RunLog(member.out, document, overwrite=True))
-            board = stack.enter_context(open_tensorboard(member.out, member.tensorboard, True))
-            logs.append((runlog, board))
+            writers.append(stack.enter_context(epoch_logger(member, document, True, None, passed_on)))
 
         def log_epoch(m: int, record: EpochRecord, evaluation: EvaluationResult) -> None:
-            runlog, board = logs[m]
-            runlog.write_epoch(record, evaluation)
-            board.write_epoch(record)
-            if on_epoch is not None:
-                on_epoch(m, record, evaluation)
+            writers[m](record, evaluation)
 
         records = run_cohort(agent, [m.config.train for m in members], data,
                              online_envs if first.online_percent else None, first.online_percent, test_envs,

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable, Iterator
-from typing import Any
+from typing import Any, TypeVar
 
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord
@@ -22,6 +22,8 @@ from dcur_ros.launch.runs import execute_learn, execute_teach
 from dcur_ros.run import LearnRun, TeachRun, prepare_out_dir, teacher_provenance
 from dcur_ros.sim import EVAL_SEED_OFFSET, Simulator
 from dcur_ros.transitions import EvaluationResult
+
+RunT = TypeVar("RunT", TeachRun, LearnRun)
 
 
 def make_envs(env_id: str, seed: int, max_ep_len: int) -> tuple[Simulator, Simulator]:
@@ -76,18 +78,30 @@ def is_complete(run: TeachRun | LearnRun, loaded: Any) -> bool:
     return loaded is not None and loaded.epoch >= run.config.train.epochs
 
 
+def _begin(run: RunT) -> tuple[RunT, Any] | None:
+    """`run` as it runs here (in-process) and the checkpoint it resumes from; None: nothing left to do.
+
+    A fresh run's directory is checked (and emptied with `overwrite`) here.
+    """
+    if run.ros:
+        run = run.replace(ros=False, namespace="")
+    loaded = resume_checkpoint(run)
+    if is_complete(run, loaded):
+        return None
+    if loaded is None:
+        prepare_out_dir(run.out, run.overwrite or run.resume)
+    return run, loaded
+
+
 def teach_in_process(run: TeachRun, show_progress: bool = True) -> None:
     from dcur_ros.bag.writer import BagWriter
     from dcur_ros.envstate import restore_simulator
     from dcur_ros.results.resume import prepare_bag
 
-    if run.ros:
-        run = run.replace(ros=False, namespace="")
-    loaded = resume_checkpoint(run)
-    if is_complete(run, loaded):
+    begun = _begin(run)
+    if begun is None:
         return
-    if loaded is None:
-        prepare_out_dir(run.out, run.overwrite or run.resume)
+    run, loaded = begun
     env, test_env = make_envs(run.env_id, run.seed, run.config.train.max_ep_len)
     try:
         if loaded is not None:
@@ -115,13 +129,10 @@ def learn_in_process(run: LearnRun, show_progress: bool = True) -> None:
     from dcur_ros.envstate import restore_simulator
     from dcur_ros.learn import InProcessStudentData, check_teacher_data
 
-    if run.ros:
-        run = run.replace(ros=False, namespace="")
-    loaded = resume_checkpoint(run)
-    if is_complete(run, loaded):
+    begun = _begin(run)
+    if begun is None:
         return
-    if loaded is None:
-        prepare_out_dir(run.out, run.overwrite or run.resume)
+    run, loaded = begun
     bag = load_teacher_bag(run.bag)
     env_id = run.env_id or str(bag.provenance.get("dcur.env_id") or "")
     if not env_id:

@@ -97,6 +97,12 @@ LOGGER = NodeKind("logger", "records `transitions`, `episodes` and `evaluations`
     NodeParameter("repair_timeout", DOUBLE, 10.0, "seconds a gap may stay open, after the producer was "
                   "asked to send again, before the logger fails"),
 ))
+EVALUATION = NodeParameter(
+    "evaluation", STRING, "inline", "when the test episodes run: inline (at the end of each epoch), "
+    "concurrent (on a thread beside the next epoch's training; same results) or auto (concurrent when "
+    "this process may use 2 cores)")
+"""The teacher's and the student's `evaluation` parameter (`dcur_ros.evaluator`)."""
+
 TEACHER = NodeKind("teacher", "the TD3/SAC online loop, stepping the simulator; publishes `evaluations`", (
     NodeParameter("algo", STRING, "td3", "teacher algorithm: td3 or sac"),
     NodeParameter("env_id", STRING, "", "the environment the simulator must have (empty: any)", "--env"),
@@ -116,9 +122,7 @@ TEACHER = NodeKind("teacher", "the TD3/SAC online loop, stepping the simulator; 
     NodeParameter("evaluator", STRING, "local", "where the test episodes run: local (a copy of the "
                   "simulator's test environment in this process, built from sim/describe) or simulator "
                   "(sim/eval/* round trips, e.g. for a robot's driver)"),
-    NodeParameter("evaluation", STRING, "inline", "when the test episodes run: inline (at the end of each "
-                  "epoch), concurrent (on a thread beside the next epoch's training; same results) or auto "
-                  "(concurrent when this process may use 2 cores)"),
+    EVALUATION,
     NodeParameter("compression", STRING, "none", "the bag's chunk compression, recorded in config.json "
                   "(the logger applies it)"),
     NodeParameter("max_bag_size", INTEGER, 0, "the bag's split size, recorded in config.json (the logger "
@@ -155,9 +159,7 @@ STUDENT = NodeKind("student", "the student loop, fed by the player; X% online st
                   "after the last (0: never)"),
     NodeParameter("resume", BOOL, False, "continue from the last checkpoint in out (the simulator must be "
                   "restored from it too)"),
-    NodeParameter("evaluation", STRING, "inline", "when the test episodes run: inline (at the end of each "
-                  "epoch), concurrent (on a thread beside the next epoch's training; same results) or auto "
-                  "(concurrent when this process may use 2 cores)"),
+    EVALUATION,
     NodeParameter("device", STRING, "cpu", "where the networks live: cpu, cuda or auto (cuda when a GPU is "
                   "visible)"),
     NodeParameter("cohort", STRING, "", "a cohort in this one node: a JSON list of its members, "

@@ -17,30 +17,66 @@ a teacher's bag) must already have been brought to the checkpoint by the launche
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord
 from dcur_ros.run import LearnRun, TeachRun
-from dcur_ros.transitions import EnvPort, EvaluationResult, TransitionSink
+from dcur_ros.transitions import EnvPort, EnvSpec, EvaluationResult, TransitionSink
 
 OnEpoch = Callable[[EpochRecord, EvaluationResult], None]
 
 
-def _open_logs(stack: contextlib.ExitStack, run: TeachRun | LearnRun, document: dict[str, Any],
-               overwrite: bool, resume: Any) -> tuple[Any, Any]:
-    """The run log and TensorBoard log of a run; a resumed run keeps its rows up to the checkpoint."""
+@contextlib.contextmanager
+def epoch_logger(run: TeachRun | LearnRun, document: dict[str, Any], overwrite: bool, resume: Any,
+                 on_epoch: OnEpoch | None) -> Iterator[OnEpoch]:
+    """Open the run log and TensorBoard log of `run`; yield the callback that writes an epoch to both.
+
+    A resumed run (`resume`, a loaded checkpoint) keeps its rows up to the checkpoint's
+    epoch. The callback passes each epoch on to `on_epoch`.
+    """
     from dcur_ros.results.resume import reopen_runlog
     from dcur_ros.results.runlog import RunLog
     from dcur_ros.results.tensorboard import open_tensorboard
 
-    if resume is None:
-        # RunLog first: it refuses a non-empty run directory, which OUT/tensorboard would make it.
-        runlog = stack.enter_context(RunLog(run.out, document, overwrite=overwrite))
-        return runlog, stack.enter_context(open_tensorboard(run.out, run.tensorboard, overwrite))
-    board = stack.enter_context(open_tensorboard(run.out, run.tensorboard, True))
-    return stack.enter_context(reopen_runlog(run.out, document, resume.epoch, board)), board
+    with contextlib.ExitStack() as stack:
+        if resume is None:
+            # RunLog first: it refuses a non-empty run directory, which OUT/tensorboard would make it.
+            runlog = stack.enter_context(RunLog(run.out, document, overwrite=overwrite))
+            board = stack.enter_context(open_tensorboard(run.out, run.tensorboard, overwrite))
+        else:
+            board = stack.enter_context(open_tensorboard(run.out, run.tensorboard, True))
+            runlog = stack.enter_context(reopen_runlog(run.out, document, resume.epoch, board))
+
+        def log_epoch(record: EpochRecord, evaluation: EvaluationResult) -> None:
+            runlog.write_epoch(record, evaluation)
+            board.write_epoch(record)
+            if on_epoch is not None:
+                on_epoch(record, evaluation)
+
+        yield log_epoch
+
+
+def _agent(run: TeachRun | LearnRun, spec: EnvSpec, resume: Any) -> Any:
+    """The run's agent, seeded as the run says, with the checkpoint's state when resuming."""
+    from dcur_ros.algos import make_agent
+
+    agent = make_agent(run.algo, spec, run.config.algo, run.seed)
+    if resume is not None:
+        agent.load_state_dict(resume.agent_state)
+    return agent
+
+
+def _checkpointer(run: TeachRun | LearnRun, agent: Any, kind: str, resume: Any,
+                  before: Callable[[Any], None] | None = None) -> Any:
+    """What writes the run's checkpoints (None when `checkpoint_every` is 0)."""
+    from dcur_ros.results.resume import Checkpointer
+
+    if not run.checkpoint_every:
+        return None
+    return Checkpointer(run.out, agent, kind, before=before, start=resume)
 
 
 def execute_teach(run: TeachRun, env: EnvPort, test_env: EnvPort, sink: TransitionSink | None,
@@ -51,33 +87,19 @@ def execute_teach(run: TeachRun, env: EnvPort, test_env: EnvPort, sink: Transiti
     `resume` is a loaded checkpoint (`dcur_ros.results.resume.load_checkpoint`) to continue
     from; `before_checkpoint(state)` runs before each checkpoint is written.
     """
-    from dcur_ros.algos import make_agent
     from dcur_ros.results.checkpoint import POLICY_FILE, save_agent
-    from dcur_ros.results.resume import Checkpointer
     from dcur_ros.teach import run_teacher
 
     spec = env.spec
     if spec.env_id != run.env_id:
         raise DcurError(f"the run is for {run.env_id}, but the environment is {spec.env_id}")
-    agent = make_agent(run.algo, spec, run.config.algo, run.seed)
-    if resume is not None:
-        agent.load_state_dict(resume.agent_state)
+    agent = _agent(run, spec, resume)
     document = {**run.to_dict(), "producer": run.producer}
     overwrite = run.overwrite if overwrite is None else overwrite
-    with contextlib.ExitStack() as stack:
-        runlog, board = _open_logs(stack, run, document, overwrite, resume)
-
-        def log_epoch(record: EpochRecord, evaluation: EvaluationResult) -> None:
-            runlog.write_epoch(record, evaluation)
-            board.write_epoch(record)
-            if on_epoch is not None:
-                on_epoch(record, evaluation)
-
-        checkpoint = None
-        if run.checkpoint_every:
-            checkpoint = Checkpointer(run.out, agent, "teacher", before=before_checkpoint, start=resume)
+    with epoch_logger(run, document, overwrite, resume, on_epoch) as log_epoch:
         records = run_teacher(agent, run.config.train, env, test_env, sink=sink, on_epoch=log_epoch,
-                              checkpoint=checkpoint, checkpoint_every=run.checkpoint_every,
+                              checkpoint=_checkpointer(run, agent, "teacher", resume, before_checkpoint),
+                              checkpoint_every=run.checkpoint_every,
                               resume=None if resume is None else resume.loop, evaluation=run.evaluation)
     save_agent(run.out / POLICY_FILE, agent, run.config, spec)
     return records
@@ -90,40 +112,29 @@ def execute_learn(run: LearnRun, data: Any, online_env: EnvPort | None, test_env
 
     `resume` is a loaded student checkpoint to continue from.
     """
-    from dcur_ros.algos import make_agent
     from dcur_ros.learn import run_student
     from dcur_ros.results.checkpoint import POLICY_FILE, save_agent
-    from dcur_ros.results.resume import Checkpointer
 
     spec = test_env.spec
-    agent = make_agent(run.algo, spec, run.config.algo, run.seed)
-    if resume is not None:
-        agent.load_state_dict(resume.agent_state)
-    document = {**run.to_dict(), "env_id": spec.env_id, "producer": run.producer,
-                "teacher_size": data.teacher.n}
+    agent = _agent(run, spec, resume)
     if teacher_provenance is None:
-        from dcur_ros.bag.reader import check_bag_dir, read_custom_data
-        from dcur_ros.bag.schema import decode_provenance
-
-        # Over ROS the student never opens the bag; its metadata still names the teacher data.
-        teacher_provenance = decode_provenance(read_custom_data(check_bag_dir(run.bag)))
-    document["teacher_provenance"] = dict(teacher_provenance)
+        teacher_provenance = bag_provenance(run.bag)
+    document = {**run.to_dict(), "env_id": spec.env_id, "producer": run.producer,
+                "teacher_size": data.teacher.n, "teacher_provenance": dict(teacher_provenance)}
     overwrite = run.overwrite if overwrite is None else overwrite
-    with contextlib.ExitStack() as stack:
-        runlog, board = _open_logs(stack, run, document, overwrite, resume)
-
-        def log_epoch(record: EpochRecord, evaluation: EvaluationResult) -> None:
-            runlog.write_epoch(record, evaluation)
-            board.write_epoch(record)
-            if on_epoch is not None:
-                on_epoch(record, evaluation)
-
-        checkpoint = None
-        if run.checkpoint_every:
-            checkpoint = Checkpointer(run.out, agent, "student", start=resume)
+    with epoch_logger(run, document, overwrite, resume, on_epoch) as log_epoch:
         records = run_student(agent, run.config.train, data, online_env if run.online_percent else None,
-                              run.online_percent, test_env, on_epoch=log_epoch, checkpoint=checkpoint,
+                              run.online_percent, test_env, on_epoch=log_epoch,
+                              checkpoint=_checkpointer(run, agent, "student", resume),
                               checkpoint_every=run.checkpoint_every,
                               resume=None if resume is None else resume.loop, evaluation=run.evaluation)
     save_agent(run.out / POLICY_FILE, agent, run.config, spec)
     return records
+
+
+def bag_provenance(bag: Path) -> dict[str, Any]:
+    """The teacher data's provenance from the bag's metadata (over ROS a student never opens the bag)."""
+    from dcur_ros.bag.reader import check_bag_dir, read_custom_data
+    from dcur_ros.bag.schema import decode_provenance
+
+    return decode_provenance(read_custom_data(check_bag_dir(bag)))
