@@ -21,6 +21,7 @@ next call first waits for the service to be lost and found again (`_resync`).
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 import rclpy
@@ -161,3 +162,36 @@ def local_test_env(simulator: SimulatorClient):
         env.close()
         env = Simulator(env_id, seed + EVAL_SEED_OFFSET, limit, bool(answer.clip_actions))
     return env
+
+
+EVALUATORS = ("local", "simulator")
+
+
+def make_test_env(node: Node, executor: rclpy.executors.Executor, stop: StopFlag, evaluator: str,
+                  prefix: str = ""):
+    """The test environment `evaluator` names: local (a copy built here) or the simulator's sim/eval/*.
+
+    Local test episodes give the same results as the services, with no round trip per step.
+    """
+    if evaluator not in EVALUATORS:
+        raise DcurError(f"parameter evaluator is local or simulator, got {evaluator!r}")
+    client = SimulatorClient(node, executor, stop, prefix=prefix, evaluation=True)
+    if evaluator == "simulator":
+        node.get_logger().info(f"test episodes on the services of {client.name}")
+        return client
+    node.get_logger().info(f"test episodes on a local copy of the test environment of {client.name}")
+    return local_test_env(client)
+
+
+def services_evaluate_inline(run: Any, test_envs: Any) -> Any:
+    """`run` with inline evaluation when any test env is the simulator's services.
+
+    Those calls share this node's executor with training, so they cannot run on a thread;
+    asking for concurrent evaluation then is an error.
+    """
+    if not any(isinstance(env, SimulatorClient) for env in test_envs):
+        return run
+    if run.evaluation == "concurrent":
+        raise DcurError("evaluation concurrent needs evaluator local (the simulator's services are "
+                        "called from the training thread)")
+    return run.replace(evaluation="inline")

@@ -1,16 +1,20 @@
 """The student node: the student loop of `dcur_ros.learn`, fed by a player node.
 
 Teacher data arrives from the curriculum-gated player (`dcur_nodes.feed.PlayerFeed`);
-online steps (parameter `online` > 0) and the test episodes go to the student's own
-simulator (`sim/...` in the node's namespace), never the teacher's. It rebuilds the
+online steps (parameter `online` > 0) go to the student's own simulator (`sim/...` in
+the node's namespace), never the teacher's. The test episodes run, by default
+(`evaluator: local`), on a copy of that simulator's test environment built here from
+`sim/describe`, with the same results as its `sim/eval/*` services and no round trip
+per test step (`evaluator: simulator` uses the services). It rebuilds the
 run (`dcur_ros.run.LearnRun`) from its parameters and writes the same run files as
 `dcur learn --in-process`. Parameters: see `dcur node student --help`.
 
 With the `cohort` parameter (its members as JSON) one node hosts a whole cohort
 (`dcur_ros.run.LearnCohort`): its player plays the members' curricula (`curriculum` is
 them joined by ';') and releases by their union, each member samples its own window, and
-member i steps online and tests on its own simulator, `m<i>/sim/...` below this node's
-namespace. Each member writes the files of `dcur learn --in-process` for that cohort.
+member i steps online on its own simulator, `m<i>/sim/...` below this node's namespace,
+and tests on a local copy of its test environment (or on `m<i>/sim/eval/*`). Each
+member writes the files of `dcur learn --in-process` for that cohort.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ import sys
 from pathlib import Path
 
 import rclpy
-from dcur_nodes.clients import SimulatorClient
+from dcur_nodes.clients import SimulatorClient, make_test_env, services_evaluate_inline
 from dcur_nodes.common import StopFlag, declare_run_parameters, require, run_node, shutdown_ros
 from dcur_nodes.feed import PlayerFeed
 from rclpy.node import Node
@@ -96,7 +100,8 @@ def _learn_cohort(node: StudentNode, stop: StopFlag) -> int:
     executor = rclpy.executors.SingleThreadedExecutor()
     executor.add_node(node)
     count = len(cohort.members)
-    test_envs = [SimulatorClient(node, executor, stop, prefix=f"m{i}", evaluation=True) for i in range(count)]
+    evaluator = str(node.values["evaluator"])
+    test_envs = [make_test_env(node, executor, stop, evaluator, prefix=f"m{i}") for i in range(count)]
     online_envs = [SimulatorClient(node, executor, stop, prefix=f"m{i}") for i in range(count)] \
         if node.online else None
     spec = test_envs[0].spec
@@ -133,19 +138,14 @@ def _learn(stop: StopFlag) -> int:
                  online_percent=node.online)
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
-        test_env = SimulatorClient(node, executor, stop, evaluation=True)
+        test_env = make_test_env(node, executor, stop, str(node.values["evaluator"]))
         online_env = SimulatorClient(node, executor, stop) if node.online else None
         spec = test_env.spec
         train = node.config.train
         feed = PlayerFeed(node, executor, (spec.observation_dim, spec.action_dim), stop,
                           start_step=train.update_after, refresh_every=train.update_every,
                           curriculum=node.curriculum.spec)
-        run = node.run_for(spec.env_id, feed.bag)
-        if run.evaluation == "concurrent":
-            raise DcurError("evaluation concurrent: this node tests on the simulator's sim/eval/* services, "
-                            "which share its executor with training; use inline or auto")
-        # Test episodes over the services are called from the training thread: always inline.
-        run = run.replace(evaluation="inline")
+        run = services_evaluate_inline(node.run_for(spec.env_id, feed.bag), [test_env])
 
         def on_epoch(record: EpochRecord, _evaluation: EvaluationResult) -> None:
             node.get_logger().info(
@@ -157,6 +157,10 @@ def _learn(stop: StopFlag) -> int:
         from dcur_ros.results.resume import load_checkpoint
 
         loaded = load_checkpoint(run.out, "student") if run.resume else None
+        if loaded is not None and not isinstance(test_env, SimulatorClient):
+            from dcur_ros.envstate import restore_simulator
+
+            restore_simulator(test_env, loaded.loop.test_env, "test environment")
         execute_learn(run, feed, online_env, test_env, on_epoch=on_epoch, resume=loaded)
         return 0
     finally:

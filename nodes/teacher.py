@@ -29,7 +29,7 @@ from pathlib import Path
 
 import rclpy
 from dcur_interfaces.msg import EvaluationResult as EvaluationResultMsg
-from dcur_nodes.clients import SimulatorClient, local_test_env
+from dcur_nodes.clients import SimulatorClient, make_test_env, services_evaluate_inline
 from dcur_nodes.common import (
     StopFlag,
     declare_run_parameters,
@@ -93,24 +93,6 @@ def main(args: list[str] | None = None) -> int:
     return run_node("teacher", _teach, args)
 
 
-def make_test_env(node: Node, executor, stop: StopFlag, env: SimulatorClient):
-    """The test environment the `evaluator` parameter names: local (default) or the simulator's."""
-    evaluator = str(node.values["evaluator"])
-    if evaluator == "simulator":
-        return SimulatorClient(node, executor, stop, evaluation=True)
-    if evaluator != "local":
-        raise DcurError(f"parameter evaluator is local or simulator, got {evaluator!r}")
-    return local_test_env(env)
-
-
-def services_evaluate_inline(run: TeachRun) -> TeachRun:
-    """Test episodes over sim/eval/* share this node's executor with training: always inline."""
-    if run.evaluation == "concurrent":
-        raise DcurError("evaluation concurrent needs evaluator local (the simulator's services are "
-                        "called from the training thread)")
-    return run.replace(evaluation="inline")
-
-
 def _teach(stop: StopFlag) -> int:
     from dcur_ros.results.resume import load_checkpoint
 
@@ -125,10 +107,8 @@ def _teach(stop: StopFlag) -> int:
                                   window=int(node.values["logger_window"]),
                                   stall_timeout_s=float(node.values["logger_timeout"]))
         env = SimulatorClient(node, executor, stop, flow=window)
-        test_env = make_test_env(node, executor, stop, env)
-        run = node.run_for(env.spec.env_id)
-        if isinstance(test_env, SimulatorClient):
-            run = services_evaluate_inline(run)
+        test_env = make_test_env(node, executor, stop, str(node.values["evaluator"]))
+        run = services_evaluate_inline(node.run_for(env.spec.env_id), [test_env])
         loaded = load_checkpoint(run.out, "teacher") if node.resume else None
         if loaded is not None and not isinstance(test_env, SimulatorClient):
             from dcur_ros.envstate import restore_simulator

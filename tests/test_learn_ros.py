@@ -51,6 +51,7 @@ def test_ros_student_equals_in_process(teacher_dir, tmp_path, ros_env, curriculu
     local = run_dcur([*common, "--in-process", "--out", str(tmp_path / "local")], env=ros_env)
     assert local.returncode == 0, local.stdout + local.stderr
     ros_rows, local_rows = read_progress(tmp_path / "ros"), read_progress(tmp_path / "local")
+    assert "test episodes on a local copy" in (tmp_path / "ros" / "logs" / "student.log").read_text()
     assert len(ros_rows) == 3
     assert without_wall_time(ros_rows) == without_wall_time(local_rows)
     if curriculum.startswith("add"):
@@ -130,3 +131,27 @@ def test_a_dead_node_stops_the_student_and_keeps_its_csv(teacher_dir, tmp_path, 
     assert victim in stderr and "Traceback" not in stderr, stderr
     rows = read_progress(out)
     assert len(rows) >= 1 and rows[0]["epoch"] == 1
+
+
+def test_a_student_testing_on_the_simulators_services_equals_in_process(teacher_dir, tmp_path, processes):
+    """`evaluator: simulator`: the test episodes go through sim/eval/* instead of a local copy."""
+    from dcur_ros.launch.ros import learn_nodes
+    from dcur_ros.run import LearnRun
+
+    overrides = ["update_after=300", "hidden_sizes=32,32", "num_test_episodes=2"]
+    run = LearnRun.create(bag=teacher_dir, curriculum="scale:c=1.0", out=tmp_path / "ros", epochs=2, seed=91,
+                          steps_per_epoch=1000, overrides=overrides, online_percent=5, ros=True)
+    nodes = learn_nodes(run, "InvertedPendulum-v5")
+    params_file = run.out / "ros" / "params.yaml"
+    params = yaml.safe_load(params_file.read_text())
+    params["/**/student"]["ros__parameters"]["evaluator"] = "simulator"
+    params_file.write_text(yaml.safe_dump(params))
+    started = {node.name: processes.start(node.name, list(node.argv)) for node in nodes}
+    assert started["student"].wait(timeout=300) == 0, processes.log("student")[-2000:]
+    assert "test episodes on the services of simulator (sim/eval)" in processes.log("student")
+    local = run_dcur(["learn", "--bag", str(teacher_dir), *LEARN, "--curriculum", "scale:c=1.0",
+                      "--online", "5", "--epochs", "2", "--in-process", "--out", str(tmp_path / "local")],
+                     env=processes.env)
+    assert local.returncode == 0, local.stdout + local.stderr
+    rows = read_progress(tmp_path / "ros")
+    assert len(rows) == 2 and without_wall_time(rows) == without_wall_time(read_progress(tmp_path / "local"))

@@ -102,6 +102,11 @@ EVALUATION = NodeParameter(
     "concurrent (on a thread beside the next epoch's training; same results) or auto (concurrent when "
     "this process may use 2 cores)")
 """The teacher's and the student's `evaluation` parameter (`dcur_ros.evaluator`)."""
+EVALUATOR = NodeParameter(
+    "evaluator", STRING, "local", "where the test episodes run: local (a copy of the simulator's test "
+    "environment in this process, built from sim/describe) or simulator (sim/eval/* round trips, e.g. for a "
+    "robot's driver)")
+"""The teacher's and the student's `evaluator` parameter (`dcur_nodes.clients.make_test_env`)."""
 
 TEACHER = NodeKind("teacher", "the TD3/SAC online loop, stepping the simulator; publishes `evaluations`", (
     NodeParameter("algo", STRING, "td3", "teacher algorithm: td3 or sac"),
@@ -119,9 +124,7 @@ TEACHER = NodeKind("teacher", "the TD3/SAC online loop, stepping the simulator; 
                   "restored from it too)"),
     NodeParameter("checkpoint_every", INTEGER, 1, "checkpoint to out/checkpoint every this many epochs and "
                   "after the last (0: never)"),
-    NodeParameter("evaluator", STRING, "local", "where the test episodes run: local (a copy of the "
-                  "simulator's test environment in this process, built from sim/describe) or simulator "
-                  "(sim/eval/* round trips, e.g. for a robot's driver)"),
+    EVALUATOR,
     EVALUATION,
     NodeParameter("compression", STRING, "none", "the bag's chunk compression, recorded in config.json "
                   "(the logger applies it)"),
@@ -160,6 +163,7 @@ STUDENT = NodeKind("student", "the student loop, fed by the player; X% online st
     NodeParameter("resume", BOOL, False, "continue from the last checkpoint in out (the simulator must be "
                   "restored from it too)"),
     EVALUATION,
+    EVALUATOR,
     NodeParameter("device", STRING, "cpu", "where the networks live: cpu, cuda or auto (cuda when a GPU is "
                   "visible)"),
     NodeParameter("cohort", STRING, "", "a cohort in this one node: a JSON list of its members, "
