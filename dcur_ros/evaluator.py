@@ -93,6 +93,20 @@ def resolve_evaluation_mode(mode: str, cores: int | None = None) -> str:
     return "concurrent" if (usable_cores() if cores is None else cores) >= 2 else "inline"
 
 
+def student_evaluation_mode(mode: str, overlap_states: int) -> str:
+    """`mode` for a student; with the overlap measurement (not thread-safe) always inline.
+
+    DcurError when `mode` is not a mode, or asks for concurrent evaluation with overlap.
+    """
+    check_evaluation_mode(mode)
+    if overlap_states <= 0:
+        return mode
+    if mode == "concurrent":
+        raise DcurError("the overlap measurement (overlap_states > 0) runs inline; "
+                        "use evaluation inline or auto")
+    return "inline"
+
+
 def evaluation_seed(seed: int, epoch: int) -> int:
     """The seed of epoch `epoch`'s test-time randomness (BCQ's latents): 63 bits from (seed, epoch)."""
     entropy = int(seed) & (2**64 - 1)
@@ -100,18 +114,24 @@ def evaluation_seed(seed: int, epoch: int) -> int:
     return (int(state[0]) << 31) ^ int(state[1])
 
 
-def policy_snapshot(agent: Agent, seed: int, epoch: int) -> tuple[Agent, dict[str, Any]]:
-    """A deep copy of `agent` to test with, and the agent's state dict at this moment.
+def policy_snapshot(agent: Agent, seed: int, epoch: int, deep: bool = True) -> tuple[Agent, dict[str, Any]]:
+    """The agent to test epoch `epoch` with, and the agent's state dict at this moment.
 
-    The state dict (for a checkpoint of this epoch) refers to the copy's tensors, which
-    acting never changes. A BCQ copy's latent generator then restarts from
-    `evaluation_seed(seed, epoch)`, so test episodes leave the agent's own stream alone.
+    `deep`: a deep copy, which later training never changes (concurrent evaluation); the
+    state dict (for a checkpoint of this epoch) then refers to the copy's tensors. Without
+    `deep` (inline evaluation, done before training goes on) a shallow copy sharing the
+    agent's networks is enough. Either way a BCQ snapshot draws its test latents from a
+    generator of its own started at `evaluation_seed(seed, epoch)`, so test episodes leave
+    the agent's own stream alone.
     """
-    snapshot = copy.deepcopy(agent)
+    snapshot = copy.deepcopy(agent) if deep else copy.copy(agent)
     agent_state = snapshot.state_dict()
-    act_generator = getattr(snapshot, "act_generator", None)
+    act_generator = getattr(agent, "act_generator", None)
     if act_generator is not None:
-        act_generator.manual_seed(evaluation_seed(seed, epoch))
+        import torch
+
+        own = snapshot.act_generator if deep else torch.Generator(device=act_generator.device)
+        snapshot.act_generator = own.manual_seed(evaluation_seed(seed, epoch))
     return snapshot, agent_state
 
 
@@ -142,6 +162,10 @@ class Evaluator(Generic[Result]):
         self.pool = None
         if self.mode == "concurrent":
             self.pool = ThreadPoolExecutor(1, thread_name_prefix="dcur-eval")
+
+    def snapshot(self, agent: Agent, seed: int, epoch: int) -> tuple[Agent, dict[str, Any]]:
+        """`policy_snapshot` as this evaluator needs it: a deep copy only when running beside training."""
+        return policy_snapshot(agent, seed, epoch, deep=self.pool is not None)
 
     def _run(self, job: Job, policy: Agent) -> tuple[Result, EnvState]:
         result = job(policy, self.test_env)

@@ -35,7 +35,7 @@ from dcur_ros.curriculum import CurriculumSchedule
 from dcur_ros.envstate import CountingEnv, EnvState
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord, UpdateStats, collect_states, epoch_record, evaluate, mean_or_nan
-from dcur_ros.evaluator import Evaluated, Evaluator, check_evaluation_mode, policy_snapshot
+from dcur_ros.evaluator import Evaluated, Evaluator, student_evaluation_mode
 from dcur_ros.teach import OnEpoch, check_spec, seed_run
 from dcur_ros.transitions import EnvPort, EnvSpec, EvaluationResult
 
@@ -149,11 +149,7 @@ def run_student(
     (`overlap_states` > 0), which is not thread-safe, it is always inline.
     """
     train_cfg.validate()
-    if train_cfg.overlap_states > 0:
-        if check_evaluation_mode(evaluation) == "concurrent":
-            raise DcurError("the overlap measurement (overlap_states > 0) runs inline; "
-                            "use evaluation inline or auto")
-        evaluation = "inline"
+    evaluation = student_evaluation_mode(evaluation, train_cfg.overlap_states)
     spec = test_env.spec
     check_spec(agent, spec, "test environment")
     check_teacher_data(data.teacher, spec)
@@ -259,7 +255,7 @@ def run_student(
                 evaluator.deliver()
 
             student_size = 0 if student is None else student.size
-            policy, agent_state = policy_snapshot(agent, train_cfg.seed, epoch)
+            policy, agent_state = evaluator.snapshot(agent, train_cfg.seed, epoch)
             state = None
             if checkpoint is not None and checkpoint_every > 0 and (
                     epoch % checkpoint_every == 0 or epoch == train_cfg.epochs):

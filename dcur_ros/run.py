@@ -27,7 +27,7 @@ from typing import Any, ClassVar
 from dcur_ros.config import RunConfig, TrainConfig, apply_overrides, default_algo_config, to_dict
 from dcur_ros.curriculum import Curriculum
 from dcur_ros.errors import DcurError
-from dcur_ros.evaluator import check_evaluation_mode
+from dcur_ros.evaluator import check_evaluation_mode, student_evaluation_mode
 from dcur_ros.transitions import EnvSpec
 
 TEACH_ALGOS = ("td3", "sac")
@@ -268,9 +268,7 @@ class LearnRun(_RunCommon):
         object.__setattr__(self, "online_percent", float(self.online_percent))
         if self.online_percent:
             online_interval(self.online_percent)
-        if self.evaluation == "concurrent" and self.config.train.overlap_states > 0:
-            raise DcurError("the overlap measurement (overlap_states > 0) runs inline; "
-                            "use --evaluation inline or auto")
+        student_evaluation_mode(self.evaluation, self.config.train.overlap_states)
         if self.ros and self.config.train.time_shaping_alpha > 0:
             raise DcurError("time-predictor shaping trains on the whole teacher data before the first "
                             "update, which the curriculum-gated player never releases; use --in-process")

@@ -38,7 +38,7 @@ from dcur_ros.config import TrainConfig
 from dcur_ros.envstate import CountingEnv, EnvState
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import NOT_APPLICABLE, EpochRecord, UpdateStats, epoch_record, mean_or_nan
-from dcur_ros.evaluator import Evaluated, Evaluator, policy_snapshot, test_episodes
+from dcur_ros.evaluator import Evaluated, Evaluator, test_episodes
 from dcur_ros.transitions import EnvPort, EnvSpec, EpisodeResult, EvaluationResult, TransitionSink
 
 if TYPE_CHECKING:
@@ -210,7 +210,7 @@ def run_teacher(
 
             if (t + 1) % train_cfg.steps_per_epoch == 0:
                 epoch = (t + 1) // train_cfg.steps_per_epoch
-                policy, agent_state = policy_snapshot(agent, train_cfg.seed, epoch)
+                policy, agent_state = evaluator.snapshot(agent, train_cfg.seed, epoch)
                 state = None
                 if checkpoint is not None and checkpoint_every > 0 and (
                         epoch % checkpoint_every == 0 or epoch == train_cfg.epochs):

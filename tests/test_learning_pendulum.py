@@ -81,14 +81,26 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     base = tmp_path_factory.mktemp("pendulum")
     dirs = {name: base / name for name in ("td3_teacher", "sac_teacher", "td3_student", "bcq_student")}
     logs = {name: base / f"{name}.log" for name in dirs}
-    td3 = start(teach_argv(dirs["td3_teacher"], "td3"), logs["td3_teacher"])
-    sac = start(teach_argv(dirs["sac_teacher"], "sac"), logs["sac_teacher"])
-    finish(td3, logs["td3_teacher"])
-    bcq = start(learn_argv(dirs["td3_teacher"], dirs["bcq_student"], "bcq"), logs["bcq_student"])
-    finish(sac, logs["sac_teacher"])
-    student = start(learn_argv(dirs["td3_teacher"], dirs["td3_student"], "td3"), logs["td3_student"])
-    finish(student, logs["td3_student"])
-    finish(bcq, logs["bcq_student"])
+    started: list[subprocess.Popen] = []
+
+    def launch(argv: list[str], name: str) -> subprocess.Popen:
+        started.append(start(argv, logs[name]))
+        return started[-1]
+
+    try:
+        td3 = launch(teach_argv(dirs["td3_teacher"], "td3"), "td3_teacher")
+        sac = launch(teach_argv(dirs["sac_teacher"], "sac"), "sac_teacher")
+        finish(td3, logs["td3_teacher"])
+        bcq = launch(learn_argv(dirs["td3_teacher"], dirs["bcq_student"], "bcq"), "bcq_student")
+        finish(sac, logs["sac_teacher"])
+        student = launch(learn_argv(dirs["td3_teacher"], dirs["td3_student"], "td3"), "td3_student")
+        finish(student, logs["td3_student"])
+        finish(bcq, logs["bcq_student"])
+    finally:
+        for process in started:  # a failed run must not leave the others running
+            if process.poll() is None:
+                process.kill()
+                process.wait()
     return dirs
 
 
