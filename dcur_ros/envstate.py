@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from dcur_ros.acting import Segment, SegmentPort, SegmentResult, episode_lengths_after, take_steps
 from dcur_ros.errors import DcurError
 from dcur_ros.transitions import EnvPort, EnvSpec, Transition
 
@@ -75,17 +76,36 @@ class CountingEnv:
 
     def reset(self) -> np.ndarray:
         obs = self.env.reset()
-        self.resets += 1
-        self.actions = []
-        self.episode_first_index = self.next_index
+        self._count_reset()
         return obs
 
     def step(self, action: np.ndarray) -> Transition:
         transition = self.env.step(action)
+        self._count_step(transition)
+        return transition
+
+    def act_segment(self, segment: Segment, observation: np.ndarray, agent: Any,
+                    rng: np.random.Generator) -> SegmentResult:
+        """A segment's steps (`dcur_ros.acting`), counted as if they had been taken one by one here."""
+        if not isinstance(self.env, SegmentPort):
+            return take_steps(self, segment, observation, agent, rng)
+        result = self.env.act_segment(segment, observation, agent, rng)
+        for transition, length in zip(result.transitions, episode_lengths_after(result.transitions, segment),
+                                      strict=True):
+            self._count_step(transition)
+            if length == 0:
+                self._count_reset()
+        return result
+
+    def _count_reset(self) -> None:
+        self.resets += 1
+        self.actions = []
+        self.episode_first_index = self.next_index
+
+    def _count_step(self, transition: Transition) -> None:
         if self.track_episode:
             self.actions.append(np.array(transition.action, dtype=np.float64))
         self.next_index = int(transition.index) + 1
-        return transition
 
     def state(self, observation: np.ndarray | None = None) -> EnvState:
         return EnvState(resets=self.resets, next_index=self.next_index,

@@ -161,6 +161,9 @@ class TeachRun(_RunCommon):
     evaluation: str = "inline"
     """Where the test episodes run: inline, concurrent (beside the next epoch's training) or auto
     (concurrent with 2 usable cores); the same results (`dcur_ros.evaluator`). Not a hyperparameter."""
+    step_by_step: bool = False
+    """Over ROS: one sim/step call per step, instead of one sim/act call per segment between two
+    updates (`dcur_ros.acting`); the same results. Not a hyperparameter."""
     resume: bool = field(default=False, compare=False)
     """Continue the run in `out` from its last checkpoint (not recorded in config.json)."""
 
@@ -174,6 +177,8 @@ class TeachRun(_RunCommon):
         object.__setattr__(self, "max_bag_size", check_max_bag_size(self.max_bag_size))
         if not self.env_id:
             raise DcurError("a teacher needs an environment id (--env)")
+        if self.step_by_step and not self.ros:
+            raise DcurError("--step-by-step applies over ROS (in-process steps need no round trips)")
         if self.config.algo_name not in TEACH_ALGOS:
             raise DcurError(f"a teacher's algorithm is one of {', '.join(TEACH_ALGOS)}, "
                             f"got {self.config.algo_name!r}")
@@ -186,14 +191,14 @@ class TeachRun(_RunCommon):
                steps_per_epoch: int | None = None, overrides: tuple[str, ...] | list[str] = (),
                ros: bool = True, namespace: str | None = None, overwrite: bool = False,
                tensorboard: bool = True, checkpoint_every: int = 1, compression: str = "none",
-               max_bag_size: int = 0, evaluation: str = "inline") -> TeachRun:
+               max_bag_size: int = 0, evaluation: str = "inline", step_by_step: bool = False) -> TeachRun:
         """A validated teach run; over ROS without a namespace, one of its own is derived from `out`."""
         out = _check_out(out)
         config = build_config(algo, epochs, seed, steps_per_epoch, overrides)
         return cls(env_id=env_id, config=config, out=out, ros=ros,
                    namespace=namespace or (derived_namespace(out) if ros else ""), overwrite=overwrite,
                    tensorboard=tensorboard, checkpoint_every=checkpoint_every, compression=compression,
-                   max_bag_size=max_bag_size, evaluation=evaluation)
+                   max_bag_size=max_bag_size, evaluation=evaluation, step_by_step=step_by_step)
 
     @property
     def bag_path(self) -> Path:
@@ -205,7 +210,7 @@ class TeachRun(_RunCommon):
                 "namespace": self.namespace, "overwrite": self.overwrite, "bag": str(self.bag_path),
                 "tensorboard": self.tensorboard, "checkpoint_every": self.checkpoint_every,
                 "compression": self.compression, "max_bag_size": self.max_bag_size,
-                "evaluation": self.evaluation, **to_dict(self.config)}
+                "evaluation": self.evaluation, "step_by_step": self.step_by_step, **to_dict(self.config)}
 
     @classmethod
     def from_dict(cls, document: dict[str, Any]) -> TeachRun:
@@ -218,7 +223,8 @@ class TeachRun(_RunCommon):
                    checkpoint_every=int(document.get("checkpoint_every", 1)),
                    compression=str(document.get("compression") or "none"),
                    max_bag_size=int(document.get("max_bag_size") or 0),
-                   evaluation=str(document.get("evaluation") or "inline"))
+                   evaluation=str(document.get("evaluation") or "inline"),
+                   step_by_step=bool(document.get("step_by_step", False)))
 
 
 
@@ -458,6 +464,11 @@ class LearnCohort:
     (cuda when a GPU is visible where the cohort runs). `execute(cohort)` runs it in this
     process or over ROS (one player, one student node hosting every member, one simulator
     per member).
+
+    In this process a cohort checkpoints every `checkpoint_every` epochs to OUT/checkpoint
+    (`dcur_ros.results.cohort_resume`) and `resume` continues from there. Over ROS it
+    writes none (`checkpoint_every` is 0 there): the student node hosting it cannot load
+    one, so a ROS cohort cannot resume and is run again from the start.
     """
 
     command: ClassVar[str] = "learn-cohort"
@@ -469,6 +480,11 @@ class LearnCohort:
     """The ROS namespace of the cohort's nodes (over ROS; every member records it)."""
     device: str = "cpu"
     overwrite: bool = False
+    checkpoint_every: int = 1
+    """Checkpoint the whole cohort (OUT/checkpoint) every this many epochs and after the last;
+    0: never. Always 0 over ROS. Every member records it."""
+    resume: bool = field(default=False, compare=False)
+    """Continue the cohort in `out` from its last checkpoint (not recorded in cohort.json)."""
 
     def __post_init__(self) -> None:
         from dcur_ros.cohort.agents import check_device
@@ -480,14 +496,24 @@ class LearnCohort:
         if not all(isinstance(m, LearnRun) for m in members):
             raise DcurError("the members of a cohort are LearnRuns")
         object.__setattr__(self, "device", check_device(self.device))
+        _check_checkpoint_every(self.checkpoint_every)
         if self.namespace:
             object.__setattr__(self, "namespace", check_namespace(self.namespace))
         elif self.ros:
             object.__setattr__(self, "namespace", derived_namespace(self.out))
-        # Every member records the cohort's way of running and its namespace; a cohort writes
-        # no checkpoints (its members' config.json says checkpoint_every 0).
-        members = tuple(m if (m.ros, m.namespace, m.checkpoint_every) == (self.ros, self.namespace, 0)
-                        else m.replace(ros=self.ros, namespace=self.namespace, checkpoint_every=0)
+        if self.ros:
+            if self.resume:
+                raise DcurError(f"{self.out} is a cohort over ROS, which cannot resume: the student node "
+                                "hosting it cannot load a cohort checkpoint, so it writes none; run it "
+                                "again, or train cohorts with --in-process to resume them")
+            # The student node hosting a ROS cohort cannot load a checkpoint: it writes none.
+            object.__setattr__(self, "checkpoint_every", 0)
+        # Every member records the cohort's way of running, its namespace and how often it is
+        # checkpointed (in the cohort's directory; a member never writes a checkpoint of its own).
+        shared = (self.ros, self.namespace, self.checkpoint_every)
+        members = tuple(m if (m.ros, m.namespace, m.checkpoint_every) == shared
+                        else m.replace(ros=self.ros, namespace=self.namespace,
+                                       checkpoint_every=self.checkpoint_every)
                         for m in members)
         object.__setattr__(self, "members", members)
         first = members[0]
@@ -502,7 +528,7 @@ class LearnCohort:
                 raise DcurError("the members of a cohort must share the algorithm and every hyperparameter "
                                 f"but the seed ({m.out} differs from {first.out})")
             if m.resume:
-                raise DcurError("a cohort cannot resume from checkpoints; resume its members one by one")
+                raise DcurError("the members of a cohort resume with it (LearnCohort.resume), not alone")
         outs = [str(m.out.resolve()) for m in members]
         if len(set(outs)) != len(outs):
             raise DcurError("the members of a cohort need run directories of their own")
@@ -512,7 +538,8 @@ class LearnCohort:
                out: Path | str, epochs: int, algo: str = "td3", online_percent: float = 0.0,
                steps_per_epoch: int | None = None, overrides: tuple[str, ...] | list[str] = (),
                env_id: str | None = None, ros: bool = True, namespace: str | None = None,
-               overwrite: bool = False, device: str = "cpu", tensorboard: bool = True) -> LearnCohort:
+               overwrite: bool = False, device: str = "cpu", tensorboard: bool = True,
+               checkpoint_every: int = 1) -> LearnCohort:
         """Every (curriculum, seed), curriculum-major, each in OUT/`member_name(curriculum, seed)`."""
         out = _check_out(out)
         namespace = namespace or (derived_namespace(out) if ros else "")
@@ -524,9 +551,10 @@ class LearnCohort:
                             epochs=epochs, seed=int(seed), algo=algo, online_percent=online_percent,
                             steps_per_epoch=steps_per_epoch, overrides=overrides, env_id=env_id, ros=ros,
                             namespace=namespace, overwrite=overwrite, tensorboard=tensorboard,
-                            checkpoint_every=0)
+                            checkpoint_every=checkpoint_every)
             for curriculum in parsed for seed in seeds)
-        return cls(members=members, out=out, ros=ros, namespace=namespace, device=device, overwrite=overwrite)
+        return cls(members=members, out=out, ros=ros, namespace=namespace, device=device, overwrite=overwrite,
+                   checkpoint_every=checkpoint_every)
 
     @property
     def algo(self) -> str:
@@ -550,7 +578,7 @@ class LearnCohort:
 
     def to_dict(self) -> dict[str, Any]:
         return {"command": self.command, "out": str(self.out), "ros": self.ros, "namespace": self.namespace,
-                "device": self.device, "overwrite": self.overwrite,
+                "device": self.device, "overwrite": self.overwrite, "checkpoint_every": self.checkpoint_every,
                 "members": [m.to_dict() for m in self.members]}
 
     @classmethod
@@ -562,7 +590,8 @@ class LearnCohort:
         return cls(members=tuple(LearnRun.from_dict(m) for m in members), out=document.get("out"),
                    ros=bool(document.get("ros", True)), namespace=str(document.get("namespace") or ""),
                    device=str(document.get("device") or "cpu"),
-                   overwrite=bool(document.get("overwrite", False)))
+                   overwrite=bool(document.get("overwrite", False)),
+                   checkpoint_every=int(document.get("checkpoint_every", 1)))
 
 
 def cohort_key(run: LearnRun) -> tuple[Any, ...]:

@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from dcur_ros.acting import act_segment, segment_from
 from dcur_ros.buffers import ReplayBuffer
 from dcur_ros.config import TrainConfig
 from dcur_ros.envstate import CountingEnv, EnvState
@@ -129,8 +130,6 @@ def run_teacher(
     rng = seed_run(train_cfg)
     spec = env.spec
     total_steps = train_cfg.epochs * train_cfg.steps_per_epoch
-    low = np.asarray(spec.action_low, dtype=np.float64)
-    high = np.asarray(spec.action_high, dtype=np.float64)
     env = CountingEnv(env, track_episode=True)
     test_env = CountingEnv(test_env)
 
@@ -174,33 +173,35 @@ def run_teacher(
         ep_ret, ep_len = resume.ep_ret, resume.ep_len
     # Closing the evaluator waits for the evaluations still running: no record is lost.
     with Evaluator(test_env, evaluation, finish_epoch) as evaluator:
-        for t in range(first_step, total_steps):
-            action = rng.uniform(low, high) if t < train_cfg.start_steps else agent.act(obs, False, rng)
-            transition = env.step(action)
-            if sink is not None:
-                sink.write_transition(transition)
-            ep_ret += transition.reward
-            ep_len += 1
-            buffer.add(transition.observation, transition.action, transition.reward,
-                       transition.next_observation, transition.terminated)
-            obs = transition.next_observation
-
-            if transition.done or ep_len >= train_cfg.max_ep_len:
-                train_returns.append(ep_ret)
-                episodes += 1
+        t = first_step
+        while t < total_steps:
+            # The steps up to the next update or epoch end, with one policy (dcur_ros.acting).
+            segment = segment_from(t, train_cfg, total_steps, ep_len)
+            acted = act_segment(env, segment, obs, agent, rng)
+            for transition in acted.transitions:
                 if sink is not None:
-                    sink.write_episode(EpisodeResult(
-                        episode=transition.episode,
-                        episode_return=ep_ret,
-                        length=ep_len,
-                        first_index=transition.index - ep_len + 1,
-                        end_index=transition.index + 1,
-                        terminated=transition.terminated,
-                        truncated=not transition.terminated,
-                        wall_time=time.monotonic() - start_time,
-                    ))
-                obs = env.reset()
-                ep_ret, ep_len = 0.0, 0
+                    sink.write_transition(transition)
+                ep_ret += transition.reward
+                ep_len += 1
+                buffer.add(transition.observation, transition.action, transition.reward,
+                           transition.next_observation, transition.terminated)
+                if transition.done or ep_len >= train_cfg.max_ep_len:  # the segment has reset the env
+                    train_returns.append(ep_ret)
+                    episodes += 1
+                    if sink is not None:
+                        sink.write_episode(EpisodeResult(
+                            episode=transition.episode,
+                            episode_return=ep_ret,
+                            length=ep_len,
+                            first_index=transition.index - ep_len + 1,
+                            end_index=transition.index + 1,
+                            terminated=transition.terminated,
+                            truncated=not transition.terminated,
+                            wall_time=time.monotonic() - start_time,
+                        ))
+                    ep_ret, ep_len = 0.0, 0
+            obs = acted.observation
+            t = segment.end - 1
 
             if t >= train_cfg.update_after and t % train_cfg.update_every == 0:
                 for j in range(train_cfg.update_every):
@@ -226,4 +227,5 @@ def run_teacher(
                 evaluator.submit(epoch, policy, job, (stats, mean_or_nan(train_returns), state))
                 stats, train_returns = UpdateStats(), []
             evaluator.deliver()
+            t += 1
     return records

@@ -20,18 +20,30 @@ next call first waits for the service to be lost and found again (`_resync`).
 
 from __future__ import annotations
 
+import array
 import time
 from typing import Any
 
 import numpy as np
 import rclpy
-from dcur_interfaces.srv import DescribeEnv, ResetEnv, StepEnv
+from dcur_interfaces.srv import ActEnv, DescribeEnv, ResetEnv, StepEnv
 from dcur_nodes.common import StopFlag, transition_from_msg
 from dcur_nodes.flow import LoggerWindow, StallWatch
 from dcur_nodes.waitset import ResponseWaiter
 from rclpy.node import Node
 
+from dcur_ros.acting import (
+    MAX_SEGMENT_STEPS,
+    Segment,
+    SegmentResult,
+    actor_parameters,
+    episode_lengths_after,
+    generator_state,
+    policy_description,
+    set_generator_state,
+)
 from dcur_ros.errors import DcurError, InvalidAction, NodeDied
+from dcur_ros.messages import batch_from_message
 from dcur_ros.transitions import EnvSpec, Transition
 
 SERVICE_WAIT_S = 60.0
@@ -144,6 +156,78 @@ class SimulatorClient:
             if time.monotonic() > deadline:
                 raise NodeDied(f"{self.name}: no logger subscribed to its transitions in {timeout_s:.0f} s")
             self.executor.spin_once(timeout_sec=0.05)
+
+
+class ActingSimulatorClient(SimulatorClient):
+    """The training client that hands the simulator whole segments (`sim/act`, see `dcur_ros.acting`).
+
+    A segment goes in requests of at most `MAX_SEGMENT_STEPS` steps (and at most the
+    logger's window), each carrying the actor's parameters and the loop's random
+    streams; the streams' states in the response become the loop's. One round trip per
+    segment replaces one per step, with the same transitions.
+    """
+
+    def __init__(self, node: Node, executor: rclpy.executors.Executor, stop: StopFlag, prefix: str = "",
+                 call_timeout_s: float = 30.0, flow: LoggerWindow | None = None) -> None:
+        base = f"{prefix.rstrip('/')}/sim" if prefix else "sim"
+        self._act = node.create_client(ActEnv, f"{base}/act")
+        super().__init__(node, executor, stop, prefix=prefix, call_timeout_s=call_timeout_s, flow=flow)
+        if not self._act.wait_for_service(timeout_sec=SERVICE_WAIT_S):
+            raise NodeDied(f"{self.name}: service {self._act.srv_name} not found in {SERVICE_WAIT_S:.0f} s "
+                           f"(a simulator without it needs the teacher's parameter segments: false)")
+        self._policies: dict[int, str] = {}
+
+    def act_segment(self, segment: Segment, observation: np.ndarray, agent: Any,
+                    rng: np.random.Generator) -> SegmentResult:
+        request = ActEnv.Request()
+        request.max_episode_length = segment.max_episode_length
+        request.start_steps = segment.start_steps
+        if segment.uses_policy:
+            import torch
+
+            request.policy = self._policies.setdefault(id(agent), policy_description(agent))
+            request.actor = array.array("f", actor_parameters(agent).tobytes())  # not element by element
+            request.torch_threads = torch.get_num_threads()
+        transitions: list[Transition] = []
+        rest = segment
+        while rest.steps > 0:
+            head, _ = rest.split(min(rest.steps, MAX_SEGMENT_STEPS, self._window()), 0)
+            chunk, observation = self._act_chunk(request, head, observation, rng)
+            transitions.extend(chunk)
+            _, rest = rest.split(head.steps, episode_lengths_after(chunk, head)[-1])
+        return SegmentResult(transitions, observation)
+
+    def _window(self) -> int:
+        return MAX_SEGMENT_STEPS if self.flow is None else self.flow.window
+
+    def _act_chunk(self, request: ActEnv.Request, segment: Segment, observation: np.ndarray,
+                   rng: np.random.Generator) -> tuple[list[Transition], np.ndarray]:
+        request.first_step = segment.first_step
+        request.steps = segment.steps
+        request.episode_length = segment.episode_length
+        request.observation = np.asarray(observation, dtype=np.float64)
+        request.rng_state = generator_state(rng)
+        if segment.uses_policy:
+            import torch
+
+            request.torch_rng_state = array.array("B", torch.get_rng_state().numpy().tobytes())
+        if self.flow is not None:
+            self.flow.before_step(segment.steps)
+        answer = self._call(self._act, request)
+        if not answer.success:
+            raise InvalidAction(f"{self.name}: {answer.error}")
+        transitions = list(batch_from_message(answer.transitions).transitions())
+        if len(transitions) != segment.steps:
+            raise NodeDied(f"{self.name}: asked for {segment.steps} steps, got {len(transitions)}")
+        set_generator_state(rng, answer.rng_state)
+        if len(answer.torch_rng_state):
+            import torch
+
+            torch.set_rng_state(torch.frombuffer(bytearray(answer.torch_rng_state), dtype=torch.uint8))
+        if self.flow is not None:
+            for transition in transitions:
+                self.flow.count(transition.done)
+        return transitions, np.asarray(answer.observation, dtype=np.float64)
 
 
 def local_test_env(simulator: SimulatorClient):

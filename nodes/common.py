@@ -119,7 +119,7 @@ def declare_parameters(node: Node, params: Sequence[NodeParameter]) -> dict[str,
         except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
             raise DcurError(f"parameter {param.name} of node {node.get_name()} must be a {param.type}: "
                             f"{str(exc).splitlines()[0]}") from None
-        value = node.get_parameter(param.name).value
+        value = node.get_parameter_or(param.name).value  # an unset optional (declared without a value): None
         values[param.name] = list(value) if param.type.endswith("_array") and value is not None else value
     return values
 

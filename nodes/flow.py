@@ -163,15 +163,14 @@ class LoggerWindow:
         return max(self.sent["transitions"] - self.acked["transitions"],
                    self.sent["episodes"] - self.acked["episodes"])
 
-    def before_step(self) -> None:
-        """Return once the next step keeps the producer within the window."""
-        ahead = self._ahead()
-        if ahead < self._refresh_at:
+    def before_step(self, steps: int = 1) -> None:
+        """Return once the next `steps` steps (at most `window`) keep the producer within the window."""
+        if self._ahead() + steps <= self._refresh_at:
             return
         self.spin(0.0)  # take the latest acknowledgements without waiting
-        if self._ahead() >= self.window:
-            self.wait_until(self.sent["transitions"] - self.window + 1,
-                            self.sent["episodes"] - self.window + 1, None, "the window to open")
+        if self._ahead() + steps > self.window:
+            self.wait_until(self.sent["transitions"] - self.window + steps,
+                            self.sent["episodes"] - self.window + steps, None, "the window to open")
 
     def wait_until(self, transitions: int, episodes: int, evaluations: int | None, what: str) -> None:
         """Spin until the logger has acknowledged at least these counts."""

@@ -18,12 +18,14 @@ from a wait set that holds only them where rclpy allows, instead of
 
 from __future__ import annotations
 
+import array
 import sys
 
+import numpy as np
 import rclpy
 from dcur_interfaces.msg import EpisodeResult as EpisodeResultMsg
 from dcur_interfaces.msg import Transition as TransitionMsg
-from dcur_interfaces.srv import DescribeEnv, ResetEnv, StepEnv
+from dcur_interfaces.srv import ActEnv, DescribeEnv, ResetEnv, StepEnv
 from dcur_nodes.common import (
     StopFlag,
     declare_parameters,
@@ -36,10 +38,12 @@ from dcur_nodes.flow import RetainedPublisher
 from dcur_nodes.waitset import serve_services
 from rclpy.node import Node
 
+from dcur_ros.acting import Segment, SegmentServer
 from dcur_ros.errors import DcurError, InvalidAction
 from dcur_ros.launch.nodes import SIMULATOR
-from dcur_ros.messages import fill_transition
+from dcur_ros.messages import fill_batch, fill_transition
 from dcur_ros.sim import EVAL_SEED_OFFSET, Simulator
+from dcur_ros.transitions import EpisodeResult, Transition, TransitionArrays
 
 
 class SimulatorNode(Node):
@@ -67,6 +71,10 @@ class SimulatorNode(Node):
         self.episodes_pub = RetainedPublisher(self, EpisodeResultMsg, "episodes", "episodes", retain)
         self.create_service(ResetEnv, "sim/reset", self._reset_train)
         self.create_service(StepEnv, "sim/step", self._step_train)
+        self.create_service(ActEnv, "sim/act", self._act_train)
+        self.segments = SegmentServer()
+        if bool(values["prepare_acting"]):
+            self.segments.prepare(self.train_env.spec)
         self.create_service(ResetEnv, "sim/eval/reset", self._reset_eval)
         self.create_service(StepEnv, "sim/eval/step", self._step_eval)
         self.create_service(DescribeEnv, "sim/describe", self._describe)
@@ -109,22 +117,54 @@ class SimulatorNode(Node):
         msg = fill_transition(response.transition, transition)
         response.success = True
         if publish:
-            outgoing = [(self.transitions_pub, transition.index, msg)]
-            episode = env.finished_episode(transition)
-            if episode is not None:
-                outgoing.append((self.episodes_pub, episode.episode, episode_to_msg(episode)))
-            if self.defer_publishing:
-                self.outbox.extend(outgoing)
-            else:
-                for publisher, number, message in outgoing:
-                    publisher.publish(number, message)
+            self._publish_step(transition, msg)
+        return response
+
+    def _publish_step(self, transition: Transition, msg: TransitionMsg | None = None) -> None:
+        """Publish a training step (and the episode it finished), or queue it in `outbox`.
+
+        Queued steps become messages when they are published (`msg`, when given, is the
+        response's own), which keeps that work off a `sim/act` round trip.
+        """
+        outgoing = [(self.transitions_pub, transition.index, transition if msg is None else msg)]
+        episode = self.train_env.finished_episode(transition)
+        if episode is not None:
+            outgoing.append((self.episodes_pub, episode.episode, episode))
+        if self.defer_publishing:
+            self.outbox.extend(outgoing)
+        else:
+            for publisher, number, payload in outgoing:
+                publisher.publish(number, as_message(payload))
+
+    def _act_train(self, request: ActEnv.Request, response: ActEnv.Response):
+        """A segment of training steps (`dcur_ros.acting`), each published as `sim/step` publishes it."""
+        segment = Segment(first_step=request.first_step, steps=request.steps,
+                          start_steps=request.start_steps, episode_length=request.episode_length,
+                          max_episode_length=request.max_episode_length)
+        env = PublishingTrainEnv(self)
+        try:
+            result, rng_state, torch_rng_state = self.segments.take(
+                env, segment, np.asarray(request.observation, dtype=np.float64), request.policy,
+                np.asarray(request.actor, dtype=np.float32), int(request.torch_threads), request.rng_state,
+                bytes(request.torch_rng_state))
+        except DcurError as exc:  # InvalidAction included: the steps before it stay taken and published
+            response.success, response.error = False, str(exc)
+            if env.transitions:
+                fill_batch(response.transitions, TransitionArrays.from_transitions(env.transitions))
+            return response
+        response.success = True
+        if result.transitions:
+            fill_batch(response.transitions, TransitionArrays.from_transitions(result.transitions))
+        response.observation = result.observation
+        response.rng_state = rng_state
+        response.torch_rng_state = array.array("B", torch_rng_state)
         return response
 
     def publish_outbox(self) -> None:
         """Publish what `_step` deferred, in order (`serve` calls it after sending each response)."""
         outbox, self.outbox = self.outbox, []
-        for publisher, number, message in outbox:
-            publisher.publish(number, message)
+        for publisher, number, payload in outbox:
+            publisher.publish(number, as_message(payload))
 
     def _reset_train(self, request, response):
         return self._reset(self.train_env, request, response)
@@ -150,6 +190,33 @@ class SimulatorNode(Node):
         response.clip_actions = self.train_env.clip_actions
         response.transition_subscribers = self.transitions_pub.get_subscription_count()
         return response
+
+
+class PublishingTrainEnv:
+    """The training environment as a `sim/act` segment steps it: each step published as `sim/step`'s."""
+
+    def __init__(self, node: SimulatorNode) -> None:
+        self.node = node
+        self.spec = node.train_env.spec
+        self.transitions: list[Transition] = []
+
+    def reset(self):
+        return self.node.train_env.reset()
+
+    def step(self, action):
+        transition = self.node.train_env.step(action)
+        self.node._publish_step(transition)
+        self.transitions.append(transition)
+        return transition
+
+
+def as_message(payload):
+    """The message to publish for an outbox entry: a Transition or EpisodeResult converted, else itself."""
+    if isinstance(payload, Transition):
+        return fill_transition(TransitionMsg(), payload)
+    if isinstance(payload, EpisodeResult):
+        return episode_to_msg(payload)
+    return payload
 
 
 def serve(node: SimulatorNode, executor: rclpy.executors.Executor, stop: StopFlag) -> None:

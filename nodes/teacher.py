@@ -1,7 +1,11 @@
 """The teacher node: the TD3/SAC online loop of `dcur_ros.teach`, driving a simulator.
 
-It steps the simulator node's training environment (`sim/step`) through
-`SimulatorClient`, so a real robot's driver could stand in. The test episodes run, by
+It drives the simulator node's training environment through `ActingSimulatorClient`:
+the steps between two updates go in one `sim/act` call, the simulator acting with a copy
+of the policy and the loop's random streams (`dcur_ros.acting`; the same transitions as
+step by step, with one round trip per segment). With `segments: false` every step is a
+`sim/step` call (`SimulatorClient`), so a real robot's driver with only `sim/step` could
+stand in. The test episodes run, by
 default (`evaluator: local`), on a copy of the simulator's test environment in this
 process, built from `sim/describe` (same id, seed, limit and clipping, so the same
 results as over the services, with no round trip per test step); `evaluator:
@@ -29,7 +33,7 @@ from pathlib import Path
 
 import rclpy
 from dcur_interfaces.msg import EvaluationResult as EvaluationResultMsg
-from dcur_nodes.clients import SimulatorClient, make_test_env, services_evaluate_inline
+from dcur_nodes.clients import ActingSimulatorClient, SimulatorClient, make_test_env, services_evaluate_inline
 from dcur_nodes.common import (
     StopFlag,
     declare_run_parameters,
@@ -106,7 +110,12 @@ def _teach(stop: StopFlag) -> int:
             window = LoggerWindow(node, lambda timeout: executor.spin_once(timeout_sec=timeout), stop,
                                   window=int(node.values["logger_window"]),
                                   stall_timeout_s=float(node.values["logger_timeout"]))
-        env = SimulatorClient(node, executor, stop, flow=window)
+        if node.values["segments"]:
+            env = ActingSimulatorClient(node, executor, stop, flow=window)
+            node.get_logger().info("training steps: one sim/act call per segment between two updates")
+        else:
+            env = SimulatorClient(node, executor, stop, flow=window)
+            node.get_logger().info("training steps: one sim/step call per step")
         test_env = make_test_env(node, executor, stop, str(node.values["evaluator"]))
         run = services_evaluate_inline(node.run_for(env.spec.env_id), [test_env])
         loaded = load_checkpoint(run.out, "teacher") if node.resume else None

@@ -54,6 +54,12 @@ def test_ros_cohort_equals_in_process(teacher_dir, tmp_path, ros_env):
     logs = sorted(p.name for p in (tmp_path / "ros" / "logs").iterdir())
     assert logs == ["player.log", "simulator_m0.log", "simulator_m1.log", "simulator_m2.log",
                     "simulator_m3.log", "student.log"]
+    # A cohort over ROS writes no checkpoint (its student node cannot load one) and refuses --resume;
+    # the same cohort in-process checkpoints all its members in its own directory.
+    assert not (tmp_path / "ros" / "checkpoint").exists() and (tmp_path / "local" / "checkpoint").is_dir()
+    refused = run_dcur(["learn", "--resume", str(tmp_path / "ros")], env=ros_env)
+    assert refused.returncode == 2 and "is a cohort over ROS, which cannot resume" in refused.stderr
+    assert len(refused.stderr.strip().splitlines()) == 1, refused.stderr
 
 
 def test_print_nodes_of_a_cohort(teacher_dir, tmp_path):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from dcur_interfaces.srv import DescribeEnv, ResetEnv, StepEnv
+from dcur_interfaces.srv import ActEnv, DescribeEnv, ResetEnv, StepEnv
 
 from tests.rosclient import call, ros_client
 
@@ -55,3 +55,42 @@ def test_clip_actions_clips_instead_of_rejecting(processes):
         assert list(reply.transition.action) == [1.0, -1.0, 0.5]
         nan_reply = call(node, executor, step, StepEnv.Request(action=[math.nan, 0.0, 0.0]))
         assert not nan_reply.success
+
+
+def test_act_takes_a_segment_and_refuses_bad_ones(processes):
+    """sim/act: random steps in one call, numbered on from sim/step's; bad requests get error replies."""
+    import numpy as np
+
+    from dcur_ros.acting import MAX_SEGMENT_STEPS, generator_state
+
+    processes.dcur("simulator", "node", "simulator", "--env", "Pendulum-v1", "--seed", "3")
+    with ros_client("act_client") as (node, executor):
+        reset = node.create_client(ResetEnv, "sim/reset")
+        step = node.create_client(StepEnv, "sim/step")
+        act = node.create_client(ActEnv, "sim/act")
+        obs = call(node, executor, reset, ResetEnv.Request(seed=-1), timeout=60).observation
+        assert call(node, executor, step, StepEnv.Request(action=[0.5])).transition.index == 0
+
+        rng = np.random.default_rng(7)
+        request = ActEnv.Request(first_step=1, steps=30, start_steps=10**6, episode_length=1,
+                                 max_episode_length=20, rng_state=generator_state(rng))
+        request.observation = list(obs)
+        reply = call(node, executor, act, request)
+        assert reply.success, reply.error
+        batch = reply.transitions
+        assert (batch.first_index, batch.count) == (1, 30)
+        expected = np.random.default_rng(7).uniform(-2.0, 2.0, size=(30, 1))
+        np.testing.assert_array_equal(np.asarray(batch.actions).reshape(30, 1), expected)
+        assert list(batch.episode[18:20]) == [0, 1]  # the loop's limit of 20 steps reached after 19 more
+        assert reply.rng_state != request.rng_state
+
+        too_long = ActEnv.Request(steps=MAX_SEGMENT_STEPS + 1, max_episode_length=20,
+                                  rng_state=generator_state(rng))
+        reply = call(node, executor, act, too_long)
+        assert not reply.success and "at most" in reply.error
+        no_policy = ActEnv.Request(steps=3, start_steps=0, max_episode_length=20,
+                                   rng_state=generator_state(rng))
+        reply = call(node, executor, act, no_policy)
+        assert not reply.success and "has none" in reply.error
+        assert call(node, executor, step, StepEnv.Request(action=[0.5])).transition.index == 31
+    assert processes.processes[0][1].poll() is None, "the simulator must stay up"

@@ -29,12 +29,20 @@ FIELDS = ("episode", "step", "observations", "actions", "rewards", "next_observa
 
 
 
-def test_ros_teacher_equals_in_process(tmp_path, ros_env):
+@pytest.mark.parametrize(("algo", "stepping"), [("td3", "segments"), ("sac", "segments"),
+                                               ("td3", "step-by-step")])
+def test_ros_teacher_equals_in_process(tmp_path, ros_env, algo, stepping):
+    """Segments (sim/act: the simulator acts with a copy of the policy and the loop's random
+    streams; SAC also draws from torch's) and single steps (sim/step) give in-process's data."""
     ros_out, local_out = tmp_path / "ros", tmp_path / "local"
-    ros = run_dcur(["teach", *SMALL, "--epochs", "2", "--out", str(ros_out)], env=ros_env)
+    args = [*SMALL, "--algo", algo, "--epochs", "2"]
+    ros = run_dcur(["teach", *args, *(["--step-by-step"] if stepping == "step-by-step" else []),
+                    "--out", str(ros_out)], env=ros_env)
     assert ros.returncode == 0, ros.stdout + ros.stderr
     assert "bag:" in ros.stdout and "2000 transitions" in ros.stdout
-    local = run_dcur(["teach", "--in-process", *SMALL, "--epochs", "2", "--out", str(local_out)], env=ros_env)
+    teacher_log = (ros_out / "logs" / "teacher.log").read_text()
+    assert ("sim/act" if stepping == "segments" else "sim/step") in teacher_log.split("training steps: ")[1]
+    local = run_dcur(["teach", "--in-process", *args, "--out", str(local_out)], env=ros_env)
     assert local.returncode == 0, local.stdout + local.stderr
 
     ros_bag, local_bag = load_transitions(ros_out / "bag"), load_transitions(local_out / "bag")

@@ -6,7 +6,9 @@ unless --namespace names one, so runs started side by side never see each other.
 
 `--resume OUT` continues the run in OUT from its last checkpoint (written every
 `--checkpoint-every` epochs): the run is read from OUT/config.json, so no other run
-option is given with it.
+option is given with it. A cohort's directory (OUT/cohort.json) resumes the whole
+cohort in-process from OUT/checkpoint; a cohort over ROS writes no checkpoint and
+cannot resume (its student node cannot load one).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from dcur_ros.run import (
 RUN_REQUIRED = {"teach": ("env", "epochs", "seed", "out"),
                 "learn": ("bag", "curriculum", "epochs", "seed", "out")}
 """Options a new run needs (a resumed one reads them from OUT/config.json)."""
+DEFAULT_CHECKPOINT_EVERY = 1
 
 
 def add_teach_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -45,6 +48,9 @@ def add_teach_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
                      help="MCAP chunk compression of the bag (default none)")
     bag.add_argument("--max-bag-size", type=int, default=0, metavar="BYTES",
                      help="split the bag into files of at most BYTES bytes (default 0: one file)")
+    parser.add_argument("--step-by-step", action="store_true",
+                        help="over ROS, one sim/step call per step (as for a driver without sim/act) "
+                             "instead of one sim/act call per segment between two updates; same results")
     parser.set_defaults(func=cmd_teach)
     return parser
 
@@ -83,9 +89,9 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resume", type=Path, metavar="OUT", default=None,
                         help="continue the run in OUT from its last checkpoint (the run is read from "
                              "OUT/config.json; give no other run option)")
-    parser.add_argument("--checkpoint-every", type=int, default=1, metavar="K",
+    parser.add_argument("--checkpoint-every", type=int, default=None, metavar="K",
                         help="checkpoint every K epochs and after the last, for --resume "
-                             "(default 1; 0: never)")
+                             f"(default {DEFAULT_CHECKPOINT_EVERY}; 0: never; a cohort over ROS writes none)")
     parser.add_argument("--steps-per-epoch", type=int, default=None,
                         help=f"steps per epoch (default {TrainConfig.steps_per_epoch})")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
@@ -114,24 +120,57 @@ def _check_new_run(args: argparse.Namespace, command: str) -> None:
         raise DcurError(f"the following arguments are required: {', '.join(missing)} (or --resume OUT)")
 
 
-def resumed_run(args: argparse.Namespace, command: str) -> TeachRun | LearnRun:
-    """The run recorded in OUT/config.json, to continue from its last checkpoint."""
+def resumed_run(args: argparse.Namespace, command: str) -> TeachRun | LearnRun | LearnCohort:
+    """The run in OUT/config.json (a cohort: OUT/cohort.json), to continue from its last checkpoint."""
+    from dcur_ros.results.cohort_resume import COHORT_FILE
     from dcur_ros.results.runlog import read_config
     from dcur_ros.run import run_from_dict
 
-    given = [f"--{name.replace('_', '-')}" for name in RUN_REQUIRED[command]
-             if getattr(args, name) is not None]
+    options = (*RUN_REQUIRED[command], "checkpoint_every", "seeds")
+    given = [f"--{name.replace('_', '-')}" for name in options if getattr(args, name, None) is not None]
     if given or args.overrides:
-        raise DcurError(f"--resume reads the run from {args.resume}/config.json; do not also give "
+        recorded = "config.json or cohort.json" if command == "learn" else "config.json"
+        raise DcurError(f"--resume reads the run from {args.resume} ({recorded}); do not also give "
                         f"{', '.join(given) or '--set'}")
     out = Path(args.resume)
+    if command == "learn" and not (out / "config.json").is_file() and (out / COHORT_FILE).is_file():
+        return _resumed_cohort(args, out)
     if not (out / "config.json").is_file():
-        raise DcurError(f"--resume {out}: no config.json there; it is not a run directory")
-    run = run_from_dict(read_config(out))
+        raise DcurError(f"--resume {out}: no config.json there; it is not a run directory"
+                        + (" (nor a cohort's: no cohort.json)" if command == "learn" else ""))
+    document = read_config(out)
+    if command == "learn" and isinstance(document.get("cohort"), dict):
+        cohort_out = document["cohort"].get("out")
+        raise DcurError(f"--resume {out}: it was trained in the cohort in {cohort_out}, which holds the "
+                        f"checkpoint; resume the whole cohort: dcur learn --resume {cohort_out}")
+    run = run_from_dict(document)
     if run.command != command:
         raise DcurError(f"--resume {out} is a `dcur {run.command}` run, not a `dcur {command}` run")
-    # Where the test episodes run changes no result, so a resumed run may choose anew.
-    return run.replace(out=out, resume=True, evaluation=args.evaluation or run.evaluation)
+    # Where the test episodes run, or how steps cross ROS, changes no result: a resumed run may choose anew.
+    run = run.replace(out=out, resume=True, evaluation=args.evaluation or run.evaluation)
+    if getattr(args, "step_by_step", False):
+        run = run.replace(step_by_step=True)
+    return run
+
+
+def _resumed_cohort(args: argparse.Namespace, out: Path) -> LearnCohort:
+    """The cohort recorded in OUT/cohort.json, its members' directories taken relative to OUT."""
+    import json
+
+    from dcur_ros.results.cohort_resume import COHORT_FILE
+
+    if args.evaluation not in (None, "inline"):
+        raise DcurError("a cohort tests its members inline; --evaluation applies to single runs")
+    try:
+        cohort = LearnCohort.from_dict(json.loads((out / COHORT_FILE).read_text()))
+    except (OSError, ValueError) as exc:
+        raise DcurError(f"--resume {out}: cannot read {out / COHORT_FILE}: {exc}") from None
+    recorded = cohort.out
+    # The members live in the cohort's directory (as `LearnCohort.create` puts them): follow it
+    # there, wherever it was started from or moved to.
+    members = tuple(m.replace(out=out / m.out.relative_to(recorded)) if m.out.is_relative_to(recorded) else m
+                    for m in cohort.members)
+    return cohort.replace(out=out, members=members, resume=True)
 
 
 def build_teach_run(args: argparse.Namespace) -> TeachRun:
@@ -141,9 +180,9 @@ def build_teach_run(args: argparse.Namespace) -> TeachRun:
     return TeachRun.create(env_id=args.env, algo=args.algo, epochs=args.epochs, seed=args.seed, out=args.out,
                            steps_per_epoch=args.steps_per_epoch, overrides=args.overrides,
                            ros=not args.in_process, namespace=args.namespace, overwrite=args.overwrite,
-                           tensorboard=not args.no_tensorboard, checkpoint_every=args.checkpoint_every,
+                           tensorboard=not args.no_tensorboard, checkpoint_every=_checkpoint_every(args),
                            compression=args.compression, max_bag_size=args.max_bag_size,
-                           evaluation=args.evaluation or "inline")
+                           evaluation=args.evaluation or "inline", step_by_step=args.step_by_step)
 
 
 def build_learn_run(args: argparse.Namespace) -> LearnRun | LearnCohort:
@@ -162,15 +201,17 @@ def build_learn_run(args: argparse.Namespace) -> LearnRun | LearnCohort:
     if (seeds is None or len(seeds) == 1) and len(curricula) == 1 and device == "cpu":
         args.curriculum = curricula[0]
         return _single_learn_run(args)
-    if args.checkpoint_every != 1:
-        raise DcurError("a cohort writes no checkpoints; --checkpoint-every applies to single runs")
+    if not args.in_process and args.checkpoint_every:
+        raise DcurError("a cohort over ROS writes no checkpoints (its student node cannot load one); "
+                        "train it with --in-process to checkpoint and resume it")
     if args.evaluation not in (None, "inline"):
         raise DcurError("a cohort tests its members inline; --evaluation applies to single runs")
     return LearnCohort.create(bag=args.bag, curricula=curricula, seeds=seeds or (args.seed,), out=args.out,
                               epochs=args.epochs, algo=args.algo, online_percent=args.online,
                               steps_per_epoch=args.steps_per_epoch, overrides=args.overrides, env_id=args.env,
                               ros=not args.in_process, namespace=args.namespace, overwrite=args.overwrite,
-                              device=device, tensorboard=not args.no_tensorboard)
+                              device=device, tensorboard=not args.no_tensorboard,
+                              checkpoint_every=_checkpoint_every(args))
 
 
 def _single_learn_run(args: argparse.Namespace) -> LearnRun:
@@ -178,8 +219,12 @@ def _single_learn_run(args: argparse.Namespace) -> LearnRun:
                            seed=args.seed, algo=args.algo, online_percent=args.online,
                            steps_per_epoch=args.steps_per_epoch, overrides=args.overrides, env_id=args.env,
                            ros=not args.in_process, namespace=args.namespace, overwrite=args.overwrite,
-                           tensorboard=not args.no_tensorboard, checkpoint_every=args.checkpoint_every,
+                           tensorboard=not args.no_tensorboard, checkpoint_every=_checkpoint_every(args),
                            evaluation=args.evaluation or "inline")
+
+
+def _checkpoint_every(args: argparse.Namespace) -> int:
+    return DEFAULT_CHECKPOINT_EVERY if args.checkpoint_every is None else args.checkpoint_every
 
 
 def cmd_teach(args: argparse.Namespace) -> int:

@@ -18,7 +18,8 @@ Layout:
   `GatedCohortData` over the ROS player's union-gated feed) and each member's minibatch
   (`CohortSampler`);
 - `evaluation`: every member's test episodes stepped together, one batched forward per step;
-- `loop`: `run_cohort`, `dcur_ros.learn.run_student` for every member at once;
+- `loop`: `run_cohort`, `dcur_ros.learn.run_student` for every member at once, checkpointed
+  and resumed through `CohortState` (the files: `dcur_ros.results.cohort_resume`);
 - `schedule`: the members' curricula and their union, which the ROS player releases by.
 
 Random streams, per member: numpy `default_rng(seed)` for exploration noise and minibatch

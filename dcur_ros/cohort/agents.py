@@ -212,7 +212,52 @@ class CohortAgent:
     def reclaim(self, m: int) -> None:
         """Take back the random streams member m's single agent (`member_agent(m)`) has moved on."""
 
+    # ------------------------------------------------------------------ checkpoints
 
+    def _streams(self) -> dict[str, list[torch.Generator]]:
+        """The members' torch generators, by role (what a checkpoint saves besides the weights)."""
+        return {"generators": self.generators}
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything the cohort agent needs to continue exactly, on CPU, in single-agent form.
+
+        "members": member m's single agent's state dict (`member_agent(m).state_dict()`:
+        networks, targets, optimizer states; the layout of a single run's checkpoint);
+        "streams": the states of the members' torch generators (`_streams`), which draw
+        the agents' noise and do not live in the single agents. The tensors are the
+        single agents' own: save them at once.
+        """
+        return {"members": [self.member_agent(m).state_dict() for m in range(self.members)],
+                "streams": {role: [g.get_state() for g in generators]
+                            for role, generators in self._streams().items()}}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from a `state_dict()`: each member's single agent loads its part, which is then
+        copied into the stacked networks and optimizers (the inverse of `member_agent`)."""
+        members = state.get("members") if isinstance(state, dict) else None
+        if not isinstance(members, list) or len(members) != self.members:
+            raise DcurError(f"a cohort agent of {self.members} members cannot load the state of "
+                            f"{'?' if not isinstance(members, list) else len(members)}")
+        for m, member_state in enumerate(members):
+            self.agents[m].load_state_dict(member_state)
+            self._import_member(m)
+        for role, generators in self._streams().items():
+            for generator, saved in zip(generators, state["streams"][role], strict=True):
+                generator.set_state(saved)
+
+    def _import_member(self, m: int) -> None:
+        with torch.no_grad():
+            for binding, optimizers, stacked in self._exports:
+                member = binding.members[m]
+                binding.take(binding.stacked.detach(), m).copy_(member.detach().to(self.device))
+                state = None if stacked is None else optimizers[m].state.get(member)
+                if state:
+                    stacked.load_member_state(binding.stacked, m,
+                                              {k: v.to(self.device) for k, v in state.items()}, binding.take)
+        self._import_extra(m)
+
+    def _import_extra(self, m: int) -> None:
+        pass
 
 
 def _on(module: torch.nn.Module, device: torch.device) -> torch.nn.Module:
@@ -367,6 +412,20 @@ class CohortSAC(CohortAgent):
             agent.alpha_optimizer.state[agent.log_alpha] = {k: v.detach().clone().cpu()
                                                             for k, v in state.items()}
 
+    def _import_extra(self, m: int) -> None:
+        if self.alpha_optimizer is None:
+            return
+        agent = self.agents[m]
+        with torch.no_grad():
+            self.log_alphas[m].copy_(agent.log_alpha.detach().to(self.device))
+            self.alpha[m, 0] = float(agent.alpha)  # the float the export took from this very tensor
+        state = agent.alpha_optimizer.state.get(agent.log_alpha)
+        if state:
+            # torch's Adam (not fused) keeps `step` on the CPU, whatever the parameter's device.
+            self.alpha_optimizer.state[self.log_alphas[m]] = {
+                k: v.detach().clone() if k == "step" else v.detach().clone().to(self.device)
+                for k, v in state.items()}
+
 
 class _MemberMSE(torch.autograd.Function):
     """F.mse_loss(recon[m], target[m]) per member, with mse_loss's own backward arithmetic."""
@@ -469,6 +528,9 @@ class CohortBCQ(CohortAgent):
         self.polyak.update(1.0 - cfg.tau)
         self.stats.add_q(torch.cat([loss_q.detach()[:, None], q.detach().mean(dim=2)], dim=1))
         self.stats.add_pi(loss_pi.detach())
+
+    def _streams(self) -> dict[str, list[torch.Generator]]:
+        return {"generators": self.generators, "act_generators": self.act_generators}
 
     def _export_extra(self, m: int) -> None:
         if self.cpu:

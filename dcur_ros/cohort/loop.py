@@ -14,14 +14,22 @@ torch `Generator(seed)` (in `CohortAgent`): the agent's torch noise, in its orde
 its own online env (seed) and test env (seed + 10000). The global torch generator is
 never used, except that around a member's overlap measurement (a single-run function
 that reseeds and draws from it) the member's torch stream is swapped in and back out.
+
+Like a single student's, the loop can be checkpointed every K epochs and resumed
+(`CohortState`, written by `dcur_ros.results.cohort_resume.CohortCheckpointer`): after
+an epoch's last member has been logged, the loop hands over what it carries into the
+next epoch, per member; the caller saves the agent (weights, optimizers, torch streams).
 """
 
 from __future__ import annotations
 
 import contextlib
+import copy
 import math
 import time
 from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -31,6 +39,7 @@ from dcur_ros.cohort.agents import CohortAgent
 from dcur_ros.cohort.data import CohortData, CohortSampler
 from dcur_ros.cohort.evaluation import evaluate_cohort
 from dcur_ros.config import TrainConfig
+from dcur_ros.envstate import CountingEnv, EnvState
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord, epoch_record, mean_or_nan
 from dcur_ros.learn import check_teacher_data, measure_overlap, online_interval
@@ -58,6 +67,33 @@ def check_members(train_cfgs: Sequence[TrainConfig]) -> None:
                                 f"and {getattr(cfg, name)}")
 
 
+@dataclass
+class CohortState:
+    """The cohort loop after `epoch` epochs: all but the agent needed to continue exactly.
+
+    Every list has one entry per member, in member order; the online parts are None when
+    the cohort learns offline.
+    """
+
+    epoch: int
+    rng_states: list[dict[str, Any]]
+    """Each member's numpy Generator (exploration noise, minibatch indices)."""
+    elapsed_s: float
+    test_envs: list[EnvState]
+    """Each member's test environment after this epoch's test episodes (and overlap measurement)."""
+    students: list[ReplayBuffer] | None = None
+    """Each member's own online buffer."""
+    online_envs: list[EnvState] | None = None
+    """Each member's online environment, its episode in progress included."""
+    observations: np.ndarray | None = None
+    """(M, obs_dim) float64: where each member's online episode is."""
+    ep_rets: list[float] | None = None
+    ep_lens: list[int] | None = None
+
+
+CohortCheckpoint = Callable[[CohortState], None]
+
+
 @contextlib.contextmanager
 def member_global_rng(generator: torch.Generator) -> Iterator[None]:
     """The global CPU torch generator runs member `generator`'s stream inside the block."""
@@ -81,11 +117,17 @@ def run_cohort(
     online_percent: float,
     test_envs: Sequence[EnvPort],
     on_epoch: OnMemberEpoch | None = None,
+    checkpoint: CohortCheckpoint | None = None,
+    checkpoint_every: int = 0,
+    resume: CohortState | None = None,
 ) -> list[list[EpochRecord]]:
     """Train every member of `agent` (member m with `train_cfgs[m]`, `test_envs[m]`, ...).
 
-    Returns each member's epoch records; they equal `run_student`'s for that member alone
-    (see `dcur_ros.cohort` for when they are bitwise equal).
+    Returns each member's epoch records (from the first epoch run here); they equal
+    `run_student`'s for that member alone (see `dcur_ros.cohort` for when they are bitwise
+    equal). Every `checkpoint_every` epochs (0: never) and after the last, `checkpoint`
+    gets the loop's `CohortState`; with `resume` (the agent loaded, the environments
+    restored to its states) the loop continues from it.
     """
     members = agent.members
     check_members(train_cfgs)
@@ -111,6 +153,14 @@ def run_cohort(
         students = [ReplayBuffer(spec.observation_dim, spec.action_dim, capacity) for _ in range(members)]
     torch.set_num_threads(cfg.torch_threads)
     rngs = [np.random.default_rng(c.seed) for c in train_cfgs]
+    # Counted, so that a checkpoint can say where each environment is (`EnvState`).
+    test_envs = [CountingEnv(env) for env in test_envs]
+    if online:
+        online_envs = [CountingEnv(env, track_episode=True) for env in online_envs]
+    first_epoch = 1
+    if resume is not None:
+        students = _continue_from(resume, students, rngs, online_envs if online else None, test_envs)
+        first_epoch = resume.epoch + 1
     sampler = CohortSampler(data.teacher, students, rngs, agent.batch_size, agent.device)
     shapers = None
     if any(c.time_shaping_alpha > 0 for c in train_cfgs):
@@ -120,16 +170,19 @@ def run_cohort(
         shapers = [make_time_shaper(data.teacher, c) if c.time_shaping_alpha > 0 else None
                    for c in train_cfgs]
 
-    start_time = time.monotonic()
+    start_time = time.monotonic() - (0.0 if resume is None else resume.elapsed_s)
     records: list[list[EpochRecord]] = [[] for _ in range(members)]
     online_returns: list[list[float]] = [[] for _ in range(members)]
     windows = data.windows(cfg.update_after)
     obs = np.zeros((members, spec.observation_dim), dtype=np.float64)
     ep_ret, ep_len = [0.0] * members, [0] * members
-    if online:
+    if online and resume is not None:
+        obs[...] = resume.observations
+        ep_ret, ep_len = list(resume.ep_rets), list(resume.ep_lens)
+    elif online:
         for m in range(members):
             obs[m] = online_envs[m].reset()
-    for epoch in range(1, cfg.epochs + 1):
+    for epoch in range(first_epoch, cfg.epochs + 1):
         epoch_end = epoch * cfg.steps_per_epoch
         for t in range(max(cfg.update_after, epoch_end - cfg.steps_per_epoch), epoch_end):
             if online and (t - cfg.update_after) % interval == 0:
@@ -172,4 +225,37 @@ def run_cohort(
             online_returns[m].clear()
             if on_epoch is not None:
                 on_epoch(m, record, evaluations[m])
+        # Every member's row of this epoch is written: the checkpoint covers them all.
+        if checkpoint is not None and checkpoint_every > 0 and (
+                epoch % checkpoint_every == 0 or epoch == cfg.epochs):
+            checkpoint(CohortState(
+                epoch=epoch, rng_states=[rng.bit_generator.state for rng in rngs],
+                elapsed_s=time.monotonic() - start_time, test_envs=[env.state() for env in test_envs],
+                # copy.copy(student): its first rows, which never change (the buffer only appends).
+                students=[copy.copy(student) for student in students] if online else None,
+                online_envs=[env.state(obs[m]) for m, env in enumerate(online_envs)] if online else None,
+                observations=obs.copy() if online else None, ep_rets=list(ep_ret), ep_lens=list(ep_len)))
     return records
+
+
+def _continue_from(resume: CohortState, students: list[ReplayBuffer | None], rngs: list[np.random.Generator],
+                   online_envs: list[CountingEnv] | None,
+                   test_envs: list[CountingEnv]) -> list[ReplayBuffer | None]:
+    """Bring the loop's per-member state to `resume`'s; returns the members' online buffers."""
+    members = len(rngs)
+    if len(resume.rng_states) != members or len(resume.test_envs) != members:
+        raise DcurError(f"the checkpoint holds {len(resume.rng_states)} members, the cohort has {members}")
+    if (resume.students is None) != (online_envs is None):
+        raise DcurError("the checkpoint's online setting differs from the cohort's")
+    for rng, state in zip(rngs, resume.rng_states, strict=True):
+        rng.bit_generator.state = state
+    for env, state in zip(test_envs, resume.test_envs, strict=True):
+        env.continue_from(state)
+    if online_envs is None:
+        return students
+    for fresh, saved in zip(students, resume.students, strict=True):
+        if (saved.capacity, saved.obs_dim, saved.act_dim) != (fresh.capacity, fresh.obs_dim, fresh.act_dim):
+            raise DcurError("the checkpoint's student buffers do not fit this cohort")
+    for env, state in zip(online_envs, resume.online_envs, strict=True):
+        env.continue_from(state)
+    return list(resume.students)

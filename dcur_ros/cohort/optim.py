@@ -12,7 +12,7 @@ iterations (one kernel call over all lists), not Python-level operations per mem
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import torch
 
@@ -48,19 +48,38 @@ class MemberAdam:
         for p in self.params:
             p.grad = None
 
+    def _ensure_state(self) -> None:
+        """Adam's state, zero, as torch creates it before the first step (the step count shared)."""
+        if self._step is not None:
+            return
+        self._step = torch.tensor(0.0, dtype=torch.float32, device=self.params[0].device)
+        for p in self.params:
+            state = {"step": self._step,
+                     "exp_avg": torch.zeros_like(p, memory_format=torch.preserve_format),
+                     "exp_avg_sq": torch.zeros_like(p, memory_format=torch.preserve_format)}
+            self.state[p] = state
+            self._state_views.append((member_views(state["exp_avg"], self.members),
+                                      member_views(state["exp_avg_sq"], self.members)))
+
+    def load_member_state(self, param: torch.Tensor, m: int, state: Mapping[str, torch.Tensor],
+                          take: Callable[[torch.Tensor, int], torch.Tensor]) -> None:
+        """Member m's single optimizer state of stacked parameter `param` (`take`: its block), copied in.
+
+        The inverse of what `CohortAgent.member_agent` exports. The step count is one tensor for
+        all members: they step together, so their counts are equal.
+        """
+        with torch.no_grad():
+            self._ensure_state()
+            self._step.copy_(state["step"])
+            own = self.state[param]
+            for key in ("exp_avg", "exp_avg_sq"):
+                take(own[key], m).copy_(state[key])
+
     def step(self) -> None:
         if any(p.grad is None for p in self.params):
             raise RuntimeError("MemberAdam.step: every parameter needs a gradient (members step together)")
         with torch.no_grad():
-            if self._step is None:
-                self._step = torch.tensor(0.0, dtype=torch.float32, device=self.params[0].device)
-                for p in self.params:
-                    state = {"step": self._step,
-                             "exp_avg": torch.zeros_like(p, memory_format=torch.preserve_format),
-                             "exp_avg_sq": torch.zeros_like(p, memory_format=torch.preserve_format)}
-                    self.state[p] = state
-                    self._state_views.append((member_views(state["exp_avg"], self.members),
-                                              member_views(state["exp_avg_sq"], self.members)))
+            self._ensure_state()
             params, grads, exp_avgs, exp_avg_sqs = [], [], [], []
             for p, views, (avg, avg_sq) in zip(self.params, self._param_views, self._state_views,
                                                strict=True):

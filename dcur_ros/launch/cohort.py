@@ -10,6 +10,12 @@ config.json, "cohort", naming the cohort it was trained in.
 
 `cohort_in_process` is the in-process launcher: the bag is loaded once, every member
 gets its own training and test environment, seeded as its single run's.
+
+In this process a cohort checkpoints every `cohort.checkpoint_every` epochs to
+COHORT/checkpoint (`dcur_ros.results.cohort_resume`). A cohort with `resume` continues
+from there: every member's environments are replayed to the checkpoint's state, the
+cohort agent loads every member's state, and each member's CSVs keep their rows up to
+the checkpoint's epoch. Without a checkpoint the cohort starts again from the beginning.
 """
 
 from __future__ import annotations
@@ -22,11 +28,9 @@ from typing import Any
 
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord
+from dcur_ros.results.cohort_resume import COHORT_FILE, clear_checkpoint
 from dcur_ros.run import LearnCohort, prepare_out_dir
-from dcur_ros.transitions import EnvPort, EvaluationResult
-
-COHORT_FILE = "cohort.json"
-"""In a cohort's directory: the cohort's description (`LearnCohort.to_dict`)."""
+from dcur_ros.transitions import EnvPort, EnvSpec, EvaluationResult
 
 OnMemberEpoch = Callable[[int, EpochRecord, EvaluationResult], None]
 
@@ -38,12 +42,17 @@ def write_cohort_file(cohort: LearnCohort) -> None:
 
 def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort] | None,
                    test_envs: Sequence[EnvPort], teacher_provenance: dict[str, Any] | None = None,
-                   on_epoch: OnMemberEpoch | None = None) -> list[list[EpochRecord]]:
-    """Train every member from `data` (a `CohortData`); member m tests in `test_envs[m]`."""
+                   on_epoch: OnMemberEpoch | None = None, resume: Any = None) -> list[list[EpochRecord]]:
+    """Train every member from `data` (a `CohortData`); member m tests in `test_envs[m]`.
+
+    `resume` is a loaded cohort checkpoint (`load_cohort_checkpoint`) to continue from, the
+    environments already brought to its state; checkpoints are written every
+    `cohort.checkpoint_every` epochs.
+    """
     from dcur_ros.cohort.agents import make_cohort_agent, resolve_device
     from dcur_ros.cohort.loop import run_cohort
     from dcur_ros.launch.runs import epoch_logger
-    from dcur_ros.results.checkpoint import POLICY_FILE, save_agent
+    from dcur_ros.results.cohort_resume import CohortCheckpointer
 
     members = cohort.members
     if len(test_envs) != len(members):
@@ -52,6 +61,9 @@ def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort
     device = resolve_device(cohort.device)
     first = members[0]
     agent = make_cohort_agent(first.algo, spec, first.config.algo, cohort.seeds, device)
+    if resume is not None:
+        agent.load_state_dict(resume.agent_state)
+    checkpointer = CohortCheckpointer(cohort, agent, resume) if cohort.checkpoint_every else None
     if teacher_provenance is None:
         from dcur_ros.launch.runs import bag_provenance
 
@@ -64,26 +76,53 @@ def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort
                         "cohort": {"out": str(cohort.out), "members": len(members), "index": index,
                                    "device": str(device)}}
             passed_on = None if on_epoch is None else functools.partial(on_epoch, index)
-            # Member directories were prepared with the cohort's (see cohort_in_process / the launcher).
-            writers.append(stack.enter_context(epoch_logger(member, document, True, None, passed_on)))
+            # Member directories were prepared with the cohort's (see cohort_in_process / the launcher);
+            # resuming, each member's CSVs keep their rows up to the checkpoint's epoch.
+            writers.append(stack.enter_context(epoch_logger(member, document, True, resume, passed_on)))
 
         def log_epoch(m: int, record: EpochRecord, evaluation: EvaluationResult) -> None:
             writers[m](record, evaluation)
 
         records = run_cohort(agent, [m.config.train for m in members], data,
                              online_envs if first.online_percent else None, first.online_percent, test_envs,
-                             on_epoch=log_epoch)
-    for index, member in enumerate(members):
-        save_agent(member.out / POLICY_FILE, agent.member_agent(index), member.config, spec)
+                             on_epoch=log_epoch, checkpoint=checkpointer,
+                             checkpoint_every=cohort.checkpoint_every,
+                             resume=None if resume is None else resume.loop)
+    save_policies(cohort, [agent.member_agent(m) for m in range(len(members))], spec)
     return records
 
 
-def prepare_cohort_dirs(cohort: LearnCohort) -> None:
-    """Refuse to write over the cohort's or a member's directory with files, unless `overwrite`."""
-    prepare_out_dir(cohort.out, cohort.overwrite)
+def save_policies(cohort: LearnCohort, agents: Sequence[Any], spec: EnvSpec) -> None:
+    """Member m's final policy, `agents[m]` (a single agent), to its policy.pt."""
+    from dcur_ros.results.checkpoint import POLICY_FILE, save_agent
+
+    for member, agent in zip(cohort.members, agents, strict=True):
+        save_agent(member.out / POLICY_FILE, agent, member.config, spec)
+
+
+def prepare_cohort_dirs(cohort: LearnCohort, overwrite: bool = False) -> None:
+    """Refuse to write over the cohort's or a member's directory with files, unless `overwrite`.
+
+    A cohort starting afresh also removes any checkpoint an earlier cohort left in its directory.
+    """
+    overwrite = overwrite or cohort.overwrite
+    prepare_out_dir(cohort.out, overwrite)
     for member in cohort.members:
         if not member.out.resolve().is_relative_to(cohort.out.resolve()):
-            prepare_out_dir(member.out, cohort.overwrite or member.overwrite)
+            prepare_out_dir(member.out, overwrite or member.overwrite)
+    clear_checkpoint(cohort.out)
+
+
+def resume_cohort_checkpoint(cohort: LearnCohort) -> Any:
+    """The checkpoint a cohort with `resume` continues from (None: none yet, start again)."""
+    from dcur_ros.launch.inprocess import announce_resume
+    from dcur_ros.results.cohort_resume import load_cohort_checkpoint
+
+    if not cohort.resume:
+        return None
+    loaded = load_cohort_checkpoint(cohort)
+    announce_resume("dcur learn", "cohort", cohort.out, loaded, cohort.members[0].config.train.epochs)
+    return loaded
 
 
 def cohort_in_process(cohort: LearnCohort, show_progress: bool = True) -> None:
@@ -92,36 +131,77 @@ def cohort_in_process(cohort: LearnCohort, show_progress: bool = True) -> None:
     from dcur_ros.buffers import TeacherData
     from dcur_ros.cohort.data import InProcessCohortData
     from dcur_ros.curriculum import CurriculumSchedule
+    from dcur_ros.envstate import restore_simulator
     from dcur_ros.launch.inprocess import make_envs, progress_bar
+    from dcur_ros.launch.runs import bag_provenance
     from dcur_ros.learn import check_teacher_data
 
     if cohort.ros:
         cohort = cohort.replace(ros=False, namespace="")
-    prepare_cohort_dirs(cohort)
+    loaded = resume_cohort_checkpoint(cohort)
+    if loaded is None:
+        prepare_cohort_dirs(cohort, overwrite=cohort.resume)
     first = cohort.members[0]
-    bag = load_teacher_bag(first.bag)
-    env_id = first.env_id or str(bag.provenance.get("dcur.env_id") or "")
+    train = first.config.train
+    complete = loaded is not None and loaded.epoch >= train.epochs
+    bag = None if complete else load_teacher_bag(first.bag)
+    provenance = bag_provenance(first.bag) if bag is None else bag.provenance
+    env_id = first.env_id or str(provenance.get("dcur.env_id") or "")
     if not env_id:
         raise DcurError(f"bag {first.bag} has no dcur.env_id in its provenance")
-    train = first.config.train
+    if complete:
+        _save_missing_policies(cohort, loaded, env_id)
+        return
     envs = []
     try:
         for member in cohort.members:
             envs.append(make_envs(env_id, member.seed, train.max_ep_len))
+        if loaded is not None:
+            for m, (env, test_env) in enumerate(envs):
+                if loaded.loop.online_envs is not None:
+                    restore_simulator(env, loaded.loop.online_envs[m], f"member {m}'s online environment")
+                restore_simulator(test_env, loaded.loop.test_envs[m], f"member {m}'s test environment")
         teacher = TeacherData.from_arrays(bag.arrays)
         check_teacher_data(teacher, envs[0][1].spec)
         schedules = [CurriculumSchedule(m.curriculum, n=teacher.n, start_step=train.update_after,
                                         refresh_every=train.update_every) for m in cohort.members]
         write_cohort_file(cohort)
         desc = f"learn {first.algo} cohort of {len(cohort.members)}"
-        with progress_bar(train.epochs, desc, show_progress) as bar:
+        initial = 0 if loaded is None else loaded.epoch
+        with progress_bar(train.epochs, desc, show_progress, initial=initial) as bar:
             def on_epoch(m: int, record: EpochRecord, _evaluation: EvaluationResult) -> None:
                 if m == len(cohort.members) - 1:
                     bar(record)
 
             execute_cohort(cohort, InProcessCohortData(teacher, schedules), [env for env, _ in envs],
-                           [test for _, test in envs], teacher_provenance=bag.provenance, on_epoch=on_epoch)
+                           [test for _, test in envs], teacher_provenance=bag.provenance, on_epoch=on_epoch,
+                           resume=loaded)
     finally:
         for env, test_env in envs:
             env.close()
             test_env.close()
+
+
+def _save_missing_policies(cohort: LearnCohort, loaded: Any, env_id: str) -> None:
+    """A cohort whose last epoch is checkpointed: write the members' policy.pt if a kill prevented it.
+
+    The final checkpoint is written just before the policies, so it holds exactly the agents
+    they would have held.
+    """
+    from dcur_ros.algos import make_agent
+    from dcur_ros.launch.inprocess import make_envs
+    from dcur_ros.results.checkpoint import POLICY_FILE
+
+    if all((member.out / POLICY_FILE).exists() for member in cohort.members):
+        return
+    first = cohort.members[0]
+    env, test_env = make_envs(env_id, first.seed, first.config.train.max_ep_len)  # the spec trained on
+    spec = test_env.spec
+    env.close()
+    test_env.close()
+    agents = []
+    for member, state in zip(cohort.members, loaded.agent_state["members"], strict=True):
+        agent = make_agent(member.algo, spec, member.config.algo, member.seed)
+        agent.load_state_dict(state)
+        agents.append(agent)
+    save_policies(cohort, agents, spec)

@@ -63,14 +63,18 @@ def resume_checkpoint(run: TeachRun | LearnRun) -> Any:
     if not run.resume:
         return None
     loaded = load_checkpoint(run.out, "teacher" if isinstance(run, TeachRun) else "student")
-    if loaded is None:
-        print(f"dcur {run.command}: no checkpoint in {run.out}; starting the run again", flush=True)
-    elif is_complete(run, loaded):
-        print(f"dcur {run.command}: {run.out} is complete ({loaded.epoch} epochs); nothing to resume",
-              flush=True)
-    else:
-        print(f"dcur {run.command}: resuming {run.out} after epoch {loaded.epoch}", flush=True)
+    announce_resume(f"dcur {run.command}", "run", run.out, loaded, run.config.train.epochs)
     return loaded
+
+
+def announce_resume(command: str, what: str, out: Any, loaded: Any, epochs: int) -> None:
+    """Say what resuming `what` (a run, a cohort) in `out` from checkpoint `loaded` (or none) does."""
+    if loaded is None:
+        print(f"{command}: no checkpoint in {out}; starting the {what} again", flush=True)
+    elif loaded.epoch >= epochs:
+        print(f"{command}: {out} is complete ({loaded.epoch} epochs); nothing to resume", flush=True)
+    else:
+        print(f"{command}: resuming {out} after epoch {loaded.epoch}", flush=True)
 
 
 def is_complete(run: TeachRun | LearnRun, loaded: Any) -> bool:

@@ -78,6 +78,8 @@ SIMULATOR = NodeKind("simulator", "a gymnasium environment answering sim/reset a
                   "them, to be sent again on request"),
     NodeParameter("restore", STRING, "", "resume: restore both environments from this state file of a "
                   "teacher's or student's checkpoint (empty: start fresh)"),
+    NodeParameter("prepare_acting", BOOL, False, "import torch at start-up, not with the first sim/act "
+                  "request that acts with a policy (a teacher's simulator)"),
 ))
 LOGGER = NodeKind("logger", "records `transitions`, `episodes` and `evaluations` losslessly to an MCAP "
                   "bag; checks index continuity", (
@@ -124,6 +126,9 @@ TEACHER = NodeKind("teacher", "the TD3/SAC online loop, stepping the simulator; 
                   "restored from it too)"),
     NodeParameter("checkpoint_every", INTEGER, 1, "checkpoint to out/checkpoint every this many epochs and "
                   "after the last (0: never)"),
+    NodeParameter("segments", BOOL, True, "hand the simulator the steps between two updates in one sim/act "
+                  "call, acting there with a copy of the policy (same transitions; false: one sim/step call "
+                  "per step, for a driver without sim/act)"),
     EVALUATOR,
     EVALUATION,
     NodeParameter("compression", STRING, "none", "the bag's chunk compression, recorded in config.json "

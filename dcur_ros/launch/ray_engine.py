@@ -11,8 +11,9 @@ A task runs the run's worker process (`python -m dcur_ros.launch.worker`) in a
 session of its own and waits for it:
 
 - a Ray worker that dies (killed, its node lost) makes Ray retry the task, up to
-  `max_retries` times; each attempt first kills what is left of the last one and
-  starts the run again from a clean directory, so every run finishes exactly once;
+  `max_retries` times; each attempt first kills what is left of the last one, then
+  continues the run (or cohort) from its checkpoint or starts it again from a clean
+  directory (`start_worker`), so every run finishes exactly once;
 - Ray does not reap grandchildren, so the run's worker and its ROS nodes get SIGTERM
   from the kernel when their parent dies (PR_SET_PDEATHSIG, see
   `dcur_ros.launch.environment.die_with_parent`), and a cancelled task stops its

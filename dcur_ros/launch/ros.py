@@ -110,7 +110,7 @@ def teach_nodes(run: TeachRun, restore: Path | None = None) -> list[NodeSpec]:
     params = {
         "simulator": {"env_id": run.env_id, "seed": run.seed,
                       "max_episode_steps": max_episode_steps(run.env_id, train.max_ep_len),
-                      "restore": "" if restore is None else str(restore.resolve())},
+                      "restore": "" if restore is None else str(restore.resolve()), "prepare_acting": True},
         "logger": {"out": str(run.bag_path.resolve()), "provenance": json.dumps(teacher_provenance(run)),
                    "overwrite": (run.overwrite or run.resume) and restore is None,
                    "append": restore is not None, "compression": run.compression,
@@ -120,7 +120,8 @@ def teach_nodes(run: TeachRun, restore: Path | None = None) -> list[NodeSpec]:
                     "wait_for_logger": True, "tensorboard": run.tensorboard,
                     "checkpoint_every": run.checkpoint_every, "resume": restore is not None,
                     "compression": run.compression, "max_bag_size": run.max_bag_size,
-                    "evaluation": run.evaluation, **hyperparameter_values(run.config)},
+                    "evaluation": run.evaluation, "segments": not run.step_by_step,
+                    **hyperparameter_values(run.config)},
     }
     params_file = write_parameters_file(run.out / PARAMETERS_FILE, params)
     logs = run.out / LOGS_DIR
@@ -291,7 +292,12 @@ def cohort_nodes(cohort: LearnCohort, env_id: str) -> list[NodeSpec]:
 
 
 def cohort_over_ros(cohort: LearnCohort, print_nodes: bool = False) -> int:
-    """A cohort over ROS: its player, its members' simulators and one student node, as processes."""
+    """A cohort over ROS: its player, its members' simulators and one student node, as processes.
+
+    It writes no checkpoint and cannot resume (`LearnCohort` refuses `resume` over ROS): the
+    student node hosting it would have to load a cohort checkpoint and restore its members'
+    local test environments, and the simulators their states, which it does not do yet.
+    """
     from dcur_ros.bag.reader import open_bag
     from dcur_ros.launch.cohort import prepare_cohort_dirs, write_cohort_file
 

@@ -24,8 +24,13 @@ member bit for bit its single run on CPU), unless `cohorts=False`. A group is sp
 into cohorts of at most `max_cohort` members, and into at least as many cohorts as
 there are job slots, so every core has work. A cohort is one unit of the schedule:
 its members' directories are where their single runs' would be, each with its own
-status.json, and the worker marks each member done. A cohort writes no checkpoints,
-so an interrupted cohort is redone from the start.
+status.json, and the worker marks each member done. A cohort checkpoints every epoch
+as its students would (COHORT/checkpoint, `dcur_ros.results.cohort_resume`), and an
+interrupted cohort continues from its checkpoint with `--resume`, its members'
+directories kept: a re-run plans that very cohort again first (whatever `--jobs` is
+now), as long as all its members are still to do and their settings unchanged. A cohort
+with no checkpoint (killed in its first epoch, or over ROS, where the student node
+hosting it cannot load one) is redone from a clean directory, its members' too.
 """
 
 from __future__ import annotations
@@ -53,7 +58,7 @@ PLAN_FILE = "plan.json"
 RUNS_DIR = "runs"
 LOGS_DIR = "logs"
 STOP_GRACE_S = 20.0
-IGNORED_FOR_IDENTITY = ("namespace", "overwrite", "out", "evaluation")
+IGNORED_FOR_IDENTITY = ("namespace", "overwrite", "out", "evaluation", "step_by_step")
 """A run's description minus these (random, bookkeeping, or how it ran) must match its recorded one."""
 COHORTS_DIR = "cohorts"
 DEFAULT_MAX_COHORT = 20
@@ -87,16 +92,25 @@ def plan_units(experiment: Experiment, runs: list[PlannedRun], slots: int, cohor
                max_cohort: int = DEFAULT_MAX_COHORT, device: str = "cpu") -> list[Unit]:
     """`runs` as units of the schedule, in plan order: teachers alone, students in cohorts.
 
-    Students group by what a cohort shares (`dcur_ros.run.cohort_key`) and the runs they
-    wait for (one with a checkpoint resumes alone); a group of n is cut into ceil(n / size)
-    cohorts of near-equal size, where size = min(max_cohort, ceil(n / slots)). A cohort of
-    one is trained as its plain run.
+    An interrupted cohort that left a checkpoint (`interrupted_cohorts`) is planned again as
+    it was, so that it resumes. The other students group by what a cohort shares
+    (`dcur_ros.run.cohort_key`) and the runs they wait for (one with a checkpoint of its
+    own resumes alone); a group of n is cut into ceil(n / size) cohorts of near-equal
+    size, where size = min(max_cohort, ceil(n / slots)). A cohort of one is trained as its
+    plain run.
     """
     if max_cohort < 1:
         raise DcurError(f"the largest cohort must have at least 1 member, got {max_cohort}")
     groups: dict[tuple, list[PlannedRun]] = {}
     order: list[tuple] = []
+    resumed = {unit.members[0].name: unit for unit in interrupted_cohorts(experiment, runs, device)} \
+        if cohorts else {}
+    in_resumed = {planned.name for unit in resumed.values() for planned in unit.members}
     for planned in runs:
+        if planned.name in in_resumed:
+            if planned.name in resumed:  # where its first member is in the plan
+                order.append(("resume", planned.name))
+            continue
         if cohorts and isinstance(planned.run, LearnRun) and not resumable(planned.run.out):
             key: tuple = ("cohort", planned.after, cohort_key(planned.run))
         else:
@@ -107,6 +121,9 @@ def plan_units(experiment: Experiment, runs: list[PlannedRun], slots: int, cohor
         groups[key].append(planned)
     units = []
     for key in order:
+        if key[0] == "resume":
+            units.append(resumed[key[1]])
+            continue
         group = groups[key]
         if key[0] == "single":
             units.append(Unit(group[0].name, (group[0],), group[0].run, group[0].after))
@@ -126,8 +143,42 @@ def _cohort_unit(experiment: Experiment, members: tuple[PlannedRun, ...], device
     first = members[0]
     name = f"{COHORTS_DIR}/{first.name.removeprefix('students/')}+{len(members) - 1}"
     cohort = LearnCohort(members=tuple(m.run.replace(overwrite=True) for m in members),
-                         out=experiment.out / name, ros=first.run.ros, device=device, overwrite=True)
+                         out=experiment.out / name, ros=first.run.ros, device=device, overwrite=True,
+                         checkpoint_every=first.run.checkpoint_every)
     return Unit(name, members, cohort, first.after)
+
+
+def interrupted_cohorts(experiment: Experiment, runs: list[PlannedRun], device: str = "cpu") -> list[Unit]:
+    """The cohorts of an earlier attempt at this sweep that left a checkpoint and can continue it.
+
+    Each is found by its checkpoint under OUT/cohorts, its members by its cohort.json. It is
+    planned again as the same unit (same members in the same order, so the same name and
+    directory) when every member is among `runs` (still to do), the members still form one
+    cohort, and the experiment describes them as the checkpoint's cohort
+    (`checkpoint_matches`). Otherwise it is left alone, and its members are planned anew.
+    """
+    from dcur_ros.results.cohort_resume import checkpoint_matches, recorded_cohort
+    from dcur_ros.results.resume import CHECKPOINT_DIR, STATE_FILE
+
+    base = experiment.out / COHORTS_DIR
+    if not base.is_dir():
+        return []
+    by_dir = {planned.run.out.resolve(): planned for planned in runs if isinstance(planned.run, LearnRun)}
+    units = []
+    for state in sorted(base.glob(f"**/{CHECKPOINT_DIR}/{STATE_FILE}")):
+        recorded = recorded_cohort(state.parent.parent)
+        if recorded is None:
+            continue
+        members = tuple(by_dir.get(m.out.resolve()) for m in recorded.members)
+        if any(planned is None for planned in members) or \
+                len({(planned.after, cohort_key(planned.run)) for planned in members}) != 1:
+            continue
+        unit = _cohort_unit(experiment, members, device)
+        if unit.out.resolve() == state.parent.parent.resolve() and checkpoint_matches(unit.run):
+            units.append(unit)
+            for planned in members:
+                del by_dir[planned.run.out.resolve()]
+    return units
 
 
 @dataclass
@@ -199,12 +250,21 @@ def _value(document: dict[str, Any], dotted: str) -> Any:
 
 def plan_table(experiment: Experiment, slots: int = 1, cohorts: bool = True,
                max_cohort: int = DEFAULT_MAX_COHORT) -> str:
-    """The runs of `experiment` with their cost and, for the runs to do, how they are grouped."""
+    """The runs of `experiment` with their cost and, for the runs to do, how they are grouped.
+
+    A run's status is done, resume (it, or its cohort, continues from a checkpoint) or to do.
+    """
+    from dcur_ros.results.cohort_resume import checkpoint_epoch, checkpoint_matches
+
     rows = [("run", "kind", "env / teacher", "algo", "curriculum", "online", "seed", "epochs",
              "grad steps", "status")]
+    units = plan_units(experiment, [p for p in experiment.runs if not is_done(p)], slots, cohorts, max_cohort)
+    resuming = {planned.name for unit in units if unit.is_cohort and checkpoint_matches(unit.run)
+                for planned in unit.members}
+    resuming |= {unit.name for unit in units if not unit.is_cohort and resumable(unit.out)}
     for planned in experiment.runs:
         run = planned.run
-        status = "done" if is_done(planned) else "to do"
+        status = "done" if is_done(planned) else "resume" if planned.name in resuming else "to do"
         if planned.kind == "teach":
             rows.append((planned.name, "teach", run.env_id, run.algo, "", "", str(run.seed),
                          str(run.config.train.epochs), f"{planned.gradient_steps:,}", status))
@@ -221,11 +281,15 @@ def plan_table(experiment: Experiment, slots: int = 1, cohorts: bool = True,
     lines.append("")
     lines.append(f"{len(experiment.runs)} runs ({teachers} teachers, {len(experiment.runs) - teachers} "
                  f"students): {total:,} gradient steps, {todo:,} still to do; output {experiment.out}")
-    units = plan_units(experiment, [p for p in experiment.runs if not is_done(p)], slots, cohorts, max_cohort)
     sizes = [len(u.members) for u in units if u.is_cohort]
     if sizes:
         lines.append(f"{sum(sizes)} students to do train in {len(sizes)} cohorts of "
                      f"{', '.join(str(n) for n in sizes)}; --no-cohorts trains each alone")
+    for unit in units:
+        if unit.is_cohort and checkpoint_matches(unit.run):
+            epoch = checkpoint_epoch(unit.out)
+            lines.append(f"{unit.name} ({len(unit.members)} students) resumes from its checkpoint"
+                         + ("" if epoch is None else f" after epoch {epoch}"))
     return "\n".join(lines)
 
 
@@ -455,11 +519,13 @@ def start_worker(run_file: Path, log: Path, run_dir: Path,
 
     Whatever is left of an earlier attempt (a worker or nodes whose command line names the
     run's files) is killed first, so two attempts never write to one directory. A run with
-    a checkpoint continues from it (`--resume`); any other starts again from a clean
-    directory. A cohort's member directories (`member_dirs`) are cleaned and marked too.
+    a checkpoint continues from it (`--resume`), and so does a cohort whose directory holds
+    a checkpoint of this very cohort (`checkpoint_matches`); any other starts again from a
+    clean directory. A cohort's member directories (`member_dirs`) are kept, or cleaned,
+    with it, and marked too.
     """
     kill_leftovers(run_dir, run_file)
-    resume = resumable(run_dir) and not member_dirs
+    resume = _resumable_cohort(run_file, run_dir) if member_dirs else resumable(run_dir)
     for directory in (run_dir, *member_dirs):
         if directory.exists() and not resume:
             shutil.rmtree(directory)  # a run that is not done and has no checkpoint starts again
@@ -472,6 +538,18 @@ def start_worker(run_file: Path, log: Path, run_dir: Path,
                                  *(["--resume"] if resume else [])],
                                 stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 env=env, start_new_session=True, preexec_fn=die_with_parent)
+
+
+def _resumable_cohort(run_file: Path, cohort_dir: Path) -> bool:
+    """Whether the cohort of `run_file` can continue the checkpoint in `cohort_dir`."""
+    from dcur_ros.results.cohort_resume import checkpoint_matches
+    from dcur_ros.run import run_from_dict
+
+    try:
+        cohort = run_from_dict(json.loads(run_file.read_text()))
+    except (OSError, ValueError, DcurError):
+        return False  # the worker says what is wrong with the file
+    return isinstance(cohort, LearnCohort) and checkpoint_matches(cohort, cohort_dir)
 
 
 def kill_leftovers(run_dir: Path, run_file: Path, timeout_s: float = 20.0) -> None:

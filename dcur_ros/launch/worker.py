@@ -61,9 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         except (OSError, json.JSONDecodeError) as exc:
             raise DcurError(f"cannot read run file {argv[0]}: {exc}") from None
         run = run_from_dict(document)
-        if resume:
-            if not hasattr(run, "resume"):
-                raise DcurError("a cohort cannot resume; resume its members one by one")
+        if resume:  # a teacher, a student, or a cohort in-process (a ROS cohort refuses: it has none)
             run = run.replace(resume=True)
         code = execute(run, show_progress=False)
         if code == 0:

@@ -28,8 +28,10 @@ from dcur_ros.messages.cdr import (
     transition_payload_size,
 )
 from dcur_ros.messages.convert import (
+    batch_from_message,
     episode_from_message,
     evaluation_from_message,
+    fill_batch,
     fill_episode,
     fill_evaluation,
     fill_transition,
@@ -60,6 +62,7 @@ __all__ = [
     "STUDENT_PROGRESS_TYPE",
     "TRANSITION_BATCH_TYPE",
     "TRANSITION_TYPE",
+    "batch_from_message",
     "decode_batch",
     "decode_episode",
     "decode_evaluation",
@@ -73,6 +76,7 @@ __all__ = [
     "encode_transition",
     "episode_from_message",
     "evaluation_from_message",
+    "fill_batch",
     "fill_episode",
     "fill_evaluation",
     "fill_transition",

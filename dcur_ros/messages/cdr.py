@@ -39,6 +39,8 @@ import numpy as np
 
 from dcur_ros.errors import BagError, ContinuityError
 from dcur_ros.messages.convert import (
+    BATCH_COLUMNS,
+    batch_from_message,
     episode_fields,
     episode_from_message,
     evaluation_fields,
@@ -250,16 +252,6 @@ def decode_evaluation(data: bytes | memoryview) -> EvaluationResult:
 # --------------------------------------------------------------------------- TransitionBatch
 
 # (field, element dtype, values per row: None for one, else "obs" or "act")
-_BATCH_COLUMNS = (
-    ("episode", np.uint32, None),
-    ("step", np.uint32, None),
-    ("observations", np.float64, "obs"),
-    ("actions", np.float64, "act"),
-    ("rewards", np.float64, None),
-    ("next_observations", np.float64, "obs"),
-    ("terminated", np.bool_, None),
-    ("truncated", np.bool_, None),
-)
 
 
 def encode_batch(arrays: TransitionArrays, start: int, stop: int) -> bytes:
@@ -273,7 +265,7 @@ def encode_batch(arrays: TransitionArrays, start: int, stop: int) -> bytes:
     rows = slice(start, stop)
     columns = {
         name: np.ascontiguousarray(getattr(arrays, name)[rows], dtype=dtype).reshape(-1)
-        for name, dtype, _ in _BATCH_COLUMNS
+        for name, dtype, _ in BATCH_COLUMNS
     }
     msg = new_message(
         TRANSITION_BATCH_TYPE,
@@ -309,7 +301,7 @@ def decode_batch(data: bytes | memoryview) -> TransitionArrays:
     size = len(data)
     if size < _HEADER_LEN + 20 or bytes(data[:2]) != CDR_LE_HEADER[:2]:
         raise ContinuityError(f"TransitionBatch message is not little-endian CDR ({size} bytes)")
-    first_index, count, obs_dim, act_dim = struct.unpack_from("<QIII", data, _HEADER_LEN)
+    first_index, count = struct.unpack_from("<QI", data, _HEADER_LEN)
     try:
         msg = _deserialize_batch(data)
     except Exception as exc:  # rosbags' generated decoders raise several types for malformed CDR
@@ -317,14 +309,4 @@ def decode_batch(data: bytes | memoryview) -> TransitionArrays:
             f"TransitionBatch at index {first_index} is truncated or malformed: "
             f"{size} bytes for {count} rows ({_one_line(exc)})"
         ) from None
-    per_row = {None: 1, "obs": obs_dim, "act": act_dim}
-    columns: dict[str, np.ndarray] = {}
-    for name, _, width in _BATCH_COLUMNS:
-        values = np.asarray(getattr(msg, name))
-        if values.size != count * per_row[width]:
-            raise ContinuityError(
-                f"TransitionBatch at index {first_index}: {name} has {values.size} values, "
-                f"expected {count * per_row[width]}"
-            )
-        columns[name] = values.reshape(count, per_row[width]) if width else values
-    return TransitionArrays(first_index=int(first_index), **columns)
+    return batch_from_message(msg, copy=False)

@@ -18,11 +18,24 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition
+from dcur_ros.errors import ContinuityError
+from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition, TransitionArrays
 
 M = TypeVar("M")
 
-_TYPECODES = {np.dtype(np.float64): "d", np.dtype(np.uint32): "I"}
+_TYPECODES = {np.dtype(np.float64): "d", np.dtype(np.uint32): "I", np.dtype(np.float32): "f",
+              np.dtype(np.uint8): "B"}
+
+BATCH_COLUMNS = (  # TransitionBatch's array fields: name, dtype, row width (None: one value per row)
+    ("episode", np.uint32, None),
+    ("step", np.uint32, None),
+    ("observations", np.float64, "obs"),
+    ("actions", np.float64, "act"),
+    ("rewards", np.float64, None),
+    ("next_observations", np.float64, "obs"),
+    ("terminated", np.bool_, None),
+    ("truncated", np.bool_, None),
+)
 
 
 def _flat(values: Any, dtype: type) -> np.ndarray:
@@ -79,6 +92,16 @@ def evaluation_fields(ev: EvaluationResult) -> dict[str, Any]:
     }
 
 
+def batch_fields(arrays: TransitionArrays) -> dict[str, Any]:
+    """The field values of a `TransitionBatch` message holding `arrays` (flat, row-major columns)."""
+    fields: dict[str, Any] = {"first_index": int(arrays.first_index), "count": len(arrays),
+                              "observation_dim": arrays.observation_dim, "action_dim": arrays.action_dim}
+    for name, dtype, _ in BATCH_COLUMNS:
+        column = _flat(getattr(arrays, name), dtype)
+        fields[name] = column.tolist() if dtype is np.bool_ else column  # bool[] is a list in rclpy
+    return fields
+
+
 def _fill(msg: M, fields: dict[str, Any]) -> M:
     for name, value in fields.items():
         if isinstance(value, np.ndarray):
@@ -105,6 +128,29 @@ def fill_episode(msg: M, e: EpisodeResult) -> M:
 def fill_evaluation(msg: M, ev: EvaluationResult) -> M:
     """Set every field of the `EvaluationResult` message `msg` from `ev`; returns `msg`."""
     return _fill(msg, evaluation_fields(ev))
+
+
+def fill_batch(msg: M, arrays: TransitionArrays) -> M:
+    """Set every field of the `TransitionBatch` message `msg` from `arrays`; returns `msg`."""
+    return _fill(msg, batch_fields(arrays))
+
+
+def batch_from_message(msg: Any, copy: bool = True) -> TransitionArrays:
+    """The `TransitionArrays` of a `TransitionBatch` message (copies, or views with `copy` false).
+
+    ContinuityError, with a one-line message, when its arrays do not have `count` rows
+    of the dimensions it announces.
+    """
+    count = int(msg.count)
+    widths = {None: 1, "obs": int(msg.observation_dim), "act": int(msg.action_dim)}
+    columns = {}
+    for name, dtype, width in BATCH_COLUMNS:
+        values = np.array(getattr(msg, name), dtype=dtype) if copy else np.asarray(getattr(msg, name))
+        if values.size != count * widths[width]:
+            raise ContinuityError(f"TransitionBatch at index {msg.first_index}: {name} has {values.size} "
+                                  f"values, expected {count * widths[width]}")
+        columns[name] = values.reshape(count, widths[width]) if width else values
+    return TransitionArrays(first_index=int(msg.first_index), **columns)
 
 
 def transition_from_message(msg: Any) -> Transition:

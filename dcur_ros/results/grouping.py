@@ -63,7 +63,7 @@ STUDENT_ALGO = "algo_name"
 NON_DEFINING = frozenset({
     "command", "out", "namespace", "overwrite", "ros", "producer", "versions", "sweep", "seed",
     "train.seed", "train.torch_threads", "teacher_provenance", "evaluation", "cohort", "checkpoint_every",
-    "tensorboard",
+    "tensorboard", "step_by_step",
 })
 """Config entries that never block pooling (teacher_provenance is read into teacher_algo): how a run
 was trained (alone or in a cohort, checkpointed, logged to TensorBoard) changes none of its results."""

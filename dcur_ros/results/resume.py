@@ -20,6 +20,10 @@ teacher's bag back to the checkpoint (recovering it first if its writer died);
 `reopen_runlog` keeps the CSV rows up to the checkpoint's epoch and continues them.
 Over ROS the simulator is restored from `RESTORE_FILE` (both environments' states),
 which `write_restore_file` extracts from the checkpoint.
+
+The two ways of writing are shared with a cohort's checkpoint
+(`dcur_ros.results.cohort_resume`): `save_atomically` (temporary file, fsync, rename,
+fsync of the directory) and `BufferFile` (a buffer's rows, appended and synced).
 """
 
 from __future__ import annotations
@@ -73,6 +77,59 @@ def _check_unwrapped(buffer: ReplayBuffer) -> None:
         raise DcurError("a replay buffer that has wrapped around cannot be checkpointed incrementally")
 
 
+def buffer_dims(buffer: ReplayBuffer | None) -> list[int] | None:
+    """What a checkpoint records to rebuild `buffer` (`read_buffer_file`): obs_dim, act_dim, capacity."""
+    return None if buffer is None else [buffer.obs_dim, buffer.act_dim, buffer.capacity]
+
+
+def save_atomically(path: Path, payload: Mapping[str, Any]) -> None:
+    """torch.save `payload` to `path` so that a kill at any moment leaves the old file or the new one.
+
+    Written to PATH.tmp, synced, renamed over `path`, then the directory synced (the rename
+    itself survives a power cut).
+    """
+    import torch
+
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("wb") as handle:
+        torch.save(dict(payload), handle)
+        handle.flush()
+        os.fsync(handle.fileno())
+    tmp.replace(path)
+    _fsync_dir(path.parent)
+
+
+class BufferFile:
+    """A replay buffer's rows on disk, float32, appended at each checkpoint with only the new rows.
+
+    The buffers checkpointed here only ever append (they never wrap), so rows on disk
+    never change; a checkpoint records how many rows it covers. `resumed` is the buffer
+    of the checkpoint a run continues from: rows past it (a later checkpoint that died
+    half-way) are cut off now, before new ones are appended.
+    """
+
+    def __init__(self, path: Path, resumed: ReplayBuffer | None = None) -> None:
+        self.path = Path(path)
+        self.rows_on_disk = 0
+        if resumed is not None and self.path.exists():
+            self.rows_on_disk = resumed.size
+            with self.path.open("r+b") as handle:
+                handle.truncate(resumed.size * _row_width(resumed.obs_dim, resumed.act_dim) * 4)
+
+    def append(self, buffer: ReplayBuffer) -> int:
+        """Write (and sync) the rows of `buffer` not on disk yet; returns the rows the file covers."""
+        _check_unwrapped(buffer)
+        rows = buffer.size
+        if rows > self.rows_on_disk:
+            with self.path.open("ab") as handle:
+                handle.write(_buffer_rows(buffer, self.rows_on_disk, rows).tobytes())
+                handle.flush()
+                os.fsync(handle.fileno())
+            self.rows_on_disk = rows
+        return rows
+
+
 @dataclass
 class Loaded:
     """A checkpoint read back: its kind, epoch, agent state, loop state (buffer included) and extras."""
@@ -106,57 +163,33 @@ class Checkpointer:
         self.before = before
         self.meta = dict(meta or {})
         self.directory.mkdir(parents=True, exist_ok=True)
-        self.rows_on_disk = 0
         self.saved: list[int] = []
-        buffer_file = self.directory / BUFFER_FILE
-        buffer = None if start is None else _loop_buffer(start.loop)
         if start is None:
             # A fresh run: whatever an earlier run left here is not its checkpoint.
             for name in (STATE_FILE, BUFFER_FILE, RESTORE_FILE):
                 (self.directory / name).unlink(missing_ok=True)
-        elif buffer is not None and buffer_file.exists():
-            self.rows_on_disk = buffer.size
-            with buffer_file.open("r+b") as handle:
-                handle.truncate(buffer.size * _row_width(buffer.obs_dim, buffer.act_dim) * 4)
+        self.buffer_file = BufferFile(self.directory / BUFFER_FILE,
+                                      None if start is None else _loop_buffer(start.loop))
 
     def __call__(self, state: Any) -> None:
         if self.before is not None:
             self.before(state)
         buffer = _loop_buffer(state)
-        rows = 0
-        if buffer is not None:
-            _check_unwrapped(buffer)
-            rows = buffer.size
-            if rows > self.rows_on_disk:
-                with (self.directory / BUFFER_FILE).open("ab") as handle:
-                    handle.write(_buffer_rows(buffer, self.rows_on_disk, rows).tobytes())
-                    handle.flush()
-                    os.fsync(handle.fileno())
-                self.rows_on_disk = rows
+        rows = 0 if buffer is None else self.buffer_file.append(buffer)
         loop = {f.name: getattr(state, f.name) for f in dataclasses.fields(state)
                 if f.name not in ("buffer", "student", "agent_state")}
         for key in ("train_env", "test_env", "online_env"):
             if isinstance(loop.get(key), EnvState):
                 loop[key] = loop[key].to_dict()
-        dims = None if buffer is None else [buffer.obs_dim, buffer.act_dim, buffer.capacity]
         # The loops hand over the agent as it was at the epoch's end (training may have gone on).
         agent_state = self.agent.state_dict() if state.agent_state is None else state.agent_state
         payload = {"format": FORMAT, "kind": self.kind, "epoch": int(state.epoch),
-                   "agent": agent_state, "loop": loop, "buffer_rows": rows, "buffer_dims": dims,
-                   **self.meta}
+                   "agent": agent_state, "loop": loop, "buffer_rows": rows,
+                   "buffer_dims": buffer_dims(buffer), **self.meta}
         if self.kind == "teacher":
             payload["bag"] = {"transitions": int(state.env_steps), "episodes": int(state.episodes),
                               "evaluations": int(state.epoch)}
-        import torch
-
-        target = self.directory / STATE_FILE
-        tmp = self.directory / (STATE_FILE + ".tmp")
-        with tmp.open("wb") as handle:
-            torch.save(payload, handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        tmp.replace(target)
-        _fsync_dir(self.directory)
+        save_atomically(self.directory / STATE_FILE, payload)
         self.saved.append(int(state.epoch))
 
 
@@ -169,16 +202,10 @@ def checkpoint_path(out: Path) -> Path:
     return Path(out) / CHECKPOINT_DIR / STATE_FILE
 
 
-def load_checkpoint(out: Path, kind: str) -> Loaded | None:
-    """The checkpoint in OUT/checkpoint (None when there is none); DcurError when it is unreadable."""
+def read_payload(path: Path, kind: str) -> dict[str, Any]:
+    """The payload of the checkpoint file `path`, checked to be a `kind` checkpoint (DcurError if not)."""
     import torch
 
-    from dcur_ros.learn import StudentState
-    from dcur_ros.teach import TeacherState
-
-    path = checkpoint_path(out)
-    if not path.exists():
-        return None
     try:
         payload = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as exc:  # a foreign or damaged file: say so in one line
@@ -187,24 +214,37 @@ def load_checkpoint(out: Path, kind: str) -> Loaded | None:
         raise DcurError(f"{path} is not a dcur checkpoint (format {FORMAT})")
     if payload.get("kind") != kind:
         raise DcurError(f"{path} is a {payload.get('kind')} checkpoint, not a {kind}'s")
+    return payload
+
+
+def load_checkpoint(out: Path, kind: str) -> Loaded | None:
+    """The checkpoint in OUT/checkpoint (None when there is none); DcurError when it is unreadable."""
+    from dcur_ros.learn import StudentState
+    from dcur_ros.teach import TeacherState
+
+    path = checkpoint_path(out)
+    if not path.exists():
+        return None
+    payload = read_payload(path, kind)
     loop = dict(payload["loop"])
     for key in ("train_env", "test_env", "online_env"):
         if isinstance(loop.get(key), dict):
             loop[key] = EnvState.from_dict(loop[key])
-    buffer = None
-    if payload.get("buffer_dims") is not None:
-        obs_dim, act_dim, capacity = (int(x) for x in payload["buffer_dims"])
-        rows = int(payload["buffer_rows"])
-        buffer = _read_buffer(path.parent / BUFFER_FILE, obs_dim, act_dim, capacity, rows)
+    buffer = read_buffer_file(path.parent / BUFFER_FILE, payload.get("buffer_dims"),
+                              int(payload.get("buffer_rows") or 0))
     state: Any = TeacherState(buffer=buffer, **loop) if kind == "teacher" else StudentState(student=buffer,
                                                                                               **loop)
     return Loaded(kind=kind, epoch=int(payload["epoch"]), agent_state=payload["agent"], loop=state,
                   bag=dict(payload.get("bag") or {}), path=path)
 
 
-def _read_buffer(file: Path, obs_dim: int, act_dim: int, capacity: int, rows: int) -> ReplayBuffer:
+def read_buffer_file(file: Path, dims: list[int] | None, rows: int) -> ReplayBuffer | None:
+    """The first `rows` rows of a `BufferFile` as a ReplayBuffer of `dims` (`buffer_dims`); None for None."""
     from dcur_ros.buffers import ReplayBuffer
 
+    if dims is None:
+        return None
+    obs_dim, act_dim, capacity = (int(x) for x in dims)
     width = _row_width(obs_dim, act_dim)
     count = rows * width
     try:

@@ -15,6 +15,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/ResetEnv.srv"
   "srv/StepEnv.srv"
   "srv/DescribeEnv.srv"
+  "srv/ActEnv.srv"
 )
 
 ament_export_dependencies(rosidl_default_runtime)
