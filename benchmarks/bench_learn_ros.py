@@ -47,7 +47,8 @@ from dcur_ros.sim import EVAL_SEED_OFFSET, Simulator  # noqa: E402
 from dcur_ros.transitions import EpisodeResult  # noqa: E402
 
 ENV_ID = "Hopper-v5"
-GOAL = 0.95
+GOAL = 0.99
+"""Issue 11: the student over ROS at 0.99 of in-process or better, for scale:c=1.1 and all."""
 
 
 def write_random_bag(path: Path, n: int, seed: int = 0) -> None:

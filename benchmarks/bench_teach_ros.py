@@ -7,6 +7,10 @@ so process start-up, imports, model building and service discovery are left out
 (the total wall time of each command is printed too). Evaluation (test episodes
 through the simulator's eval service over ROS) is inside wall_time for both.
 
+Over ROS the teacher hands the simulator one segment (the steps between two updates) per
+`sim/act` call (`dcur_ros.acting`); `--step-by-step` measures one `sim/step` call per step
+instead (what a driver without `sim/act` gets).
+
 Scenarios (one epoch of --steps-per-epoch each, default 4000):
   random  the defaults: start_steps 10000, so every step of the first epoch is a uniform
           random action; 3000 gradient updates (update_after 1000, update_every 50)
@@ -18,7 +22,8 @@ in-process-first over --repeats, since the machine is shared; the ratio printed 
 ROS rate / in-process rate from the same repeat.
 
     .venv/bin/python benchmarks/bench_teach_ros.py [--scenarios random policy] [--repeats 2] \
-        [--env Hopper-v5] [--epochs 1] [--steps-per-epoch 4000] [--seed 0] [--set KEY=VALUE ...]
+        [--env Hopper-v5] [--epochs 1] [--steps-per-epoch 4000] [--seed 0] [--set KEY=VALUE ...] \
+        [--step-by-step]
 """
 
 from __future__ import annotations
@@ -47,7 +52,8 @@ SCENARIOS = {
 }
 FIELDS = ("episode", "step", "observations", "actions", "rewards", "next_observations",
           "terminated", "truncated")
-GOAL = 0.9
+GOAL = 0.97
+"""Issue 11: the teacher over ROS at 0.97 of in-process or better, in both scenarios."""
 
 
 def run_teach(extra: list[str], out: Path, env: dict[str, str]) -> float:
@@ -105,6 +111,8 @@ def main() -> int:
     parser.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE",
                         help="extra hyperparameter overrides for both runs")
     parser.add_argument("--keep", type=Path, default=None, help="keep the runs under this directory")
+    parser.add_argument("--step-by-step", action="store_true",
+                        help="the ROS runs make one sim/step call per step, not one sim/act per segment")
     args = parser.parse_args()
 
     domain = 201 + os.getpid() % 30  # the test suite uses domains 1..200
@@ -116,7 +124,8 @@ def main() -> int:
     work.mkdir(parents=True, exist_ok=True)
     print(f"{args.env} {args.algo}, {args.epochs} epoch(s) x {args.steps_per_epoch} steps, seed {args.seed}, "
           f"ROS_DOMAIN_ID {domain}, {os.cpu_count()} CPUs; rates from progress.csv (wall_time from the "
-          f"teacher loop's start: no process start-up); ratio = ROS / in-process", flush=True)
+          f"teacher loop's start: no process start-up); ratio = ROS / in-process; ROS steps: "
+          f"{'a sim/step call per step' if args.step_by_step else 'a sim/act call per segment'}", flush=True)
     all_ok = True
     summary: list[tuple[str, float]] = []
     try:
@@ -134,7 +143,8 @@ def main() -> int:
                 totals = {}
                 for which in order:
                     if which == "ros":
-                        totals[which] = run_teach([*base, "--namespace", prefix], ros_out, env)
+                        stepping = ["--step-by-step"] if args.step_by_step else []
+                        totals[which] = run_teach([*base, *stepping, "--namespace", prefix], ros_out, env)
                     else:
                         totals[which] = run_teach(["--in-process", *base], local_out, env)
                 ros, local = rates(ros_out), rates(local_out)
