@@ -465,10 +465,9 @@ class LearnCohort:
     process or over ROS (one player, one student node hosting every member, one simulator
     per member).
 
-    In this process a cohort checkpoints every `checkpoint_every` epochs to OUT/checkpoint
-    (`dcur_ros.results.cohort_resume`) and `resume` continues from there. Over ROS it
-    writes none (`checkpoint_every` is 0 there): the student node hosting it cannot load
-    one, so a ROS cohort cannot resume and is run again from the start.
+    A cohort checkpoints every `checkpoint_every` epochs to OUT/checkpoint
+    (`dcur_ros.results.cohort_resume`) and `resume` continues from there, in this process
+    or over ROS (there the student node hosting the members writes and loads it).
     """
 
     command: ClassVar[str] = "learn-cohort"
@@ -482,7 +481,7 @@ class LearnCohort:
     overwrite: bool = False
     checkpoint_every: int = 1
     """Checkpoint the whole cohort (OUT/checkpoint) every this many epochs and after the last;
-    0: never. Always 0 over ROS. Every member records it."""
+    0: never. Every member records it."""
     resume: bool = field(default=False, compare=False)
     """Continue the cohort in `out` from its last checkpoint (not recorded in cohort.json)."""
 
@@ -501,13 +500,6 @@ class LearnCohort:
             object.__setattr__(self, "namespace", check_namespace(self.namespace))
         elif self.ros:
             object.__setattr__(self, "namespace", derived_namespace(self.out))
-        if self.ros:
-            if self.resume:
-                raise DcurError(f"{self.out} is a cohort over ROS, which cannot resume: the student node "
-                                "hosting it cannot load a cohort checkpoint, so it writes none; run it "
-                                "again, or train cohorts with --in-process to resume them")
-            # The student node hosting a ROS cohort cannot load a checkpoint: it writes none.
-            object.__setattr__(self, "checkpoint_every", 0)
         # Every member records the cohort's way of running, its namespace and how often it is
         # checkpointed (in the cohort's directory; a member never writes a checkpoint of its own).
         shared = (self.ros, self.namespace, self.checkpoint_every)

@@ -14,7 +14,10 @@ With the `cohort` parameter (its members as JSON) one node hosts a whole cohort
 them joined by ';') and releases by their union, each member samples its own window, and
 member i steps online on its own simulator, `m<i>/sim/...` below this node's namespace,
 and tests on a local copy of its test environment (or on `m<i>/sim/eval/*`). Each
-member writes the files of `dcur learn --in-process` for that cohort.
+member writes the files of `dcur learn --in-process` for that cohort, and the node
+checkpoints the cohort every `checkpoint_every` epochs to OUT/checkpoint as in-process
+(`dcur_ros.results.cohort_resume`); with `resume` it continues that checkpoint, its
+members' simulators restored by the launcher and their local test environments here.
 """
 
 from __future__ import annotations
@@ -53,6 +56,12 @@ class StudentNode(Node):
                             "which needs the cohort parameter (its members)")
         self.online = float(self.values["online"])
         self.out = Path(require(self.values, "out", "student"))
+        self.env_id = str(self.values["env_id"])
+
+    def check_env(self, env_id: str) -> None:
+        """Refuse a simulator with another environment than the env_id parameter (when given)."""
+        if self.env_id and env_id != self.env_id:
+            raise DcurError(f"the simulator has {env_id}, the student's parameter env_id is {self.env_id}")
 
     def run_for(self, env_id: str, bag: str) -> LearnRun:
         """The run these parameters describe, on `env_id`, from the player's `bag`."""
@@ -88,7 +97,9 @@ class StudentNode(Node):
                      tensorboard=bool(self.values["tensorboard"]), checkpoint_every=0)
             for curriculum, seed, out in zip(curricula, seeds, outs, strict=True))
         return LearnCohort(members=members, out=self.out, ros=True, namespace=self.get_namespace(),
-                           device=str(self.values["device"]), overwrite=True)
+                           device=str(self.values["device"]), overwrite=True,
+                           checkpoint_every=int(self.values["checkpoint_every"]),
+                           resume=bool(self.values["resume"]))
 
 
 def _learn_cohort(node: StudentNode, stop: StopFlag) -> int:
@@ -96,7 +107,7 @@ def _learn_cohort(node: StudentNode, stop: StopFlag) -> int:
     from dcur_ros.cohort.data import GatedCohortData
     from dcur_ros.launch.cohort import execute_cohort
 
-    cohort = node.cohort_for("", "")  # validates before any ROS traffic
+    cohort = node.cohort_for(node.env_id, "")  # validates before any ROS traffic
     executor = rclpy.executors.SingleThreadedExecutor()
     executor.add_node(node)
     count = len(cohort.members)
@@ -105,11 +116,13 @@ def _learn_cohort(node: StudentNode, stop: StopFlag) -> int:
     online_envs = [SimulatorClient(node, executor, stop, prefix=f"m{i}") for i in range(count)] \
         if node.online else None
     spec = test_envs[0].spec
+    node.check_env(spec.env_id)
     train = node.config.train
     feed = PlayerFeed(node, executor, (spec.observation_dim, spec.action_dim), stop,
                       start_step=train.update_after, refresh_every=train.update_every,
                       curriculum=node.curriculum_text)
-    cohort = node.cohort_for(spec.env_id, feed.bag)
+    # The env_id as the launcher gave it (maybe empty: the bag's), as the checkpoint's identity records it.
+    cohort = node.cohort_for(node.env_id, feed.bag)
     data = GatedCohortData(feed, cohort.curricula, train.update_after, train.update_every)
 
     def on_epoch(m: int, record: EpochRecord, _evaluation: EvaluationResult) -> None:
@@ -118,7 +131,17 @@ def _learn_cohort(node: StudentNode, stop: StopFlag) -> int:
             f"{record.epoch}: window [{record.window_low}, {record.window_high}), test return "
             f"{record.test_return_mean:.1f}")
 
-    execute_cohort(cohort, data, online_envs, test_envs, on_epoch=on_epoch)
+    # A resumed cohort continues COHORT/checkpoint (its members' simulators were restored from it).
+    from dcur_ros.results.cohort_resume import load_cohort_checkpoint
+
+    loaded = load_cohort_checkpoint(cohort) if cohort.resume else None
+    if loaded is not None:
+        from dcur_ros.envstate import restore_simulator
+
+        for m, test_env in enumerate(test_envs):
+            if not isinstance(test_env, SimulatorClient):
+                restore_simulator(test_env, loaded.loop.test_envs[m], f"member {m}'s test environment")
+    execute_cohort(cohort, data, online_envs, test_envs, on_epoch=on_epoch, resume=loaded)
     return 0
 
 
@@ -141,6 +164,7 @@ def _learn(stop: StopFlag) -> int:
         test_env = make_test_env(node, executor, stop, str(node.values["evaluator"]))
         online_env = SimulatorClient(node, executor, stop) if node.online else None
         spec = test_env.spec
+        node.check_env(spec.env_id)
         train = node.config.train
         feed = PlayerFeed(node, executor, (spec.observation_dim, spec.action_dim), stop,
                           start_step=train.update_after, refresh_every=train.update_every,

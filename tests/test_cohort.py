@@ -206,7 +206,7 @@ def test_cohort_description(bag: Path, tmp_path: Path) -> None:
                                 epochs=2, overrides=STUDENT, ros=True)
     assert cohort.namespace.startswith("/dcur/c_")
     assert {m.namespace for m in cohort.members} == {cohort.namespace}
-    assert {m.checkpoint_every for m in cohort.members} == {0}
+    assert {m.checkpoint_every for m in cohort.members} == {1}  # checkpointed over ROS too
     again = LearnCohort.from_dict(cohort.to_dict())
     assert again.members == cohort.members and again.device == "cpu"
     first, second = cohort.members[:2]

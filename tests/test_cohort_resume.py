@@ -8,11 +8,14 @@ cohort run without interruption, offline and with online steps (the members' own
 buffers and environments mid-episode). A sweep whose cohort was killed plans that very
 cohort again and continues it, keeping its members' rows. Bad input is a one-line error.
 SAC (a learned temperature) and BCQ (its acting latents, the overlap measurement) are
-resumed in this process after an interruption between two checkpoints.
+resumed in this process after an interruption between two checkpoints. A cohort over ROS
+(its student node writes the same checkpoint) killed as a whole after epoch 2's
+checkpoint resumes over ROS to the CSVs of the same cohort uninterrupted.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -36,6 +39,7 @@ from dcur_ros.results.runlog import read_progress
 from dcur_ros.run import LearnCohort
 from tests.conftest import ROOT, run_dcur
 from tests.csvtools import without_wall_time
+from tests.proctools import children_of
 from tests.test_cohort import _same_run
 
 pytestmark = pytest.mark.timeout(300)
@@ -183,14 +187,22 @@ def test_bad_input_is_a_one_line_error_and_a_complete_cohort_restores_its_polici
     (other.out / "cohort.json").write_text(json.dumps(changed))
     _one_line_error(["learn", "--resume", str(other.out)], "its settings differ (algo.gamma)")
 
-    # A cohort over ROS writes no checkpoint and cannot resume.
+    # A cohort over ROS checkpoints as in-process: its student node is told how often.
     ros = other.replace(ros=True, namespace="", out=tmp_path / "ros",
                         members=tuple(m.replace(out=tmp_path / "ros" / m.out.name) for m in other.members))
-    assert ros.checkpoint_every == 0 and {m.checkpoint_every for m in ros.members} == {0}
-    write_cohort_file(ros)
-    _one_line_error(["learn", "--resume", str(ros.out)], "is a cohort over ROS, which cannot resume")
-    _one_line_error(["learn", "--bag", str(bag), "--epochs", "4", *OFFLINE, "--checkpoint-every", "2",
-                     "--out", str(tmp_path / "r")], "a cohort over ROS writes no checkpoints")
+    assert ros.checkpoint_every == 1 and {m.checkpoint_every for m in ros.members} == {1}
+    # ... with the same checkpoint, so the sweep continues a ROS cohort's as an in-process one's.
+    twin = LearnCohort.create(bag=bag, curricula=["all", "scale:c=1.1"], seeds=[90], out=tmp_path / "twin",
+                              epochs=EPOCHS, overrides=["steps_per_epoch=400", "update_after=200",
+                                                        "hidden_sizes=32,32", "num_test_episodes=2"],
+                              ros=True, tensorboard=False)
+    assert cohort_resume.checkpoint_matches(twin, offline_reference)
+    assert not cohort_resume.checkpoint_matches(ros, offline_reference)
+    printed = run_dcur(["learn", "--bag", str(bag), "--epochs", "4", *OFFLINE, "--checkpoint-every", "2",
+                        "--out", str(tmp_path / "r"), "--print-nodes"])
+    assert printed.returncode == 0, printed.stderr
+    params = (tmp_path / "r" / "ros" / "params.yaml").read_text()
+    assert "checkpoint_every: 2" in params and "resume: false" in params, params
 
     # Killed after its last checkpoint but before its policies: resuming writes them, the same. (Moved
     # elsewhere, too: its members are found in the directory resumed, not where cohort.json says.)
@@ -241,6 +253,74 @@ def test_sac_and_bcq_cohorts_resume_exactly(bag, tmp_path, monkeypatch, algo, on
     for a, b in zip(reference.members, stopped.members, strict=True):
         assert len(read_progress(b.out)) == EPOCHS
         _same_run(a.out, b.out)
+
+
+ROS_LEARN = ["--algo", "td3", "--steps-per-epoch", "300", "--set", "update_after=100",
+             "--set", "hidden_sizes=32,32", "--set", "num_test_episodes=2", "--no-tensorboard",
+             "--epochs", str(EPOCHS), "--curriculum", "scale:c=1.0", "--seeds", "90-91", "--online", "10",
+             "--checkpoint-every", "2"]
+
+
+def _gone(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return True
+    return state in ("Z", "X")
+
+
+def test_a_ros_cohort_killed_after_epoch_2_resumes_over_ros_to_the_same_result(bag, tmp_path, ros_env):
+    """Two members online over ROS (a simulator each, one student node); the whole run SIGKILLed
+    once epoch 2's checkpoint is written; `--resume` restores each member's simulator and local
+    test environment, and every member's CSVs equal the cohort's uninterrupted (in-process, which
+    equals it over ROS: tests/test_cohort_ros.py)."""
+    args = ["learn", "--bag", str(bag), *ROS_LEARN]
+    reference = tmp_path / "reference"
+    assert main([*args, "--in-process", "--out", str(reference)]) == 0
+    out = tmp_path / "ros"
+    process = subprocess.Popen([sys.executable, "-m", "dcur_ros.cli", *args, "--out", str(out)], env=ros_env,
+                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               start_new_session=True)
+    nodes: list[int] = []
+    try:
+        deadline = time.monotonic() + 120
+        while not checkpoint_path(out).exists():  # every 2 epochs: the first is epoch 2's
+            assert process.poll() is None, process.communicate()
+            assert time.monotonic() < deadline, "the cohort never checkpointed"
+            time.sleep(0.02)
+        nodes = [pid for pid, _ in children_of(process.pid)]
+        os.killpg(process.pid, signal.SIGKILL)  # the nodes, in sessions of their own, are told and stop
+        process.communicate(timeout=30)
+        deadline = time.monotonic() + 20
+        while not all(_gone(pid) for pid in nodes) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert all(_gone(pid) for pid in nodes), "a node outlived its launcher"
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+        for pid in nodes:
+            if not _gone(pid):
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
+    assert len(nodes) == 4  # player, two simulators, student
+    assert cohort_resume.checkpoint_epoch(out) == 2
+    assert {len(read_progress(m)) for m in _members(out)} <= {2, 3}
+    assert sorted(p.name for p in (out / "checkpoint").iterdir()) == ["buffer_m0.f32", "buffer_m1.f32",
+                                                                       "state.pt"]
+    result = run_dcur(["learn", "--resume", str(out)], env=ros_env, timeout=120)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "after epoch 2" in result.stdout, result.stdout
+    assert sorted(p.name for p in (out / "checkpoint").iterdir()) == [
+        "buffer_m0.f32", "buffer_m1.f32", "restore_m0.json", "restore_m1.json", "state.pt"]
+    assert [m.name for m in _members(out)] == [m.name for m in _members(reference)] == ["scale_c1.0_s90",
+                                                                                          "scale_c1.0_s91"]
+    for a, b in zip(_members(reference), _members(out), strict=True):
+        rows = read_progress(b)
+        assert len(rows) == EPOCHS and rows[-1]["student_buffer_size"] == (1200 - 100) // 10
+        _same_run(a, b)  # progress.csv without wall times, test_returns.csv, policy.pt
+    for m in range(2):
+        assert "restored from" in (out / "logs" / f"simulator_m{m}.log").read_text()
 
 
 SWEEP = """

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import pytest
 
+from dcur_ros.results.cohort_resume import checkpoint_epoch
 from dcur_ros.results.runlog import read_config, read_progress
 from tests.conftest import run_dcur
 from tests.csvtools import without_wall_time
@@ -54,12 +55,15 @@ def test_ros_cohort_equals_in_process(teacher_dir, tmp_path, ros_env):
     logs = sorted(p.name for p in (tmp_path / "ros" / "logs").iterdir())
     assert logs == ["player.log", "simulator_m0.log", "simulator_m1.log", "simulator_m2.log",
                     "simulator_m3.log", "student.log"]
-    # A cohort over ROS writes no checkpoint (its student node cannot load one) and refuses --resume;
-    # the same cohort in-process checkpoints all its members in its own directory.
-    assert not (tmp_path / "ros" / "checkpoint").exists() and (tmp_path / "local" / "checkpoint").is_dir()
-    refused = run_dcur(["learn", "--resume", str(tmp_path / "ros")], env=ros_env)
-    assert refused.returncode == 2 and "is a cohort over ROS, which cannot resume" in refused.stderr
-    assert len(refused.stderr.strip().splitlines()) == 1, refused.stderr
+    # Over ROS the student node checkpoints all members in the cohort's directory, as in-process
+    # (tests/test_cohort_resume.py resumes one); resuming a complete cohort has nothing to do.
+    for where in ("ros", "local"):
+        files = sorted(p.name for p in (tmp_path / where / "checkpoint").iterdir())
+        assert files == [f"buffer_m{i}.f32" for i in range(4)] + ["state.pt"], (where, files)
+    assert checkpoint_epoch(tmp_path / "ros") == 2
+    complete = run_dcur(["learn", "--resume", str(tmp_path / "ros")], env=ros_env)
+    assert complete.returncode == 0, complete.stdout + complete.stderr
+    assert "is complete (2 epochs); nothing to resume" in complete.stdout, complete.stdout
 
 
 def test_print_nodes_of_a_cohort(teacher_dir, tmp_path):

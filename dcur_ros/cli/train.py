@@ -7,8 +7,7 @@ unless --namespace names one, so runs started side by side never see each other.
 `--resume OUT` continues the run in OUT from its last checkpoint (written every
 `--checkpoint-every` epochs): the run is read from OUT/config.json, so no other run
 option is given with it. A cohort's directory (OUT/cohort.json) resumes the whole
-cohort in-process from OUT/checkpoint; a cohort over ROS writes no checkpoint and
-cannot resume (its student node cannot load one).
+cohort from OUT/checkpoint, in-process or over ROS as it was trained.
 """
 
 from __future__ import annotations
@@ -91,7 +90,7 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
                              "OUT/config.json; give no other run option)")
     parser.add_argument("--checkpoint-every", type=int, default=None, metavar="K",
                         help="checkpoint every K epochs and after the last, for --resume "
-                             f"(default {DEFAULT_CHECKPOINT_EVERY}; 0: never; a cohort over ROS writes none)")
+                             f"(default {DEFAULT_CHECKPOINT_EVERY}; 0: never)")
     parser.add_argument("--steps-per-epoch", type=int, default=None,
                         help=f"steps per epoch (default {TrainConfig.steps_per_epoch})")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
@@ -201,9 +200,6 @@ def build_learn_run(args: argparse.Namespace) -> LearnRun | LearnCohort:
     if (seeds is None or len(seeds) == 1) and len(curricula) == 1 and device == "cpu":
         args.curriculum = curricula[0]
         return _single_learn_run(args)
-    if not args.in_process and args.checkpoint_every:
-        raise DcurError("a cohort over ROS writes no checkpoints (its student node cannot load one); "
-                        "train it with --in-process to checkpoint and resume it")
     if args.evaluation not in (None, "inline"):
         raise DcurError("a cohort tests its members inline; --evaluation applies to single runs")
     return LearnCohort.create(bag=args.bag, curricula=curricula, seeds=seeds or (args.seed,), out=args.out,

@@ -11,8 +11,9 @@ config.json, "cohort", naming the cohort it was trained in.
 `cohort_in_process` is the in-process launcher: the bag is loaded once, every member
 gets its own training and test environment, seeded as its single run's.
 
-In this process a cohort checkpoints every `cohort.checkpoint_every` epochs to
-COHORT/checkpoint (`dcur_ros.results.cohort_resume`). A cohort with `resume` continues
+A cohort checkpoints every `cohort.checkpoint_every` epochs to COHORT/checkpoint
+(`dcur_ros.results.cohort_resume`), here and in the ROS student node hosting a cohort
+(`dcur_ros.launch.ros.cohort_over_ros`). A cohort with `resume` continues
 from there: every member's environments are replayed to the checkpoint's state, the
 cohort agent loads every member's state, and each member's CSVs keep their rows up to
 the checkpoint's epoch. Without a checkpoint the cohort starts again from the beginning.
@@ -150,7 +151,7 @@ def cohort_in_process(cohort: LearnCohort, show_progress: bool = True) -> None:
     if not env_id:
         raise DcurError(f"bag {first.bag} has no dcur.env_id in its provenance")
     if complete:
-        _save_missing_policies(cohort, loaded, env_id)
+        save_missing_policies(cohort, loaded, env_id)
         return
     envs = []
     try:
@@ -182,7 +183,7 @@ def cohort_in_process(cohort: LearnCohort, show_progress: bool = True) -> None:
             test_env.close()
 
 
-def _save_missing_policies(cohort: LearnCohort, loaded: Any, env_id: str) -> None:
+def save_missing_policies(cohort: LearnCohort, loaded: Any, env_id: str) -> None:
     """A cohort whose last epoch is checkpointed: write the members' policy.pt if a kill prevented it.
 
     The final checkpoint is written just before the policies, so it holds exactly the agents

@@ -156,6 +156,8 @@ STUDENT = NodeKind("student", "the student loop, fed by the player; X% online st
     NodeParameter("algo", STRING, "td3", "student algorithm: td3, sac or bcq"),
     NodeParameter("curriculum", STRING, "", "the curriculum the player must play (required)"),
     NodeParameter("online", DOUBLE, 0.0, "X% online: one exploring env step every round(100/X) updates"),
+    NodeParameter("env_id", STRING, "", "the environment the simulator must have (empty: any; a cohort "
+                  "keeps it as given, so that its checkpoint is the launcher's cohort's)", "--env"),
     NodeParameter("out", STRING, "", "run directory for config.json, progress.csv, test_returns.csv and "
                   "policy.pt (required)"),
     NodeParameter("overwrite", BOOL, False, "replace the run files in an existing run directory"),

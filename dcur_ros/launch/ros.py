@@ -252,12 +252,14 @@ def learn_over_ros(run: LearnRun, print_nodes: bool = False) -> int:
     return 0
 
 
-def cohort_nodes(cohort: LearnCohort, env_id: str) -> list[NodeSpec]:
+def cohort_nodes(cohort: LearnCohort, env_id: str, restore: list[Path] | None = None) -> list[NodeSpec]:
     """One player, one simulator per member (namespace NS/m<i>) and one student node for all of them.
 
     The player plays the members' curricula joined by ';' and releases by their union; the
     student's `cohort` parameter names each member's curriculum, seed and run directory.
     Parameters go to OUT/ros/params.yaml (player, student) and OUT/ros/simulator_m<i>.yaml.
+    `restore` (a resumed cohort): member i's environment states for its simulator,
+    `restore[i]`; the student node then continues the cohort's checkpoint.
     """
     from dcur_ros.cohort.schedule import curricula_spec
 
@@ -269,8 +271,10 @@ def cohort_nodes(cohort: LearnCohort, env_id: str) -> list[NodeSpec]:
         "player": {"bag": str(first.bag.resolve()), "curriculum": curricula,
                    "start_step": train.update_after, "refresh_every": train.update_every},
         "student": {"algo": first.algo, "curriculum": curricula, "online": first.online_percent,
-                    "out": str(cohort.out.resolve()), "overwrite": True, "bag": str(first.bag.resolve()),
-                    "tensorboard": first.tensorboard, "checkpoint_every": 0, "resume": False,
+                    "env_id": first.env_id, "out": str(cohort.out.resolve()), "overwrite": True,
+                    "bag": str(first.bag.resolve()),
+                    "tensorboard": first.tensorboard, "checkpoint_every": cohort.checkpoint_every,
+                    "resume": restore is not None,
                     "device": cohort.device,
                     "cohort": json.dumps([{"curriculum": m.curriculum.spec, "seed": m.seed,
                                            "out": str(m.out.resolve())} for m in cohort.members]),
@@ -282,7 +286,8 @@ def cohort_nodes(cohort: LearnCohort, env_id: str) -> list[NodeSpec]:
     nodes = [NodeSpec("player", node_command("player", namespace, params_file), log_path=logs / "player.log")]
     for i, member in enumerate(cohort.members):
         sim_file = write_parameters_file(cohort.out / PARAMETERS_FILE.parent / f"simulator_m{i}.yaml", {
-            "simulator": {"env_id": env_id, "seed": member.seed, "max_episode_steps": limit}})
+            "simulator": {"env_id": env_id, "seed": member.seed, "max_episode_steps": limit,
+                          "restore": "" if restore is None else str(restore[i].resolve())}})
         member_ns = f"{namespace.rstrip('/')}/m{i}"
         nodes.append(NodeSpec(f"simulator_m{i}", node_command("simulator", member_ns, sim_file),
                               log_path=logs / f"simulator_m{i}.log"))
@@ -294,22 +299,36 @@ def cohort_nodes(cohort: LearnCohort, env_id: str) -> list[NodeSpec]:
 def cohort_over_ros(cohort: LearnCohort, print_nodes: bool = False) -> int:
     """A cohort over ROS: its player, its members' simulators and one student node, as processes.
 
-    It writes no checkpoint and cannot resume (`LearnCohort` refuses `resume` over ROS): the
-    student node hosting it would have to load a cohort checkpoint and restore its members'
-    local test environments, and the simulators their states, which it does not do yet.
+    The student node checkpoints the cohort every `cohort.checkpoint_every` epochs to
+    OUT/checkpoint, as in-process. A cohort with `resume` continues from there: member i's
+    simulator restores OUT/checkpoint/restore_m<i>.json (its environments' states), the
+    student node loads the checkpoint (and restores its members' local test environments),
+    and each member's CSVs keep their rows up to the checkpoint's epoch. Without a
+    checkpoint the cohort starts again from the beginning.
     """
     from dcur_ros.bag.reader import open_bag
-    from dcur_ros.launch.cohort import prepare_cohort_dirs, write_cohort_file
+    from dcur_ros.launch.cohort import (
+        prepare_cohort_dirs,
+        resume_cohort_checkpoint,
+        save_missing_policies,
+        write_cohort_file,
+    )
+    from dcur_ros.results.cohort_resume import write_member_restore_files
 
-    if not print_nodes:
-        prepare_cohort_dirs(cohort)
+    loaded = None if print_nodes else resume_cohort_checkpoint(cohort)
+    if loaded is None and not print_nodes:
+        prepare_cohort_dirs(cohort, overwrite=cohort.resume)
     first = cohort.members[0]
     info = open_bag(first.bag)
     env_id = first.env_id or str(info.provenance.get("dcur.env_id") or "")
     if not env_id:
         raise DcurError(f"bag {first.bag} has no dcur.env_id in its provenance; pass --env")
+    if loaded is not None and loaded.epoch >= first.config.train.epochs:
+        save_missing_policies(cohort, loaded, env_id)
+        return 0
     cohort.out.mkdir(parents=True, exist_ok=True)
-    nodes = cohort_nodes(cohort, env_id)
+    restore = None if loaded is None else write_member_restore_files(cohort.out, loaded)
+    nodes = cohort_nodes(cohort, env_id, restore)
     if print_nodes:
         print(format_nodes(nodes))
         return 0

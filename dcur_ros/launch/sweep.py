@@ -28,9 +28,9 @@ status.json, and the worker marks each member done. A cohort checkpoints every e
 as its students would (COHORT/checkpoint, `dcur_ros.results.cohort_resume`), and an
 interrupted cohort continues from its checkpoint with `--resume`, its members'
 directories kept: a re-run plans that very cohort again first (whatever `--jobs` is
-now), as long as all its members are still to do and their settings unchanged. A cohort
-with no checkpoint (killed in its first epoch, or over ROS, where the student node
-hosting it cannot load one) is redone from a clean directory, its members' too.
+now), as long as all its members are still to do and their settings unchanged, in-process
+or over ROS alike. A cohort with no checkpoint (killed in its first epoch) is redone from
+a clean directory, its members' too.
 """
 
 from __future__ import annotations

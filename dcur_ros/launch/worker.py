@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         except (OSError, json.JSONDecodeError) as exc:
             raise DcurError(f"cannot read run file {argv[0]}: {exc}") from None
         run = run_from_dict(document)
-        if resume:  # a teacher, a student, or a cohort in-process (a ROS cohort refuses: it has none)
+        if resume:  # a teacher, a student, or a cohort (in-process or over ROS)
             run = run.replace(resume=True)
         code = execute(run, show_progress=False)
         if code == 0:

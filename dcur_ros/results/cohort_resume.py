@@ -27,8 +27,12 @@ progress.csv and test_returns.csv keep the rows up to the checkpoint's epoch
 written by another cohort (other members, other settings). `checkpoint_matches` tells
 the sweep the same without loading the networks (the checkpoint's header, its tensors
 left on disk), so that an interrupted cohort is continued only by that very cohort and
-any other starts clean. Over ROS a cohort writes no checkpoint (its student node cannot
-load one; see `dcur_ros.run.LearnCohort`).
+any other starts clean.
+
+Over ROS the student node hosting the cohort writes and loads the very same checkpoint
+(`CohortCheckpointer`, `load_cohort_checkpoint`). Member i's simulator node is restored from
+`restore_m<i>.json` (its online and test environments' states, the format of a single
+student's restore.json), which `write_member_restore_files` extracts from the checkpoint.
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ from dcur_ros.results.resume import (
     BUFFER_FILE,
     CHECKPOINT_DIR,
     FORMAT,
+    RESTORE_FILE,
     STATE_FILE,
     BufferFile,
     Loaded,
@@ -51,6 +56,7 @@ from dcur_ros.results.resume import (
     read_buffer_file,
     read_payload,
     save_atomically,
+    write_env_states,
 )
 
 if TYPE_CHECKING:
@@ -66,6 +72,24 @@ COHORT_FILE = "cohort.json"
 def member_buffer_file(directory: Path, m: int) -> Path:
     """Member m's online buffer in the checkpoint directory: buffer_m<m>.f32."""
     return Path(directory) / BUFFER_FILE.replace(".", f"_m{m}.", 1)
+
+
+def member_restore_file(directory: Path, m: int) -> Path:
+    """Member m's restore file for its simulator node in the checkpoint directory: restore_m<m>.json."""
+    return Path(directory) / RESTORE_FILE.replace(".", f"_m{m}.", 1)
+
+
+def write_member_restore_files(out: Path, loaded: Loaded) -> list[Path]:
+    """OUT/checkpoint/restore_m<i>.json: member i's online (if any) and test environment states.
+
+    What member i's simulator node restores (`dcur_ros.results.resume.read_restore_file`)
+    before a ROS cohort continues `loaded`.
+    """
+    loop = loaded.loop
+    directory = Path(out) / CHECKPOINT_DIR
+    return [write_env_states(member_restore_file(directory, m), loaded.epoch,
+                             None if loop.online_envs is None else loop.online_envs[m], test)
+            for m, test in enumerate(loop.test_envs)]
 
 
 def cohort_identity(cohort: LearnCohort) -> dict[str, Any]:
@@ -108,7 +132,7 @@ def clear_checkpoint(out: Path) -> None:
     if not directory.is_dir():
         return
     checkpoint_path(out).unlink(missing_ok=True)  # first: without it, nothing here is a checkpoint
-    for stale in directory.glob("buffer*.f32"):
+    for stale in (*directory.glob("buffer*.f32"), *directory.glob("restore*.json")):
         stale.unlink()
 
 
@@ -209,9 +233,9 @@ def _header(directory: Path) -> dict[str, Any] | None:
 def checkpoint_matches(cohort: LearnCohort, directory: Path | None = None) -> bool:
     """Whether DIRECTORY (default: the cohort's) holds a checkpoint that `cohort` can continue.
 
-    A ROS cohort never can (it writes none).
+    In-process or over ROS alike: both write and continue the same checkpoint.
     """
-    header = None if cohort.ros else _header(Path(cohort.out if directory is None else directory))
+    header = _header(Path(cohort.out if directory is None else directory))
     return header is not None and header["kind"] == KIND and header["identity"] == cohort_identity(cohort)
 
 

@@ -270,9 +270,14 @@ def write_restore_file(out: Path, loaded: Loaded) -> Path:
     """OUT/checkpoint/restore.json: the environments' states, for the simulator node to restore."""
     loop = loaded.loop
     train = getattr(loop, "train_env", None) or getattr(loop, "online_env", None)
-    document = {"epoch": loaded.epoch, "train": None if train is None else train.to_dict(),
-                "eval": loop.test_env.to_dict()}
-    path = Path(out) / CHECKPOINT_DIR / RESTORE_FILE
+    return write_env_states(Path(out) / CHECKPOINT_DIR / RESTORE_FILE, loaded.epoch, train, loop.test_env)
+
+
+def write_env_states(path: Path, epoch: int, train: EnvState | None, test: EnvState) -> Path:
+    """PATH: a simulator's training (or None) and test environment states, for `read_restore_file`."""
+    document = {"epoch": int(epoch), "train": None if train is None else train.to_dict(),
+                "eval": test.to_dict()}
+    path = Path(path)
     path.write_text(json.dumps(document) + "\n")
     return path
 
