@@ -174,3 +174,33 @@ def test_student_killed_at_epoch_2_resumes_to_the_same_result(reference, referen
     assert checkpoint_path(out).exists()
     _resume(out, "learn", ros_env)
     _same_run_files(reference_student, out)
+
+
+def test_a_run_killed_after_its_last_checkpoint_is_finished_on_resume(reference, reference_student, tmp_path):
+    """A kill between the last checkpoint and the end leaves an open bag and no policy.pt: resume
+    closes the one and writes the other, from the checkpoint."""
+    import shutil
+
+    import torch
+
+    for source, command in ((reference, "teach"), (reference_student, "learn")):
+        out = tmp_path / command
+        shutil.copytree(source, out)
+        (out / "policy.pt").unlink()
+        if command == "teach":
+            (out / "bag" / "metadata.yaml").unlink()  # as a writer killed before closing leaves it
+        result = run_dcur([command, "--resume", str(out)])
+        assert result.returncode == 0, result.stdout + result.stderr
+        assert "is complete (4 epochs)" in result.stdout and "wrote" in result.stdout, result.stdout
+        written = torch.load(out / "policy.pt", weights_only=False)["state_dict"]
+        original = torch.load(source / "policy.pt", weights_only=False)["state_dict"]
+        assert written.keys() == original.keys()
+        for key in original:
+            if isinstance(original[key], torch.Tensor):
+                assert torch.equal(written[key], original[key]), key
+        _same_run_files(source, out)
+        if command == "teach":
+            assert verify_bag(out / "bag").ok
+            a, b = load_teacher_bag(source / "bag"), load_teacher_bag(out / "bag")
+            for name in FIELDS:
+                np.testing.assert_array_equal(getattr(a.arrays, name), getattr(b.arrays, name), err_msg=name)

@@ -78,8 +78,37 @@ def announce_resume(command: str, what: str, out: Any, loaded: Any, epochs: int)
 
 
 def is_complete(run: TeachRun | LearnRun, loaded: Any) -> bool:
-    """Whether the checkpoint is the run's last epoch (a resume has nothing left to do)."""
+    """Whether the checkpoint is the run's last epoch (a resume has nothing left to do but
+    `finish_complete_run`)."""
     return loaded is not None and loaded.epoch >= run.config.train.epochs
+
+
+def finish_complete_run(run: TeachRun | LearnRun, loaded: Any) -> None:
+    """Redo what follows a run's last checkpoint: a teacher's bag closed, and policy.pt written.
+
+    The bag is recovered and cut back to the checkpoint (a closed bag that ends there is
+    left as it is). policy.pt, when missing, comes from the checkpoint's agent: the last
+    checkpoint is written just before it, with the very agent it would have held.
+    """
+    from dcur_ros.algos import make_agent
+    from dcur_ros.results.checkpoint import POLICY_FILE, save_agent
+    from dcur_ros.results.resume import prepare_bag
+    from dcur_ros.results.runlog import read_config
+
+    if isinstance(run, TeachRun):
+        prepare_bag(run.bag_path, loaded)
+    policy = run.out / POLICY_FILE
+    if policy.exists():
+        return
+    env_id = run.env_id or str(read_config(run.out).get("env_id") or "")
+    env, test_env = make_envs(env_id, run.seed, run.config.train.max_ep_len)  # the spec trained on
+    spec = env.spec
+    env.close()
+    test_env.close()
+    agent = make_agent(run.algo, spec, run.config.algo, run.seed)
+    agent.load_state_dict(loaded.agent_state)
+    save_agent(policy, agent, run.config, spec)
+    print(f"dcur {run.command}: wrote {policy} from the last checkpoint", flush=True)
 
 
 def _begin(run: RunT) -> tuple[RunT, Any] | None:
@@ -91,6 +120,7 @@ def _begin(run: RunT) -> tuple[RunT, Any] | None:
         run = run.replace(ros=False, namespace="")
     loaded = resume_checkpoint(run)
     if is_complete(run, loaded):
+        finish_complete_run(run, loaded)
         return None
     if loaded is None:
         prepare_out_dir(run.out, run.overwrite or run.resume)

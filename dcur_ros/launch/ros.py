@@ -172,12 +172,13 @@ def format_nodes(nodes: list[NodeSpec]) -> str:
 
 def teach_over_ros(run: TeachRun, print_nodes: bool = False) -> int:
     """Simulator, teacher and logger as three processes; the bag goes to OUT/bag."""
-    from dcur_ros.launch.inprocess import is_complete, resume_checkpoint
+    from dcur_ros.launch.inprocess import finish_complete_run, is_complete, resume_checkpoint
     from dcur_ros.results.resume import prepare_bag, write_restore_file
 
     restore = None
     loaded = None if print_nodes else resume_checkpoint(run)
     if is_complete(run, loaded):
+        finish_complete_run(run, loaded)
         return 0
     if loaded is None:
         prepare_out_dir(run.out, run.overwrite or run.resume)
@@ -220,11 +221,12 @@ def _print_teach_summary(run: TeachRun, watcher: ProgressWatcher) -> None:
 def learn_over_ros(run: LearnRun, print_nodes: bool = False) -> int:
     """Player, student and the student's own simulator as separate processes."""
     from dcur_ros.bag.reader import open_bag
-    from dcur_ros.launch.inprocess import is_complete, resume_checkpoint
+    from dcur_ros.launch.inprocess import finish_complete_run, is_complete, resume_checkpoint
     from dcur_ros.results.resume import write_restore_file
 
     loaded = None if print_nodes else resume_checkpoint(run)
     if is_complete(run, loaded):
+        finish_complete_run(run, loaded)
         return 0
     if loaded is None:
         prepare_out_dir(run.out, run.overwrite or run.resume)
