@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from dcur_ros.acting import act_segment, segment_from
+from dcur_ros.acting import act_segment, ends_episode, segment_from
 from dcur_ros.buffers import ReplayBuffer
 from dcur_ros.config import TrainConfig
 from dcur_ros.envstate import CountingEnv, EnvState
@@ -185,7 +185,7 @@ def run_teacher(
                 ep_len += 1
                 buffer.add(transition.observation, transition.action, transition.reward,
                            transition.next_observation, transition.terminated)
-                if transition.done or ep_len >= train_cfg.max_ep_len:  # the segment has reset the env
+                if ends_episode(transition, ep_len, segment):  # the segment has reset the env after it
                     train_returns.append(ep_ret)
                     episodes += 1
                     if sink is not None:

@@ -23,8 +23,7 @@ from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition, Tr
 
 M = TypeVar("M")
 
-_TYPECODES = {np.dtype(np.float64): "d", np.dtype(np.uint32): "I", np.dtype(np.float32): "f",
-              np.dtype(np.uint8): "B"}
+_TYPECODES = {np.dtype(np.float64): "d", np.dtype(np.uint32): "I"}
 
 BATCH_COLUMNS = (  # TransitionBatch's array fields: name, dtype, row width (None: one value per row)
     ("episode", np.uint32, None),
