@@ -275,8 +275,9 @@ class SegmentServer:
             if not policy:
                 raise DcurError(f"steps {segment.first_step}..{segment.end - 1} act with the policy, "
                                 f"but the request has none")
-            if torch_threads and torch.get_num_threads() != torch_threads:
-                torch.set_num_threads(torch_threads)
+            from dcur_ros.algos.numerics import use_run_numerics
+
+            use_run_numerics(torch_threads or None)
             agent = self._agent(env.spec, policy, actor)
             if torch_rng_state:
                 torch.set_rng_state(torch.frombuffer(bytearray(torch_rng_state), dtype=torch.uint8))

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from dcur_ros.acting import act_segment, ends_episode, segment_from
+from dcur_ros.algos.numerics import use_run_numerics
 from dcur_ros.buffers import ReplayBuffer
 from dcur_ros.config import TrainConfig
 from dcur_ros.envstate import CountingEnv, EnvState
@@ -81,9 +82,10 @@ Checkpoint = Callable[[TeacherState], None]
 
 
 def seed_run(train_cfg: TrainConfig) -> np.random.Generator:
-    """Seed torch and set its threads; the returned Generator is the loop's only numpy randomness."""
+    """Seed torch and set its numerics (`dcur_ros.algos.numerics`); the returned Generator is the
+    loop's only numpy randomness."""
     torch.manual_seed(train_cfg.seed)
-    torch.set_num_threads(train_cfg.torch_threads)
+    use_run_numerics(train_cfg.torch_threads)
     return np.random.default_rng(train_cfg.seed)
 
 

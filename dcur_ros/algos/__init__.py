@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+from dcur_ros.algos.numerics import use_run_numerics
 from dcur_ros.config import ALGO_CONFIGS, AlgoConfig, default_algo_config
 from dcur_ros.errors import DcurError
 from dcur_ros.transitions import EnvSpec
@@ -62,6 +63,7 @@ def make_agent(algo: str, spec: EnvSpec, config: AlgoConfig | None, seed: int) -
     if not isinstance(config, expected):
         raise DcurError(f"{algo} needs a {expected.__name__}, got {type(config).__name__}")
     config.validate()
+    use_run_numerics()  # before any network exists (see dcur_ros.algos.numerics)
     low, high = np.asarray(spec.action_low), np.asarray(spec.action_high)
     if not np.allclose(low, -high) or not np.allclose(high, high[0]):
         # SpinningUp's actors scale tanh by one symmetric bound; other boxes would be wrong.

@@ -94,6 +94,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     import torch
     from tqdm import tqdm
 
+    from dcur_ros.algos.numerics import use_run_numerics
     from dcur_ros.appendix.rollout import rollout
     from dcur_ros.bag.writer import BagWriter
     from dcur_ros.results.checkpoint import load_agent
@@ -110,7 +111,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     max_ep_len = _max_ep_len(run_config, spec.max_episode_steps)
 
     torch.manual_seed(args.seed)
-    torch.set_num_threads(1)
+    use_run_numerics(1)
     rng = np.random.default_rng(args.seed)
     env = _make_env(spec.env_id, args.seed, max_ep_len)
     provenance = {

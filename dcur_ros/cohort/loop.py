@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from dcur_ros.algos.numerics import use_run_numerics
 from dcur_ros.buffers import ReplayBuffer
 from dcur_ros.cohort.agents import CohortAgent
 from dcur_ros.cohort.data import CohortData, CohortSampler
@@ -151,7 +152,7 @@ def run_cohort(
             check_spec(agent, env.spec, "online environment")
         capacity = math.ceil((total_steps - cfg.update_after) / interval)
         students = [ReplayBuffer(spec.observation_dim, spec.action_dim, capacity) for _ in range(members)]
-    torch.set_num_threads(cfg.torch_threads)
+    use_run_numerics(cfg.torch_threads)
     rngs = [np.random.default_rng(c.seed) for c in train_cfgs]
     # Counted, so that a checkpoint can say where each environment is (`EnvState`).
     test_envs = [CountingEnv(env) for env in test_envs]
