@@ -4,7 +4,9 @@ It learns N, the curriculum and the refresh schedule from the player's latched
 `PlayerInfo` (refusing a player that plays another curriculum or schedule, data of
 other dims, or that is taken), announces each refresh step on `student/progress`
 (relative to the node's namespace, like every name of the protocol), and spins until
-the player's window for that step and every batch below its `high` have arrived.
+the player's window for that step and every batch below its `high` have arrived. As
+soon as they have, it announces the next refresh step, so that its data travels while
+the student trains on this one (the student samples only inside its current window).
 Batches are taken as raw CDR and decoded with numpy straight into `TeacherData`, whose
 `append` rejects gaps and duplicates.
 
@@ -86,7 +88,9 @@ class PlayerFeed:
         self._last_activity = time.monotonic()
         self.teacher: TeacherData | None = None
         self.wait_s = 0.0
-        """Seconds spent in `window` waiting for the player (for benchmarks)."""
+        """Seconds spent in `window` waiting for the player."""
+        self.refresh_steps = 0
+        """Refresh steps `window` has answered."""
 
         liveliness = SubscriptionEventCallbacks(liveliness=self._on_liveliness)
         self._subscriptions = [
@@ -137,6 +141,7 @@ class PlayerFeed:
                          f"the player on {self.topics.info} did not match {self.topics.progress} "
                          f"and {self.topics.window} within {startup_timeout_s:g} s")
         self._step: int | None = None
+        self._announced: int | None = None
         self._window = (0, 0)
 
     # ------------------------------------------------------------------ StudentData
@@ -147,8 +152,8 @@ class PlayerFeed:
         if step == self._step:
             return self._window
         started = time.monotonic()
-        self.progress_pub.publish(StudentProgress(step=step))
-        self._last_activity = self._last_announce = started
+        if step != self._announced:
+            self._announce(step)
 
         def arrived() -> bool:
             msg = self._windows.get(step)
@@ -178,7 +183,20 @@ class PlayerFeed:
             )
         self._step, self._window = step, (low, high)
         self.wait_s += time.monotonic() - started
+        self.refresh_steps += 1
+        # The next step's data travels while this block trains; sampling stays inside (low, high).
+        self._announce(step + self.schedule.refresh_every)
         return self._window
+
+    def _announce(self, step: int) -> None:
+        self.progress_pub.publish(StudentProgress(step=step))
+        self._announced = step
+        self._last_activity = self._last_announce = time.monotonic()
+
+    def waited(self) -> str:
+        """How long the student waited for the player's windows, for the log."""
+        return (f"waited {self.wait_s:.2f} s in all for the player's windows of {self.refresh_steps} "
+                f"refresh steps")
 
     def _player_matched(self) -> bool:
         return (self.progress_pub.get_subscription_count() > 0

@@ -7,8 +7,9 @@ Protocol (names relative to the node's namespace):
   refresh_every), the bag's dims and env id, and `released` = 0. After each answer it
   publishes the info again with `released` > 0, so a second student sees that this
   player is taken: one player serves one student run;
-* a student publishes `StudentProgress{step=t}` on `student/progress` when it starts
-  the block of updates at refresh step t;
+* a student publishes `StudentProgress{step=t}` on `student/progress` before it starts
+  the block of updates at refresh step t: its feed announces a step as soon as the
+  previous one was answered, so that the data arrives while the student trains;
 * the player answers with every not-yet-released index below high(t) as
   `TransitionBatch` messages on `player/batches` (in order, in chunks), then
   `CurriculumWindow{step=t, low, high, released, total, curriculum}` on

@@ -142,6 +142,7 @@ def _learn_cohort(node: StudentNode, stop: StopFlag) -> int:
             if not isinstance(test_env, SimulatorClient):
                 restore_simulator(test_env, loaded.loop.test_envs[m], f"member {m}'s test environment")
     execute_cohort(cohort, data, online_envs, test_envs, on_epoch=on_epoch, resume=loaded)
+    node.get_logger().info(feed.waited())
     return 0
 
 
@@ -186,6 +187,7 @@ def _learn(stop: StopFlag) -> int:
 
             restore_simulator(test_env, loaded.loop.test_env, "test environment")
         execute_learn(run, feed, online_env, test_env, on_epoch=on_epoch, resume=loaded)
+        node.get_logger().info(feed.waited())
         return 0
     finally:
         shutdown_ros(node)
