@@ -88,8 +88,9 @@ LOGGER = NodeKind("logger", "records `transitions`, `episodes` and `evaluations`
                   "the topics to record"),
     NodeParameter("provenance", STRING, "{}", "JSON object added to the bag's custom metadata"),
     NodeParameter("overwrite", BOOL, False, "replace an existing bag directory"),
-    NodeParameter("describe_timeout", DOUBLE, 10.0,
-                  "seconds to wait for sim/describe to fill the environment's provenance (0: do not ask)"),
+    NodeParameter("describe_timeout", DOUBLE, 60.0,
+                  "seconds to wait for sim/describe to fill the environment's provenance (0: do not ask); "
+                  "a simulator started beside the logger may take many seconds to come up"),
     NodeParameter("append", BOOL, False, "continue the existing closed bag at out (a resumed run)"),
     NodeParameter("compression", STRING, "none", "MCAP chunk compression: none or zstd"),
     NodeParameter("max_bag_size", INTEGER, 0, "split the bag into files of at most this many bytes "

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 
 import numpy as np
 import rclpy
@@ -44,7 +45,12 @@ def main() -> int:
                 print("driver: error: simulator services not found", file=sys.stderr)
                 return 1
         spec = call(node, describe, DescribeEnv.Request(), stop, "describe")
+        deadline = time.monotonic() + 60.0
         while spec.transition_subscribers < 1:
+            if time.monotonic() > deadline:
+                print("driver: error: no logger subscribed to the transitions in 60 s", file=sys.stderr)
+                return 1
+            time.sleep(0.05)
             spec = call(node, describe, DescribeEnv.Request(), stop, "describe")
         rng = np.random.default_rng(args.seed)
         low, high = np.array(spec.action_low), np.array(spec.action_high)
