@@ -45,6 +45,7 @@ from typing import Any
 from dcur_ros.curriculum import Curriculum
 from dcur_ros.errors import DcurError
 from dcur_ros.run import LEARN_ALGOS, TEACH_ALGOS, LearnRun, Run, TeachRun
+from dcur_ros.run import parse_seeds as parse_seed_text
 
 RUN_KEYS = {"epochs", "steps_per_epoch", "set", "ros"}
 TEACHER_KEYS = RUN_KEYS | {"env", "algo", "seed"}
@@ -285,7 +286,7 @@ def _seeds(value: Any, where: str) -> list[int]:
 
 
 def parse_seeds(value: Any, where: str = "seeds") -> list[int]:
-    """[90, 91], 90, "90-94" (inclusive) or "90,91,95" as a list of seeds."""
+    """[90, 91], 90, or a text `dcur_ros.run.parse_seeds` reads ("90-94", "90,91,95") as a list of seeds."""
     if isinstance(value, bool):
         raise DcurError(f"{where}: seeds must be integers, got {value!r}")
     if isinstance(value, int):
@@ -293,14 +294,8 @@ def parse_seeds(value: Any, where: str = "seeds") -> list[int]:
     if isinstance(value, list) and value and all(type(v) is int for v in value):
         return list(value)
     if isinstance(value, str):
-        seeds: list[int] = []
-        for part in value.split(","):
-            match = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", part)
-            if not match:
-                raise DcurError(f"{where}: {value!r} is not a seed list like 90-94 or 90,91")
-            low, high = int(match[1]), int(match[2] or match[1])
-            if high < low:
-                raise DcurError(f"{where}: the range {part.strip()} is empty")
-            seeds.extend(range(low, high + 1))
-        return seeds
+        try:
+            return list(parse_seed_text(value))
+        except DcurError as exc:
+            raise DcurError(f"{where}: {exc}") from None
     raise DcurError(f"{where}: seeds must be a list of integers or a range like \"90-94\", got {value!r}")
