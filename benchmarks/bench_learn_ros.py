@@ -9,15 +9,14 @@ update_every 50, 10 test episodes per epoch) and the same seed.
 Rates come from each run's progress.csv: gradient_steps over wall_time, which the
 student loop measures from just before its first curriculum window, so process
 start-up, bag loading, player discovery and model building are left out (the total
-wall time of each command is printed too). Evaluation (10 test episodes per epoch,
-through the student simulator's eval service over ROS) is inside wall_time for both.
+wall time of each command is printed too). Evaluation (10 test episodes per epoch, on a
+local copy of the student simulator's test environment over ROS) is inside wall_time
+for both.
 
-Per epoch it prints each run's wall-time delta, their difference, the number of
-test-episode steps, and an estimate of what those steps cost over ROS: test steps x
-(ROS eval-step round trip - in-process step), both timed here once by a probe against
-a simulator node (`--probe-steps`). What remains of the difference is window gating
-(one progress/window exchange with the player every update_every steps) and the
-other processes' share of the CPUs.
+Per epoch it prints each run's wall-time delta and their difference; per ROS run, how
+long the student waited for the player's windows (the student node's log line), the
+part of the difference that window gating costs. The rest is the other processes'
+share of the CPUs, and the machine's noise.
 
     .venv/bin/python benchmarks/bench_learn_ros.py [--curricula scale:c=1.1 all] [--repeats 2] \
         [--epochs 2] [--steps-per-epoch 4000] [--n 50000] [--seed 90] [--set KEY=VALUE ...]
@@ -28,6 +27,7 @@ from __future__ import annotations
 import argparse
 import csv
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -43,7 +43,7 @@ sys.path.insert(0, str(ROOT))
 from dcur_ros.bag.writer import BagWriter  # noqa: E402
 from dcur_ros.launch.environment import ros_environment  # noqa: E402
 from dcur_ros.results.runlog import drop_wall_time, read_progress  # noqa: E402
-from dcur_ros.sim import EVAL_SEED_OFFSET, Simulator  # noqa: E402
+from dcur_ros.sim import Simulator  # noqa: E402
 from dcur_ros.transitions import EpisodeResult  # noqa: E402
 
 ENV_ID = "Hopper-v5"
@@ -82,47 +82,17 @@ def write_random_bag(path: Path, n: int, seed: int = 0) -> None:
         sim.close()
 
 
-def probe_round_trip(env: dict[str, str], prefix: str, steps: int) -> tuple[float, float]:
-    """Seconds per eval step: over ROS (SimulatorClient -> simulator node) and in-process."""
-    sim = subprocess.Popen([sys.executable, "-m", "dcur_ros.cli", "node", "simulator", "--env", ENV_ID,
-                            "--seed", "0", "--namespace", prefix], env=env, cwd=ROOT,
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    try:
-        import rclpy
-        from dcur_nodes.clients import SimulatorClient
-        from dcur_nodes.common import StopFlag
-        from rclpy.executors import SingleThreadedExecutor
+WAITED = re.compile(r"waited ([0-9.]+) s in all for the player's windows of ([0-9]+) refresh steps")
 
-        rclpy.init()
-        node = rclpy.create_node("bench_learn_probe")
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        try:
-            client = SimulatorClient(node, executor, StopFlag(), prefix, evaluation=True)
-            local = Simulator(ENV_ID, EVAL_SEED_OFFSET)
 
-            def timed(port) -> float:
-                rng = np.random.default_rng(0)
-                low, high = np.asarray(port.spec.action_low), np.asarray(port.spec.action_high)
-                port.reset()
-                start = time.perf_counter()
-                for _ in range(steps):
-                    if port.step(rng.uniform(low, high)).done:
-                        port.reset()
-                return (time.perf_counter() - start) / steps
-
-            ros_s, local_s = timed(client), timed(local)
-            local.close()
-        finally:
-            node.destroy_node()
-            rclpy.try_shutdown()
-    finally:
-        sim.send_signal(2)
-        try:
-            sim.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-    return ros_s, local_s
+def student_wait(out: Path) -> str:
+    """What the ROS run's student node logged of its waiting for the player."""
+    log = out / "logs" / "student.log"
+    found = WAITED.findall(log.read_text()) if log.is_file() else []
+    if not found:
+        return "no wait logged"
+    seconds, steps = found[-1]
+    return f"the student waited {float(seconds):.2f} s for the player's windows of {steps} refresh steps"
 
 
 def run_learn(extra: list[str], out: Path, env: dict[str, str]) -> float:
@@ -163,7 +133,6 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=90)
     parser.add_argument("--n", type=int, default=50_000, help="transitions in the random teacher bag")
     parser.add_argument("--bag", type=Path, default=None, help="default: bags/bench_learn_hopper_<n>")
-    parser.add_argument("--probe-steps", type=int, default=2000)
     parser.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
     parser.add_argument("--keep", type=Path, default=None, help="keep the runs under this directory")
     args = parser.parse_args()
@@ -179,19 +148,13 @@ def main() -> int:
     env = ros_environment(domain_id=domain)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     env["TQDM_DISABLE"] = "1"
-    for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION"):
-        os.environ[key] = env[key]
     prefix = f"/bench_learn_{os.getpid()}"
     work = Path(tempfile.mkdtemp(prefix="bench_learn_")) if args.keep is None else args.keep
     work.mkdir(parents=True, exist_ok=True)
 
-    ros_rt, local_rt = probe_round_trip(env, f"{prefix}/probe", args.probe_steps)
-    extra_per_step = ros_rt - local_rt
     print(f"{ENV_ID} student {args.algo}, bag {bag.name}, {args.epochs} epoch(s) x {args.steps_per_epoch} "
           f"steps, seed {args.seed}, ROS_DOMAIN_ID {domain}, {os.cpu_count()} CPUs; rates from progress.csv "
           f"(wall_time from the student loop's start: no process start-up); ratio = ROS / in-process")
-    print(f"probe: eval step {ros_rt * 1e3:.3f} ms over ROS, {local_rt * 1e3:.3f} ms in-process "
-          f"({args.probe_steps} steps): {extra_per_step * 1e3:.3f} ms extra per test step", flush=True)
     all_same = True
     results: list[tuple[str, float]] = []
     try:
@@ -223,13 +186,12 @@ def main() -> int:
                     print(f"    {name:<10}: {r['grad_s']:7.1f} grad steps/s ({r['grads']} updates in "
                           f"{r['wall']:.1f} s; command {totals[label]:.1f} s)")
                 print(f"    ratio ROS / in-process: {ratio:.3f}  (goal >= {GOAL})")
-                print("    per epoch: grads, test steps, wall ROS / in-process, difference, "
-                      "est. eval round-trip cost, rest")
+                print(f"    over ROS, {student_wait(ros_out)}")
+                print("    per epoch: grads, test steps, wall ROS / in-process, difference")
                 for e, (g, ts, dr, dl) in enumerate(zip(ros["grads_per_epoch"], ros["test_steps"],
                                                         ros["deltas"], local["deltas"], strict=True)):
-                    est = ts * extra_per_step
                     print(f"      epoch {e + 1}: {g:5d} grads, {ts:5d} test steps, {dr:6.2f} / {dl:6.2f} s, "
-                          f"diff {dr - dl:+6.2f} s, eval ~{est:5.2f} s, rest {dr - dl - est:+6.2f} s")
+                          f"diff {dr - dl:+6.2f} s")
                 print(f"    progress rows (without wall_time) identical: {same}", flush=True)
             results.append((curriculum, float(np.median(ratios))))
         print("\nsummary (median ratio over repeats):")
