@@ -358,11 +358,14 @@ def _status(run_dir: Path) -> dict:
         return {}
 
 
-def test_a_sweep_resumes_its_interrupted_cohort(tmp_path):
+@pytest.mark.parametrize("ros", [pytest.param(False, id="in-process"),
+                                 pytest.param(True, id="ros", marks=pytest.mark.timeout(480))])
+def test_a_sweep_resumes_its_interrupted_cohort(tmp_path, ros_env, ros):
     """A cohort of 4 killed after its first checkpoint; the sweep run again with another --jobs
-    (which alone would cut 2 cohorts of 2) continues that cohort, its members' rows kept."""
+    (which alone would cut 2 cohorts of 2) continues that cohort, its members' rows kept.
+    Over ROS the killed worker's nodes go with it, and the resumed cohort runs over ROS too."""
     experiment = tmp_path / "resumable.toml"
-    experiment.write_text(SWEEP)
+    experiment.write_text(SWEEP.replace("ros = false", f"ros = {str(ros).lower()}"))
     out = tmp_path / "out"
     sweep = subprocess.Popen([sys.executable, "-m", "dcur_ros.cli", "sweep", str(experiment), "--out",
                               str(out), "--jobs", "1"], cwd=ROOT, stdout=subprocess.PIPE,
@@ -399,6 +402,7 @@ def test_a_sweep_resumes_its_interrupted_cohort(tmp_path):
     assert f"started {COHORT} (4 students)" in again.stdout, again.stdout
     log = (out / "logs" / f"{COHORT.replace('/', '__')}.log").read_text()
     assert "resuming" in log and "after epoch" in log, log
+    assert (cohort_dir / "logs" / "student.log").is_file() == ros, "over ROS exactly when asked"
     epoch = int(log.split("after epoch ")[1].split()[0])
     for member in members:
         assert _status(member)["state"] == "done"
@@ -417,3 +421,5 @@ def test_a_sweep_resumes_its_interrupted_cohort(tmp_path):
         _same_run(twin.out, member)
     leftover = subprocess.run(["pgrep", "-f", f"dcur_ros.launch.worker .*{out}"], capture_output=True)
     assert leftover.returncode == 1, "no worker outlives its sweep"
+    nodes = subprocess.run(["pgrep", "-f", f"dcur_nodes.* .*{out}"], capture_output=True, text=True)
+    assert nodes.returncode == 1, f"no node outlives its run: {nodes.stdout}"
