@@ -86,6 +86,8 @@ class SegmentResult:
     transitions: list[Transition]
     observation: np.ndarray
     """What the next step acts on (a reset's observation when the last step ended its episode)."""
+    episode_lengths: list[int]
+    """For each transition, the length of its episode after it; 0: the loop reset the env after it."""
 
 
 def is_decision_point(t: int, cfg: TrainConfig) -> bool:
@@ -121,7 +123,7 @@ def take_steps(env: EnvPort, segment: Segment, observation: np.ndarray, agent: A
     if segment.uses_policy and agent is None:
         raise DcurError(f"steps {segment.first_step}..{segment.end - 1} act with the policy, "
                         f"but no agent was given")
-    transitions = []
+    transitions, lengths = [], []
     episode_length = segment.episode_length
     obs = observation
     for t in range(segment.first_step, segment.end):
@@ -133,7 +135,8 @@ def take_steps(env: EnvPort, segment: Segment, observation: np.ndarray, agent: A
         if ends_episode(transition, episode_length, segment):
             obs = env.reset()
             episode_length = 0
-    return SegmentResult(transitions, obs)
+        lengths.append(episode_length)
+    return SegmentResult(transitions, obs, lengths)
 
 
 @runtime_checkable
@@ -153,7 +156,8 @@ def act_segment(env: EnvPort, segment: Segment, observation: np.ndarray, agent: 
 
 
 def episode_lengths_after(transitions: list[Transition], segment: Segment) -> list[int]:
-    """For each transition of a segment, the length of its episode after it (0: the loop reset after it)."""
+    """For each transition of a segment taken elsewhere, the length of its episode after it (0: the
+    loop reset after it), as `take_steps` reports them in `SegmentResult.episode_lengths`."""
     lengths, episode_length = [], segment.episode_length
     for transition in transitions:
         episode_length += 1

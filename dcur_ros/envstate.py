@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from dcur_ros.acting import Segment, SegmentPort, SegmentResult, episode_lengths_after, take_steps
+from dcur_ros.acting import Segment, SegmentPort, SegmentResult, take_steps
 from dcur_ros.errors import DcurError
 from dcur_ros.transitions import EnvPort, EnvSpec, Transition
 
@@ -90,8 +90,7 @@ class CountingEnv:
         if not isinstance(self.env, SegmentPort):
             return take_steps(self, segment, observation, agent, rng)
         result = self.env.act_segment(segment, observation, agent, rng)
-        for transition, length in zip(result.transitions, episode_lengths_after(result.transitions, segment),
-                                      strict=True):
+        for transition, length in zip(result.transitions, result.episode_lengths, strict=True):
             self._count_step(transition)
             if length == 0:
                 self._count_reset()

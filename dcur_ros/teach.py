@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from dcur_ros.acting import act_segment, ends_episode, segment_from
+from dcur_ros.acting import act_segment, segment_from
 from dcur_ros.algos.numerics import use_run_numerics
 from dcur_ros.buffers import ReplayBuffer
 from dcur_ros.config import TrainConfig
@@ -180,14 +180,14 @@ def run_teacher(
             # The steps up to the next update or epoch end, with one policy (dcur_ros.acting).
             segment = segment_from(t, train_cfg, total_steps, ep_len)
             acted = act_segment(env, segment, obs, agent, rng)
-            for transition in acted.transitions:
+            for transition, episode_length in zip(acted.transitions, acted.episode_lengths, strict=True):
                 if sink is not None:
                     sink.write_transition(transition)
                 ep_ret += transition.reward
                 ep_len += 1
                 buffer.add(transition.observation, transition.action, transition.reward,
                            transition.next_observation, transition.terminated)
-                if ends_episode(transition, ep_len, segment):  # the segment has reset the env after it
+                if episode_length == 0:  # the segment has reset the env after this step
                     train_returns.append(ep_ret)
                     episodes += 1
                     if sink is not None:

@@ -175,7 +175,6 @@ class ActingSimulatorClient(SimulatorClient):
         if not self._act.wait_for_service(timeout_sec=SERVICE_WAIT_S):
             raise NodeDied(f"{self.name}: service {self._act.srv_name} not found in {SERVICE_WAIT_S:.0f} s "
                            f"(a simulator without it needs the teacher's parameter segments: false)")
-        self._policies: dict[int, str] = {}
 
     def act_segment(self, segment: Segment, observation: np.ndarray, agent: Any,
                     rng: np.random.Generator) -> SegmentResult:
@@ -185,17 +184,19 @@ class ActingSimulatorClient(SimulatorClient):
         if segment.uses_policy:
             import torch
 
-            request.policy = self._policies.setdefault(id(agent), policy_description(agent))
+            request.policy = policy_description(agent)
             request.actor = array.array("f", actor_parameters(agent).tobytes())  # not element by element
             request.torch_threads = torch.get_num_threads()
         transitions: list[Transition] = []
+        lengths: list[int] = []
         rest = segment
         while rest.steps > 0:
             head, _ = rest.split(min(rest.steps, MAX_SEGMENT_STEPS, self._window()), 0)
             chunk, observation = self._act_chunk(request, head, observation, rng)
             transitions.extend(chunk)
-            _, rest = rest.split(head.steps, episode_lengths_after(chunk, head)[-1])
-        return SegmentResult(transitions, observation)
+            lengths.extend(episode_lengths_after(chunk, head))
+            _, rest = rest.split(head.steps, lengths[-1])
+        return SegmentResult(transitions, observation, lengths)
 
     def _window(self) -> int:
         return MAX_SEGMENT_STEPS if self.flow is None else self.flow.window
