@@ -30,6 +30,7 @@ from typing import Any
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord
 from dcur_ros.results.cohort_resume import COHORT_FILE, clear_checkpoint
+from dcur_ros.results.resume import covers_all_epochs
 from dcur_ros.run import LearnCohort, prepare_out_dir
 from dcur_ros.transitions import EnvPort, EnvSpec, EvaluationResult
 
@@ -144,7 +145,7 @@ def cohort_in_process(cohort: LearnCohort, show_progress: bool = True) -> None:
         prepare_cohort_dirs(cohort, overwrite=cohort.resume)
     first = cohort.members[0]
     train = first.config.train
-    complete = loaded is not None and loaded.epoch >= train.epochs
+    complete = covers_all_epochs(loaded, train.epochs)
     bag = None if complete else load_teacher_bag(first.bag)
     provenance = bag_provenance(first.bag) if bag is None else bag.provenance
     env_id = first.env_id or str(provenance.get("dcur.env_id") or "")

@@ -19,6 +19,7 @@ from typing import Any, TypeVar
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord
 from dcur_ros.launch.runs import execute_learn, execute_teach
+from dcur_ros.results.resume import covers_all_epochs
 from dcur_ros.run import LearnRun, TeachRun, prepare_out_dir, teacher_provenance
 from dcur_ros.sim import EVAL_SEED_OFFSET, Simulator
 from dcur_ros.transitions import EvaluationResult
@@ -71,7 +72,7 @@ def announce_resume(command: str, what: str, out: Any, loaded: Any, epochs: int)
     """Say what resuming `what` (a run, a cohort) in `out` from checkpoint `loaded` (or none) does."""
     if loaded is None:
         print(f"{command}: no checkpoint in {out}; starting the {what} again", flush=True)
-    elif loaded.epoch >= epochs:
+    elif covers_all_epochs(loaded, epochs):
         print(f"{command}: {out} is complete ({loaded.epoch} epochs); nothing to resume", flush=True)
     else:
         print(f"{command}: resuming {out} after epoch {loaded.epoch}", flush=True)
@@ -80,7 +81,7 @@ def announce_resume(command: str, what: str, out: Any, loaded: Any, epochs: int)
 def is_complete(run: TeachRun | LearnRun, loaded: Any) -> bool:
     """Whether the checkpoint is the run's last epoch (a resume has nothing left to do but
     `finish_complete_run`)."""
-    return loaded is not None and loaded.epoch >= run.config.train.epochs
+    return covers_all_epochs(loaded, run.config.train.epochs)
 
 
 def finish_complete_run(run: TeachRun | LearnRun, loaded: Any) -> None:

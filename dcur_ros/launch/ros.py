@@ -22,6 +22,7 @@ from pathlib import Path
 from dcur_ros.errors import DcurError, NodeDied
 from dcur_ros.launch.nodes import hyperparameter_values, node_command, write_parameters_file
 from dcur_ros.launch.supervisor import NodeSpec, Supervisor
+from dcur_ros.results.resume import covers_all_epochs
 from dcur_ros.run import LearnCohort, LearnRun, TeachRun, prepare_out_dir, teacher_provenance
 from dcur_ros.sim import make_env
 
@@ -325,7 +326,7 @@ def cohort_over_ros(cohort: LearnCohort, print_nodes: bool = False) -> int:
     env_id = first.env_id or str(info.provenance.get("dcur.env_id") or "")
     if not env_id:
         raise DcurError(f"bag {first.bag} has no dcur.env_id in its provenance; pass --env")
-    if loaded is not None and loaded.epoch >= first.config.train.epochs:
+    if covers_all_epochs(loaded, first.config.train.epochs):
         save_missing_policies(cohort, loaded, env_id)
         return 0
     cohort.out.mkdir(parents=True, exist_ok=True)

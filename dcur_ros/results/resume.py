@@ -144,6 +144,11 @@ class Loaded:
     path: Path
 
 
+def covers_all_epochs(loaded: Loaded | None, epochs: int) -> bool:
+    """Whether `loaded` (or no checkpoint: None) is of the last of `epochs` epochs: nothing left to train."""
+    return loaded is not None and loaded.epoch >= epochs
+
+
 class Checkpointer:
     """The `checkpoint` callback of the teacher or student loop, writing OUT/checkpoint.
 
