@@ -176,6 +176,9 @@ def test_killed_player_raises_node_died(processes, teacher_bag):
         player.wait()
         start = time.monotonic()
         with pytest.raises(NodeDied, match="player"):
+            # The feed announced START + 4 * EVERY before the kill, so that window may have arrived;
+            # the next one is announced only now, to a player that is gone.
             feed.window(START + 4 * EVERY)
+            feed.window(START + 5 * EVERY)
         # Not a speed check: without liveliness the feed would wait forever (slow under load).
         assert time.monotonic() - start < 60.0
