@@ -30,7 +30,16 @@ import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812 - the PyTorch convention
 
-from dcur_ros.algos.nets import VAE, Perturbation, TwinQ, freeze, polyak_update, to_obs_tensor
+from dcur_ros.algos.nets import (
+    VAE,
+    Perturbation,
+    TwinQ,
+    freeze,
+    load_state_dicts,
+    polyak_update,
+    state_dicts,
+    to_obs_tensor,
+)
 from dcur_ros.algos.td3 import make_adam
 from dcur_ros.buffers import Batch
 from dcur_ros.config import BCQConfig
@@ -46,6 +55,8 @@ def act_seed(seed: int) -> int:
 
 class BCQAgent:
     algo = "bcq"
+    CHECKPOINTED = ("actor", "critic", "vae", "actor_targ", "critic_targ", "actor_optimizer",
+                    "critic_optimizer", "vae_optimizer")
 
     def __init__(self, spec: EnvSpec, config: BCQConfig, seed: int) -> None:
         torch.manual_seed(seed)
@@ -132,27 +143,10 @@ class BCQAgent:
                 "loss_vae": loss_vae_value}
 
     def state_dict(self) -> dict[str, Any]:
-        return {
-            "actor": self.actor.state_dict(),
-            "critic": self.critic.state_dict(),
-            "vae": self.vae.state_dict(),
-            "actor_targ": self.actor_targ.state_dict(),
-            "critic_targ": self.critic_targ.state_dict(),
-            "actor_optimizer": self.actor_optimizer.state_dict(),
-            "critic_optimizer": self.critic_optimizer.state_dict(),
-            "vae_optimizer": self.vae_optimizer.state_dict(),
-            "act_generator": self.act_generator.get_state(),
-        }
+        return {**state_dicts(self, self.CHECKPOINTED), "act_generator": self.act_generator.get_state()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.actor.load_state_dict(state["actor"])
-        self.critic.load_state_dict(state["critic"])
-        self.vae.load_state_dict(state["vae"])
-        self.actor_targ.load_state_dict(state["actor_targ"])
-        self.critic_targ.load_state_dict(state["critic_targ"])
-        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
-        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
-        self.vae_optimizer.load_state_dict(state["vae_optimizer"])
+        load_state_dicts(self, state, self.CHECKPOINTED)
         # Checkpoints from before fresh latents hold "eval_latents" instead; they keep this
         # agent's own stream.
         if "act_generator" in state:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from typing import Any
 
 import numpy as np
 import torch
@@ -176,3 +177,14 @@ def freeze(module: nn.Module) -> nn.Module:
 
 def to_obs_tensor(obs: np.ndarray) -> torch.Tensor:
     return torch.as_tensor(np.asarray(obs, dtype=np.float32))
+
+
+def state_dicts(owner: object, names: tuple[str, ...]) -> dict[str, Any]:
+    """The `state_dict()` of each named network or optimizer of `owner`, by name (a checkpoint's parts)."""
+    return {name: getattr(owner, name).state_dict() for name in names}
+
+
+def load_state_dicts(owner: object, state: dict[str, Any], names: tuple[str, ...]) -> None:
+    """Load each named network or optimizer of `owner` from its part of a checkpoint."""
+    for name in names:
+        getattr(owner, name).load_state_dict(state[name])

@@ -12,7 +12,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from dcur_ros.algos.nets import SquashedGaussianActor, TwinQ, freeze, polyak_update, to_obs_tensor
+from dcur_ros.algos.nets import (
+    SquashedGaussianActor,
+    TwinQ,
+    freeze,
+    load_state_dicts,
+    polyak_update,
+    state_dicts,
+    to_obs_tensor,
+)
 from dcur_ros.algos.td3 import make_adam
 from dcur_ros.buffers import Batch
 from dcur_ros.config import SACConfig
@@ -21,6 +29,7 @@ from dcur_ros.transitions import EnvSpec
 
 class SACAgent:
     algo = "sac"
+    CHECKPOINTED = ("actor", "critic", "critic_targ", "pi_optimizer", "q_optimizer")
 
     def __init__(self, spec: EnvSpec, config: SACConfig, seed: int) -> None:
         torch.manual_seed(seed)
@@ -98,25 +107,14 @@ class SACAgent:
                 "alpha": alpha, "log_pi": log_pi}
 
     def state_dict(self) -> dict[str, Any]:
-        state = {
-            "actor": self.actor.state_dict(),
-            "critic": self.critic.state_dict(),
-            "critic_targ": self.critic_targ.state_dict(),
-            "pi_optimizer": self.pi_optimizer.state_dict(),
-            "q_optimizer": self.q_optimizer.state_dict(),
-            "log_alpha": self.log_alpha.detach().clone(),
-            "alpha": self.alpha,
-        }
+        state = state_dicts(self, self.CHECKPOINTED)
+        state.update(log_alpha=self.log_alpha.detach().clone(), alpha=self.alpha)
         if self.alpha_optimizer is not None:
             state["alpha_optimizer"] = self.alpha_optimizer.state_dict()
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.actor.load_state_dict(state["actor"])
-        self.critic.load_state_dict(state["critic"])
-        self.critic_targ.load_state_dict(state["critic_targ"])
-        self.pi_optimizer.load_state_dict(state["pi_optimizer"])
-        self.q_optimizer.load_state_dict(state["q_optimizer"])
+        load_state_dicts(self, state, self.CHECKPOINTED)
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
         self.alpha = float(state["alpha"])

@@ -15,7 +15,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from dcur_ros.algos.nets import DeterministicActor, TwinQ, freeze, polyak_update, to_obs_tensor
+from dcur_ros.algos.nets import (
+    DeterministicActor,
+    TwinQ,
+    freeze,
+    load_state_dicts,
+    polyak_update,
+    state_dicts,
+    to_obs_tensor,
+)
 from dcur_ros.buffers import Batch
 from dcur_ros.config import TD3Config
 from dcur_ros.transitions import EnvSpec
@@ -28,6 +36,7 @@ def make_adam(params: list[torch.nn.Parameter], lr: float) -> torch.optim.Adam:
 
 class TD3Agent:
     algo = "td3"
+    CHECKPOINTED = ("actor", "critic", "actor_targ", "critic_targ", "pi_optimizer", "q_optimizer")
 
     def __init__(self, spec: EnvSpec, config: TD3Config, seed: int) -> None:
         torch.manual_seed(seed)
@@ -89,19 +98,7 @@ class TD3Agent:
         return info
 
     def state_dict(self) -> dict[str, Any]:
-        return {
-            "actor": self.actor.state_dict(),
-            "critic": self.critic.state_dict(),
-            "actor_targ": self.actor_targ.state_dict(),
-            "critic_targ": self.critic_targ.state_dict(),
-            "pi_optimizer": self.pi_optimizer.state_dict(),
-            "q_optimizer": self.q_optimizer.state_dict(),
-        }
+        return state_dicts(self, self.CHECKPOINTED)
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.actor.load_state_dict(state["actor"])
-        self.critic.load_state_dict(state["critic"])
-        self.actor_targ.load_state_dict(state["actor_targ"])
-        self.critic_targ.load_state_dict(state["critic_targ"])
-        self.pi_optimizer.load_state_dict(state["pi_optimizer"])
-        self.q_optimizer.load_state_dict(state["q_optimizer"])
+        load_state_dicts(self, state, self.CHECKPOINTED)
