@@ -17,30 +17,12 @@ from pathlib import Path
 import numpy as np
 from rosbags.rosbag2 import Reader
 
-from dcur_ros.bag import TRANSITIONS_TOPIC, BagWriter, load_transitions
-from dcur_ros.messages import TRANSITION_TYPE, get_typestore, transition_dtype
+from benchkit import write_synthetic_bag
+from dcur_ros.bag import TRANSITIONS_TOPIC, load_transitions
+from dcur_ros.messages import TRANSITION_TYPE, get_typestore
 
 OBS, ACT = 11, 3
 TARGET = 100_000
-
-
-def write_bag(path: Path, n: int) -> float:
-    """Write n pre-encoded transitions through `write_raw` (as the ROS logger does); returns seconds."""
-    rng = np.random.default_rng(0)
-    obs = rng.standard_normal((n + 1, OBS))
-    provenance = {"env_id": "Hopper-v4", "observation_dim": OBS, "action_dim": ACT, "producer": "bench"}
-    recs = np.zeros(n, dtype=transition_dtype(OBS, ACT))
-    recs["header"], recs["obs_len"], recs["act_len"], recs["next_len"] = 0x0100, OBS, ACT, OBS
-    index = np.arange(n)
-    recs["index"], recs["episode"], recs["step"] = index, index // 1000, index % 1000
-    recs["observation"], recs["action"], recs["reward"] = obs[:n], np.tanh(obs[:n, :ACT]), obs[:n, 0]
-    recs["next_observation"], recs["truncated"] = obs[1:], index % 1000 == 999
-    payloads = [r.tobytes() for r in recs]
-    start = time.perf_counter()
-    with BagWriter(path, provenance) as writer:
-        for i, data in enumerate(payloads):
-            writer.write_raw(TRANSITIONS_TOPIC, data, 1_000_000 + i)
-    return time.perf_counter() - start
 
 
 def time_loader(path: Path, repeats: int) -> tuple[float, int]:
@@ -74,7 +56,7 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         path = args.keep or Path(tmp) / "bench_bag"
-        write_s = write_bag(path, args.n)
+        write_s = write_synthetic_bag(path, args.n, OBS, ACT)
         size_mb = sum(f.stat().st_size for f in path.iterdir()) / 1e6
         print(f"wrote {args.n} transitions ({size_mb:.1f} MB) in {write_s:.2f} s: {args.n / write_s:,.0f}/s")
         load_s, n = time_loader(path, args.repeats)

@@ -29,7 +29,6 @@ import csv
 import os
 import re
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
@@ -37,14 +36,19 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from dcur_ros.bag.writer import BagWriter  # noqa: E402
-from dcur_ros.launch.environment import ros_environment  # noqa: E402
-from dcur_ros.results.runlog import drop_wall_time, read_progress  # noqa: E402
-from dcur_ros.sim import Simulator  # noqa: E402
-from dcur_ros.transitions import EpisodeResult  # noqa: E402
+from benchkit import (
+    ROOT,
+    alternating_order,
+    bench_environment,
+    comparable_rows,
+    epoch_walls,
+    print_summary,
+    run_dcur,
+)
+from dcur_ros.bag.writer import BagWriter
+from dcur_ros.results.runlog import read_progress
+from dcur_ros.sim import Simulator
+from dcur_ros.transitions import EpisodeResult
 
 ENV_ID = "Hopper-v5"
 GOAL = 0.99
@@ -95,32 +99,20 @@ def student_wait(out: Path) -> str:
     return f"the student waited {float(seconds):.2f} s for the player's windows of {steps} refresh steps"
 
 
-def run_learn(extra: list[str], out: Path, env: dict[str, str]) -> float:
-    start = time.perf_counter()
-    result = subprocess.run([sys.executable, "-m", "dcur_ros.cli", "learn", *extra, "--out", str(out)],
-                            env=env, cwd=ROOT, capture_output=True, text=True)
-    elapsed = time.perf_counter() - start
-    if result.returncode != 0:
-        raise SystemExit(f"dcur learn {' '.join(extra)} failed ({result.returncode}):\n"
-                         f"{result.stdout[-3000:]}\n{result.stderr[-3000:]}")
-    return elapsed
-
-
 def summary(out: Path) -> dict:
     rows = read_progress(out)
-    walls = [float(r["wall_time"]) for r in rows]
+    wall = float(rows[-1]["wall_time"])
     test_steps: dict[int, int] = {}
     with open(out / "test_returns.csv") as f:
         for row in csv.DictReader(f):
             test_steps[int(row["epoch"])] = test_steps.get(int(row["epoch"]), 0) + int(row["length"])
     last = rows[-1]
-    return {"wall": walls[-1], "grads": last["gradient_steps"], "grad_s": last["gradient_steps"] / walls[-1],
-            "deltas": [b - a for a, b in zip([0.0, *walls[:-1]], walls, strict=True)],
+    return {"wall": wall, "grads": last["gradient_steps"], "grad_s": last["gradient_steps"] / wall,
+            "deltas": epoch_walls(rows),
             "grads_per_epoch": [b["gradient_steps"] - a for a, b in
                                 zip([0, *[r["gradient_steps"] for r in rows[:-1]]], rows, strict=True)],
             "test_steps": [test_steps.get(int(r["epoch"]), 0) for r in rows],
-            "rows": [{k: "nan" if isinstance(v, float) and v != v else v for k, v in row.items()}
-                     for row in drop_wall_time(rows)]}
+            "rows": comparable_rows(out)}
 
 
 def main() -> int:
@@ -144,10 +136,8 @@ def main() -> int:
         print(f"wrote {bag} ({args.n} random-action {ENV_ID} transitions) in "
               f"{time.perf_counter() - start:.1f} s", flush=True)
 
-    domain = 231 - os.getpid() % 20  # the test suite uses domains 1..200
-    env = ros_environment(domain_id=domain)
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    env["TQDM_DISABLE"] = "1"
+    env = bench_environment()
+    domain = env["ROS_DOMAIN_ID"]
     prefix = f"/bench_learn_{os.getpid()}"
     work = Path(tempfile.mkdtemp(prefix="bench_learn_")) if args.keep is None else args.keep
     work.mkdir(parents=True, exist_ok=True)
@@ -169,13 +159,13 @@ def main() -> int:
                 ros_out, local_out = work / f"{safe}_{rep}_ros", work / f"{safe}_{rep}_local"
                 for out in (ros_out, local_out):
                     shutil.rmtree(out, ignore_errors=True)
-                order = ["ros", "local"] if rep % 2 == 0 else ["local", "ros"]
+                order = alternating_order(rep)
                 totals = {}
                 for which in order:
                     if which == "ros":
-                        totals[which] = run_learn([*base, "--namespace", prefix], ros_out, env)
+                        totals[which] = run_dcur("learn", [*base, "--namespace", prefix], ros_out, env)
                     else:
-                        totals[which] = run_learn([*base, "--in-process"], local_out, env)
+                        totals[which] = run_dcur("learn", [*base, "--in-process"], local_out, env)
                 ros, local = summary(ros_out), summary(local_out)
                 same = ros["rows"] == local["rows"]
                 all_same &= same
@@ -194,11 +184,7 @@ def main() -> int:
                           f"diff {dr - dl:+6.2f} s")
                 print(f"    progress rows (without wall_time) identical: {same}", flush=True)
             results.append((curriculum, float(np.median(ratios))))
-        print("\nsummary (median ratio over repeats):")
-        for curriculum, ratio in results:
-            print(f"  {curriculum:<12} ROS / in-process = {ratio:.3f}  "
-                  f"{'meets' if ratio >= GOAL else 'misses'} goal {GOAL}")
-        print(f"  progress identical in every repeat: {all_same}")
+        print_summary(results, GOAL, all_same, "progress")
     finally:
         if args.keep is None:
             shutil.rmtree(work, ignore_errors=True)

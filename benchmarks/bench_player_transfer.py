@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import random
 import subprocess
 import sys
 import time
@@ -23,30 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
-from dcur_ros.bag import TRANSITIONS_TOPIC, BagWriter, load_teacher_bag
+from benchkit import ROOT, bench_environment, write_synthetic_bag
+from dcur_ros.bag import load_teacher_bag
 from dcur_ros.buffers import TeacherData
-from dcur_ros.launch.environment import ros_environment
-from dcur_ros.messages import transition_dtype
 
-ROOT = Path(__file__).resolve().parents[1]
 OBS, ACT = 11, 3
 TARGET_S = 15.0
-
-
-def write_bag(path: Path, n: int) -> None:
-    """n random transitions, pre-encoded and written through `write_raw` (episodes of 1000)."""
-    rng = np.random.default_rng(0)
-    obs = rng.standard_normal((n + 1, OBS))
-    provenance = {"env_id": "Hopper-v5", "observation_dim": OBS, "action_dim": ACT, "producer": "bench"}
-    recs = np.zeros(n, dtype=transition_dtype(OBS, ACT))
-    recs["header"], recs["obs_len"], recs["act_len"], recs["next_len"] = 0x0100, OBS, ACT, OBS
-    index = np.arange(n)
-    recs["index"], recs["episode"], recs["step"] = index, index // 1000, index % 1000
-    recs["observation"], recs["action"], recs["reward"] = obs[:n], np.tanh(obs[:n, :ACT]), obs[:n, 0]
-    recs["next_observation"], recs["truncated"] = obs[1:], index % 1000 == 999
-    with BagWriter(path, provenance, overwrite=True) as writer:
-        for i, record in enumerate(recs):
-            writer.write_raw(TRANSITIONS_TOPIC, record.tobytes(), 1_000_000 + i)
 
 
 def start_player(bag: Path, curriculum: str, chunk_size: int, env: dict[str, str]) -> subprocess.Popen:
@@ -78,7 +59,7 @@ def main() -> int:
     bag = args.bag or ROOT / "bags" / f"bench_player_hopper_{args.n}"
     if not (bag / "metadata.yaml").is_file():
         start = time.perf_counter()
-        write_bag(bag, args.n)
+        write_synthetic_bag(bag, args.n, OBS, ACT)
         print(f"wrote {bag} ({args.n} transitions) in {time.perf_counter() - start:.1f} s")
     arrays = load_teacher_bag(bag).arrays
 
@@ -86,8 +67,7 @@ def main() -> int:
     baseline = TeacherData.from_arrays(arrays)
     in_process_s = time.perf_counter() - start
 
-    env = ros_environment(domain_id=random.randrange(100, 200))
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    env = bench_environment()
     os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE",
                                            "RMW_IMPLEMENTATION")})
     import rclpy

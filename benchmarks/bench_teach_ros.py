@@ -31,20 +31,22 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from dcur_ros.bag.reader import load_transitions  # noqa: E402
-from dcur_ros.launch.environment import ros_environment  # noqa: E402
-from dcur_ros.results.runlog import drop_wall_time, read_progress  # noqa: E402
+from benchkit import (
+    alternating_order,
+    bench_environment,
+    comparable_rows,
+    epoch_walls,
+    print_summary,
+    run_dcur,
+)
+from dcur_ros.bag.reader import load_transitions
+from dcur_ros.results.runlog import read_progress
 
 SCENARIOS = {
     "random": [],
@@ -56,32 +58,13 @@ GOAL = 0.97
 """Issue 11: the teacher over ROS at 0.97 of in-process or better, in both scenarios."""
 
 
-def run_teach(extra: list[str], out: Path, env: dict[str, str]) -> float:
-    """Runs `dcur teach EXTRA --out OUT`; returns the command's wall time."""
-    start = time.perf_counter()
-    result = subprocess.run([sys.executable, "-m", "dcur_ros.cli", "teach", *extra, "--out", str(out)],
-                            env=env, cwd=ROOT, capture_output=True, text=True)
-    elapsed = time.perf_counter() - start
-    if result.returncode != 0:
-        raise SystemExit(f"dcur teach {' '.join(extra)} failed ({result.returncode}):\n"
-                         f"{result.stdout[-3000:]}\n{result.stderr[-3000:]}")
-    return elapsed
-
-
 def rates(out: Path) -> dict[str, float]:
     rows = read_progress(out)
     last = rows[-1]
     wall = float(last["wall_time"])
-    walls = [float(r["wall_time"]) for r in rows]
     return {"wall": wall, "env_steps": last["env_steps"], "grads": last["gradient_steps"],
             "env_s": last["env_steps"] / wall, "grad_s": last["gradient_steps"] / wall,
-            "epoch_walls": [b - a for a, b in zip([0.0, *walls[:-1]], walls, strict=True)]}
-
-
-def comparable_rows(out: Path) -> list[dict]:
-    """progress rows without wall_time, NaN made comparable (NaN != NaN)."""
-    return [{k: "nan" if isinstance(v, float) and v != v else v for k, v in row.items()}
-            for row in drop_wall_time(read_progress(out))]
+            "epoch_walls": epoch_walls(rows)}
 
 
 def same_data(ros_out: Path, local_out: Path) -> tuple[bool, int, str]:
@@ -115,10 +98,8 @@ def main() -> int:
                         help="the ROS runs make one sim/step call per step, not one sim/act per segment")
     args = parser.parse_args()
 
-    domain = 201 + os.getpid() % 30  # the test suite uses domains 1..200
-    env = ros_environment(domain_id=domain)
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    env["TQDM_DISABLE"] = "1"
+    env = bench_environment()
+    domain = env["ROS_DOMAIN_ID"]
     prefix = f"/bench_teach_{os.getpid()}"
     work = Path(tempfile.mkdtemp(prefix="bench_teach_")) if args.keep is None else args.keep
     work.mkdir(parents=True, exist_ok=True)
@@ -139,14 +120,15 @@ def main() -> int:
                 ros_out, local_out = work / f"{scenario}_{rep}_ros", work / f"{scenario}_{rep}_local"
                 for out in (ros_out, local_out):
                     shutil.rmtree(out, ignore_errors=True)
-                order = ["ros", "local"] if rep % 2 == 0 else ["local", "ros"]
+                order = alternating_order(rep)
                 totals = {}
                 for which in order:
                     if which == "ros":
                         stepping = ["--step-by-step"] if args.step_by_step else []
-                        totals[which] = run_teach([*base, *stepping, "--namespace", prefix], ros_out, env)
+                        ros_args = [*base, *stepping, "--namespace", prefix]
+                        totals[which] = run_dcur("teach", ros_args, ros_out, env)
                     else:
-                        totals[which] = run_teach(["--in-process", *base], local_out, env)
+                        totals[which] = run_dcur("teach", ["--in-process", *base], local_out, env)
                 ros, local = rates(ros_out), rates(local_out)
                 ok, n, verdict = same_data(ros_out, local_out)
                 all_ok &= ok
@@ -162,11 +144,7 @@ def main() -> int:
                       f"{ros['grad_s'] / local['grad_s']:.3f}  (goal >= {GOAL})")
                 print(f"    bags: {n} transitions each; {verdict}: {'OK' if ok else 'MISMATCH'}", flush=True)
             summary.append((scenario, float(np.median(ratios))))
-        print("\nsummary (median ratio over repeats):")
-        for scenario, ratio in summary:
-            print(f"  {scenario:<7} ROS / in-process = {ratio:.3f}  "
-                  f"{'meets' if ratio >= GOAL else 'misses'} goal {GOAL}")
-        print(f"  data identical in every repeat: {all_ok}")
+        print_summary(summary, GOAL, all_ok, "data")
     finally:
         if args.keep is None:
             shutil.rmtree(work, ignore_errors=True)

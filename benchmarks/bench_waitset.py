@@ -53,11 +53,9 @@ finally:
 print(json.dumps(out))
 """
 
-sys.path.insert(0, os.getcwd())
-from dcur_ros.launch.environment import ros_environment  # noqa: E402
+from benchkit import bench_environment  # noqa: E402
 
-base = ros_environment(domain_id=os.getpid() % 100 + 101)
-base["PYTHONPATH"] = os.getcwd()
+base = bench_environment()
 sims = {}
 try:
     for client in PATHS:

@@ -29,8 +29,7 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from benchkit import ROOT, bench_domain_id
 
 NODES = ("simulator", "logger", "teacher")
 
@@ -74,7 +73,7 @@ def main() -> int:
         if args.out is None:
             parser.error("--resume needs --out")
         command = [sys.executable, "-m", "dcur_ros.cli", "teach", "--resume", str(out)]
-    env = dict(os.environ, ROS_DOMAIN_ID=os.environ.get("ROS_DOMAIN_ID", str(100 + os.getpid() % 100)))
+    env = dict(os.environ, ROS_DOMAIN_ID=str(bench_domain_id()))
     print(f"soak: {args.steps} transitions in {epochs} epochs over ROS; run directory {out}", flush=True)
     start = time.monotonic()
     process = subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.PIPE,
