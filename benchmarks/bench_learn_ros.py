@@ -38,12 +38,11 @@ import numpy as np
 
 from benchkit import (
     ROOT,
-    alternating_order,
     bench_environment,
     comparable_rows,
     epoch_walls,
     print_summary,
-    run_dcur,
+    run_side_by_side,
 )
 from dcur_ros.bag.writer import BagWriter
 from dcur_ros.results.runlog import read_progress
@@ -156,22 +155,15 @@ def main() -> int:
             ratios = []
             for rep in range(args.repeats):
                 safe = curriculum.replace(":", "_").replace("=", "").replace(",", "_")
-                ros_out, local_out = work / f"{safe}_{rep}_ros", work / f"{safe}_{rep}_local"
-                for out in (ros_out, local_out):
-                    shutil.rmtree(out, ignore_errors=True)
-                order = alternating_order(rep)
-                totals = {}
-                for which in order:
-                    if which == "ros":
-                        totals[which] = run_dcur("learn", [*base, "--namespace", prefix], ros_out, env)
-                    else:
-                        totals[which] = run_dcur("learn", [*base, "--in-process"], local_out, env)
-                ros, local = summary(ros_out), summary(local_out)
+                runs = run_side_by_side("learn", [*base, "--namespace", prefix], [*base, "--in-process"],
+                                        work, safe, rep, env)
+                ros_out, totals = runs.ros_out, runs.command_s
+                ros, local = summary(ros_out), summary(runs.local_out)
                 same = ros["rows"] == local["rows"]
                 all_same &= same
                 ratio = ros["grad_s"] / local["grad_s"]
                 ratios.append(ratio)
-                print(f"  repeat {rep + 1} ({' first, '.join(order)} second):")
+                print(f"  repeat {rep + 1} ({runs.ran()}):")
                 for name, r, label in (("ROS", ros, "ros"), ("in-process", local, "local")):
                     print(f"    {name:<10}: {r['grad_s']:7.1f} grad steps/s ({r['grads']} updates in "
                           f"{r['wall']:.1f} s; command {totals[label]:.1f} s)")

@@ -38,12 +38,11 @@ from pathlib import Path
 import numpy as np
 
 from benchkit import (
-    alternating_order,
     bench_environment,
     comparable_rows,
     epoch_walls,
     print_summary,
-    run_dcur,
+    run_side_by_side,
 )
 from dcur_ros.bag.reader import load_transitions
 from dcur_ros.results.runlog import read_progress
@@ -117,24 +116,16 @@ def main() -> int:
             print(f"\nscenario {scenario}: dcur teach {' '.join(base)}", flush=True)
             ratios = []
             for rep in range(args.repeats):
-                ros_out, local_out = work / f"{scenario}_{rep}_ros", work / f"{scenario}_{rep}_local"
-                for out in (ros_out, local_out):
-                    shutil.rmtree(out, ignore_errors=True)
-                order = alternating_order(rep)
-                totals = {}
-                for which in order:
-                    if which == "ros":
-                        stepping = ["--step-by-step"] if args.step_by_step else []
-                        ros_args = [*base, *stepping, "--namespace", prefix]
-                        totals[which] = run_dcur("teach", ros_args, ros_out, env)
-                    else:
-                        totals[which] = run_dcur("teach", ["--in-process", *base], local_out, env)
+                stepping = ["--step-by-step"] if args.step_by_step else []
+                runs = run_side_by_side("teach", [*base, *stepping, "--namespace", prefix],
+                                        ["--in-process", *base], work, scenario, rep, env)
+                ros_out, local_out, totals = runs.ros_out, runs.local_out, runs.command_s
                 ros, local = rates(ros_out), rates(local_out)
                 ok, n, verdict = same_data(ros_out, local_out)
                 all_ok &= ok
                 ratio = ros["env_s"] / local["env_s"]
                 ratios.append(ratio)
-                print(f"  repeat {rep + 1} ({' first, '.join(order)} second):")
+                print(f"  repeat {rep + 1} ({runs.ran()}):")
                 for name, r, label in (("ROS", ros, "ros"), ("in-process", local, "local")):
                     epochs = " ".join(f"{w:.1f}" for w in r["epoch_walls"])
                     print(f"    {name:<10}: {r['env_s']:7.1f} env steps/s {r['grad_s']:7.1f} grad steps/s "

@@ -12,9 +12,11 @@ folder first on `sys.path`.
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -72,9 +74,33 @@ def epoch_walls(rows: list[dict]) -> list[float]:
     return [b - a for a, b in zip([0.0, *walls[:-1]], walls, strict=True)]
 
 
-def alternating_order(repeat: int) -> list[str]:
-    """Which side runs first in this repeat: ROS first in even repeats, in-process first in odd ones."""
-    return ["ros", "local"] if repeat % 2 == 0 else ["local", "ros"]
+@dataclass
+class SideBySide:
+    """One repeat of a ROS run and an in-process run of the same `dcur` command."""
+
+    ros_out: Path
+    local_out: Path
+    order: list[str]
+    """Which ran first: ["ros", "local"] or ["local", "ros"]."""
+    command_s: dict[str, float]
+    """Each command's wall time, by side."""
+
+    def ran(self) -> str:
+        return f"{' first, '.join(self.order)} second"
+
+
+def run_side_by_side(subcommand: str, ros_args: list[str], local_args: list[str], work: Path, name: str,
+                     repeat: int, env: dict[str, str]) -> SideBySide:
+    """Runs `dcur SUBCOMMAND` over ROS and in-process into WORK/NAME_REPEAT_{ros,local}: ROS first in
+    even repeats, in-process first in odd ones, since the machine is shared."""
+    runs = SideBySide(work / f"{name}_{repeat}_ros", work / f"{name}_{repeat}_local",
+                      ["ros", "local"] if repeat % 2 == 0 else ["local", "ros"], {})
+    for out in (runs.ros_out, runs.local_out):
+        shutil.rmtree(out, ignore_errors=True)
+    for side in runs.order:
+        args, out = (ros_args, runs.ros_out) if side == "ros" else (local_args, runs.local_out)
+        runs.command_s[side] = run_dcur(subcommand, args, out, env)
+    return runs
 
 
 def print_summary(results: list[tuple[str, float]], goal: float, identical: bool, what: str) -> None:
