@@ -39,6 +39,7 @@ from dcur_ros.results.runlog import read_progress
 from dcur_ros.run import LearnCohort
 from tests.conftest import ROOT, run_dcur
 from tests.csvtools import without_wall_time
+from tests.helpers.experiments import tiny_experiment
 from tests.proctools import children_of
 from tests.test_cohort import _same_run
 
@@ -323,25 +324,6 @@ def test_a_ros_cohort_killed_after_epoch_2_resumes_over_ros_to_the_same_result(b
         assert "restored from" in (out / "logs" / f"simulator_m{m}.log").read_text()
 
 
-SWEEP = """
-name = "resumable"
-ros = false
-[defaults]
-steps_per_epoch = 500
-set = ["update_after=200", "num_test_episodes=2"]
-[teachers.ip]
-env = "InvertedPendulum-v5"
-seed = 3
-epochs = 2
-set = ["start_steps=300", "hidden_sizes=16,16"]
-[[students]]
-name = "offline"
-teacher = "ip"
-curricula = ["all", "scale:c=1.1"]
-seeds = "90-91"
-epochs = 3
-set = ["hidden_sizes=16,16"]
-"""
 COHORT = "cohorts/offline/ip-td3-all-on0-s90+3"
 
 
@@ -365,7 +347,7 @@ def test_a_sweep_resumes_its_interrupted_cohort(tmp_path, ros_env, ros):
     (which alone would cut 2 cohorts of 2) continues that cohort, its members' rows kept.
     Over ROS the killed worker's nodes go with it, and the resumed cohort runs over ROS too."""
     experiment = tmp_path / "resumable.toml"
-    experiment.write_text(SWEEP.replace("ros = false", f"ros = {str(ros).lower()}"))
+    experiment.write_text(tiny_experiment("resumable", ros=ros, student_epochs=3))
     out = tmp_path / "out"
     sweep = subprocess.Popen([sys.executable, "-m", "dcur_ros.cli", "sweep", str(experiment), "--out",
                               str(out), "--jobs", "1"], cwd=ROOT, stdout=subprocess.PIPE,

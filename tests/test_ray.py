@@ -20,28 +20,12 @@ import pytest
 from dcur_ros.results.runlog import read_progress
 from tests.conftest import ROOT, run_dcur
 from tests.csvtools import without_wall_time
+from tests.helpers.experiments import tiny_experiment
 
 pytest.importorskip("ray")
 pytestmark = pytest.mark.timeout(500)
 
-TINY = """
-name = "tiny"
-ros = false
-[defaults]
-steps_per_epoch = 500
-set = ["update_after=200", "num_test_episodes=2", "hidden_sizes=16,16"]
-[teachers.ip]
-env = "InvertedPendulum-v5"
-seed = 3
-epochs = 2
-set = ["start_steps=300"]
-[[students]]
-name = "offline"
-teacher = "ip"
-curricula = ["all", "scale:c=1.1"]
-seeds = 90
-epochs = 2
-"""
+TINY = tiny_experiment(seeds="90")
 
 
 def _ray_env(env: dict[str, str]) -> dict[str, str]:
@@ -135,9 +119,7 @@ def test_a_killed_ray_worker_is_retried_and_every_run_finishes_once(tmp_path, ro
 
 
 def test_cancelling_a_ray_sweep_leaves_no_ros_node_behind(tmp_path, ros_env):
-    text = TINY.replace("ros = false", "ros = true").replace("epochs = 2\nset = [\"start_steps=300\"]",
-                                                            "epochs = 30\nset = [\"start_steps=300\"]")
-    assert text != TINY
+    text = tiny_experiment(ros=True, teacher_epochs=30, seeds="90")
     (tmp_path / "ros.toml").write_text(text)
     out = tmp_path / "out"
     sweep = subprocess.Popen([sys.executable, "-m", "dcur_ros.cli", "sweep", str(tmp_path / "ros.toml"),

@@ -18,28 +18,11 @@ from dcur_ros.launch.sweep import plan_units
 from dcur_ros.results.runlog import read_progress
 from tests.conftest import ROOT, run_dcur
 from tests.csvtools import without_wall_time
+from tests.helpers.experiments import tiny_experiment
 
 pytestmark = pytest.mark.timeout(400)
 
-TINY = """
-name = "tiny"
-ros = false
-[defaults]
-steps_per_epoch = 500
-set = ["update_after=200", "num_test_episodes=2"]
-[teachers.ip]
-env = "InvertedPendulum-v5"
-seed = 3
-epochs = 2
-set = ["start_steps=300", "hidden_sizes=16,16"]
-[[students]]
-name = "offline"
-teacher = "ip"
-curricula = ["all", "scale:c=1.1"]
-seeds = "90-91"
-epochs = 2
-set = ["hidden_sizes=16,16"]
-"""
+TINY = tiny_experiment()
 
 
 def _experiment(tmp_path: Path, text: str = TINY, name: str = "tiny.toml") -> Path:
