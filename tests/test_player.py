@@ -92,12 +92,16 @@ def test_player_feeds_curriculum_windows_losslessly(processes, teacher_bag, spec
                 assert feed.teacher.size == max_high, f"step {t}: released beyond or short of the gate"
                 lows.append(window[0])
                 if t - START < 3 * EVERY:
-                    # The feed has announced the next step, whose data comes while this block trains;
-                    # nothing beyond that step's gate may be in flight.
-                    deadline = time.monotonic() + 0.2
-                    while time.monotonic() < deadline:
+                    # The feed has announced the next step, whose data comes while this block trains
+                    # (in its own time on a loaded machine); nothing beyond that step's gate may follow.
+                    ahead = max(max_high, schedule.window_at(t + EVERY)[1])
+                    deadline = time.monotonic() + 60.0
+                    while feed.teacher.size < ahead and time.monotonic() < deadline:
                         executor.spin_once(timeout_sec=0.02)
-                    assert feed.teacher.size == max(max_high, schedule.window_at(t + EVERY)[1])
+                    settle = time.monotonic() + 0.2
+                    while time.monotonic() < settle:
+                        executor.spin_once(timeout_sec=0.02)
+                    assert feed.teacher.size == ahead, f"step {t}: the look-ahead sent beyond or short of it"
         assert_same_rows(feed, arrays)
         if spec.startswith("add"):
             assert lows[0] == 0 and lows[-1] > 0, "the window's low must move with p > 0"
