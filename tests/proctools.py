@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 
@@ -25,3 +26,20 @@ def child_running(pid: int, needle: str) -> int | None:
         if needle in cmdline:
             return child
     return None
+
+
+def gone(pid: int) -> bool:
+    """Whether process `pid` has exited (no longer there, or a zombie)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return True
+    return state in ("Z", "X")
+
+
+def wait_gone(pids: list[int], timeout_s: float) -> list[int]:
+    """Waits up to `timeout_s` for every process of `pids` to exit; returns those still running."""
+    deadline = time.monotonic() + timeout_s
+    while any(not gone(pid) for pid in pids) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return [pid for pid in pids if not gone(pid)]

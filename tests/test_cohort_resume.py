@@ -40,7 +40,7 @@ from dcur_ros.run import LearnCohort
 from tests.conftest import ROOT, run_dcur
 from tests.csvtools import without_wall_time
 from tests.helpers.experiments import tiny_experiment
-from tests.proctools import children_of
+from tests.proctools import children_of, gone, wait_gone
 from tests.test_cohort import _same_run
 
 pytestmark = pytest.mark.timeout(300)
@@ -262,14 +262,6 @@ ROS_LEARN = ["--algo", "td3", "--steps-per-epoch", "300", "--set", "update_after
              "--checkpoint-every", "2"]
 
 
-def _gone(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (OSError, IndexError):
-        return True
-    return state in ("Z", "X")
-
-
 def test_a_ros_cohort_killed_after_epoch_2_resumes_over_ros_to_the_same_result(bag, tmp_path, ros_env):
     """Two members online over ROS (a simulator each, one student node); the whole run SIGKILLed
     once epoch 2's checkpoint is written; `--resume` restores each member's simulator and local
@@ -292,16 +284,13 @@ def test_a_ros_cohort_killed_after_epoch_2_resumes_over_ros_to_the_same_result(b
         nodes = [pid for pid, _ in children_of(process.pid)]
         os.killpg(process.pid, signal.SIGKILL)  # the nodes, in sessions of their own, are told and stop
         process.communicate(timeout=30)
-        deadline = time.monotonic() + 20
-        while not all(_gone(pid) for pid in nodes) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert all(_gone(pid) for pid in nodes), "a node outlived its launcher"
+        assert not wait_gone(nodes, 20), "a node outlived its launcher"
     finally:
         if process.poll() is None:
             os.killpg(process.pid, signal.SIGKILL)
             process.wait()
         for pid in nodes:
-            if not _gone(pid):
+            if not gone(pid):
                 with contextlib.suppress(ProcessLookupError):
                     os.kill(pid, signal.SIGKILL)
     assert len(nodes) == 4  # player, two simulators, student

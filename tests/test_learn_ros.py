@@ -20,7 +20,7 @@ from dcur_ros.bag import BagWriter
 from dcur_ros.results.runlog import read_progress
 from tests.conftest import ROOT, run_dcur
 from tests.csvtools import without_wall_time
-from tests.proctools import child_running
+from tests.proctools import child_running, children_of, wait_gone
 from tests.rosclient import wait_for
 
 pytestmark = pytest.mark.timeout(400)
@@ -122,6 +122,8 @@ def test_a_dead_node_stops_the_student_and_keeps_its_csv(teacher_dir, tmp_path, 
         wait_for(first_epoch, 240, "the student's first epoch")
         pid = child_running(learn.pid, f"dcur_nodes.{victim}")
         assert pid is not None
+        nodes = [child for child, command in children_of(learn.pid) if "dcur_nodes." in command]
+        assert pid in nodes and len(nodes) >= 3, nodes  # player, student, simulator
         os.kill(pid, signal.SIGKILL)
         _, stderr = learn.communicate(timeout=60)
     finally:
@@ -129,6 +131,7 @@ def test_a_dead_node_stops_the_student_and_keeps_its_csv(teacher_dir, tmp_path, 
             learn.kill()
     assert learn.returncode != 0
     assert victim in stderr and "Traceback" not in stderr, stderr
+    assert not wait_gone(nodes, 10), "every node stops with its launcher"
     rows = read_progress(out)
     assert len(rows) >= 1 and rows[0]["epoch"] == 1
 

@@ -6,7 +6,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -15,7 +14,7 @@ from dcur_ros.bag.reader import load_transitions, read_evaluations
 from dcur_ros.results.runlog import read_progress
 from tests.conftest import ROOT, run_dcur
 from tests.csvtools import without_wall_time
-from tests.proctools import child_running
+from tests.proctools import child_running, children_of, wait_gone
 from tests.rosclient import wait_for
 
 pytestmark = pytest.mark.timeout(400)
@@ -76,6 +75,8 @@ def test_killing_the_simulator_stops_all_and_keeps_the_bag(tmp_path, ros_env):
         _wait_for_first_epoch(teach, out)
         simulator = child_running(teach.pid, "dcur_nodes.simulator")
         assert simulator is not None
+        nodes = [pid for pid, command in children_of(teach.pid) if "dcur_nodes." in command]
+        assert len(nodes) == 3, nodes
         os.kill(simulator, signal.SIGKILL)
         _, stderr = teach.communicate(timeout=60)
     finally:
@@ -84,8 +85,8 @@ def test_killing_the_simulator_stops_all_and_keeps_the_bag(tmp_path, ros_env):
     assert teach.returncode != 0
     assert "simulator" in stderr and "SIGKILL" in stderr, stderr
     assert "Traceback" not in stderr
-    time.sleep(0.5)
-    assert child_running(teach.pid, "dcur_nodes.") is None, "all nodes must have stopped"
+    # The launcher has exited: its nodes, reparented or not, must be gone with it.
+    assert not wait_gone(nodes, 10), "all nodes must have stopped"
 
     bag = out / "bag"
     if not (bag / "metadata.yaml").exists():
