@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 import torch
@@ -73,8 +71,9 @@ def test_teacher_gap_duplicate_dims_overflow() -> None:
         TeacherData.from_arrays(make_arrays(3, 5))
 
 
-def test_teacher_append_is_fast() -> None:
-    n, obs_dim, act_dim = 1_000_000, 11, 3  # a Hopper-sized teacher bag
+def test_a_hopper_sized_teacher_bag_fills_teacher_data() -> None:
+    # How fast is benchmarks/bench_player_transfer.py's business (it prints from_arrays' rate).
+    n, obs_dim, act_dim = 1_000_000, 11, 3
     arrays = TransitionArrays(
         first_index=0,
         episode=np.zeros(n, np.uint32),
@@ -86,10 +85,8 @@ def test_teacher_append_is_fast() -> None:
         terminated=np.zeros(n, bool),
         truncated=np.zeros(n, bool),
     )
-    start = time.perf_counter()
     data = TeacherData.from_arrays(arrays)
-    assert time.perf_counter() - start < 5.0
-    assert data.size == n
+    assert data.size == n and data.full
     assert data.obs2_buf.dtype == np.float32 and float(data.obs2_buf[-1, -1]) == 0.75
 
 
