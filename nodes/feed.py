@@ -54,7 +54,9 @@ class PlayerFeed:
     bag with other dims is refused at its first batch. `start_step` and `refresh_every`
     must be the player's (they define the refresh steps); each window the player sends
     is checked against this schedule. `window(t)` blocks only at a new refresh step.
-    `executor` spins `node` (None: a private SingleThreadedExecutor).
+    `executor` spins `node` (None: a private SingleThreadedExecutor). `end_step` is where the
+    student's clock stops (epochs x steps_per_epoch): the feed looks ahead to no refresh step at or
+    past it, so the player releases nothing the student will not sample (None: no end known).
     """
 
     def __init__(
@@ -69,12 +71,14 @@ class PlayerFeed:
         curriculum: str | None = None,
         startup_timeout_s: float = 60.0,
         window_timeout_s: float = 60.0,
+        end_step: int | None = None,
     ) -> None:
         self.node = node
         self.topics = PlayerTopics()
         self.obs_dim, self.act_dim = (int(d) for d in expected_dims)
         self.stop = stop if stop is not None else StopFlag()
         self.window_timeout_s = float(window_timeout_s)
+        self.end_step = None if end_step is None else int(end_step)
         if executor is None:
             executor = SingleThreadedExecutor(context=node.context)
             executor.add_node(node)
@@ -185,7 +189,9 @@ class PlayerFeed:
         self.wait_s += time.monotonic() - started
         self.refresh_steps += 1
         # The next step's data travels while this block trains; sampling stays inside (low, high).
-        self._announce(step + self.schedule.refresh_every)
+        ahead = step + self.schedule.refresh_every
+        if self.end_step is None or ahead < self.end_step:
+            self._announce(ahead)
         return self._window
 
     def _announce(self, step: int) -> None:

@@ -9,7 +9,8 @@ Protocol (names relative to the node's namespace):
   player is taken: one player serves one student run;
 * a student publishes `StudentProgress{step=t}` on `student/progress` before it starts
   the block of updates at refresh step t: its feed announces a step as soon as the
-  previous one was answered, so that the data arrives while the student trains;
+  previous one was answered, so that the data arrives while the student trains (no step
+  at or past the end of the student's clock);
 * the player answers with every not-yet-released index below high(t) as
   `TransitionBatch` messages on `player/batches` (in order, in chunks), then
   `CurriculumWindow{step=t, low, high, released, total, curriculum}` on

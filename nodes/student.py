@@ -120,7 +120,7 @@ def _learn_cohort(node: StudentNode, stop: StopFlag) -> int:
     train = node.config.train
     feed = PlayerFeed(node, executor, (spec.observation_dim, spec.action_dim), stop,
                       start_step=train.update_after, refresh_every=train.update_every,
-                      curriculum=node.curriculum_text)
+                      curriculum=node.curriculum_text, end_step=train.epochs * train.steps_per_epoch)
     # The env_id as the launcher gave it (maybe empty: the bag's), as the checkpoint's identity records it.
     cohort = node.cohort_for(node.env_id, feed.bag)
     data = GatedCohortData(feed, cohort.curricula, train.update_after, train.update_every)
@@ -169,7 +169,7 @@ def _learn(stop: StopFlag) -> int:
         train = node.config.train
         feed = PlayerFeed(node, executor, (spec.observation_dim, spec.action_dim), stop,
                           start_step=train.update_after, refresh_every=train.update_every,
-                          curriculum=node.curriculum.spec)
+                          curriculum=node.curriculum.spec, end_step=train.epochs * train.steps_per_epoch)
         run = services_evaluate_inline(node.run_for(spec.env_id, feed.bag), [test_env])
 
         def on_epoch(record: EpochRecord, _evaluation: EvaluationResult) -> None:

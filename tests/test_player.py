@@ -111,6 +111,22 @@ def test_player_feeds_curriculum_windows_losslessly(processes, teacher_bag, spec
     assert processes.stop("player", signal.SIGINT) == 0, processes.log("player")
 
 
+def test_the_feed_looks_no_further_ahead_than_the_students_last_step(processes, teacher_bag):
+    bag, arrays = teacher_bag
+    start_player(processes, bag, "scale:c=1.0")
+    end = START + 2 * EVERY
+    with ros_client("student_last_steps") as (node, executor):
+        feed = make_feed(node, executor, end_step=end)
+        for t in range(START, end):
+            assert feed.window(t) == (0, t - (t - START) % EVERY)
+        settle = time.monotonic() + 1.0
+        while time.monotonic() < settle:
+            executor.spin_once(timeout_sec=0.02)
+        # Without end_step the feed would announce step `end`, and the player would send up to it.
+        assert feed.teacher.size == end - EVERY, "data released past the student's last step"
+        assert_same_rows(feed, arrays)
+
+
 def test_a_second_student_is_refused(processes, teacher_bag):
     bag, _ = teacher_bag
     start_player(processes, bag, "all")
