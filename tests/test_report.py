@@ -389,3 +389,11 @@ def test_a_run_without_epochs_yet_is_unfinished(tmp_path: Path) -> None:
     RunLog(legacy, {"curriculum": "all"}).close()
     with pytest.raises(DcurError, match="no test episodes recorded"):
         report.load_report([legacy])
+
+
+def test_a_figure_heading_says_each_part_once():
+    figure_heading = report.figure_heading
+    assert figure_heading("TD3 students on Reacher-v5 (over ROS)", "", "Reacher-v5") == \
+        "TD3 students on Reacher-v5 (over ROS)"
+    assert figure_heading("pilot", "Hopper-v5 td3 data", "Hopper-v5") == "pilot - Hopper-v5 td3 data"
+    assert figure_heading(None, "offline", "Walker2d-v5") == "offline - Walker2d-v5"

@@ -72,6 +72,15 @@ def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9.]+", "_", text).strip("_") or "table"
 
 
+def figure_heading(*parts: str | None) -> str:
+    """The parts joined by " - ", leaving out any already said by an earlier one (the env in a title)."""
+    said: list[str] = []
+    for part in parts:
+        if part and not any(part in earlier for earlier in said):
+            said.append(part)
+    return " - ".join(said)
+
+
 def write_report_files(report: Report, out: Path, smooth: int = 20, title: str | None = None,
                        decimals: int = 1, figures_too: bool = True) -> list[Path]:
     """Write the tables (md, csv, tex) and the figures to `out`; return the paths written."""
@@ -91,7 +100,7 @@ def write_report_files(report: Report, out: Path, smooth: int = 20, title: str |
         groups = [(table, group) for table in report.tables for group in table.plan.columns]
         for table, group in groups:
             suffix = "" if len(groups) == 1 else "_" + _slug(f"{table.title} {group.name}")
-            heading = " - ".join(x for x in (title, table.title, group.name) if x)
+            heading = figure_heading(title, table.title, group.name)
             path = out / f"learning_curves{suffix}.png"
             figures.plot_learning_curves(table.plan, group, path, smooth, report.conventions, heading)
             written.append(path)
