@@ -39,3 +39,10 @@ def wait_for(predicate, timeout: float, what: str, poll: float = 0.05) -> None:
         if time.monotonic() > deadline:
             raise TimeoutError(what)
         time.sleep(poll)
+
+
+def spin_for(executor, seconds: float) -> None:
+    """Spin `executor` for `seconds`: lets anything still in flight arrive before a "nothing more" check."""
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.02)

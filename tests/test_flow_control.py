@@ -24,7 +24,7 @@ from dcur_ros.results.runlog import read_progress, read_test_returns
 from tests.conftest import ROOT, run_dcur
 from tests.csvtools import without_wall_time
 from tests.proctools import child_running
-from tests.rosclient import ros_client, wait_for
+from tests.rosclient import ros_client, spin_for, wait_for
 
 pytestmark = pytest.mark.timeout(600)
 
@@ -219,9 +219,7 @@ def test_player_never_runs_more_than_its_window_ahead_of_the_students_acknowledg
         spin_until(lambda: got["info"] and progress.get_subscription_count() > 0, "the player")
         progress.publish(StudentProgress(step=START))
         spin_until(lambda: len(got["batches"]) >= 2, "the first batches")
-        deadline = time.monotonic() + 1.5
-        while time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
+        spin_for(executor, 1.5)
         assert [b.first_index for b in got["batches"]] == [0, 500], "2 x 500 = the window, no more"
         assert not got["windows"]
         for count in range(500, N, 500):  # acknowledging 500 more lets exactly 500 more go

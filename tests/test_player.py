@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from dcur_nodes.common import StopFlag, spin_until
 from dcur_nodes.feed import PlayerFeed
 from rosbags.rosbag2 import StoragePlugin, Writer
 
@@ -20,7 +21,7 @@ from dcur_ros.messages import encode_transition, get_typestore
 from dcur_ros.transitions import Transition, TransitionArrays
 from tests.conftest import run_dcur
 from tests.helpers.data import random_arrays
-from tests.rosclient import ros_client
+from tests.rosclient import ros_client, spin_for
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -95,13 +96,10 @@ def test_player_feeds_curriculum_windows_losslessly(processes, teacher_bag, spec
                     # The feed has announced the next step, whose data comes while this block trains
                     # (in its own time on a loaded machine); nothing beyond that step's gate may follow.
                     ahead = max(max_high, schedule.window_at(t + EVERY)[1])
-                    deadline = time.monotonic() + 60.0
-                    while feed.teacher.size < ahead and time.monotonic() < deadline:
-                        executor.spin_once(timeout_sec=0.02)
-                    settle = time.monotonic() + 0.2
-                    while time.monotonic() < settle:
-                        executor.spin_once(timeout_sec=0.02)
-                    assert feed.teacher.size == ahead, f"step {t}: the look-ahead sent beyond or short of it"
+                    spin_until(node, lambda a=ahead: feed.teacher.size >= a, StopFlag(), 60.0,
+                               f"the look-ahead's data of step {t + EVERY}", executor=executor)
+                    spin_for(executor, 0.2)
+                    assert feed.teacher.size == ahead, f"step {t}: the look-ahead sent beyond its gate"
         assert_same_rows(feed, arrays)
         if spec.startswith("add"):
             assert lows[0] == 0 and lows[-1] > 0, "the window's low must move with p > 0"
@@ -119,9 +117,7 @@ def test_the_feed_looks_no_further_ahead_than_the_students_last_step(processes, 
         feed = make_feed(node, executor, end_step=end)
         for t in range(START, end):
             assert feed.window(t) == (0, t - (t - START) % EVERY)
-        settle = time.monotonic() + 1.0
-        while time.monotonic() < settle:
-            executor.spin_once(timeout_sec=0.02)
+        spin_for(executor, 1.0)
         # Without end_step the feed would announce step `end`, and the player would send up to it.
         assert feed.teacher.size == end - EVERY, "data released past the student's last step"
         assert_same_rows(feed, arrays)
