@@ -276,11 +276,12 @@ class SegmentServer:
         if segment.uses_policy:
             import torch
 
+            from dcur_ros.algos.numerics import use_run_numerics
+
             if not policy:
                 raise DcurError(f"steps {segment.first_step}..{segment.end - 1} act with the policy, "
                                 f"but the request has none")
-            from dcur_ros.algos.numerics import use_run_numerics
-
+            # Per segment: the mode belongs to the calling thread, and the server does not own its threads.
             use_run_numerics(torch_threads or None)
             agent = self._agent(env.spec, policy, actor)
             if torch_rng_state:
