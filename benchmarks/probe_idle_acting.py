@@ -58,7 +58,7 @@ def main() -> int:
     env = Simulator(args.env, 0, None, True)
     agent = make_agent("td3", env.spec, None, seed=0)
     rng = np.random.default_rng(0)
-    observation, t = env.reset(), 0
+    observation, t, episode_length = env.reset(), 0, 0
     times: dict[str, list[float]] = {"none": [], "sleep": [], "busy": []}
     print(f"{args.env} TD3 actor (256x256), 1 thread: {STEPS} policy steps per segment, pauses of "
           f"{args.pause:g} s, {args.rounds} rounds x {args.segments} segments per mode")
@@ -67,11 +67,12 @@ def main() -> int:
             spent = []
             for _ in range(args.segments):
                 pause(mode, args.pause)
-                segment = Segment(first_step=t, steps=STEPS, start_steps=0, episode_length=0,
+                segment = Segment(first_step=t, steps=STEPS, start_steps=0, episode_length=episode_length,
                                   max_episode_length=env.spec.max_episode_steps)
                 start = time.perf_counter()
-                observation = take_steps(env, segment, observation, agent, rng).observation
+                result = take_steps(env, segment, observation, agent, rng)
                 spent.append(time.perf_counter() - start)
+                observation, episode_length = result.observation, result.episode_lengths[-1]
                 t += STEPS
             times[mode].extend(spent)
             median_ms = statistics.median(spent) * 1e3
