@@ -336,7 +336,7 @@ def test_teach_rollout_learn(tmp_path: Path, capsys: pytest.CaptureFixture[str])
                  "--set", "start_steps=100", "--set", "update_after=100", "--set", "hidden_sizes=16,16",
                  "--seed", "0", "--out", str(teacher)]) == 0
     noise = "gaussian:max_std=0.5,prob=0.9"
-    rollout_args = ["--teacher", str(teacher), "--noise", noise, "--steps", "500", "--seed", "4"]
+    rollout_args = ["--teacher", str(teacher), "--noise", noise, "--steps", "500", "--seed", "4", "--no-filter"]
     assert dcur_rollout(*rollout_args, "--out", str(data)) == 0
 
     report = verify_bag(data / "bag")
@@ -371,10 +371,10 @@ def test_teach_rollout_learn(tmp_path: Path, capsys: pytest.CaptureFixture[str])
                  "terminated", "truncated"):
         np.testing.assert_array_equal(getattr(bag.arrays, name), getattr(other, name), err_msg=name)
 
-    # --filter: only the noise-free steps, 500 of them; the bag is consistent and its
-    # actions are the deterministic policy's.
+    # By default, as the original did, only the noise-free steps, 500 of them; the bag is
+    # consistent and its actions are the deterministic policy's.
     filtered = tmp_path / "F"
-    assert dcur_rollout(*rollout_args, "--filter", "--out", str(filtered)) == 0
+    assert dcur_rollout(*rollout_args[:-1], "--out", str(filtered)) == 0
     report = verify_bag(filtered / "bag")
     assert report.ok, report.problems
     assert report.counts["/dcur/transitions"] == 500
@@ -388,7 +388,7 @@ def test_teach_rollout_learn(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     policy = load_agent(teacher)[0]
     pi = np.stack([policy.act(o, True, None) for o in fbag.arrays.observations])
     np.testing.assert_allclose(fbag.arrays.actions, pi, atol=1e-6)
-    assert dcur_rollout(*rollout_args[:3], "gaussian:max_std=0.5,prob=1", *rollout_args[4:], "--filter",
+    assert dcur_rollout(*rollout_args[:3], "gaussian:max_std=0.5,prob=1", *rollout_args[4:-1],
                         "--out", str(tmp_path / "never")) == 2
     assert not (tmp_path / "never").exists()
 

@@ -22,10 +22,8 @@ Gaussian-noised actions are clipped to the action bounds, as TD3's exploration n
 random draw (sigma_k / xi_k, the coin per step, eps_t) comes from the one numpy
 Generator passed to `rollout`, in a fixed order, so the same seed gives the same data.
 
-**What is stored.** By default every environment step is stored, noisy or not, and
-`steps` counts environment steps. With ``filter_noisy=True`` (``dcur rollout
---filter``) only the noise-free steps are stored and `steps` counts *stored* tuples,
-which is what the original DCUR code did: DanielTakeshi/DCUR,
+**What is stored.** By default (``filter_noisy=True``) only the noise-free steps are
+stored and `steps` counts *stored* tuples, which is what the original DCUR code did: DanielTakeshi/DCUR,
 `spinup/teaching/load_policy.py`, `run_policy` loops ``while replay_buffer.size <
 size`` and stores ``(o, a, r, o2, d)`` only ``if filter_samples == 'filter' and (not
 random_act)``, where `random_act` is the per-step coin that applied the noise; its
@@ -33,7 +31,9 @@ random_act)``, where `random_act` is the per-step coin that applied the noise; i
 should only contain tuples w/NOISE-FREE actions"). Its `uniformeps_0.0_LAMBDA_XI_filter`
 is the Gaussian model here and `nonaddunif_0.0_XI_filter` the uniform one. The noisy
 steps are still taken in the environment, so the stored states are those the noisy
-policy visits; they just never reach the data. The original's buffer was a flat array
+policy visits; they just never reach the data. With ``filter_noisy=False`` (``dcur
+rollout --no-filter``) every environment step is stored, noisy or not, and `steps`
+counts environment steps. The original's buffer was a flat array
 of tuples with no episode structure; a bag also has episodes, and in filter mode they
 are kept consistent this way:
 
@@ -178,7 +178,7 @@ class NoiseSpec:
         """
         if self.kind == GAUSSIAN and self.prob == 1:
             raise DcurError(f"noise {self.spec} is noisy at every step, so storing only the noise-free "
-                            "steps would store nothing; use prob < 1")
+                            "steps would store nothing; use prob < 1, or --no-filter to store every step")
 
     def sample_episode(self, rng: np.random.Generator) -> EpisodeNoise:
         """The noise of one episode k: sigma_k ~ Unif(0, Lambda) with xi, or xi_k ~ Unif(0, Xi)."""
@@ -303,7 +303,7 @@ def rollout(
     sink: TransitionSink,
     on_steps: Callable[[int], None] | None = None,
     *,
-    filter_noisy: bool = False,
+    filter_noisy: bool = True,
 ) -> RolloutSummary:
     """Roll out the final teacher policy pi_{theta_T} with `noise` until `steps` transitions are stored.
 
@@ -313,12 +313,12 @@ def rollout(
     the last transition is marked truncated (the data then bootstraps there, as the
     teacher loop's cut does).
 
-    Without `filter_noisy` every environment step is stored, so `steps` is the number
-    of environment steps; every transition goes to `sink` as the environment returned
-    it (its gap-free index), and every finished episode as an `EpisodeResult`. With
-    `filter_noisy` (the original DCUR code's 'filter' mode) only the noise-free steps
-    are stored and `steps` counts stored tuples; they are renumbered (index, episode,
-    step) as the module docstring describes, so the bag stays gap-free and consistent.
+    With `filter_noisy` (the default, the original DCUR code's 'filter' mode) only the
+    noise-free steps are stored and `steps` counts stored tuples; they are renumbered
+    (index, episode, step) as the module docstring describes, so the bag stays gap-free
+    and consistent. Without it every environment step is stored, so `steps` is the
+    number of environment steps; every transition goes to `sink` as the environment
+    returned it (its gap-free index), and every finished episode as an `EpisodeResult`.
     Raises DcurError if the noise is never noise-free (`NoiseSpec.check_filterable`).
 
     The rollout ends as soon as the `steps`-th transition is stored; an episode cut

@@ -5,13 +5,13 @@
 paper's Gaussian or uniform noise (`dcur_ros.appendix.rollout`), and writes DIR/bag, a teacher
 bag that ``dcur learn --bag DIR`` accepts, and DIR/rollout.json (the summary).
 
-By default every environment step is recorded and N counts environment steps. With
-``--filter`` only the noise-free steps are recorded and N counts recorded tuples, as in
+By default only the noise-free steps are recorded and N counts recorded tuples, as in
 the original DCUR code's 'filter' mode (``uniformeps_0.0_0.5_0.9_filter`` there is
-``--noise gaussian:max_std=0.5,prob=0.9 --filter`` here); the bag stays gap-free, with
-episodes made of each environment episode's recorded tuples (see
-`dcur_ros.appendix.rollout`). The bag's provenance records the choice as
-``dcur.rollout_filter`` (true/false), rollout.json as ``filter``.
+``--noise gaussian:max_std=0.5,prob=0.9`` here); the bag stays gap-free, with episodes
+made of each environment episode's recorded tuples (see `dcur_ros.appendix.rollout`).
+``--no-filter`` records every environment step, noisy or not, and N counts environment
+steps. The bag's provenance records the choice as ``dcur.rollout_filter`` (true/false),
+rollout.json as ``filter``.
 """
 
 from __future__ import annotations
@@ -40,7 +40,8 @@ def add_rollout_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
             "each step a = pi(s) + N(0, sigma_k^2 I) with probability prob (clipped to the "
             "action bounds). Uniform: per episode xi_k ~ Unif(0, max_prob), each step a uniform "
             "random action with probability xi_k. Otherwise a = pi(s), the deterministic policy. "
-            "With --filter only the noise-free steps are recorded (the original DCUR code's 'filter' mode)."
+            "By default only the noise-free steps are recorded (the original DCUR code's 'filter' mode); "
+            "--no-filter records every step."
         ),
     )
     parser.add_argument("--teacher", required=True, type=Path,
@@ -48,10 +49,11 @@ def add_rollout_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
     parser.add_argument("--noise", required=True,
                         help="gaussian:max_std=LAMBDA,prob=XI or uniform:max_prob=XI_MAX")
     parser.add_argument("--steps", required=True, type=int,
-                        help="transitions to record: environment steps, or with --filter noise-free steps")
-    parser.add_argument("--filter", action="store_true",
-                        help="record only the noise-free steps (the original DCUR code's 'filter' mode); "
-                             "the noisy steps are still taken in the environment")
+                        help="transitions to record: noise-free steps, or with --no-filter environment steps")
+    parser.add_argument("--filter", action=argparse.BooleanOptionalAction, default=True,
+                        help="record only the noise-free steps, as the original DCUR code did (default); "
+                             "the noisy steps are still taken in the environment. --no-filter records "
+                             "every step")
     parser.add_argument("--seed", required=True, type=int,
                         help="seeds the environment, the noise and torch")
     parser.add_argument("--out", required=True, type=Path,
