@@ -180,7 +180,28 @@ STUDENT = NodeKind("student", "the student loop, fed by the player; X% online st
                   "tests and steps online on the simulator in namespace m<i> below this node's)"),
 ), hyperparameters=True)
 
-NODES: dict[str, NodeKind] = {kind.name: kind for kind in (SIMULATOR, LOGGER, TEACHER, PLAYER, STUDENT)}
+POLICY = NodeKind("policy", "runs an exported policy (ONNX or TorchScript) or a policy.pt: an action on "
+                  "`action` for every observation on `observation` (std_msgs/Float64MultiArray)", (
+    NodeParameter("policy", STRING, "", "an exported .onnx or TorchScript file (dcur export), a policy.pt or "
+                  "a run directory holding one (required)"),
+    NodeParameter("backend", STRING, "auto", "onnx (onnxruntime; never imports torch), torch, or auto: onnx "
+                  "for a .onnx file, else torch"),
+    NodeParameter("observation_topic", STRING, "observation", "topic of the observations (relative names "
+                  "resolve in the node's namespace)"),
+    NodeParameter("action_topic", STRING, "action", "topic the actions are published on"),
+    NodeParameter("message_type", STRING, "std_msgs/Float64MultiArray", "type of both topics: "
+                  "std_msgs/Float64MultiArray or std_msgs/Float32MultiArray"),
+    NodeParameter("action_low", DOUBLE_ARRAY, None, "lower bounds the actions are clipped to, one per "
+                  "action component (unset: the policy's own bounds)"),
+    NodeParameter("action_high", DOUBLE_ARRAY, None, "upper bounds the actions are clipped to (unset: the "
+                  "policy's own bounds)"),
+    NodeParameter("reliability", STRING, "reliable", "QoS reliability of both topics: reliable or "
+                  "best_effort (as many sensor drivers publish)"),
+    NodeParameter("depth", INTEGER, 10, "QoS history depth (keep last) of both topics"),
+    NodeParameter("threads", INTEGER, 1, "intra-op threads of onnxruntime or torch"),
+))
+NODES: dict[str, NodeKind] = {kind.name: kind
+                              for kind in (SIMULATOR, LOGGER, TEACHER, PLAYER, STUDENT, POLICY)}
 
 
 def node_kind(name: str) -> NodeKind:
