@@ -229,3 +229,15 @@ def test_every_experiment_file_expands(path, tmp_path):
     if path.stem == "paper_td3":
         assert len(students) == 4 * 11 * 5
         assert sum(p.gradient_steps for p in students) == 220 * (250 * 4000 - 1000)
+    if path.stem == "paper_bcq":
+        # The paper: "we use 2 random seeds ... and we test 2 curricula" for every TD3 teacher.
+        for teacher in teachers:
+            mine = [s for s in students if s.after[0] == teacher.name]
+            assert teacher.run.algo == "td3" and {s.run.algo for s in mine} == {"bcq"}
+            assert sorted((s.run.curriculum.spec, s.run.seed) for s in mine) == [
+                ("add:f=1M", 90), ("add:f=1M", 91), ("add:f=50K", 90), ("add:f=50K", 91)]
+    # The original measured the overlap diagnostic only for TD3 students of TD3 teachers.
+    algo_of = {t.name: t.run.algo for t in teachers}
+    for student in students:
+        if student.run.config.train.overlap_states:
+            assert (algo_of[student.after[0]], student.run.algo) == ("td3", "td3"), student.name

@@ -36,6 +36,7 @@ a clean directory, its members' too.
 from __future__ import annotations
 
 import contextlib
+import csv
 import json
 import os
 import shutil
@@ -51,8 +52,9 @@ from typing import Any
 from dcur_ros.errors import DcurError
 from dcur_ros.experiment import Experiment, PlannedRun
 from dcur_ros.launch.environment import die_with_parent, ros_environment
+from dcur_ros.launch.estimate import Estimate, Job, Shape, estimate
 from dcur_ros.launch.worker import STATUS_FILE, read_status, write_run_file, write_status
-from dcur_ros.run import LearnCohort, LearnRun, Run, cohort_key
+from dcur_ros.run import LearnCohort, LearnRun, Run, TeachRun, cohort_key
 
 PLAN_FILE = "plan.json"
 RUNS_DIR = "runs"
@@ -249,10 +251,13 @@ def _value(document: dict[str, Any], dotted: str) -> Any:
 
 
 def plan_table(experiment: Experiment, slots: int = 1, cohorts: bool = True,
-               max_cohort: int = DEFAULT_MAX_COHORT) -> str:
+               max_cohort: int = DEFAULT_MAX_COHORT, estimate_wall: bool = True) -> str:
     """The runs of `experiment` with their cost and, for the runs to do, how they are grouped.
 
     A run's status is done, resume (it, or its cohort, continues from a checkpoint) or to do.
+    With `estimate_wall`, the last line estimates the wall time on this machine
+    (`dcur_ros.launch.estimate`): from the progress of runs started or done, else from a
+    probe of a few seconds.
     """
     from dcur_ros.results.cohort_resume import checkpoint_epoch, checkpoint_matches
 
@@ -290,7 +295,65 @@ def plan_table(experiment: Experiment, slots: int = 1, cohorts: bool = True,
             epoch = checkpoint_epoch(unit.out)
             lines.append(f"{unit.name} ({len(unit.members)} students) resumes from its checkpoint"
                          + ("" if epoch is None else f" after epoch {epoch}"))
+    overlap = sum(p.run.config.train.overlap_states * p.run.config.train.epochs
+                  for p in experiment.runs if not is_done(p) and p.kind == "learn")
+    if overlap:
+        lines.append(f"the overlap diagnostic rolls out {overlap:,} student states to do, and trains a "
+                     "classifier on them after every epoch")
+    if estimate_wall:
+        lines.append(wall_estimate(experiment, units, slots).summary(slots))
     return "\n".join(lines)
+
+
+def estimate_jobs(experiment: Experiment, units: list[Unit]) -> list[Job]:
+    """The units to do as the wall-time estimate sees them, after the finished runs (rates only)."""
+    envs = {p.name: p.run.env_id for p in experiment.runs if isinstance(p.run, TeachRun)}
+    jobs = []
+    for planned in experiment.runs:
+        if is_done(planned):
+            config = _read_json(planned.run.out / "config.json")
+            cohort = config.get("cohort") if isinstance(config.get("cohort"), dict) else {}
+            jobs.append(_job(planned.name, (planned,), envs, 0, (), int(cohort.get("members", 1))))
+    for unit in units:
+        first = unit.members[0]
+        done = _steps_done(first.run.out / "progress.csv")
+        jobs.append(_job(unit.name, unit.members, envs, max(0, first.gradient_steps - done), unit.after,
+                         len(unit.members)))
+    return jobs
+
+
+def _job(name: str, members: tuple[PlannedRun, ...], envs: dict[str, str], gradient_steps: int,
+         after: tuple[str, ...], size: int) -> Job:
+    first = members[0]
+    train = first.run.config.train
+    env_id = envs.get(first.after[0], "") if first.after else first.run.env_id
+    left = gradient_steps / first.gradient_steps if first.gradient_steps else 0.0
+    return Job(name, Shape(first.kind, first.run.algo, first.run.env_id or env_id, size), gradient_steps,
+               env_steps=round(first.env_steps * left),
+               test_steps=round(train.epochs * left * train.num_test_episodes * train.max_ep_len * len(members)),
+               after=after, progress=first.run.out / "progress.csv", algo_config=first.run.config.algo)
+
+
+def wall_estimate(experiment: Experiment, units: list[Unit], slots: int) -> Estimate:
+    """How long `units` take on `slots` workers here (`dcur_ros.launch.estimate`)."""
+    return estimate(estimate_jobs(experiment, units), slots)
+
+
+def _steps_done(progress: Path) -> int:
+    from dcur_ros.launch.estimate import measured_rate
+
+    if measured_rate(progress) is None:
+        return 0
+    with progress.open(newline="") as handle:
+        return int(float(list(csv.DictReader(handle))[-1]["gradient_steps"]))
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        document = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}
+    return document if isinstance(document, dict) else {}
 
 
 class Engine:
