@@ -12,7 +12,8 @@ TEACHER = Shape("teach", "td3", "Hopper-v5", 1)
 COHORT = Shape("learn", "td3", "Hopper-v5", 5)
 
 
-def job(name: str, shape: Shape, steps: int, after: tuple[str, ...] = (), progress: Path | None = None) -> Job:
+def job(name: str, shape: Shape, steps: int, after: tuple[str, ...] = (),
+        progress: Path | None = None) -> Job:
     return Job(name, shape, steps, env_steps=0, test_steps=0, after=after, progress=progress)
 
 

@@ -77,8 +77,8 @@ class Estimate:
 
     def summary(self, slots: int) -> str:
         sources = sorted({rate.source for rate in self.rates.values()})
-        return (f"estimated wall time on this machine with {slots} worker(s): about {format_duration(self.seconds)} "
-                f"(rates: {' and '.join(sources) or 'none needed'})")
+        return (f"estimated wall time on this machine with {slots} worker(s): "
+                f"about {format_duration(self.seconds)} (rates: {' and '.join(sources) or 'none needed'})")
 
 
 def format_duration(seconds: float) -> str:
@@ -124,7 +124,7 @@ def estimate(jobs: Sequence[Job], slots: int, probe: Callable[[Job], float] | No
 
 
 def schedule(jobs: Sequence[Job], seconds_per_step: dict[str, float], slots: int) -> float:
-    """The time the last job ends when each starts, in order, on the first free worker after its prerequisites."""
+    """When the last job ends if each starts, in order, on the first free worker after its prerequisites."""
     free = [0.0] * max(1, slots)
     ends: dict[str, float] = {}
     for job in jobs:
@@ -150,10 +150,10 @@ def probe_seconds_per_step(job: Job) -> float:
         spec = env_spec_of(env, job.shape.env_id)
         agent = make_cohort_agent(job.shape.algo, spec, job.algo_config, list(range(members)))
         rows = agent.batch_size
-        batch = SimpleNamespace(
-            obs=torch.randn(members, rows, spec.observation_dim), act=torch.rand(members, rows, spec.action_dim),
-            obs2=torch.randn(members, rows, spec.observation_dim), rew=torch.randn(members, rows),
-            done=torch.zeros(members, rows))
+        obs_shape, act_shape = (members, rows, spec.observation_dim), (members, rows, spec.action_dim)
+        batch = SimpleNamespace(obs=torch.randn(obs_shape), act=torch.rand(act_shape),
+                                obs2=torch.randn(obs_shape), rew=torch.randn(members, rows),
+                                done=torch.zeros(members, rows))
         update_s = _seconds_each(lambda step: agent.update(batch, step), PROBE_UPDATES)
 
         rngs = [np.random.default_rng(m) for m in range(members)]

@@ -328,9 +328,9 @@ def _job(name: str, members: tuple[PlannedRun, ...], envs: dict[str, str], gradi
     train = first.run.config.train
     env_id = envs.get(first.after[0], "") if first.after else first.run.env_id
     left = gradient_steps / first.gradient_steps if first.gradient_steps else 0.0
+    test_episodes = left * train.epochs * train.num_test_episodes * len(members)
     return Job(name, Shape(first.kind, first.run.algo, first.run.env_id or env_id, size), gradient_steps,
-               env_steps=round(first.env_steps * left),
-               test_steps=round(train.epochs * left * train.num_test_episodes * train.max_ep_len * len(members)),
+               env_steps=round(first.env_steps * left), test_steps=round(test_episodes * train.max_ep_len),
                after=after, progress=first.run.out / "progress.csv", algo_config=first.run.config.algo)
 
 
