@@ -11,7 +11,7 @@ from setuptools.command.build_py import build_py
 
 PACKAGE = "dcur_nodes"
 VERSION = "0.1.0"
-NODES = ("simulator", "logger", "teacher", "player", "student")
+NODES = ("simulator", "logger", "teacher", "player", "student", "policy")
 
 
 class BuildPyWithoutSetup(build_py):
@@ -36,7 +36,7 @@ if __name__ == "__main__":
         zip_safe=True,
         maintainer="dcur-ros developers",
         maintainer_email="dev@dcur-ros.org",
-        description="The ROS 2 nodes of dcur-ros (simulator, logger, teacher, player, student).",
+        description="The ROS 2 nodes of dcur-ros (simulator, logger, teacher, player, student, policy).",
         license="MIT",
         cmdclass={"build_py": BuildPyWithoutSetup},
         entry_points={

@@ -17,7 +17,7 @@ from catkin_pkg.package import parse_package
 from tests.conftest import ROOT
 
 NODES_DIR = ROOT / "nodes"
-NODES = {"simulator", "logger", "teacher", "player", "student"}
+NODES = {"simulator", "logger", "teacher", "player", "student", "policy"}
 
 
 def _setup_kwargs(run_name: str = "__main__") -> dict | None:
@@ -79,7 +79,7 @@ def test_interface_package_name_matches_the_dependency():
     assert interfaces.get_build_type() == "ament_cmake"
 
 
-def test_console_scripts_are_the_five_nodes(setup_kwargs):
+def test_console_scripts_are_the_nodes(setup_kwargs):
     scripts = _console_scripts(setup_kwargs)
     assert set(scripts) == NODES
     for name, target in scripts.items():

@@ -1,4 +1,4 @@
-"""The `dcur` command: nodes, bags, teachers, students, reports and the demo."""
+"""The `dcur` command: nodes, bags, teachers, students, reports, the demo and policy export."""
 
 from __future__ import annotations
 
@@ -31,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("dcur_ros.cli.config", "add_config_parser"),
         ("dcur_ros.cli.sweep", "add_sweep_parser"),
         ("dcur_ros.cli.demo", "add_demo_parser"),
+        ("dcur_ros.cli.export", "add_export_parser"),
     ):
         try:
             module = importlib.import_module(module_name)

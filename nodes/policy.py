@@ -1,0 +1,93 @@
+"""The policy node: a trained policy on a robot's topics, with standard messages.
+
+For every observation on `observation` (std_msgs/Float64MultiArray by default, one value per
+observation component) it publishes the policy's action on `action`, clipped to the action
+bounds. Both names are relative: they resolve in the node's namespace
+(`--ros-args -r __ns:=/robot1`), and parameters rename them for a robot's own topics.
+Parameters: see `dcur node policy --help` (`dcur_ros.launch.nodes.POLICY`).
+
+It runs an exported ONNX file with onnxruntime, without ever importing torch (so a robot
+computer needs only onnxruntime), or a TorchScript export, a policy.pt or a run directory with
+torch (`dcur_ros.deploy.runtime`). An observation of the wrong size, or not finite, is refused
+with a logged error and nothing is published for it; the node keeps running.
+"""
+
+from __future__ import annotations
+
+import array
+import sys
+
+import rclpy
+from dcur_nodes.common import StopFlag, declare_parameters, require, run_node, shutdown_ros, warn_undeclared
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float32MultiArray, Float64MultiArray
+
+from dcur_ros.deploy.runtime import Controller, InvalidObservation, open_policy
+from dcur_ros.errors import DcurError
+from dcur_ros.launch.nodes import POLICY
+
+MESSAGE_TYPES = {"std_msgs/Float64MultiArray": (Float64MultiArray, "d"),
+                 "std_msgs/Float32MultiArray": (Float32MultiArray, "f")}
+RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
+
+
+def _choice(value: str, choices: dict, name: str) -> object:
+    key = str(value).strip()
+    for alias in (key, key.replace("/msg/", "/")):  # std_msgs/msg/Float64MultiArray works too
+        if alias in choices:
+            return choices[alias]
+    raise DcurError(f"parameter {name} is one of {', '.join(choices)}, got {value!r}")
+
+
+class PolicyNode(Node):
+    def __init__(self) -> None:
+        super().__init__("policy")
+        values = declare_parameters(self, POLICY.parameters)
+        warn_undeclared(self)
+        if values["depth"] < 1:
+            raise DcurError(f"parameter depth must be at least 1, got {values['depth']}")
+        policy = open_policy(require(values, "policy", "policy"), values["backend"], values["threads"])
+        self.controller = Controller(policy, values["action_low"], values["action_high"])
+        self.message_type, self.typecode = _choice(values["message_type"], MESSAGE_TYPES, "message_type")
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(values["depth"]),
+                         reliability=_choice(values["reliability"], RELIABILITY, "reliability"))
+        self.publisher = self.create_publisher(self.message_type, values["action_topic"], qos)
+        self.subscription = self.create_subscription(self.message_type, values["observation_topic"],
+                                                     self.on_observation, qos)
+        self.refused = 0
+        self.get_logger().info(f"policy ready: {values['policy']} ({self.controller.describe()}); "
+                               f"{self.subscription.topic_name} -> {self.publisher.topic_name}")
+
+    def on_observation(self, msg: Float64MultiArray) -> None:
+        try:
+            action = self.controller.act(msg.data)
+        except InvalidObservation as exc:
+            self.refused += 1
+            # Throttled: a driver sending the wrong size at its control rate would flood the log.
+            self.get_logger().error(f"refused observation ({self.refused} so far): {exc}; "
+                                    "no action published", throttle_duration_sec=1.0)
+            return
+        out = self.message_type()
+        out.data = array.array(self.typecode, action.tolist())
+        self.publisher.publish(out)
+
+
+def main(args: list[str] | None = None) -> int:
+    """`python -m dcur_nodes.policy --ros-args ...` (or `ros2 run dcur_nodes policy`, `dcur-policy`)."""
+    def body(stop: StopFlag) -> None:
+        node = None
+        try:
+            node = PolicyNode()
+            executor = rclpy.executors.SingleThreadedExecutor()
+            executor.add_node(node)
+            while not stop:
+                executor.spin_once(timeout_sec=0.1)
+        finally:
+            shutdown_ros(node)
+
+    return run_node("policy", body, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
