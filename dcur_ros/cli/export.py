@@ -38,6 +38,9 @@ def add_export_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
 
 
 def cmd_export(args: argparse.Namespace) -> int:
+    from dcur_ros.deploy.runtime import find_policy_file
+
+    find_policy_file(args.run_dir)  # a wrong path fails here, before torch is imported
     from dcur_ros.deploy.policy import export_policy
 
     result = export_policy(args.run_dir, args.fmt, args.out, latent_seed=args.bcq_latent_seed)

@@ -32,6 +32,8 @@ from dcur_ros.deploy.metadata import (
 from dcur_ros.errors import DcurError
 
 BACKENDS = ("auto", "onnx", "torch")
+POLICY_FILE = "policy.pt"
+"""A run's saved policy (`dcur_ros.results.checkpoint.POLICY_FILE`; that module imports torch)."""
 
 
 class RuntimePolicy(Protocol):
@@ -123,6 +125,25 @@ def is_torchscript(path: Path) -> bool:
         return any(name.endswith(f"/extra/{TORCHSCRIPT_METADATA}") for name in archive.namelist())
 
 
+def find_policy_file(source: str | Path) -> Path:
+    """The policy.pt of a run directory, or `source` itself if it is a file; a one-line DcurError else.
+
+    Torch-free, so a wrong path fails before torch is imported (seconds on a small machine).
+    """
+    source = Path(source)
+    if not source.exists():
+        raise DcurError(f"{source}: no such run directory or policy file")
+    if source.is_file():
+        return source
+    path = source / POLICY_FILE
+    if not path.is_file():
+        members = sorted(p.parent.name for p in source.glob(f"*/{POLICY_FILE}"))
+        hint = (f"; these directories in it have one (cohort members?): {', '.join(members)}" if members
+                else " (is the run finished?)")
+        raise DcurError(f"{source} holds no policy ({POLICY_FILE}){hint}")
+    return path
+
+
 def choose_backend(path: Path, backend: str) -> str:
     """The backend that runs `path`: `backend` checked against the file, or chosen for `auto`."""
     if backend not in BACKENDS:
@@ -140,9 +161,7 @@ def choose_backend(path: Path, backend: str) -> str:
 
 def open_policy(path: str | Path, backend: str = "auto", threads: int = 1) -> RuntimePolicy:
     """The policy at `path` (.onnx, TorchScript, policy.pt or run directory) ready to act."""
-    path = Path(path)
-    if not path.exists():
-        raise DcurError(f"{path}: no such policy file or run directory")
+    path = find_policy_file(path)
     chosen = choose_backend(path, backend)
     if chosen == "onnx":
         return OnnxPolicy(path, threads)
