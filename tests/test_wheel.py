@@ -113,5 +113,6 @@ def test_wheel_ships_definitions_and_writes_bags(tmp_path: Path) -> None:
     assert report["count"] == 25 and report["rewards"] == [float(i) for i in range(25)]
     assert report["truncated_last"] and report["evaluations"] == 1
 
-    for script in ("dcur", "dcur-simulator", "dcur-logger", "dcur-teacher", "dcur-player", "dcur-student"):
+    for script in ("dcur", "dcur-simulator", "dcur-logger", "dcur-teacher", "dcur-player", "dcur-student",
+                   "dcur-policy"):
         assert (venv / "bin" / script).is_file(), script
