@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# Copies a sweep's small per-run files into a results folder of the repository:
+# config.json, progress.csv, test_returns.csv and status.json of every run, in the sweep's
+# own layout (teachers/..., students/...), so that `dcur report DEST` rebuilds its tables.
+# Never bags, policies, checkpoints or logs.
+#   scripts/publish_results.sh ~/dcur-runs/hopper-paper-scale docs/results/hopper-paper-scale/runs
+set -euo pipefail
+if [[ $# -ne 2 || ! -d "$1" ]]; then
+  echo "usage: $0 SWEEP_OUT DEST (SWEEP_OUT must be a directory)" >&2
+  exit 2
+fi
+src="$(cd "$1" && pwd)"
+dest="$2"
+count=0
+while IFS= read -r -d '' config; do
+  run_dir="$(dirname "$config")"
+  relative="${run_dir#"$src"/}"
+  mkdir -p "$dest/$relative"
+  for name in config.json progress.csv test_returns.csv status.json; do
+    if [[ -f "$run_dir/$name" ]]; then cp "$run_dir/$name" "$dest/$relative/$name"; fi
+  done
+  count=$((count + 1))
+done < <(find "$src/teachers" "$src/students" -name config.json -not -path '*/checkpoint*' -print0 2>/dev/null)
+echo "published the small files of $count run(s) to $dest"
