@@ -29,6 +29,7 @@ import rclpy
 from dcur_interfaces.srv import ActEnv, DescribeEnv, ResetEnv, StepEnv
 from dcur_nodes.common import StopFlag, transition_from_msg
 from dcur_nodes.flow import LoggerWindow, StallWatch
+from dcur_nodes.integrity import require_one_server
 from dcur_nodes.waitset import ResponseWaiter
 from rclpy.node import Node
 
@@ -41,12 +42,15 @@ from dcur_ros.acting import (
     generator_state,
     policy_description,
     set_generator_state,
+    take_steps,
 )
 from dcur_ros.errors import DcurError, InvalidAction, NodeDied
 from dcur_ros.messages import batch_from_message
 from dcur_ros.transitions import EnvSpec, Transition
 
 SERVICE_WAIT_S = 60.0
+ACT_GRACE_S = 3.0
+"""How long sim/act may lag the other services of a simulator that offers it."""
 RESYNC_AFTER_STALL_S = 10.0
 """A stall at least this long makes the next call wait for the service to be rediscovered."""
 RESYNC_LOSS_WAIT_S = 3.0
@@ -82,6 +86,8 @@ class SimulatorClient:
         for client in (self._describe, self._reset, self._step):
             if not client.wait_for_service(timeout_sec=SERVICE_WAIT_S):
                 raise NodeDied(f"{self.name}: service {client.srv_name} not found in {SERVICE_WAIT_S:.0f} s")
+        for client in (self._describe, self._reset, self._step):
+            require_one_server(node, client.srv_name, self.name)
         self.spec = self.describe_spec()
 
     def _resync(self, client) -> None:
@@ -165,6 +171,11 @@ class ActingSimulatorClient(SimulatorClient):
     logger's window), each carrying the actor's parameters and the loop's random
     streams; the streams' states in the response become the loop's. One round trip per
     segment replaces one per step, with the same transitions.
+
+    A simulator that offers no `sim/act` (a robot's driver with only reset and step) is
+    stepped one by one here instead (`take_steps`, what `sim/act` runs on the other side,
+    with the same streams): the same transitions, one round trip per step. `acting` says
+    which.
     """
 
     def __init__(self, node: Node, executor: rclpy.executors.Executor, stop: StopFlag, prefix: str = "",
@@ -172,12 +183,16 @@ class ActingSimulatorClient(SimulatorClient):
         base = f"{prefix.rstrip('/')}/sim" if prefix else "sim"
         self._act = node.create_client(ActEnv, f"{base}/act")
         super().__init__(node, executor, stop, prefix=prefix, call_timeout_s=call_timeout_s, flow=flow)
-        if not self._act.wait_for_service(timeout_sec=SERVICE_WAIT_S):
-            raise NodeDied(f"{self.name}: service {self._act.srv_name} not found in {SERVICE_WAIT_S:.0f} s "
-                           f"(a simulator without it needs the teacher's parameter segments: false)")
+        # The simulator's services are announced together, and describe has answered by now: a
+        # sim/act still unseen after a short grace is not offered.
+        self.acting = self._act.wait_for_service(timeout_sec=ACT_GRACE_S)
+        if self.acting:
+            require_one_server(node, self._act.srv_name, self.name)
 
     def act_segment(self, segment: Segment, observation: np.ndarray, agent: Any,
                     rng: np.random.Generator) -> SegmentResult:
+        if not self.acting:
+            return take_steps(self, segment, observation, agent, rng)
         request = ActEnv.Request()
         request.max_episode_length = segment.max_episode_length
         request.start_steps = segment.start_steps

@@ -121,6 +121,9 @@ def declare_parameters(node: Node, params: Sequence[NodeParameter]) -> dict[str,
                             f"{str(exc).splitlines()[0]}") from None
         value = node.get_parameter_or(param.name).value  # an unset optional (declared without a value): None
         values[param.name] = list(value) if param.type.endswith("_array") and value is not None else value
+    if values.get("intruders", "fail") not in ("fail", "warn"):  # checked before any stream is read
+        raise DcurError(f"parameter intruders of node {node.get_name()} is fail or warn, got "
+                        f"{values['intruders']!r}")
     return values
 
 

@@ -25,11 +25,13 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 from dcur_interfaces.msg import CurriculumWindow, PlayerInfo, StudentProgress, TransitionBatch
 from dcur_nodes.common import LATCHED_QOS, LOSSLESS_QOS, StopFlag
 from dcur_nodes.flow import StallWatch
+from dcur_nodes.integrity import guarded_subscription
 from dcur_nodes.player import INFO_QOS, WINDOW_QOS, PlayerTopics
 from rclpy.event_handler import QoSLivelinessChangedInfo, SubscriptionEventCallbacks
 from rclpy.executors import Executor, SingleThreadedExecutor
@@ -40,11 +42,29 @@ from dcur_ros.buffers import TeacherData
 from dcur_ros.cohort.schedule import curricula_spec, parse_curricula, union_schedule
 from dcur_ros.errors import ContinuityError, DcurError, NodeDied
 from dcur_ros.messages import decode_batch
+from dcur_ros.messages.checks import TransitionCheck
 
 REANNOUNCE_S = 2.0
 """A step announcement that got no answer (and no batch) for this long is sent again."""
 PLAYER_LOST_GRACE_S = 10.0
 """How long the player may be lost (liveliness, or no publisher) before the feed gives up."""
+
+
+def in_time_order(bag: str) -> bool:
+    """Whether the episode and step numbers of the player's bag follow each other row by row.
+
+    A reordered bag (`dcur data reorder`) keeps each tuple's original episode and step, so only
+    sizes and finite values can be checked in its batches. The bag's metadata says so; a bag
+    this process cannot read (a player on another machine) is taken to be in time order.
+    """
+    from dcur_ros.bag.reader import read_custom_data
+    from dcur_ros.bag.schema import decode_provenance
+
+    try:
+        provenance = decode_provenance(read_custom_data(Path(bag)))
+    except Exception:  # unreadable here, for whatever reason: the default applies
+        return True
+    return not provenance.get("dcur.reordered_by")
 
 
 class PlayerFeed:
@@ -97,12 +117,18 @@ class PlayerFeed:
         """Refresh steps `window` has answered."""
 
         liveliness = SubscriptionEventCallbacks(liveliness=self._on_liveliness)
+        # Only the run's player may feed this student (dcur_nodes.integrity); an intruder fails the feed.
+        # Windows and batches must come from the node whose info the feed took.
+        info_sub, info_guard = guarded_subscription(
+            node, PlayerInfo, self.topics.info, self._on_info, INFO_QOS, "player", on_error=self._on_intruder,
+            event_callbacks=liveliness)
         self._subscriptions = [
-            node.create_subscription(PlayerInfo, self.topics.info, self._on_info, INFO_QOS,
-                                     event_callbacks=liveliness),
-            node.create_subscription(CurriculumWindow, self.topics.window, self._on_window, WINDOW_QOS),
-            node.create_subscription(TransitionBatch, self.topics.batches, self._on_batch, LOSSLESS_QOS,
-                                     raw=True),
+            info_sub,
+            guarded_subscription(node, CurriculumWindow, self.topics.window, self._on_window, WINDOW_QOS,
+                                 "player", on_error=self._on_intruder, follows=info_guard)[0],
+            guarded_subscription(node, TransitionBatch, self.topics.batches, self._on_batch, LOSSLESS_QOS,
+                                 "player", on_error=self._on_intruder, on_clean=self._ask_again,
+                                 follows=info_guard, raw=True)[0],
         ]
         self.progress_pub = node.create_publisher(StudentProgress, self.topics.progress, LOSSLESS_QOS)
         self.received_pub = node.create_publisher(UInt64, self.topics.received, LATCHED_QOS)
@@ -139,6 +165,9 @@ class PlayerFeed:
         self.bag = str(info.bag)
         self.schedule = union_schedule(played, self.total, start_step, refresh_every)
         self.teacher = TeacherData(self.total, self.obs_dim, self.act_dim)
+        self.checker = TransitionCheck(self.obs_dim, self.act_dim,
+                                       f"player batch on {node.resolve_topic_name(self.topics.batches)}",
+                                       in_time_order=in_time_order(info.bag))
         # Progress is volatile: announcing before the player's reader matched would lose it; and
         # the dead-player check counts window publishers, so the window writer must be known.
         self._spin_until(self._player_matched, startup_timeout_s,
@@ -211,6 +240,15 @@ class PlayerFeed:
 
     # ------------------------------------------------------------------ callbacks
 
+    def _on_intruder(self, exc: DcurError) -> None:
+        if self._error is None:
+            self._error = exc
+
+    def _ask_again(self) -> None:
+        """After an intruder left (warn mode): what was dropped meanwhile, from the first index missing."""
+        if self.teacher is not None:
+            self.resend_pub.publish(UInt64(data=self.teacher.size))
+
     def _on_info(self, msg: PlayerInfo) -> None:
         self._info = msg
         self._last_activity = time.monotonic()
@@ -247,6 +285,7 @@ class PlayerFeed:
                 if end <= size:
                     return  # a batch sent again that is already here
                 arrays = arrays.take(np.arange(size - arrays.first_index, len(arrays)), size)
+            self.checker.check(arrays)  # before it is kept: a bad batch fails the feed and is never sampled
             self.teacher.append(arrays)
             if len(arrays):
                 self.received_pub.publish(UInt64(data=self.teacher.size))

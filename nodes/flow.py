@@ -24,6 +24,7 @@ from collections.abc import Callable
 from typing import Any
 
 from dcur_nodes.common import LATCHED_QOS, LOSSLESS_QOS, StopFlag
+from dcur_nodes.integrity import guarded_subscription
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
 from std_msgs.msg import UInt64
@@ -52,7 +53,7 @@ class RetainedPublisher:
     """A publisher of `stream` whose unacknowledged messages can be sent again."""
 
     def __init__(self, node: Node, msg_type: Any, topic: str, stream: str,
-                 capacity: int = DEFAULT_CAPACITY) -> None:
+                 capacity: int = DEFAULT_CAPACITY, intruders: str | None = None) -> None:
         self.node = node
         self.stream = stream
         self.capacity = max(1, int(capacity))
@@ -65,8 +66,11 @@ class RetainedPublisher:
         self.publisher = node.create_publisher(
             msg_type, topic, LOSSLESS_QOS,
             event_callbacks=PublisherEventCallbacks(matched=self._on_matched))
-        node.create_subscription(UInt64, ACK_TOPICS[stream], self._on_ack, LATCHED_QOS)
-        node.create_subscription(UInt64, RESEND_TOPICS[stream], self._on_resend, LOSSLESS_QOS)
+        # Only the run's logger may acknowledge or ask again (an intruder raises out of the spin).
+        guarded_subscription(node, UInt64, ACK_TOPICS[stream], self._on_ack, LATCHED_QOS, "logger",
+                             policy=intruders)
+        guarded_subscription(node, UInt64, RESEND_TOPICS[stream], self._on_resend, LOSSLESS_QOS, "logger",
+                             policy=intruders)
 
     def publish(self, number: int, msg: Any) -> None:
         """Publish `msg` (sequence number `number`) and keep it until acknowledged."""
@@ -130,7 +134,8 @@ class LoggerWindow:
     """
 
     def __init__(self, node: Node, spin: Callable[[float], None], stop: StopFlag,
-                 window: int = DEFAULT_WINDOW, stall_timeout_s: float = 300.0) -> None:
+                 window: int = DEFAULT_WINDOW, stall_timeout_s: float = 300.0,
+                 intruders: str | None = None) -> None:
         self.node = node
         self.spin = spin
         self.stop = stop
@@ -142,7 +147,8 @@ class LoggerWindow:
         """Seconds spent waiting for the logger (for benchmarks)."""
         self._refresh_at = self.window // 2
         for stream, topic in ACK_TOPICS.items():
-            node.create_subscription(UInt64, topic, self._make_on_ack(stream), LATCHED_QOS)
+            guarded_subscription(node, UInt64, topic, self._make_on_ack(stream), LATCHED_QOS, "logger",
+                                 policy=intruders)
 
     def _make_on_ack(self, stream: str) -> Callable[[UInt64], None]:
         def on_ack(msg: UInt64) -> None:

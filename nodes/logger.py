@@ -65,6 +65,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import rclpy
 from dcur_interfaces.msg import EpisodeResult as EpisodeResultMsg
 from dcur_interfaces.msg import EvaluationResult as EvaluationResultMsg
@@ -81,6 +82,7 @@ from dcur_nodes.common import (
     warn_undeclared,
 )
 from dcur_nodes.flow import ACK_TOPICS, RESEND_TOPICS, expected_after
+from dcur_nodes.integrity import guarded_subscription, require_one_server
 from rclpy.node import Node
 from std_msgs.msg import UInt64
 
@@ -89,6 +91,8 @@ from dcur_ros.bag.schema import EPISODES_TOPIC, EVALUATIONS_TOPIC, TRANSITIONS_T
 from dcur_ros.bag.writer import BagWriter
 from dcur_ros.errors import DcurError
 from dcur_ros.launch.nodes import LOGGER
+from dcur_ros.messages import peek_transition, transition_dtype, transition_payload_size
+from dcur_ros.messages.checks import InvalidTransition, TransitionCheck
 from dcur_ros.run import spec_provenance
 from dcur_ros.transitions import EnvSpec
 
@@ -104,6 +108,8 @@ STREAMS = {
     "episodes": (EpisodeResultMsg, EPISODES_TOPIC),
     "evaluations": (EvaluationResultMsg, EVALUATIONS_TOPIC),
 }
+PRODUCERS = {"transitions": "simulator", "episodes": "simulator", "evaluations": "teacher"}
+"""The node each stream is expected from (in the logger's namespace); see dcur_nodes.integrity."""
 _WHAT = {"transitions": "transition index", "episodes": "episode number", "evaluations": "evaluation epoch"}
 
 
@@ -177,6 +183,7 @@ class LoggerNode(Node):
         provenance = {"dcur.version": __version__, "dcur.producer": "ros", **self.provenance}
         client = self.create_client(DescribeEnv, "sim/describe")
         if self.describe_timeout > 0 and client.wait_for_service(timeout_sec=self.describe_timeout):
+            require_one_server(self, client.srv_name, "logger")  # whose spaces would the bag record?
             future = client.call_async(DescribeEnv.Request())
             deadline = time.monotonic() + self.describe_timeout
             while not future.done() and time.monotonic() < deadline and not stop:
@@ -191,6 +198,9 @@ class LoggerNode(Node):
                 for key, value in spec_provenance(spec, int(answer.seed)).items():
                     provenance.setdefault(key, value)
         self.destroy_client(client)
+        obs_dim, act_dim = _dim(provenance, "dcur.observation_dim"), _dim(provenance, "dcur.action_dim")
+        self.checker = TransitionCheck(obs_dim, act_dim,
+                                       self.resolve_topic_name("transitions"))
         # The node flushes (and then acknowledges) itself; the writer's own flushes are a backstop.
         self.writer = BagWriter(self.out, provenance, overwrite=self.overwrite, append=self.append,
                                 compression=self.compression, max_bag_size=self.max_bag_size,
@@ -199,12 +209,26 @@ class LoggerNode(Node):
             state.recorded = self.writer.counts[state.bag_topic]
         for stream in self.streams:
             msg_type, _ = STREAMS[stream]
-            self.create_subscription(msg_type, stream, self._make_callback(stream), LOSSLESS_QOS, raw=True)
+            guarded_subscription(self, msg_type, stream, self._make_callback(stream), LOSSLESS_QOS,
+                                 PRODUCERS[stream], on_error=self._on_intruder,
+                                 on_clean=self._make_on_clean(stream), raw=True)
         self.create_timer(ACK_PERIOD_S, self._on_timer)
         self.flush_and_acknowledge()
         continued = f" (continuing {self.recorded} transitions)" if self.append else ""
         self.get_logger().info(f"recording {self.streams} under {self.get_namespace()} to {self.out}"
                                f"{continued}")
+
+    def _on_intruder(self, exc: DcurError) -> None:
+        if self.error is None:
+            self.error = str(exc)
+
+    def _make_on_clean(self, stream: str):
+        def ask_again() -> None:
+            # What the intruder's presence made us drop: the producer still holds it, unacknowledged.
+            if self.error is None:
+                self.resend_pubs[stream].publish(UInt64(data=self.state[stream].expected))
+
+        return ask_again
 
     def _make_callback(self, stream: str):
         state = self.state[stream]
@@ -221,7 +245,12 @@ class LoggerNode(Node):
                 if number > state.expected:
                     self._gap(state, number)
                     return
+                if stream == "transitions":
+                    self.check_transition(data)
                 self.writer.write_raw(state.bag_topic, data, time.time_ns())
+            except InvalidTransition as exc:
+                self.error = str(exc)
+                return
             except DcurError as exc:
                 self.error = f"{state.bag_topic}: {exc}"
                 return
@@ -235,6 +264,14 @@ class LoggerNode(Node):
                 self.flush_and_acknowledge()
 
         return record
+
+    def check_transition(self, data: bytes) -> None:
+        """Refuse (InvalidTransition, a DcurError) a transition that is not the environment's next one."""
+        _, obs_dim, act_dim = peek_transition(data)
+        size = transition_payload_size(obs_dim, act_dim)
+        row = np.frombuffer(bytes(data[:size]), dtype=transition_dtype(obs_dim, act_dim))
+        self.checker.check_rows(int(row["index"][0]), row["episode"], row["step"], row["observation"],
+                                row["action"], row["reward"], row["next_observation"])
 
     def _gap(self, state: Stream, got: int) -> None:
         """A message beyond the next expected one: ask the producer to re-send, or fail."""
@@ -290,6 +327,14 @@ class LoggerNode(Node):
         if self.writer is not None:
             self.writer.close()
             self.writer = None
+
+
+def _dim(provenance: dict, key: str) -> int | None:
+    """A dimension the environment's description (or the given provenance) states; None: from the data."""
+    try:
+        return int(provenance[key])
+    except (KeyError, TypeError, ValueError):
+        return None
 
 
 def main(args: list[str] | None = None) -> int:

@@ -52,6 +52,7 @@ from dcur_nodes.common import (
     shutdown_ros,
     warn_undeclared,
 )
+from dcur_nodes.integrity import guarded_subscription
 from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
@@ -143,9 +144,11 @@ class PlayerNode(Node):
             event_callbacks=PublisherEventCallbacks(matched=self._on_matched))
         self.window_pub = self.create_publisher(CurriculumWindow, self.topics.window, WINDOW_QOS)
         self.info_pub = self.create_publisher(PlayerInfo, self.topics.info, INFO_QOS)
-        self.create_subscription(StudentProgress, self.topics.progress, self._on_progress, LOSSLESS_QOS)
-        self.create_subscription(UInt64, self.topics.received, self._on_received, LATCHED_QOS)
-        self.create_subscription(UInt64, self.topics.resend, self._on_resend, LOSSLESS_QOS)
+        # Only the run's student may steer the player (dcur_nodes.integrity): an intruder fails it.
+        guarded_subscription(self, StudentProgress, self.topics.progress, self._on_progress, LOSSLESS_QOS,
+                             "student")
+        guarded_subscription(self, UInt64, self.topics.received, self._on_received, LATCHED_QOS, "student")
+        guarded_subscription(self, UInt64, self.topics.resend, self._on_resend, LOSSLESS_QOS, "student")
         self.info_pub.publish(self.info)
         self.get_logger().info(
             f"bag {bag_path}: {self.n} transitions of {self.info.env_id or '?'} "

@@ -5,7 +5,8 @@ the steps between two updates go in one `sim/act` call, the simulator acting wit
 of the policy and the loop's random streams (`dcur_ros.acting`; the same transitions as
 step by step, with one round trip per segment). With `segments: false` every step is a
 `sim/step` call (`SimulatorClient`), so a real robot's driver with only `sim/step` could
-stand in. The test episodes run, by
+stand in; a simulator that offers no `sim/act` is stepped that way too, whatever `segments` says.
+The test episodes run, by
 default (`evaluator: local`), on a copy of the simulator's test environment in this
 process, built from `sim/describe` (same id, seed, limit and clipping, so the same
 results as over the services, with no round trip per test step); `evaluator:
@@ -112,7 +113,11 @@ def _teach(stop: StopFlag) -> int:
                                   stall_timeout_s=float(node.values["logger_timeout"]))
         if node.values["segments"]:
             env = ActingSimulatorClient(node, executor, stop, flow=window)
-            node.get_logger().info("training steps: one sim/act call per segment between two updates")
+            if env.acting:
+                node.get_logger().info("training steps: one sim/act call per segment between two updates")
+            else:
+                node.get_logger().info(f"training steps: {env.name} offers no sim/act; one sim/step call "
+                                       "per step (the same transitions)")
         else:
             env = SimulatorClient(node, executor, stop, flow=window)
             node.get_logger().info("training steps: one sim/step call per step")

@@ -86,7 +86,7 @@ def test_logger_exits_non_zero_on_a_gap_and_keeps_the_bag(processes, tmp_path):
         publisher = node.create_publisher(TransitionMsg, "transitions", LOSSLESS_QOS)
         wait_for(lambda: publisher.get_subscription_count() >= 1, 60, "the logger to subscribe")
         for index in (0, 1, 2, 4, 5):
-            msg = TransitionMsg(index=index, observation=[0.0, 1.0], action=[0.5],
+            msg = TransitionMsg(index=index, step=index, observation=[0.0, 1.0], action=[0.5],
                                 next_observation=[1.0, 2.0], reward=1.0)
             publisher.publish(msg)
         assert logger.wait(timeout=30) == 3

@@ -67,6 +67,11 @@ class NodeKind:
         return params
 
 
+INTRUDERS = NodeParameter(
+    "intruders", STRING, "fail", "what a message from a publisher other than the stream's own producer "
+    "does (dcur_nodes.integrity): fail (the node stops with an error naming it) or warn (dropped, logged)")
+"""Every node's `intruders` parameter: each stream it reads is bound to its one producer."""
+
 SIMULATOR = NodeKind("simulator", "a gymnasium environment answering sim/reset and sim/step; publishes "
                      "every training transition on `transitions`", (
     NodeParameter("env_id", STRING, "Hopper-v5", "gymnasium environment id", "--env"),
@@ -80,6 +85,7 @@ SIMULATOR = NodeKind("simulator", "a gymnasium environment answering sim/reset a
                   "teacher's or student's checkpoint (empty: start fresh)"),
     NodeParameter("prepare_acting", BOOL, False, "import torch at start-up, not with the first sim/act "
                   "request that acts with a policy (a teacher's simulator)"),
+    INTRUDERS,
 ))
 LOGGER = NodeKind("logger", "records `transitions`, `episodes` and `evaluations` losslessly to an MCAP "
                   "bag; checks index continuity", (
@@ -99,6 +105,7 @@ LOGGER = NodeKind("logger", "records `transitions`, `episodes` and `evaluations`
                   "logger/episodes_recorded, logger/evaluations_recorded) every this many messages"),
     NodeParameter("repair_timeout", DOUBLE, 10.0, "seconds a gap may stay open, after the producer was "
                   "asked to send again, before the logger fails"),
+    INTRUDERS,
 ))
 EVALUATION = NodeParameter(
     "evaluation", STRING, "inline", "when the test episodes run: inline (at the end of each epoch), "
@@ -138,6 +145,7 @@ TEACHER = NodeKind("teacher", "the TD3/SAC online loop, stepping the simulator; 
                   "applies it)"),
     NodeParameter("tensorboard", BOOL, True, "also write the progress.csv columns as TensorBoard scalars to "
                   "OUT/tensorboard/"),
+    INTRUDERS,
 ), hyperparameters=True)
 PLAYER = NodeKind("player", "replays a teacher bag to a student through a curriculum-gated topic", (
     NodeParameter("bag", STRING, "", "teacher bag directory (required)"),
@@ -151,6 +159,7 @@ PLAYER = NodeKind("player", "replays a teacher bag to a student through a curric
                   "acknowledged (student/received), at most; at least chunk_size"),
     NodeParameter("match_timeout", DOUBLE, 10.0, "seconds to wait for the student's readers to match "
                   "before releasing data"),
+    INTRUDERS,
 ))
 STUDENT = NodeKind("student", "the student loop, fed by the player; X% online steps and test episodes on "
                    "its own simulator", (
@@ -178,6 +187,7 @@ STUDENT = NodeKind("student", "the student loop, fed by the player; X% online st
                   '[{"curriculum": "all", "seed": 90, "out": "runs/c/all_s90"}, ...] (empty: one student; '
                   "then out is the cohort's directory, curriculum the members' joined by ';', and member i "
                   "tests and steps online on the simulator in namespace m<i> below this node's)"),
+    INTRUDERS,
 ), hyperparameters=True)
 
 POLICY = NodeKind("policy", "runs an exported policy (ONNX or TorchScript) or a policy.pt: an action on "

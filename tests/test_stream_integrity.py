@@ -1,0 +1,217 @@
+"""Only a run's own nodes write into its streams, and what they send is checked (issue 20).
+
+Real nodes in their own processes, and a forger: a plain rclpy program in the run's
+namespace (tests/helpers/forger.py) that publishes well-formed forged messages.
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+import uuid
+
+import numpy as np
+import pytest
+
+from dcur_ros.bag.reader import load_transitions
+from tests.conftest import ROOT, run_dcur
+from tests.rosclient import ros_client, wait_for
+
+pytestmark = pytest.mark.timeout(240)
+
+FORGED_REWARD = 12345.0
+SMALL = ["--env", "InvertedPendulum-v5", "--algo", "td3", "--seed", "3", "--steps-per-epoch", "1000",
+         "--set", "start_steps=500", "--set", "update_after=300", "--set", "hidden_sizes=32,32",
+         "--set", "num_test_episodes=3"]
+OBS, ACT = 4, 1  # InvertedPendulum-v5
+
+
+def forger(processes, stream: str, namespace: str, *args: str):
+    return processes.start("forger", [sys.executable, str(ROOT / "tests/helpers/forger.py"), stream,
+                                      "--namespace", namespace, *args])
+
+
+def test_forged_transitions_never_reach_the_bag_and_fail_the_run(processes, tmp_path, ros_env):
+    namespace = f"/forge/run_{uuid.uuid4().hex[:6]}"
+    out = tmp_path / "run"
+    teach = processes.dcur("teach", "teach", *SMALL, "--epochs", "20", "--out", str(out),
+                           "--namespace", namespace)
+    forger(processes, "transitions", namespace, "--obs-dim", str(OBS), "--act-dim", str(ACT))
+    assert teach.wait(timeout=180) != 0, processes.log("teach")
+    log = processes.log("teach")
+    assert f"intruder on {namespace}/transitions: node {namespace}/forger" in log, log
+    assert "GID" in log and f"{namespace}/simulator" in log, "the intruder and the producer are named"
+    assert "Traceback" not in log, log
+    # An intruder is seen when its publisher matches, before it sends: the forger may not have sent yet.
+    processes.stop("forger")
+    arrays = load_transitions(out / "bag")
+    assert len(arrays) > 0 and arrays.first_index == 0
+    assert not np.any(arrays.rewards == FORGED_REWARD), "a forged transition was recorded"
+
+
+def test_warn_mode_drops_the_intruders_stream_and_repairs_it(processes, tmp_path):
+    """intruders:=warn: nothing forged is recorded, and what was dropped meanwhile is sent again."""
+    from dcur_nodes.common import LATCHED_QOS
+    from std_msgs.msg import UInt64
+
+    steps, namespace = 3000, f"/forge/warn_{uuid.uuid4().hex[:6]}"
+    bag = tmp_path / "bag"
+    ns_args = ["--namespace", namespace]
+    processes.dcur("simulator", "node", "simulator", "--env", "Hopper-v5", "--seed", "7", *ns_args)
+    processes.dcur("logger", "node", "logger", "--out", str(bag), "--intruders", "warn", *ns_args)
+    driver = processes.start("driver", [sys.executable, str(ROOT / "tests/helpers/step_driver.py"),
+                                        "--steps", str(steps), "--out", str(tmp_path / "sent.npz"),
+                                        "--prefix", namespace])
+    forged = forger(processes, "transitions", namespace, "--obs-dim", "11", "--act-dim", "3", "--linger", "1")
+    assert forged.wait(timeout=120) == 0, processes.log("forger")
+    assert driver.wait(timeout=180) == 0, processes.log("driver")
+    with ros_client("watcher") as (node, executor):
+        recorded = []
+        node.create_subscription(UInt64, f"{namespace}/logger/recorded", lambda m: recorded.append(m.data),
+                                 LATCHED_QOS)
+
+        def done() -> bool:
+            executor.spin_once(timeout_sec=0.05)
+            return bool(recorded) and recorded[-1] >= steps
+        wait_for(done, 60, "the logger to record every transition again")
+    assert processes.stop("logger") == 0, processes.log("logger")
+    log = processes.log("logger")
+    assert f"intruder on {namespace}/transitions: node {namespace}/forger" in log, log
+    assert "the intruder is gone" in log, log
+    arrays = load_transitions(bag)
+    sent = np.load(tmp_path / "sent.npz")
+    assert len(arrays) == steps and not np.any(arrays.rewards == FORGED_REWARD)
+    np.testing.assert_array_equal(arrays.rewards, sent["rewards"])
+
+
+@pytest.mark.parametrize(("case", "fields", "error"), [
+    ("nan reward", {"reward": float("nan")}, "transition 2 has a reward value that is not finite (nan)"),
+    ("observation size", {"observation": [0.0, 1.0, 2.0], "next_observation": [0.0, 1.0, 2.0]},
+     "transition 2 has observation size 3 and action size 1, the environment's are 2 and 1"),
+    ("step number", {"step": 7}, "transition 2 is step 7 of episode 0, which does not follow step 1 of "
+                                 "episode 0"),
+])
+def test_a_bad_transition_fails_the_logger_and_is_never_written(processes, tmp_path, case, fields, error):
+    from dcur_interfaces.msg import Transition as TransitionMsg
+    from dcur_nodes.common import LOSSLESS_QOS
+
+    bag = tmp_path / "bag"
+    provenance = '{"dcur.env_id": "Fake-v0", "dcur.observation_dim": 2, "dcur.action_dim": 1}'
+    logger = processes.dcur("logger", "node", "logger", "--out", str(bag), "--provenance", provenance,
+                            "--describe-timeout", "0")
+    with ros_client("bad_publisher") as (node, _executor):
+        publisher = node.create_publisher(TransitionMsg, "transitions", LOSSLESS_QOS)
+        wait_for(lambda: publisher.get_subscription_count() >= 1, 60, "the logger to subscribe")
+        for index in range(5):
+            values = {"index": index, "step": index, "observation": [0.0, 1.0], "action": [0.5],
+                      "next_observation": [1.0, 2.0], "reward": 1.0, **(fields if index == 2 else {})}
+            publisher.publish(TransitionMsg(**values))
+        assert logger.wait(timeout=30) == 3, case
+    log = processes.log("logger")
+    error_lines = [line for line in log.splitlines() if "error" in line]
+    assert len(error_lines) == 1 and error in error_lines[0], log
+    assert "Traceback" not in log
+    assert len(load_transitions(bag)) == 2, "what came before the bad transition stays; it is not written"
+
+
+def test_two_servers_of_a_sim_service_refuse_the_client(processes, tmp_path):
+    namespace = f"/twice_{uuid.uuid4().hex[:6]}"
+    for name in ("simulator", "driver"):
+        processes.dcur(name, "node", "simulator", "--env", "Pendulum-v1", "--namespace", namespace,
+                       "--ros-args", "-r", f"__node:={name}")
+    with ros_client("looker") as (node, _executor):
+        wait_for(lambda: node.count_services(f"{namespace}/sim/step") == 2, 60, "both servers")
+    teacher = processes.dcur("teacher", "node", "teacher", "--out", str(tmp_path / "run"), "--epochs", "1",
+                             "--steps-per-epoch", "2000", "--namespace", namespace)
+    assert teacher.wait(timeout=120) == 2, processes.log("teacher")
+    log = processes.log("teacher")
+    assert f"2 servers of {namespace}/sim/describe" in log, log
+    assert f"{namespace}/simulator" in log and f"{namespace}/driver" in log, log
+    assert "Traceback" not in log, log
+
+
+def test_a_driver_without_sim_act_is_stepped_one_by_one_with_the_same_results(tmp_path, ros_env):
+    import shlex
+    import subprocess
+
+    from dcur_ros.results.runlog import read_progress
+    from tests.csvtools import without_wall_time
+
+    ros_out, local_out = tmp_path / "ros", tmp_path / "local"
+    args = [*SMALL, "--epochs", "1"]
+    printed = run_dcur(["teach", *args, "--out", str(ros_out), "--print-nodes"], env=ros_env)
+    assert printed.returncode == 0, printed.stdout + printed.stderr
+    lines = [shlex.split(line) for line in printed.stdout.splitlines() if "dcur_nodes." in line]
+    assert len(lines) == 3, printed.stdout
+    started = []
+    try:
+        for argv in lines:
+            module = argv[argv.index("-m") + 1]
+            if module == "dcur_nodes.simulator":  # a robot's driver where the run's simulator would be
+                ros_args = argv[argv.index("-m") + 2:]
+                argv = [sys.executable, str(ROOT / "tests/helpers/plain_driver.py"), *ros_args]
+            log = open(tmp_path / f"{module}.log", "w")  # noqa: SIM115 - the child owns it
+            started.append((module, subprocess.Popen(argv, env=ros_env, cwd=ROOT, stdout=log,
+                                                     stderr=subprocess.STDOUT, start_new_session=True)))
+            log.close()
+        teacher = dict(started)["dcur_nodes.teacher"]
+        assert teacher.wait(timeout=180) == 0, (tmp_path / "dcur_nodes.teacher.log").read_text()
+    finally:
+        for _, process in started:
+            if process.poll() is None:
+                process.send_signal(2)
+        for _, process in started:
+            process.wait(timeout=30)
+    teacher_log = (tmp_path / "dcur_nodes.teacher.log").read_text()
+    assert "offers no sim/act; one sim/step call per step" in teacher_log, teacher_log
+    local = run_dcur(["teach", "--in-process", *args, "--out", str(local_out)], env=ros_env)
+    assert local.returncode == 0, local.stdout + local.stderr
+    ros_bag, local_bag = load_transitions(ros_out / "bag"), load_transitions(local_out / "bag")
+    assert len(ros_bag) == len(local_bag) == 1000
+    for name in ("episode", "step", "observations", "actions", "rewards", "next_observations"):
+        np.testing.assert_array_equal(getattr(ros_bag, name), getattr(local_bag, name), err_msg=name)
+    assert without_wall_time(read_progress(ros_out)) == without_wall_time(read_progress(local_out))
+
+
+def test_a_forged_batch_never_reaches_the_student(processes, tmp_path):
+    """A second publisher on player/batches fails the student's feed, naming it; nothing it sent is kept."""
+    from dcur_nodes.integrity import IntruderError
+
+    from tests.helpers.data import random_arrays
+    from tests.test_player import ACT, OBS, START, N, make_feed, start_player, write_bag
+
+    start_player(processes, write_bag(tmp_path / "teacher", random_arrays(N)), "scale:c=1.0")
+    forger(processes, "batch", "/", "--obs-dim", str(OBS), "--act-dim", str(ACT), "--count", "700")
+    kept = []
+    with ros_client("student") as (node, executor), pytest.raises(IntruderError) as raised:
+        feed = make_feed(node, executor, curriculum="scale:c=1.0")
+        kept.append(feed.teacher)
+        wait_for(lambda: "forger: published" in processes.log("forger"), 60, "the forged batch")
+        for t in range(START, N):  # a running student: the next message after the forger came fails it
+            feed.window(t)
+    assert "intruder on /player/batches: node /forger" in str(raised.value), raised.value
+    assert "its producer is node /player" in str(raised.value)
+    for teacher in kept:  # whatever arrived before the forger was seen is the player's own
+        assert not np.any(teacher.rew_buf[:teacher.size] == FORGED_REWARD)
+
+
+@pytest.mark.parametrize(("case", "error"), [
+    ("nan reward", "transition 1000 has a reward value that is not finite (nan)"),
+    ("step number", "transition 1000 is step 7 of episode 2, which does not follow step 199 of episode 2"),
+])
+def test_a_bad_batch_fails_the_student_and_is_never_kept(processes, tmp_path, case, error):
+    from dcur_ros.messages.checks import InvalidTransition
+    from tests.helpers.data import random_arrays
+    from tests.test_player import START, N, make_feed, start_player, write_bag
+
+    arrays = random_arrays(N)
+    if case == "nan reward":
+        arrays.rewards[1000] = np.nan
+    else:
+        arrays.step[1000] = 7
+    start_player(processes, write_bag(tmp_path / "teacher", arrays), "all")
+    with ros_client("student") as (node, executor):
+        feed = make_feed(node, executor)
+        with pytest.raises(InvalidTransition, match=re.escape(error)):
+            feed.window(START)
+        assert feed.teacher.size == 700, "the batch before the bad one is kept, the bad one is not"
