@@ -50,15 +50,17 @@ def _parser(kind: NodeKind) -> argparse.ArgumentParser:
         epilog=epilog, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--namespace", default=None, help="ROS namespace of the node (-r __ns:=NS)")
     for param in kind.parameters:
+        text = param.description.replace("%", "%%")  # argparse %-formats help ("X% online")
         if param.type == BOOL:
-            parser.add_argument(param.option, dest=param.name, action="store_true", default=None,
-                                help=param.description)
+            # --x sets true and --no-x false, whatever the default: a true default can be turned off.
+            parser.add_argument(param.option, dest=param.name, action=argparse.BooleanOptionalAction,
+                                default=None, help=f"{text} (default {str(param.default).lower()})")
         elif param.type.endswith("_array"):
             parser.add_argument(param.option, dest=param.name, nargs="+", default=None,
-                                type=_scalar(param.type.removesuffix("_array")), help=param.description)
+                                type=_scalar(param.type.removesuffix("_array")), help=text)
         else:
             parser.add_argument(param.option, dest=param.name, default=None, type=_scalar(param.type),
-                                help=param.description)
+                                help=text)
     if kind.hyperparameters:
         parser.add_argument("--epochs", type=int, default=None, help="train.epochs")
         parser.add_argument("--seed", type=int, default=None, help="train.seed")
