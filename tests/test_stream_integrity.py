@@ -90,7 +90,7 @@ def test_warn_mode_drops_the_intruders_stream_and_repairs_it(processes, tmp_path
      "transition 2 has observation size 3 and action size 1, the environment's are 2 and 1"),
     ("step number", {"step": 7}, "transition 2 is step 7 of episode 0, which does not follow step 1 of "
                                  "episode 0"),
-])
+], ids=["nan-reward", "observation-size", "step-number"])
 def test_a_bad_transition_fails_the_logger_and_is_never_written(processes, tmp_path, case, fields, error):
     from dcur_interfaces.msg import Transition as TransitionMsg
     from dcur_nodes.common import LOSSLESS_QOS
@@ -138,7 +138,7 @@ def test_a_driver_without_sim_act_is_stepped_one_by_one_with_the_same_results(tm
     from tests.csvtools import without_wall_time
 
     ros_out, local_out = tmp_path / "ros", tmp_path / "local"
-    args = [*SMALL, "--epochs", "1"]
+    args = [*SMALL, "--epochs", "1", "--steps-per-epoch", "600"]  # random steps, then the policy's
     printed = run_dcur(["teach", *args, "--out", str(ros_out), "--print-nodes"], env=ros_env)
     assert printed.returncode == 0, printed.stdout + printed.stderr
     lines = [shlex.split(line) for line in printed.stdout.splitlines() if "dcur_nodes." in line]
@@ -167,7 +167,7 @@ def test_a_driver_without_sim_act_is_stepped_one_by_one_with_the_same_results(tm
     local = run_dcur(["teach", "--in-process", *args, "--out", str(local_out)], env=ros_env)
     assert local.returncode == 0, local.stdout + local.stderr
     ros_bag, local_bag = load_transitions(ros_out / "bag"), load_transitions(local_out / "bag")
-    assert len(ros_bag) == len(local_bag) == 1000
+    assert len(ros_bag) == len(local_bag) == 600
     for name in ("episode", "step", "observations", "actions", "rewards", "next_observations"):
         np.testing.assert_array_equal(getattr(ros_bag, name), getattr(local_bag, name), err_msg=name)
     assert without_wall_time(read_progress(ros_out)) == without_wall_time(read_progress(local_out))
@@ -198,7 +198,7 @@ def test_a_forged_batch_never_reaches_the_student(processes, tmp_path):
 @pytest.mark.parametrize(("case", "error"), [
     ("nan reward", "transition 1000 has a reward value that is not finite (nan)"),
     ("step number", "transition 1000 is step 7 of episode 2, which does not follow step 199 of episode 2"),
-])
+], ids=["nan-reward", "step-number"])
 def test_a_bad_batch_fails_the_student_and_is_never_kept(processes, tmp_path, case, error):
     from dcur_ros.messages.checks import InvalidTransition
     from tests.helpers.data import random_arrays
@@ -215,3 +215,46 @@ def test_a_bad_batch_fails_the_student_and_is_never_kept(processes, tmp_path, ca
         with pytest.raises(InvalidTransition, match=re.escape(error)):
             feed.window(START)
         assert feed.teacher.size == 700, "the batch before the bad one is kept, the bad one is not"
+
+
+def test_a_forged_progress_fails_the_player_naming_it(processes, tmp_path):
+    """The player takes steps only from its student: a second publisher on student/progress stops it."""
+    from dcur_interfaces.msg import StudentProgress
+    from dcur_nodes.common import LOSSLESS_QOS
+
+    from tests.helpers.data import random_arrays
+    from tests.test_player import START, N, start_player, write_bag
+
+    player = start_player(processes, write_bag(tmp_path / "teacher", random_arrays(N)), "all")
+    with ros_client("student") as (node, _), ros_client("forger") as (forger_node, _):
+        progress = node.create_publisher(StudentProgress, "student/progress", LOSSLESS_QOS)
+        wait_for(lambda: progress.get_subscription_count() > 0, 60, "the player")
+        progress.publish(StudentProgress(step=START))
+        wait_for(lambda: "bound to its producer" in processes.log("player"), 30, "the player to bind")
+        forged = forger_node.create_publisher(StudentProgress, "student/progress", LOSSLESS_QOS)
+        wait_for(lambda: forged.get_subscription_count() > 0, 60, "the player to match the forger")
+        forged.publish(StudentProgress(step=START + 50))
+        assert player.wait(timeout=30) == 2, processes.log("player")
+    log = processes.log("player")
+    assert "dcur player: error: intruder on /student/progress: node /forger" in log, log
+    assert "its producer is node /student" in log and "Traceback" not in log, log
+
+
+def test_a_forged_acknowledgement_fails_the_simulator_naming_it(processes):
+    """Only the run's logger may acknowledge the simulator's transitions (or ask for them again)."""
+    from dcur_nodes.common import LATCHED_QOS
+    from std_msgs.msg import UInt64
+
+    simulator = processes.dcur("simulator", "node", "simulator", "--env", "Pendulum-v1")
+    with ros_client("logger") as (node, _), ros_client("forger") as (forger_node, _):
+        ack = node.create_publisher(UInt64, "logger/recorded", LATCHED_QOS)
+        wait_for(lambda: ack.get_subscription_count() > 0, 60, "the simulator")
+        ack.publish(UInt64(data=0))
+        wait_for(lambda: "bound to its producer" in processes.log("simulator"), 30, "the simulator to bind")
+        forged = forger_node.create_publisher(UInt64, "logger/recorded", LATCHED_QOS)
+        wait_for(lambda: forged.get_subscription_count() > 0, 60, "the simulator to match the forger")
+        forged.publish(UInt64(data=10**6))
+        assert simulator.wait(timeout=30) == 2, processes.log("simulator")
+    log = processes.log("simulator")
+    assert "dcur simulator: error: intruder on /logger/recorded: node /forger" in log, log
+    assert "its producer is node /logger" in log and "Traceback" not in log, log
