@@ -1,11 +1,12 @@
 """Student cohorts against single runs: aggregate gradient updates per second, on one thread.
 
-For each cohort size M (default 1, 5, 10, 20) this times M single students trained one
-after another, each doing what `dcur_ros.learn.run_student` does per gradient step (its
-curriculum window, a minibatch from `MixedSampler`, `agent.update`), against one cohort
-of the same M members doing the same steps together (`CohortSampler`, one batched
-`CohortAgent.update`). Same teacher data (Hopper-sized random transitions), same seeds and
-curricula, SpinningUp's TD3 by default (256x256 networks, batch 100), torch on one thread.
+For each cohort size M (default 1, 5, 10, 20) this times M single students (agents of one
+member) trained one after another, each doing what `dcur_ros.learn.run_student` does per
+gradient step (its curriculum window, a minibatch from `MixedSampler`, `agent.update`),
+against one cohort of the same M members doing the same steps together (`CohortSampler`,
+one `update` of the agent of M members). Same teacher data (Hopper-sized random
+transitions), same seeds and curricula, SpinningUp's TD3 by default (256x256 networks,
+batch 100), torch on one thread.
 Test episodes are left out: only the training step is timed.
 
 Rounds interleave all sizes and both kinds, so a machine loaded by other work slows both
@@ -32,8 +33,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from dcur_ros.algos import make_agent  # noqa: E402
+from dcur_ros.algos.agent import one_member  # noqa: E402
 from dcur_ros.buffers import MixedSampler, TeacherData  # noqa: E402
-from dcur_ros.cohort.agents import make_cohort_agent  # noqa: E402
 from dcur_ros.cohort.data import CohortSampler, InProcessCohortData  # noqa: E402
 from dcur_ros.config import default_algo_config  # noqa: E402
 from dcur_ros.curriculum import Curriculum, CurriculumSchedule  # noqa: E402
@@ -48,7 +49,7 @@ class Singles:
     """M single students, trained one after another."""
 
     def __init__(self, algo: str, spec: EnvSpec, teacher: TeacherData, seeds: list[int]) -> None:
-        self.agents = [make_agent(algo, spec, None, seed) for seed in seeds]
+        self.agents = [make_agent(algo, spec, None, [seed]) for seed in seeds]
         self.samplers = [MixedSampler(teacher, None, np.random.default_rng(seed)) for seed in seeds]
         self.schedules = [CurriculumSchedule(Curriculum.parse(CURRICULA[i % 2]), teacher.n, START, 50)
                           for i in range(len(seeds))]
@@ -57,14 +58,14 @@ class Singles:
         for agent, sampler, schedule in zip(self.agents, self.samplers, self.schedules, strict=True):
             for t in range(t0, t0 + steps):
                 batch, _ = sampler.sample(agent.batch_size, *schedule.window_at(t))
-                agent.update(batch, t)
+                agent.update(one_member(batch), t)
 
 
 class Cohort:
     """The same M students as one cohort."""
 
     def __init__(self, algo: str, spec: EnvSpec, teacher: TeacherData, seeds: list[int]) -> None:
-        self.agent = make_cohort_agent(algo, spec, None, seeds, "cpu")
+        self.agent = make_agent(algo, spec, None, seeds, "cpu")
         schedules = [CurriculumSchedule(Curriculum.parse(CURRICULA[i % 2]), teacher.n, START, 50)
                      for i in range(len(seeds))]
         self.data = InProcessCohortData(teacher, schedules)

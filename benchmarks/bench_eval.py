@@ -28,7 +28,7 @@ def timed_teacher(evaluation: str, args: argparse.Namespace) -> tuple[float, lis
                           [f"hidden_sizes={args.hidden}", "start_steps=1000", "update_after=500",
                            f"num_test_episodes={args.test_episodes}", "torch_threads=1"])
     env, test_env = make_envs("Hopper-v5", 0, config.train.max_ep_len)
-    agent = make_agent("td3", env.spec, config.algo, 0)
+    agent = make_agent("td3", env.spec, config.algo, [0])
     evaluations = []
     try:
         start = time.perf_counter()

@@ -27,6 +27,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from dcur_ros.algos import make_agent  # noqa: E402
+from dcur_ros.algos.agent import one_member  # noqa: E402
+from dcur_ros.algos.nets import MemberAdam  # noqa: E402
 from dcur_ros.buffers import ReplayBuffer  # noqa: E402
 from dcur_ros.sim import Simulator  # noqa: E402
 
@@ -52,7 +54,7 @@ def subnormal_moments(agent) -> tuple[int, int]:
     """(subnormal, all) entries of the agent's optimizers' state tensors."""
     subnormal = total = 0
     for optimizer in vars(agent).values():
-        if not isinstance(optimizer, torch.optim.Optimizer):
+        if not isinstance(optimizer, torch.optim.Optimizer | MemberAdam):
             continue
         for state in optimizer.state.values():
             for value in state.values():
@@ -68,7 +70,7 @@ def timed_updates(agent, buffer: ReplayBuffer, rng: np.random.Generator, updates
     torch.set_flush_denormal(flush)
     start = time.perf_counter()
     for j in range(first, first + updates):
-        agent.update(buffer.sample(agent.batch_size, rng), j % 50)
+        agent.update(one_member(buffer.sample(agent.batch_size, rng)), j % 50)
     return updates / (time.perf_counter() - start)
 
 
@@ -85,7 +87,7 @@ def main() -> int:
     torch.set_num_threads(1)
     buffer = random_buffer(args.env, args.transitions, args.seed)
     spec = Simulator(args.env, args.seed, None, True).spec
-    agents = {flush: make_agent(args.algo, spec, None, seed=args.seed) for flush in (False, True)}
+    agents = {flush: make_agent(args.algo, spec, None, [args.seed]) for flush in (False, True)}
     rngs = {flush: np.random.default_rng(args.seed) for flush in (False, True)}
     print(f"{args.env} {args.algo}, torch {torch.__version__}, 1 thread, {args.transitions} random-action "
           f"transitions, {args.rounds} rounds x {args.updates} updates per agent; ratio = flushed / kept")

@@ -23,6 +23,7 @@ from torch import nn
 from torch.optim import Adam
 
 from dcur_ros.algos import make_agent
+from dcur_ros.algos.agent import one_member
 from dcur_ros.buffers import Batch
 from dcur_ros.config import TD3Config
 from dcur_ros.transitions import EnvSpec
@@ -166,7 +167,7 @@ def main() -> None:
     cfg = TD3Config()
     spec = EnvSpec("Hopper-like", OBS_DIM, ACT_DIM, (-1.0,) * ACT_DIM, (1.0,) * ACT_DIM, 1000)
     torch.manual_seed(0)
-    ours = make_agent("td3", spec, cfg, seed=0)
+    ours = make_agent("td3", spec, cfg, seeds=[0])
     reference = SpinningUpTD3(cfg, act_limit=1.0)
     batches = make_batches(args.updates, np.random.default_rng(0))
 
@@ -175,17 +176,20 @@ def main() -> None:
         reference.update(data, j)
         reference.log.clear()
 
-    rate(ours.update, batches[:50])  # warm-up (allocator, Adam state)
+    def our_update(batch: Batch, j: int) -> None:
+        ours.update(one_member(batch), j)  # a single run is an agent of one member
+
+    rate(our_update, batches[:50])  # warm-up (allocator, Adam state)
     rate(reference_update, batches[:50])
     ours_rates, ref_rates = [], []
     for _ in range(args.rounds):
         ref_rates.append(rate(reference_update, batches))
-        ours_rates.append(rate(ours.update, batches))
+        ours_rates.append(rate(our_update, batches))
     ours_rate, ref_rate = statistics.median(ours_rates), statistics.median(ref_rates)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, obs {OBS_DIM}, act {ACT_DIM}, "
           f"batch {BATCH}, hidden {cfg.hidden_sizes}, {args.rounds} rounds x {args.updates} updates (median)")
     print(f"reference (SpinningUp style): {ref_rate:8.1f} updates/s")
-    print(f"ours (fused twin critics):    {ours_rate:8.1f} updates/s")
+    print(f"ours (one member, M = 1):     {ours_rate:8.1f} updates/s")
     print(f"ratio ours / reference:       {ours_rate / ref_rate:8.2f}")
 
 

@@ -56,7 +56,7 @@ def main() -> int:
 
     use_run_numerics(1)
     env = Simulator(args.env, 0, None, True)
-    agent = make_agent("td3", env.spec, None, seed=0)
+    agent = make_agent("td3", env.spec, None, [0])
     rng = np.random.default_rng(0)
     observation, t, episode_length = env.reset(), 0, 0
     times: dict[str, list[float]] = {"none": [], "sleep": [], "busy": []}

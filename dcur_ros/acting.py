@@ -13,7 +13,7 @@ SpinningUp's loop (`dcur_ros.teach`) interleaves acting and learning:
 Between two of these *decision points* nothing changes the policy, so the steps in
 between, a **segment** (`Segment`: from one step after a decision point up to and
 including the next one), depend only on the actor's parameters, the loop's random
-streams (its numpy Generator; for SAC, torch's generator too), the observation to act on
+streams (its numpy Generator; for SAC, the agent's torch generator too), the observation to act on
 and how long the episode in progress has lasted. `take_steps` takes a segment's steps:
 
 * in-process, on the environment itself, exactly as the one-step-at-a-time loop did;
@@ -127,7 +127,7 @@ def take_steps(env: EnvPort, segment: Segment, observation: np.ndarray, agent: A
     episode_length = segment.episode_length
     obs = observation
     for t in range(segment.first_step, segment.end):
-        action = rng.uniform(low, high) if t < segment.start_steps else agent.act(obs, False, rng)
+        action = rng.uniform(low, high) if t < segment.start_steps else agent.act(obs[None], False, [rng])[0]
         transition = env.step(action)
         transitions.append(transition)
         episode_length += 1
@@ -198,6 +198,18 @@ def load_actor_parameters(agent: Agent, flat: np.ndarray) -> None:
             offset += value.numel()
 
 
+def torch_stream(agent: Agent) -> bytes:
+    """The state of the acting member's torch generator (SAC samples its actions from it)."""
+    return agent.generators[0].get_state().numpy().tobytes()
+
+
+def set_torch_stream(agent: Agent, state: bytes) -> None:
+    """Give the acting member's torch generator the state `torch_stream` wrote."""
+    import torch
+
+    agent.generators[0].set_state(torch.frombuffer(bytearray(state), dtype=torch.uint8))
+
+
 def generator_state(rng: np.random.Generator) -> str:
     """JSON of `rng`'s bit generator state (exact: Python ints of any size)."""
     return json.dumps(rng.bit_generator.state)
@@ -238,14 +250,10 @@ class SegmentServer:
     def prepare(self, spec: Any) -> None:
         """Import torch and build one agent of each teacher algorithm now (the first of each costs
         about a second of imports), so that the first request that acts does not wait for it."""
-        import torch
-
         from dcur_ros.algos import make_agent
 
-        saved = torch.get_rng_state()
         for algo in ("td3", "sac"):
-            make_agent(algo, spec, None, seed=0)
-        torch.set_rng_state(saved)
+            make_agent(algo, spec, None, seeds=[0])
 
     def _agent(self, spec: Any, policy: str, actor: np.ndarray) -> Agent:
         agent = self._agents.get(policy)
@@ -259,7 +267,7 @@ class SegmentServer:
                                                for key, value in described["config"].items()})
             except (ValueError, TypeError, KeyError) as exc:
                 raise DcurError(f"not a policy description: {exc}") from None
-            agent = make_agent(algo, spec, config, seed=0)
+            agent = make_agent(algo, spec, config, seeds=[0])
             self._agents = {policy: agent}  # a simulator serves one teacher: keep only the latest
         load_actor_parameters(agent, actor)
         return agent
@@ -274,8 +282,6 @@ class SegmentServer:
         rng = generator_from_state(rng_state)
         agent = None
         if segment.uses_policy:
-            import torch
-
             from dcur_ros.algos.numerics import use_run_numerics
 
             if not policy:
@@ -285,11 +291,9 @@ class SegmentServer:
             use_run_numerics(torch_threads or None)
             agent = self._agent(env.spec, policy, actor)
             if torch_rng_state:
-                torch.set_rng_state(torch.frombuffer(bytearray(torch_rng_state), dtype=torch.uint8))
+                set_torch_stream(agent, torch_rng_state)
         result = take_steps(env, segment, observation, agent, rng)
         torch_after = b""
         if segment.uses_policy and torch_rng_state:
-            import torch
-
-            torch_after = torch.get_rng_state().numpy().tobytes()
+            torch_after = torch_stream(agent)
         return result, generator_state(rng), torch_after

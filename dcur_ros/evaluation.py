@@ -1,15 +1,17 @@
-"""Deterministic test episodes, and the per-epoch record that every run logs."""
+"""Deterministic test episodes (one routine for any number of members), and the per-epoch record
+that every run logs."""
 
 from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from dcur_ros.algos.agent import UpdateStats
 from dcur_ros.transitions import EnvPort, EvaluationResult
 
 if TYPE_CHECKING:
@@ -50,81 +52,72 @@ class EpochRecord:
     wall_time: float
 
 
-class UpdateStats:
-    """Running means of an epoch's update diagnostics (`loss_q`, `q1`, `q2`, `loss_pi`)."""
-
-    def __init__(self) -> None:
-        self.sums: dict[str, float] = {}
-        self.counts: dict[str, int] = {}
-
-    def add(self, info: dict[str, float]) -> None:
-        for key, value in info.items():
-            self.sums[key] = self.sums.get(key, 0.0) + value
-            self.counts[key] = self.counts.get(key, 0) + 1
-
-    def mean(self, key: str) -> float:
-        count = self.counts.get(key, 0)
-        return self.sums[key] / count if count else math.nan
-
-    def clear(self) -> None:
-        self.sums.clear()
-        self.counts.clear()
-
-
 def mean_or_nan(values: Iterable[float]) -> float:
     values = list(values)
     return float(np.mean(values)) if values else math.nan
 
 
-def evaluate(
-    agent: Agent,
-    test_env: EnvPort,
-    episodes: int,
-    max_ep_len: int,
-    epoch: int,
-    env_steps: int,
-    gradient_steps: int,
-    start_time: float,
-) -> EvaluationResult:
-    """Run `episodes` test episodes with the agent's deterministic policy.
+def evaluate(agent: Agent, test_env: EnvPort, episodes: int, max_ep_len: int, epoch: int, env_steps: int,
+             gradient_steps: int, start_time: float) -> EvaluationResult:
+    """`evaluate_members` for an agent of one member."""
+    return evaluate_members(agent, [test_env], episodes, max_ep_len, epoch, [env_steps], gradient_steps,
+                            start_time)[0]
+
+
+def evaluate_members(agent: Agent, test_envs: Sequence[EnvPort], episodes: int, max_ep_len: int,
+                     epoch: int, env_steps: Sequence[int], gradient_steps: int,
+                     start_time: float) -> list[EvaluationResult]:
+    """Each member's `episodes` test episodes with its deterministic policy, in `test_envs[m]`.
 
     Like SpinningUp's `test_agent`: each episode ends at termination, truncation, or
-    `max_ep_len` steps. `start_time` is a `time.monotonic()` reading; the result's
+    `max_ep_len` steps. A member runs its episodes one after another; at every step the
+    members still testing act together in one `act` call, then each steps its own
+    environment, and a member that is done draws nothing more, so member m's results do
+    not depend on the others. `start_time` is a `time.monotonic()` reading; the results'
     wall_time is relative to it.
     """
-    unused_rng = np.random.default_rng(0)  # deterministic actions draw nothing
-    returns: list[float] = []
-    lengths: list[int] = []
-    for _ in range(episodes):
-        obs = test_env.reset()
-        ep_ret, ep_len = 0.0, 0
-        while True:
-            transition = test_env.step(agent.act(obs, True, unused_rng))
-            ep_ret += transition.reward
-            ep_len += 1
-            obs = transition.next_observation
-            if transition.done or ep_len >= max_ep_len:
-                break
-        returns.append(ep_ret)
-        lengths.append(ep_len)
-    return EvaluationResult(
-        epoch=epoch,
-        env_steps=env_steps,
-        gradient_steps=gradient_steps,
-        episode_returns=tuple(returns),
-        episode_lengths=tuple(lengths),
-        wall_time=time.monotonic() - start_time,
-    )
+    members = len(test_envs)
+    unused = [np.random.default_rng(0)] * members  # deterministic actions draw nothing from these
+    returns: list[list[float]] = [[] for _ in range(members)]
+    lengths: list[list[int]] = [[] for _ in range(members)]
+    obs = np.zeros((members, agent.spec.observation_dim), dtype=np.float64)
+    ep_ret, ep_len = [0.0] * members, [0] * members
+    active = [m for m in range(members) if episodes > 0]
+    for m in active:
+        obs[m] = test_envs[m].reset()
+    while active:
+        actions = agent.act(obs, True, unused, active)
+        still: list[int] = []
+        for m in active:
+            transition = test_envs[m].step(actions[m])
+            ep_ret[m] += transition.reward
+            ep_len[m] += 1
+            obs[m] = transition.next_observation
+            if transition.done or ep_len[m] >= max_ep_len:
+                returns[m].append(ep_ret[m])
+                lengths[m].append(ep_len[m])
+                ep_ret[m], ep_len[m] = 0.0, 0
+                if len(returns[m]) == episodes:
+                    continue
+                obs[m] = test_envs[m].reset()
+            still.append(m)
+        active = still
+    wall_time = time.monotonic() - start_time
+    return [EvaluationResult(epoch=epoch, env_steps=int(env_steps[m]), gradient_steps=gradient_steps,
+                             episode_returns=tuple(returns[m]), episode_lengths=tuple(lengths[m]),
+                             wall_time=wall_time) for m in range(members)]
 
 
-def collect_states(agent: Agent, env: EnvPort, count: int, max_ep_len: int) -> np.ndarray:
-    """`count` states visited by the deterministic policy (episodes restart as in testing)."""
-    unused_rng = np.random.default_rng(0)
+def collect_states(agent: Agent, env: EnvPort, count: int, max_ep_len: int, member: int = 0) -> np.ndarray:
+    """`count` states visited by member `member`'s deterministic policy (episodes restart as in testing)."""
+    unused = [np.random.default_rng(0)] * agent.members
     states = np.empty((count, env.spec.observation_dim), dtype=np.float32)
+    rows = np.zeros((agent.members, env.spec.observation_dim), dtype=np.float64)
     obs, ep_len = env.reset(), 0
     for i in range(count):
         states[i] = obs
-        transition = env.step(agent.act(obs, True, unused_rng))
+        rows[member] = obs
+        transition = env.step(agent.act(rows, True, unused, [member])[member])
         obs, ep_len = transition.next_observation, ep_len + 1
         if transition.done or ep_len >= max_ep_len:
             obs, ep_len = env.reset(), 0

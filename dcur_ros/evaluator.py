@@ -28,11 +28,9 @@ Identical results in both modes, bit for bit:
   the job only reads it, so training never sees the evaluation and vice versa;
 * evaluation draws from none of the training streams: TD3's and SAC's deterministic
   `act` draws nothing, and BCQ's `act`, which draws fresh latents at every call from
-  the agent's own `act_generator`, acts on a snapshot whose generator is reseeded
-  with `evaluation_seed(seed, epoch)`, in both modes. (Before this module, inline
-  evaluation advanced the same generator the online student explores with; now the
-  test latents of epoch k are their own stream and online BCQ exploration is not
-  shifted by test episodes.)
+  each member's own `act_generators[m]`, acts on a snapshot whose generators are
+  reseeded with `evaluation_seed(seed, epoch)`, in both modes, so the test latents of
+  epoch k are their own stream and online BCQ exploration is not shifted by test episodes.
 * the results are emitted by the caller's thread, in epoch order, so the CSV rows,
   the bag's evaluation messages and `on_epoch` see the same sequence.
 
@@ -114,24 +112,24 @@ def evaluation_seed(seed: int, epoch: int) -> int:
     return (int(state[0]) << 31) ^ int(state[1])
 
 
-def policy_snapshot(agent: Agent, seed: int, epoch: int, deep: bool = True) -> tuple[Agent, dict[str, Any]]:
+def policy_snapshot(agent: Agent, epoch: int, deep: bool = True) -> tuple[Agent, dict[str, Any]]:
     """The agent to test epoch `epoch` with, and the agent's state dict at this moment.
 
     `deep`: a deep copy, which later training never changes (concurrent evaluation); the
     state dict (for a checkpoint of this epoch) then refers to the copy's tensors. Without
     `deep` (inline evaluation, done before training goes on) a shallow copy sharing the
-    agent's networks is enough. Either way a BCQ snapshot draws its test latents from a
-    generator of its own started at `evaluation_seed(seed, epoch)`, so test episodes leave
-    the agent's own stream alone.
+    agent's networks is enough. Either way a BCQ snapshot draws member m's test latents
+    from a generator of its own started at `evaluation_seed(seeds[m], epoch)`, so test
+    episodes leave the members' own streams alone.
     """
     snapshot = copy.deepcopy(agent) if deep else copy.copy(agent)
     agent_state = snapshot.state_dict()
-    act_generator = getattr(agent, "act_generator", None)
-    if act_generator is not None:
+    act_generators = getattr(agent, "act_generators", None)
+    if act_generators is not None:
         import torch
 
-        own = snapshot.act_generator if deep else torch.Generator(device=act_generator.device)
-        snapshot.act_generator = own.manual_seed(evaluation_seed(seed, epoch))
+        snapshot.act_generators = [torch.Generator(device=g.device).manual_seed(evaluation_seed(seed, epoch))
+                                   for g, seed in zip(act_generators, agent.seeds, strict=True)]
     return snapshot, agent_state
 
 
@@ -163,9 +161,9 @@ class Evaluator(Generic[Result]):
         if self.mode == "concurrent":
             self.pool = ThreadPoolExecutor(1, thread_name_prefix="dcur-eval")
 
-    def snapshot(self, agent: Agent, seed: int, epoch: int) -> tuple[Agent, dict[str, Any]]:
+    def snapshot(self, agent: Agent, epoch: int) -> tuple[Agent, dict[str, Any]]:
         """`policy_snapshot` as this evaluator needs it: a deep copy only when running beside training."""
-        return policy_snapshot(agent, seed, epoch, deep=self.pool is not None)
+        return policy_snapshot(agent, epoch, deep=self.pool is not None)
 
     def _run(self, job: Job, policy: Agent) -> tuple[Result, EnvState]:
         result = job(policy, self.test_env)

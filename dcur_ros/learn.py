@@ -29,12 +29,13 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 import torch
 
+from dcur_ros.algos.agent import one_member
 from dcur_ros.buffers import MixedSampler, ReplayBuffer, TeacherData
 from dcur_ros.config import TrainConfig
 from dcur_ros.curriculum import CurriculumSchedule
 from dcur_ros.envstate import CountingEnv, EnvState
 from dcur_ros.errors import DcurError
-from dcur_ros.evaluation import EpochRecord, UpdateStats, collect_states, epoch_record, evaluate, mean_or_nan
+from dcur_ros.evaluation import EpochRecord, collect_states, epoch_record, evaluate, mean_or_nan
 from dcur_ros.evaluator import Evaluated, Evaluator, student_evaluation_mode
 from dcur_ros.teach import OnEpoch, check_spec, seed_run
 from dcur_ros.transitions import EnvPort, EnvSpec, EvaluationResult
@@ -110,8 +111,8 @@ def check_teacher_data(teacher: TeacherData, spec: EnvSpec) -> None:
 
 
 def measure_overlap(agent: Agent, test_env: EnvPort, teacher: TeacherData, window: tuple[int, int],
-                    train_cfg: TrainConfig, seed: int) -> float:
-    """f_olap of the student's states against the teacher's eligible window (paper appendix).
+                    train_cfg: TrainConfig, seed: int, member: int = 0) -> float:
+    """f_olap of member `member`'s states against the teacher's eligible window (paper appendix).
 
     If the window holds fewer teacher states than the student collected, the student
     states are subsampled to match (the classifier always sees two equal classes).
@@ -120,7 +121,7 @@ def measure_overlap(agent: Agent, test_env: EnvPort, teacher: TeacherData, windo
 
     if window[1] <= window[0]:
         return math.nan
-    states = collect_states(agent, test_env, train_cfg.overlap_states, train_cfg.max_ep_len)
+    states = collect_states(agent, test_env, train_cfg.overlap_states, train_cfg.max_ep_len, member)
     return overlap_with_teacher(states, teacher, window, seed=seed,
                                 **classifier_options(train_cfg)).overlap
 
@@ -149,6 +150,8 @@ def run_student(
     (`overlap_states` > 0), which is not thread-safe, it is always inline.
     """
     train_cfg.validate()
+    if agent.members != 1:
+        raise DcurError(f"run_student trains an agent of one member, not {agent.members}; see run_cohort")
     evaluation = student_evaluation_mode(evaluation, train_cfg.overlap_states)
     spec = test_env.spec
     check_spec(agent, spec, "test environment")
@@ -190,7 +193,6 @@ def run_student(
 
     start_time = time.monotonic() - (0.0 if resume is None else resume.elapsed_s)
     records: list[EpochRecord] = []
-    stats = UpdateStats()
     online_returns: list[float] = []
 
     def evaluate_epoch(epoch: int, student_size: int, window: tuple[int, int]) -> Callable:
@@ -236,7 +238,7 @@ def run_student(
             # Epochs that end before update_after have no updates; they are still evaluated.
             for t in range(max(train_cfg.update_after, epoch_end - train_cfg.steps_per_epoch), epoch_end):
                 if student is not None and (t - train_cfg.update_after) % interval == 0:
-                    transition = online_env.step(agent.act(obs, False, rng))
+                    transition = online_env.step(agent.act(obs[None], False, [rng])[0])
                     student.add(transition.observation, transition.action, transition.reward,
                                 transition.next_observation, transition.terminated)
                     ep_ret += transition.reward
@@ -251,11 +253,11 @@ def run_student(
                 batch, _ = sampler.sample(agent.batch_size, *window)
                 if shaper is not None:
                     batch = shaper.shape(batch)
-                stats.add(agent.update(batch, t))
+                agent.update(one_member(batch), t)
                 evaluator.deliver()
 
             student_size = 0 if student is None else student.size
-            policy, agent_state = evaluator.snapshot(agent, train_cfg.seed, epoch)
+            policy, agent_state = evaluator.snapshot(agent, epoch)
             state = None
             if checkpoint is not None and checkpoint_every > 0 and (
                     epoch % checkpoint_every == 0 or epoch == train_cfg.epochs):
@@ -266,8 +268,9 @@ def run_student(
                     student=copy.copy(student), online_env=None if student is None else online_env.state(obs),
                     observation=None if obs is None else np.array(obs, dtype=np.float64),
                     ep_ret=ep_ret, ep_len=ep_len, agent_state=agent_state)
+            epoch_stats = agent.stats.take()[0]
             evaluator.submit(epoch, policy, evaluate_epoch(epoch, student_size, window),
-                             (stats, window, student_size, mean_or_nan(online_returns), state))
-            stats, online_returns = UpdateStats(), []
+                             (epoch_stats, window, student_size, mean_or_nan(online_returns), state))
+            online_returns = []
             evaluator.deliver()
     return records

@@ -486,7 +486,7 @@ class LearnCohort:
     """Continue the cohort in `out` from its last checkpoint (not recorded in cohort.json)."""
 
     def __post_init__(self) -> None:
-        from dcur_ros.cohort.agents import check_device
+        from dcur_ros.algos.agent import check_device
 
         object.__setattr__(self, "out", _check_out(self.out))
         members = tuple(self.members)

@@ -6,7 +6,7 @@ DCUR is exactly the teacher's logged environment interaction, in order.
 
 A run can be checkpointed every K epochs and resumed (`TeacherState`): at an epoch
 boundary the loop's whole state is its agent (networks and optimizers, saved by the
-caller), the replay buffer, the numpy Generator and torch's RNG, the counters, and the
+caller, with its torch streams), the replay buffer, the numpy Generator, the counters, and the
 two environments' `EnvState` (resets so far, the current episode's actions; see
 `dcur_ros.envstate`). A loop started from that state continues exactly as the
 uninterrupted one would.
@@ -34,12 +34,13 @@ import numpy as np
 import torch
 
 from dcur_ros.acting import act_segment, segment_from
+from dcur_ros.algos.agent import one_member
 from dcur_ros.algos.numerics import use_run_numerics
 from dcur_ros.buffers import ReplayBuffer
 from dcur_ros.config import TrainConfig
 from dcur_ros.envstate import CountingEnv, EnvState
 from dcur_ros.errors import DcurError
-from dcur_ros.evaluation import NOT_APPLICABLE, EpochRecord, UpdateStats, epoch_record, mean_or_nan
+from dcur_ros.evaluation import NOT_APPLICABLE, EpochRecord, epoch_record, mean_or_nan
 from dcur_ros.evaluator import Evaluated, Evaluator, test_episodes
 from dcur_ros.transitions import EnvPort, EnvSpec, EpisodeResult, EvaluationResult, TransitionSink
 
@@ -127,6 +128,8 @@ def run_teacher(
     run (see the module docstring); the results are the same.
     """
     train_cfg.validate()
+    if agent.members != 1:
+        raise DcurError(f"a teacher is an agent of one member, not {agent.members}")
     check_spec(agent, env.spec, "environment")
     check_spec(agent, test_env.spec, "test environment")
     rng = seed_run(train_cfg)
@@ -136,7 +139,6 @@ def run_teacher(
     test_env = CountingEnv(test_env)
 
     records: list[EpochRecord] = []
-    stats = UpdateStats()
     train_returns: list[float] = []
 
     def finish_epoch(done: Evaluated) -> None:
@@ -208,12 +210,12 @@ def run_teacher(
             if t >= train_cfg.update_after and t % train_cfg.update_every == 0:
                 for j in range(train_cfg.update_every):
                     # SpinningUp passes the block-local j as TD3's policy-delay timer.
-                    stats.add(agent.update(buffer.sample(agent.batch_size, rng), j))
+                    agent.update(one_member(buffer.sample(agent.batch_size, rng)), j)
                 gradient_steps += train_cfg.update_every
 
             if (t + 1) % train_cfg.steps_per_epoch == 0:
                 epoch = (t + 1) // train_cfg.steps_per_epoch
-                policy, agent_state = evaluator.snapshot(agent, train_cfg.seed, epoch)
+                policy, agent_state = evaluator.snapshot(agent, epoch)
                 state = None
                 if checkpoint is not None and checkpoint_every > 0 and (
                         epoch % checkpoint_every == 0 or epoch == train_cfg.epochs):
@@ -226,8 +228,9 @@ def run_teacher(
                         agent_state=agent_state)
                 job = test_episodes(train_cfg.num_test_episodes, train_cfg.max_ep_len, epoch=epoch,
                                     env_steps=t + 1, gradient_steps=gradient_steps, start_time=start_time)
-                evaluator.submit(epoch, policy, job, (stats, mean_or_nan(train_returns), state))
-                stats, train_returns = UpdateStats(), []
+                epoch_stats = agent.stats.take()[0]
+                evaluator.submit(epoch, policy, job, (epoch_stats, mean_or_nan(train_returns), state))
+                train_returns = []
             evaluator.deliver()
             t += 1
     return records

@@ -42,7 +42,9 @@ from dcur_ros.acting import (
     generator_state,
     policy_description,
     set_generator_state,
+    set_torch_stream,
     take_steps,
+    torch_stream,
 )
 from dcur_ros.errors import DcurError, InvalidAction, NodeDied
 from dcur_ros.messages import batch_from_message
@@ -207,7 +209,7 @@ class ActingSimulatorClient(SimulatorClient):
         rest = segment
         while rest.steps > 0:
             head, _ = rest.split(min(rest.steps, MAX_SEGMENT_STEPS, self._window()), 0)
-            chunk, observation = self._act_chunk(request, head, observation, rng)
+            chunk, observation = self._act_chunk(request, head, observation, agent, rng)
             transitions.extend(chunk)
             lengths.extend(episode_lengths_after(chunk, head))
             _, rest = rest.split(head.steps, lengths[-1])
@@ -216,7 +218,7 @@ class ActingSimulatorClient(SimulatorClient):
     def _window(self) -> int:
         return MAX_SEGMENT_STEPS if self.flow is None else self.flow.window
 
-    def _act_chunk(self, request: ActEnv.Request, segment: Segment, observation: np.ndarray,
+    def _act_chunk(self, request: ActEnv.Request, segment: Segment, observation: np.ndarray, agent: Any,
                    rng: np.random.Generator) -> tuple[list[Transition], np.ndarray]:
         request.first_step = segment.first_step
         request.steps = segment.steps
@@ -224,9 +226,7 @@ class ActingSimulatorClient(SimulatorClient):
         request.observation = np.asarray(observation, dtype=np.float64)
         request.rng_state = generator_state(rng)
         if segment.uses_policy:
-            import torch
-
-            request.torch_rng_state = array.array("B", torch.get_rng_state().numpy().tobytes())
+            request.torch_rng_state = array.array("B", torch_stream(agent))
         if self.flow is not None:
             self.flow.before_step(segment.steps)
         answer = self._call(self._act, request)
@@ -237,9 +237,7 @@ class ActingSimulatorClient(SimulatorClient):
             raise NodeDied(f"{self.name}: asked for {segment.steps} steps, got {len(transitions)}")
         set_generator_state(rng, answer.rng_state)
         if len(answer.torch_rng_state):
-            import torch
-
-            torch.set_rng_state(torch.frombuffer(bytearray(answer.torch_rng_state), dtype=torch.uint8))
+            set_torch_stream(agent, bytes(answer.torch_rng_state))
         if self.flow is not None:
             for transition in transitions:
                 self.flow.count(transition.done)

@@ -22,6 +22,7 @@ from dcur_ros.acting import (
     segment_from,
     set_generator_state,
     take_steps,
+    torch_stream,
 )
 from dcur_ros.algos import make_agent
 from dcur_ros.config import TrainConfig
@@ -73,7 +74,7 @@ def test_a_server_copy_takes_the_same_steps(algo):
     """What crosses ROS (actor parameters, policy JSON, generator states) reproduces the loop's steps."""
     torch.manual_seed(5)
     spec = Simulator(ENV, seed=1).spec
-    agent = make_agent(algo, spec, None, seed=4)
+    agent = make_agent(algo, spec, None, [4])
     with torch.no_grad():  # not the initial weights, so a copy that kept its own would differ
         for p in agent.actor.parameters():
             p.add_(0.01 * torch.randn_like(p))
@@ -83,18 +84,18 @@ def test_a_server_copy_takes_the_same_steps(algo):
     obs = local_env.reset()
     assert np.array_equal(obs, remote_env.reset())
     rng = np.random.default_rng(9)
-    state, torch_state = generator_state(rng), torch.get_rng_state()
+    state, torch_state = generator_state(rng), torch_stream(agent)
 
     local = take_steps(local_env, segment, obs, agent, rng)
-    local_after, torch_after = generator_state(rng), torch.get_rng_state()
+    local_after, torch_after = generator_state(rng), torch_stream(agent)
+    assert (torch_after != torch_state) == (algo == "sac")  # SAC samples its actions from the stream
 
     torch.manual_seed(123)  # the server process's torch stream is not the teacher's
     remote, rng_after, torch_bytes = SegmentServer().take(
-        remote_env, segment, obs, policy_description(agent), actor_parameters(agent), 1, state,
-        torch_state.numpy().tobytes())
+        remote_env, segment, obs, policy_description(agent), actor_parameters(agent), 1, state, torch_state)
     _same(local, remote)
     assert rng_after == local_after
-    assert torch.equal(torch.frombuffer(bytearray(torch_bytes), dtype=torch.uint8), torch_after)
+    assert torch_bytes == torch_after
     assert len(local.transitions) == 120 and local.transitions[0].index == 0
     episodes = [t.episode for t in local.transitions]
     assert episodes[49] + 1 == episodes[50] == episodes[119]  # the loop's limit (200) after 50 steps
@@ -133,7 +134,7 @@ def test_bad_requests_are_clear_errors():
     env = Simulator(ENV, seed=1)
     obs = env.reset()
     server, rng = SegmentServer(), np.random.default_rng(0)
-    agent = make_agent("td3", env.spec, None, seed=0)
+    agent = make_agent("td3", env.spec, None, [0])
     policy = Segment(first_step=0, steps=5, start_steps=0, episode_length=0, max_episode_length=10)
     with pytest.raises(DcurError, match="at most"):
         server.take(env, Segment(0, MAX_SEGMENT_STEPS + 1, 10**9, 0, 10), obs, "", np.zeros(0, np.float32),
@@ -154,7 +155,7 @@ def test_bad_requests_are_clear_errors():
 
 def test_actor_parameters_round_trip():
     spec = Simulator(ENV, seed=1).spec
-    a, b = make_agent("td3", spec, None, seed=1), make_agent("td3", spec, None, seed=2)
+    a, b = make_agent("td3", spec, None, [1]), make_agent("td3", spec, None, [2])
     load_actor_parameters(b, actor_parameters(a))
     for x, y in zip(a.actor.state_dict().values(), b.actor.state_dict().values(), strict=True):
         assert torch.equal(x, y)

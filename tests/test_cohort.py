@@ -1,13 +1,14 @@
-"""Student cohorts in one process: equal to their members' single runs, bit for bit, on CPU.
+"""Student cohorts in one process: each member equals its single run (M = 1), bit for bit, on CPU.
 
 Why bitwise (not just close): on CPU each member's batched matrix products use the same
-gemm as its single run (`dcur_ros.cohort.nets` falls back to the single op per member where
+gemm as the member alone (`dcur_ros.algos.nets` falls back to the M = 1 op per member where
 torch's bmm would not), element-wise ops and per-member reductions give the same values
 wherever a member sits, the position-dependent kernels (fused Adam, lerp, softplus) see
 each member's block as its own tensor, and every random number a member draws comes from
-its own stream in its single run's order. So a cohort of one gives exactly the single
-run's CSVs, and so does every member of a larger cohort; these tests assert exact
-equality (wall times aside). On a GPU the same code is only close (not tested here).
+its own stream, seeded with its seed. So a cohort of one gives exactly the single run's
+CSVs, and so does every member of a larger cohort (TD3's case has five); these tests
+assert exact equality (wall times aside). On a GPU the same code is only close (not
+tested here).
 """
 
 from __future__ import annotations
@@ -21,13 +22,14 @@ import pytest
 import torch
 import torch.nn.functional as F  # noqa: N812
 
+from dcur_ros.algos.agent import resolve_device
+from dcur_ros.algos.nets import member_linear, member_matmul
 from dcur_ros.cli import main
-from dcur_ros.cohort.nets import member_linear, member_matmul
 from dcur_ros.cohort.schedule import UnionSchedule, curricula_spec, parse_curricula, union_schedule
 from dcur_ros.curriculum import Curriculum, CurriculumSchedule
 from dcur_ros.errors import DcurError
 from dcur_ros.launch import execute
-from dcur_ros.results.checkpoint import load_agent
+from dcur_ros.results.checkpoint import load_policy
 from dcur_ros.results.runlog import read_progress
 from dcur_ros.run import LearnCohort, LearnRun, member_name, parse_seeds, run_from_dict, split_curricula
 from tests.csvtools import without_wall_time
@@ -44,7 +46,7 @@ NETS = {"td3": ["hidden_sizes=32,32"], "sac": ["hidden_sizes=32,32"],
 # (curricula, seeds, online %, extra settings): TD3 plain with online steps; SAC with a
 # learned temperature and time shaping; BCQ with the overlap diagnostic (its act latents).
 CASES = {
-    "td3": (["all", "scale:c=1.1"], [90, 91], 10.0, []),
+    "td3": (["all", "scale:c=1.1", "add:p=150,f=50", "scale:c=2", "add:p=100,f=0"], [90], 10.0, []),
     "sac": (["scale:c=1.1"], [90, 91], 0.0, ["learn_alpha=true", "time_shaping_alpha=1.0",
                                              "time_predictor_epochs=1"]),
     "bcq": (["all", "add:p=150,f=50"], [90], 0.0, ["overlap_states=100", "overlap_epochs=2"]),
@@ -76,17 +78,25 @@ def _same_run(a: Path, b: Path) -> None:
     rows = read_progress(a)
     assert rows and without_wall_time(rows) == without_wall_time(read_progress(b)), (a, b)
     assert (a / "test_returns.csv").read_text() == (b / "test_returns.csv").read_text()
-    agent_a, _, _ = load_agent(a)
-    agent_b, _, _ = load_agent(b)
-    for key, value in agent_a.state_dict().items():
-        other = agent_b.state_dict()[key]
-        if isinstance(value, dict) and "state" in value:  # an optimizer: its moments
-            for pid, state in value["state"].items():
-                for name, tensor in state.items():
-                    assert torch.equal(tensor, other["state"][pid][name]), (key, name)
-        elif isinstance(value, dict):
-            for name, tensor in value.items():
-                assert torch.equal(tensor, other[name]), (key, name)
+    policy_a, _, _ = load_policy(a)
+    policy_b, _, _ = load_policy(b)
+    _same_state(policy_a.agent.state_dict(), policy_b.agent.state_dict(), "agent")
+
+
+def _same_state(a: object, b: object, where: str) -> None:
+    """Networks, optimizer moments and streams, equal to the bit."""
+    if isinstance(a, torch.Tensor):
+        assert isinstance(b, torch.Tensor) and torch.equal(a, b), where
+    elif isinstance(a, dict):
+        assert isinstance(b, dict) and a.keys() == b.keys(), where
+        for key in a:
+            _same_state(a[key], b[key], f"{where}.{key}")
+    elif isinstance(a, list | tuple):
+        assert isinstance(b, list | tuple) and len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same_state(x, y, f"{where}[{i}]")
+    else:
+        assert a == b, where
 
 
 @pytest.mark.parametrize("algo", ["td3", "sac", "bcq"])
@@ -105,6 +115,7 @@ def test_cohort_members_equal_their_single_runs(bag: Path, tmp_path: Path, algo:
             sorted(p.name for p in member.out.iterdir() if p.suffix in {".json", ".csv", ".pt"})
     rows = [read_progress(m.out)[-1] for m in cohort.members]
     if algo == "td3":
+        assert len(cohort.members) == 5
         assert {r["student_buffer_size"] for r in rows} == {(400 - 100) // 10}
     if algo == "bcq":
         assert rows[1]["window_low"] > 0 and rows[0]["window_low"] == 0, "each member has its own window"
@@ -135,13 +146,22 @@ def test_the_cli_trains_a_cohort_and_one_value_each_is_a_single_run(bag: Path, t
 def test_batched_products_equal_the_single_ops() -> None:
     rng = torch.Generator().manual_seed(0)
     for rows, fan_in, fan_out in [(100, 11, 256), (100, 256, 1), (1, 4, 32), (1, 256, 3), (1000, 17, 400),
-                                  (100, 3, 2)]:
+                                  (100, 3, 2), (100, 750, 3), (100, 17, 2)]:
         members = 3
         w = torch.randn(members, fan_out, fan_in, generator=rng)
         b = torch.randn(members, fan_out, generator=rng)
         x = torch.randn(members, rows, fan_in, generator=rng)
         single = torch.stack([F.linear(x[m], w[m], b[m]) for m in range(members)])
         assert torch.equal(single, member_linear(x, w, b[:, None])), (rows, fan_in, fan_out)
+        # The gradients, as each member alone (M = 1) computes them.
+        grad = torch.randn(members, rows, fan_out, generator=rng)
+        stacked = [t.clone().requires_grad_() for t in (x, w, b[:, None])]
+        member_linear(*stacked).backward(grad)
+        for m in range(members):
+            alone = [t.clone().requires_grad_() for t in (x[m:m + 1], w[m:m + 1], b[m:m + 1, None])]
+            member_linear(*alone).backward(grad[m:m + 1])
+            for mine, its in zip(stacked, alone, strict=True):
+                assert torch.equal(mine.grad[m], its.grad[0]), (rows, fan_in, fan_out, m)
         vector = torch.stack([F.linear(x[m, 0], w[m], b[m]) for m in range(members)])
         assert torch.equal(vector, member_linear(x[:, :1], w, b[:, None], vector=True)[:, 0])
         wt = w.transpose(1, 2).contiguous()
@@ -224,8 +244,6 @@ def test_cohort_description(bag: Path, tmp_path: Path) -> None:
 
 
 def test_devices() -> None:
-    from dcur_ros.cohort.agents import resolve_device
-
     assert resolve_device("cpu").type == "cpu"
     if not torch.cuda.is_available():
         assert resolve_device("auto").type == "cpu"

@@ -59,8 +59,8 @@ def same_run_files(a: Path, b: Path) -> None:
         np.testing.assert_array_equal(x, y)
     policy_a = torch.load(a / POLICY_FILE, weights_only=False)
     policy_b = torch.load(b / POLICY_FILE, weights_only=False)
-    for key, tensor in policy_a["state_dict"]["actor"].items():
-        torch.testing.assert_close(tensor, policy_b["state_dict"]["actor"][key], rtol=0, atol=0)
+    for key, tensor in policy_a["state_dict"]["parts"]["actor"].items():
+        torch.testing.assert_close(tensor, policy_b["state_dict"]["parts"]["actor"][key], rtol=0, atol=0)
 
 
 def same_bag(a: Path, b: Path) -> None:
@@ -111,15 +111,16 @@ def test_bcq_evaluation_draws_from_its_own_stream(teachers, tmp_path) -> None:
     from dcur_ros.evaluator import policy_snapshot
 
     env, _ = make_envs("Pendulum-v1", 0, 200)
-    agent = make_agent("bcq", env.spec, None, seed=3)
-    before = agent.act_generator.get_state()
-    first, state = policy_snapshot(agent, 3, epoch=1)
-    second, _ = policy_snapshot(agent, 3, epoch=2)
-    obs = np.zeros(env.spec.observation_dim)
-    first.act(obs, True, None)
-    assert torch.equal(agent.act_generator.get_state(), before)
-    assert torch.equal(state["act_generator"], before), "the checkpoint keeps the agent's own stream"
-    assert not torch.equal(first.act_generator.get_state(), second.act_generator.get_state())
+    agent = make_agent("bcq", env.spec, None, [3])
+    before = agent.act_generators[0].get_state()
+    first, state = policy_snapshot(agent, epoch=1)
+    second, _ = policy_snapshot(agent, epoch=2)
+    obs = np.zeros((1, env.spec.observation_dim))
+    first.act(obs, True, [None])
+    assert torch.equal(agent.act_generators[0].get_state(), before)
+    own = state["streams"]["act_generators"][0]
+    assert torch.equal(own, before), "the checkpoint keeps the agent's own stream"
+    assert not torch.equal(first.act_generators[0].get_state(), second.act_generators[0].get_state())
     env.close()
 
 
@@ -203,7 +204,7 @@ def test_a_run_stopped_mid_evaluation_loses_nothing(tmp_path) -> None:
     run = teacher(tmp_path / "t", "td3", "concurrent")
     train = dataclasses.replace(run.config.train, max_ep_len=50)
     env, test_env = make_envs("Pendulum-v1", 5, 50)
-    agent = make_agent("td3", env.spec, run.config.algo, 5)
+    agent = make_agent("td3", env.spec, run.config.algo, [5])
     seen, written, threads = [], [], []
 
     class Sink:
@@ -228,7 +229,7 @@ def test_a_run_stopped_mid_evaluation_loses_nothing(tmp_path) -> None:
     assert all(threads), "records are emitted from the loop's thread"
     # A run that ends while its last evaluation runs: run_teacher returns only after it.
     env2, test_env2 = make_envs("Pendulum-v1", 5, 50)
-    records = run_teacher(make_agent("td3", env2.spec, run.config.algo, 5), train, env2,
+    records = run_teacher(make_agent("td3", env2.spec, run.config.algo, [5]), train, env2,
                           SlowEnv(test_env2, 0.002), evaluation="concurrent")
     assert [r.epoch for r in records] == [1, 2, 3] and not math.isnan(records[-1].test_return_mean)
     for e in (env, test_env, env2, test_env2):

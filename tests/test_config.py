@@ -215,8 +215,8 @@ def test_overlap_setting_from_set_reaches_the_classifier(monkeypatch: pytest.Mon
     ))
     student_states = rng.normal(3.0, 1.0, size=(cfg.train.overlap_states, 3)).astype(np.float32)
 
-    def fake_collect(agent, env, count, max_ep_len):
-        assert count == cfg.train.overlap_states
+    def fake_collect(agent, env, count, max_ep_len, member):
+        assert count == cfg.train.overlap_states and member == 0
         return student_states
 
     seen: dict[str, object] = {}

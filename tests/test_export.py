@@ -23,7 +23,7 @@ import torch
 
 from dcur_ros.cli import main as dcur
 from dcur_ros.deploy.policy import compare_actions, load_policy, torch_actions
-from dcur_ros.results.checkpoint import load_agent
+from dcur_ros.results.checkpoint import load_policy as load_saved_policy
 from tests.conftest import ROOT
 from tests.helpers.policy_runs import ENV, tiny_runs
 
@@ -42,13 +42,13 @@ def _observations(obs_dim: int, count: int = 1000) -> np.ndarray:
 
 def _agent_actions(run: Path, observations: np.ndarray, latent_seed: int) -> np.ndarray:
     """The agent's own act (deterministic) on each observation; BCQ's latents are the export's."""
-    agent, _, _ = load_agent(run)
+    policy, _, _ = load_saved_policy(run)
     actions = []
     for obs in observations:
-        if agent.algo == "bcq":
+        if policy.algo == "bcq":
             # The export's latents are the first draw of this generator: same z, same selection.
-            agent.act_generator = torch.Generator().manual_seed(latent_seed)
-        actions.append(agent.act(obs, True, np.random.default_rng(0)))
+            policy.agent.act_generators[0] = torch.Generator().manual_seed(latent_seed)
+        actions.append(policy.act(obs, True, np.random.default_rng(0)))
     return np.asarray(actions)
 
 

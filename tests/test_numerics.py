@@ -10,8 +10,8 @@ import torch
 
 from dcur_ros.acting import Segment, SegmentServer, actor_parameters, generator_state, policy_description
 from dcur_ros.algos import make_agent
+from dcur_ros.algos.nets import MemberAdam
 from dcur_ros.algos.numerics import use_run_numerics
-from dcur_ros.algos.td3 import make_adam
 from dcur_ros.config import TrainConfig
 from dcur_ros.sim import Simulator
 from dcur_ros.teach import seed_run
@@ -35,7 +35,7 @@ def kept_subnormals():
 
 
 def test_make_agent_flushes_before_building_networks():
-    make_agent("td3", SPEC, None, seed=0)
+    make_agent("td3", SPEC, None, [0])
     assert flushes()
 
 
@@ -55,12 +55,12 @@ def test_threads_started_afterwards_inherit_the_mode():
 
 
 def test_adam_moment_of_an_inactive_weight_goes_to_zero_not_subnormal():
-    weight = torch.nn.Parameter(torch.ones(4))
-    optimizer = make_adam([weight], lr=1e-3)
-    weight.grad = torch.ones(4)
+    weight = torch.nn.Parameter(torch.ones(1, 4))
+    optimizer = MemberAdam([weight], lr=1e-3, members=1)
+    weight.grad = torch.ones(1, 4)
     optimizer.step()
     optimizer.state[weight]["exp_avg"].fill_(1.2e-38)  # just above the smallest normal float32
-    weight.grad = torch.zeros(4)  # an inactive unit: no gradient, the moment only decays
+    weight.grad = torch.zeros(1, 4)  # an inactive unit: no gradient, the moment only decays
     use_run_numerics()
     optimizer.step()
     assert torch.count_nonzero(optimizer.state[weight]["exp_avg"]) == 0
@@ -68,12 +68,12 @@ def test_adam_moment_of_an_inactive_weight_goes_to_zero_not_subnormal():
     torch.set_flush_denormal(False)
     optimizer.state[weight]["exp_avg"].fill_(1.2e-38)
     optimizer.step()
-    assert 0 < optimizer.state[weight]["exp_avg"][0].item() < torch.finfo(torch.float32).tiny
+    assert 0 < optimizer.state[weight]["exp_avg"][0, 0].item() < torch.finfo(torch.float32).tiny
 
 
 def test_the_simulators_acting_copy_flushes_too():
     env = Simulator("Pendulum-v1", 0, None, True)
-    agent = make_agent("td3", env.spec, None, seed=0)
+    agent = make_agent("td3", env.spec, None, [0])
     torch.set_flush_denormal(False)
     server = SegmentServer()
     segment = Segment(first_step=0, steps=3, start_steps=0, episode_length=0, max_episode_length=200)

@@ -192,12 +192,13 @@ def test_a_run_killed_after_its_last_checkpoint_is_finished_on_resume(reference,
         result = run_dcur([command, "--resume", str(out)])
         assert result.returncode == 0, result.stdout + result.stderr
         assert "is complete (4 epochs)" in result.stdout and "wrote" in result.stdout, result.stdout
-        written = torch.load(out / "policy.pt", weights_only=False)["state_dict"]
-        original = torch.load(source / "policy.pt", weights_only=False)["state_dict"]
+        written = torch.load(out / "policy.pt", weights_only=False)["state_dict"]["parts"]
+        original = torch.load(source / "policy.pt", weights_only=False)["state_dict"]["parts"]
         assert written.keys() == original.keys()
-        for key in original:
-            if isinstance(original[key], torch.Tensor):
-                assert torch.equal(written[key], original[key]), key
+        for part in ("actor", "critic"):
+            assert written[part].keys() == original[part].keys()
+            for key in original[part]:
+                assert torch.equal(written[part][key], original[part][key]), (part, key)
         _same_run_files(source, out)
         if command == "teach":
             assert verify_bag(out / "bag").ok

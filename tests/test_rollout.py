@@ -383,9 +383,9 @@ def test_teach_rollout_learn(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     fsummary = json.loads((filtered / SUMMARY_FILE).read_text())
     assert fsummary["filter"] is True and fsummary["steps"] == 500
     assert fsummary["env_steps"] == 500 + fsummary["noisy_steps"] and fsummary["noisy_fraction"] > 0.8
-    from dcur_ros.results.checkpoint import load_agent
+    from dcur_ros.results.checkpoint import load_policy
 
-    policy = load_agent(teacher)[0]
+    policy = load_policy(teacher)[0]
     pi = np.stack([policy.act(o, True, None) for o in fbag.arrays.observations])
     np.testing.assert_allclose(fbag.arrays.actions, pi, atol=1e-6)
     assert dcur_rollout(*rollout_args[:3], "gaussian:max_std=0.5,prob=1", *rollout_args[4:-1],

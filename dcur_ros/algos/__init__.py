@@ -1,56 +1,33 @@
-"""The learning agents: TD3 and SAC (teachers and students) and BCQ (students).
+"""The learning agents: TD3 and SAC (teachers and students) and BCQ (students), over M >= 1 members.
 
-`make_agent(algo, spec, config, seed)` builds one. Every agent has the same small
-interface (`Agent`), which is all that the teacher and student loops use.
+`make_agent(algo, spec, config, seeds)` builds one agent whose member m starts from
+`seeds[m]`: a single run is an agent of one member, a cohort's students are the members
+of one agent (`dcur_ros.algos.agent`). Each algorithm is one file that reads top to
+bottom (`td3`, `sac`, `bcq`); `nets` holds the member-axis layers and optimizers.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Protocol
+from collections.abc import Sequence
 
 import numpy as np
+import torch
 
+from dcur_ros.algos.agent import MemberAgent, resolve_device
 from dcur_ros.algos.numerics import use_run_numerics
 from dcur_ros.config import ALGO_CONFIGS, AlgoConfig, default_algo_config
 from dcur_ros.errors import DcurError
 from dcur_ros.transitions import EnvSpec
 
-if TYPE_CHECKING:
-    from dcur_ros.buffers import Batch
-
 ALGOS = tuple(ALGO_CONFIGS)
 """The algorithm names that `make_agent` accepts."""
 
-
-class Agent(Protocol):
-    algo: str
-    spec: EnvSpec
-    config: AlgoConfig
-
-    @property
-    def batch_size(self) -> int: ...
-
-    def act(self, obs: np.ndarray, deterministic: bool, rng: np.random.Generator) -> np.ndarray:
-        """An action (float64, within the bounds) for one observation.
-
-        With `deterministic` false TD3 adds N(0, act_noise) noise drawn from `rng` and
-        SAC samples its policy with torch's (seeded) generator. BCQ, as Fujimoto's,
-        decodes fresh latents at every call, deterministic or not, from a generator of
-        its own (seeded with the agent), so acting never moves the global torch RNG.
-        """
-        ...
-
-    def update(self, batch: Batch, step: int) -> dict[str, float]:
-        """One gradient step; returns `loss_q`, `q1`, `q2` and, when the actor moved, `loss_pi`."""
-        ...
-
-    def state_dict(self) -> dict[str, Any]: ...
-
-    def load_state_dict(self, state: dict[str, Any]) -> None: ...
+Agent = MemberAgent
 
 
-def make_agent(algo: str, spec: EnvSpec, config: AlgoConfig | None, seed: int) -> Agent:
-    """A fresh agent for `spec`, its networks initialised from `seed`.
+def make_agent(algo: str, spec: EnvSpec, config: AlgoConfig | None, seeds: Sequence[int],
+               device: str | torch.device = "cpu") -> MemberAgent:
+    """A fresh agent for `spec` with one member per seed, member m's networks initialised from `seeds[m]`.
 
     `config` None means the defaults of `algo`; a config of another algorithm is an error.
     """
@@ -62,6 +39,8 @@ def make_agent(algo: str, spec: EnvSpec, config: AlgoConfig | None, seed: int) -
         raise DcurError(f"unknown algorithm {algo!r}; choose one of {list(ALGOS)}")
     if not isinstance(config, expected):
         raise DcurError(f"{algo} needs a {expected.__name__}, got {type(config).__name__}")
+    if not seeds:
+        raise DcurError("an agent needs at least one member (seed)")
     config.validate()
     use_run_numerics()  # before any network exists (see dcur_ros.algos.numerics)
     low, high = np.asarray(spec.action_low), np.asarray(spec.action_high)
@@ -71,14 +50,15 @@ def make_agent(algo: str, spec: EnvSpec, config: AlgoConfig | None, seed: int) -
             f"{spec.env_id}: action bounds must be symmetric and equal in every component, "
             f"got [{list(spec.action_low)}, {list(spec.action_high)}]"
         )
+    resolved = device if isinstance(device, torch.device) else resolve_device(device)
     if algo == "td3":
-        from dcur_ros.algos.td3 import TD3Agent
+        from dcur_ros.algos.td3 import TD3
 
-        return TD3Agent(spec, config, seed)
+        return TD3(spec, config, seeds, resolved)
     if algo == "sac":
-        from dcur_ros.algos.sac import SACAgent
+        from dcur_ros.algos.sac import SAC
 
-        return SACAgent(spec, config, seed)
-    from dcur_ros.algos.bcq import BCQAgent
+        return SAC(spec, config, seeds, resolved)
+    from dcur_ros.algos.bcq import BCQ
 
-    return BCQAgent(spec, config, seed)
+    return BCQ(spec, config, seeds, resolved)

@@ -1,8 +1,15 @@
-"""Continuous BCQ (Fujimoto, Meger, Precup 2019), following github.com/sfujim/BCQ.
+"""Continuous BCQ (Fujimoto, Meger, Precup 2019), following github.com/sfujim/BCQ, for M members.
 
-Each update trains the VAE on the batch, the twin critics towards the soft clipped
-double-Q target over `n_sampled_actions` decoded-and-perturbed actions per next state,
-and the perturbation model to maximise Q1; both targets track with rate tau.
+For each member, with the conditional VAE (E, D) of the behaviour policy, the
+perturbation model xi_phi(s, a) = a + phi a_max tanh(MLP([s, a])) (clipped to the
+bounds), critics Q1, Q2 and the targets of xi and Q:
+
+    L_VAE = mean (D(s, z) - a)^2 + 0.5 KL(N(mu, sigma) || N(0, I)),  z = mu + sigma eps, (mu, sigma) = E(s, a)
+    a_j'  = xi_targ(s', D(s', z_j)),  z_j ~ N(0, I) clipped to [-0.5, 0.5],  j = 1 .. n_sampled_actions
+    y     = r + gamma (1 - d) max_j [lambda min_i Q_i,targ(s', a_j') + (1 - lambda) max_i Q_i,targ(s', a_j')]
+    L_Q   = mean_B (Q1(s, a) - y)^2 + mean_B (Q2(s, a) - y)^2
+    L_xi  = -mean_B Q1(s, xi(s, D(s, z))),   z as above
+    targ <- (1 - tau) targ + tau online          (xi and Q)
 
 Acting is Fujimoto's `BCQ.select_action` (continuous_BCQ/BCQ.py; DCUR's
 `spinup/teaching/train_batchRL_BCQ.py` has the same `select_action`): the state is
@@ -11,143 +18,183 @@ z ~ N(0, I) clipped to [-0.5, 0.5], the perturbation model nudges each, and the 
 with the highest Q1 is taken. `VAE.decode(state)` with no z draws those latents afresh at
 *every* call, so BCQ's policy is stochastic even at test time; there is no separate
 noise-free mode. This agent does the same: every `act` call draws fresh latents,
-`deterministic` changes nothing (and `rng`, the loop's numpy Generator, is not used).
-The latents come from the agent's own `torch.Generator`, seeded from the agent's seed
-(through `numpy.random.SeedSequence`, so the stream differs from the global torch
-stream that `torch.manual_seed(seed)` starts), and its state is part of `state_dict`:
-the same seed gives the same actions in the same order, acting never moves the global
-torch RNG that the updates draw from, and a restored agent continues the same stream.
-(Fujimoto draws them from the global torch RNG; this project before decoded one fixed
-set of latents for deterministic acting, a deterministic function of the state.)
+`deterministic` changes nothing (and `rngs`, the loop's numpy Generators, are not used).
+Member m's latents come from its own `act_generators[m]`, seeded from the member's seed
+(`act_seed`, through `numpy.random.SeedSequence`, so the stream differs from the one its
+updates draw from), and its state is part of `state_dict`: the same seed gives the same
+actions in the same order, acting never moves the update stream, and a restored agent
+continues the same stream. (Fujimoto draws them from the global torch RNG.)
 """
 
 from __future__ import annotations
 
 import copy
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F  # noqa: N812 - the PyTorch convention
+from torch import nn
 
+from dcur_ros.algos.agent import MemberAgent
 from dcur_ros.algos.nets import (
-    VAE,
-    Perturbation,
+    MemberAdam,
+    MemberMLP,
+    MemberPolyak,
     TwinQ,
     freeze,
-    load_state_dicts,
-    polyak_update,
-    state_dicts,
-    to_obs_tensor,
+    init_generators,
+    mlp_activations,
 )
-from dcur_ros.algos.td3 import make_adam
 from dcur_ros.buffers import Batch
 from dcur_ros.config import BCQConfig
 from dcur_ros.transitions import EnvSpec
 
 
 def act_seed(seed: int) -> int:
-    """The seed of a BCQ agent's latent generator: a 63-bit number derived from `seed`."""
+    """The seed of a BCQ member's latent generator: a 63-bit number derived from `seed`."""
     entropy = int(seed) & (2**64 - 1)  # SeedSequence takes non-negative integers
     state = np.random.SeedSequence(entropy, spawn_key=(0xBC9,)).generate_state(2, np.uint32)
     return (int(state[0]) << 31) ^ int(state[1])
 
 
-class BCQAgent:
+class Perturbation(nn.Module):
+    """BCQ's actor xi(s, a) of each member: a + phi * act_limit * tanh(MLP([s, a])), clipped."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], act_limit: float, phi: float,
+                 generators: Sequence[torch.Generator]) -> None:
+        super().__init__()
+        sizes = [obs_dim + act_dim, *hidden_sizes, act_dim]
+        self.net = MemberMLP(sizes, mlp_activations(len(sizes) - 1, "relu", "tanh"), generators)
+        self.act_limit = act_limit
+        self.phi = phi
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        a = self.phi * self.act_limit * self.net(torch.cat([obs, act], dim=-1))
+        return (act + a).clamp(-self.act_limit, self.act_limit)
+
+
+class VAE(nn.Module):
+    """BCQ's conditional VAE of each member, as Fujimoto's `BCQ.VAE`; the noise is passed in."""
+
+    def __init__(self, obs_dim: int, act_dim: int, latent_dim: int, hidden_sizes: Sequence[int],
+                 act_limit: float, generators: Sequence[torch.Generator]) -> None:
+        super().__init__()
+        encoder = [obs_dim + act_dim, *hidden_sizes]
+        decoder = [obs_dim + latent_dim, *reversed(hidden_sizes), act_dim]
+        self.encoder = MemberMLP(encoder, mlp_activations(len(encoder) - 1, "relu", "relu"), generators)
+        self.mean = MemberMLP([hidden_sizes[-1], latent_dim], ["identity"], generators)
+        self.log_std = MemberMLP([hidden_sizes[-1], latent_dim], ["identity"], generators)
+        self.decoder = MemberMLP(decoder, mlp_activations(len(decoder) - 1, "relu", "tanh"), generators)
+        self.latent_dim = latent_dim
+        self.act_limit = act_limit
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor,
+                noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        h = self.encoder(torch.cat([obs, act], dim=-1))
+        mean = self.mean(h)
+        # Fujimoto clamps log_std to [-4, 15] for stability.
+        std = torch.exp(self.log_std(h).clamp(-4, 15))
+        z = mean + std * noise
+        return self.decode(obs, z), mean, std
+
+    def decode(self, obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        return self.act_limit * self.decoder(torch.cat([obs, z], dim=-1))
+
+
+class _MemberMSE(torch.autograd.Function):
+    """F.mse_loss(recon[m], target[m]) per member, with mse_loss's own backward arithmetic."""
+
+    @staticmethod
+    def forward(ctx: Any, recon: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        diff = recon - target
+        ctx.save_for_backward(recon, target)
+        return (diff * diff).mean(dim=tuple(range(1, recon.dim())))
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, None]:
+        recon, target = ctx.saved_tensors
+        norm = 2.0 / recon[0].numel()
+        return norm * (recon - target) * grad.reshape(-1, *([1] * (recon.dim() - 1))), None
+
+
+class BCQ(MemberAgent):
     algo = "bcq"
     CHECKPOINTED = ("actor", "critic", "vae", "actor_targ", "critic_targ", "actor_optimizer",
                     "critic_optimizer", "vae_optimizer")
 
-    def __init__(self, spec: EnvSpec, config: BCQConfig, seed: int) -> None:
-        torch.manual_seed(seed)
-        self.spec = spec
-        self.config = config
-        self.act_limit = spec.act_limit
-        self.low = np.asarray(spec.action_low, dtype=np.float64)
-        self.high = np.asarray(spec.action_high, dtype=np.float64)
-        obs_dim, act_dim = spec.observation_dim, spec.action_dim
-        latent_dim = config.latent_dim or 2 * act_dim
-        self.actor = Perturbation(obs_dim, act_dim, config.actor_hidden_sizes, self.act_limit, config.phi)
-        self.critic = TwinQ(obs_dim, act_dim, config.critic_hidden_sizes)
-        self.vae = VAE(obs_dim, act_dim, latent_dim, config.vae_hidden_sizes, self.act_limit)
+    def __init__(self, spec: EnvSpec, config: BCQConfig, seeds: Sequence[int], device: torch.device) -> None:
+        super().__init__(spec, config, seeds, device)
+        obs_dim, act_dim, init = spec.observation_dim, spec.action_dim, init_generators(self.seeds)
+        self.latent_dim = config.latent_dim or 2 * act_dim
+        self.actor = Perturbation(obs_dim, act_dim, config.actor_hidden_sizes, self.act_limit, config.phi,
+                                  init).to(device)
+        self.critic = TwinQ(obs_dim, act_dim, config.critic_hidden_sizes, init).to(device)
+        self.vae = VAE(obs_dim, act_dim, self.latent_dim, config.vae_hidden_sizes, self.act_limit,
+                       init).to(device)
         self.actor_targ = freeze(copy.deepcopy(self.actor))
         self.critic_targ = freeze(copy.deepcopy(self.critic))
         self.actor_params = list(self.actor.parameters())
-        self.online_params = self.actor_params + list(self.critic.parameters())
-        self.target_params = list(self.actor_targ.parameters()) + list(self.critic_targ.parameters())
-        self.actor_optimizer = make_adam(self.actor_params, config.actor_lr)
-        self.critic_optimizer = make_adam(list(self.critic.parameters()), config.critic_lr)
-        self.vae_optimizer = make_adam(list(self.vae.parameters()), config.vae_lr)
-        self.latent_dim = latent_dim
+        self.polyak = MemberPolyak([*self.actor_targ.parameters(), *self.critic_targ.parameters()],
+                                   [*self.actor_params, *self.critic.parameters()], self.members)
+        self.actor_optimizer = MemberAdam(self.actor_params, config.actor_lr, self.members)
+        self.critic_optimizer = MemberAdam(list(self.critic.parameters()), config.critic_lr, self.members)
+        self.vae_optimizer = MemberAdam(list(self.vae.parameters()), config.vae_lr, self.members)
         # Fresh latents at every act call, as Fujimoto's select_action (see the module docstring).
-        self.act_generator = torch.Generator().manual_seed(act_seed(seed))
+        self.act_generators = [torch.Generator(device=self.device).manual_seed(act_seed(seed))
+                               for seed in self.seeds]
 
-    @property
-    def batch_size(self) -> int:
-        return self.config.batch_size
+    def latents(self, rows: int, members: Sequence[int] | None = None,
+                generators: Sequence[torch.Generator] | None = None) -> torch.Tensor:
+        """Fujimoto's decoder latents: N(0, 1) clipped to [-0.5, 0.5], (M, rows, latent_dim)."""
+        return self.randn((rows, self.latent_dim), members, generators).clamp(-0.5, 0.5)
 
-    def act(self, obs: np.ndarray, deterministic: bool, rng: np.random.Generator) -> np.ndarray:
-        """Fujimoto's select_action with fresh latents from `act_generator` (every call).
-
-        `deterministic` and `rng` are unused: BCQ's policy is stochastic in both uses.
-        """
+    def act(self, obs: np.ndarray, deterministic: bool, rngs: Sequence[np.random.Generator],
+            active: Sequence[int] | None = None) -> np.ndarray:
         n = self.config.n_act_samples
         with torch.no_grad():
-            state = to_obs_tensor(obs).reshape(1, -1).repeat(n, 1)
-            z = torch.randn(n, self.latent_dim, generator=self.act_generator).clamp(-0.5, 0.5)
-            a = self.actor(state, self.vae.decode(state, z))
-            best = self.critic.q(0, state, a).argmax()
-            action = a[best].numpy().astype(np.float64)
-        return np.clip(action, self.low, self.high)
+            state = self.observations(obs).repeat(1, n, 1)  # (M, n, obs_dim)
+            a = self.actor(state, self.vae.decode(state, self.latents(n, active, self.act_generators)))
+            best = self.critic.q1(state, a).argmax(dim=1)
+            return self.actions(a[torch.arange(self.members, device=self.device), best])
 
-    def update(self, batch: Batch, step: int) -> dict[str, float]:
+    def update(self, batch: Batch, step: int) -> None:
         cfg = self.config
-        obs, act, obs2 = batch.obs, batch.act, batch.obs2
-        rew, done = batch.rew.reshape(-1), batch.done.reshape(-1)
-        n = obs.shape[0]
+        obs, act, obs2, rew, done = batch.obs, batch.act, batch.obs2, batch.rew, batch.done
+        members, n = obs.shape[0], obs.shape[1]
 
-        recon, mean, std = self.vae(obs, act)
-        recon_loss = F.mse_loss(recon, act)
-        kl_loss = -0.5 * (1 + torch.log(std.square()) - mean.square() - std.square()).mean()
+        recon, mean, std = self.vae(obs, act, self.randn((n, self.latent_dim)))
+        recon_loss = _MemberMSE.apply(recon, act)
+        kl_loss = -0.5 * (1 + torch.log(std.square()) - mean.square() - std.square()).mean(dim=(1, 2))
         loss_vae = recon_loss + 0.5 * kl_loss
         self.vae_optimizer.zero_grad(set_to_none=True)
-        loss_vae.backward()
+        loss_vae.sum().backward()
         self.vae_optimizer.step()
 
         with torch.no_grad():
-            obs2_rep = torch.repeat_interleave(obs2, cfg.n_sampled_actions, dim=0)
-            q_targ = self.critic_targ(obs2_rep, self.actor_targ(obs2_rep, self.vae.decode(obs2_rep)))
-            q_targ = cfg.lmbda * q_targ.amin(dim=0) + (1.0 - cfg.lmbda) * q_targ.amax(dim=0)
-            q_targ = q_targ.reshape(n, cfg.n_sampled_actions).amax(dim=1)
+            obs2_rep = torch.repeat_interleave(obs2, cfg.n_sampled_actions, dim=1)
+            z = self.latents(n * cfg.n_sampled_actions)
+            q_targ = self.critic_targ(obs2_rep, self.actor_targ(obs2_rep, self.vae.decode(obs2_rep, z)))
+            q_targ = cfg.lmbda * q_targ.amin(dim=1) + (1.0 - cfg.lmbda) * q_targ.amax(dim=1)
+            q_targ = q_targ.reshape(members, n, cfg.n_sampled_actions).amax(dim=2)
             backup = rew + (1 - done) * cfg.gamma * q_targ
 
-        q = self.critic(obs, act)  # (2, B): Q1 and Q2
-        loss_q = (q - backup).square().mean(dim=1).sum()
+        q = self.critic(obs, act)
+        loss_q = (q - backup[:, None, :]).square().mean(dim=2).sum(dim=1)
         self.critic_optimizer.zero_grad(set_to_none=True)
-        loss_q.backward()
+        loss_q.sum().backward()
         self.critic_optimizer.step()
 
         with torch.no_grad():
-            sampled = self.vae.decode(obs)
-        loss_pi = -self.critic.q(0, obs, self.actor(obs, sampled)).mean()
+            sampled = self.vae.decode(obs, self.latents(n))
+        loss_pi = -self.critic.q1(obs, self.actor(obs, sampled)).mean(dim=1)
         self.actor_optimizer.zero_grad(set_to_none=True)
-        loss_pi.backward(inputs=self.actor_params)
+        loss_pi.sum().backward(inputs=self.actor_params)
         self.actor_optimizer.step()
 
-        polyak_update(self.target_params, self.online_params, 1.0 - cfg.tau)
+        self.polyak.update(1.0 - cfg.tau)
+        self.stats.add_q(loss_q, q)
+        self.stats.add_pi(loss_pi)
 
-        loss_q_value, q1, q2, loss_pi_value, loss_vae_value = torch.stack(
-            [loss_q.detach(), *q.detach().mean(dim=1), loss_pi.detach(), loss_vae.detach()]
-        ).tolist()
-        return {"loss_q": loss_q_value, "q1": q1, "q2": q2, "loss_pi": loss_pi_value,
-                "loss_vae": loss_vae_value}
-
-    def state_dict(self) -> dict[str, Any]:
-        return {**state_dicts(self, self.CHECKPOINTED), "act_generator": self.act_generator.get_state()}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        load_state_dicts(self, state, self.CHECKPOINTED)
-        # Checkpoints from before fresh latents hold "eval_latents" instead; they keep this
-        # agent's own stream.
-        if "act_generator" in state:
-            self.act_generator.set_state(state["act_generator"])
+    def _streams(self) -> dict[str, list[torch.Generator]]:
+        return {"generators": self.generators, "act_generators": self.act_generators}

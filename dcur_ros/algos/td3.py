@@ -1,104 +1,112 @@
-"""TD3, with the math of SpinningUp's PyTorch `td3` and fused twin critics.
+"""TD3 (Fujimoto, van Hoof, Meger 2018) with the math of SpinningUp's PyTorch `td3`, for M members.
 
-Differences from SpinningUp are only in how the same computation is executed:
-both critics run in one batched network, the actor's gradient is taken with
-`backward(inputs=actor parameters)` instead of toggling `requires_grad` on the
-critics, optimizers use the fused/foreach kernels, and the targets move with one
-`_foreach_lerp_`.
+For each member, with actor mu, critics Q1, Q2 and their Polyak-averaged targets:
+
+    a'(s') = clip(mu_targ(s') + clip(eps, -c, c), -a_max, a_max),   eps ~ N(0, sigma^2)
+    y      = r + gamma (1 - d) min_i Q_i,targ(s', a'(s'))
+    L_Q    = mean_B (Q1(s, a) - y)^2 + mean_B (Q2(s, a) - y)^2
+    L_pi   = -mean_B Q1(s, mu(s))                 every `policy_delay` updates, then
+    targ  <- polyak targ + (1 - polyak) online    (actor and critics)
+
+and acting explores with a = clip(mu(s) + N(0, act_noise^2), low, high).
+
+The members' losses are summed before each backward pass: member m's gradient is that
+of its own loss, and Adam is element-wise, so one step is M independent TD3 steps
+(`dcur_ros.algos.nets`). Differences from SpinningUp are only in how the same
+computation runs: both critics in one batched network, the actor's gradient taken with
+`backward(inputs=actor parameters)` instead of toggling `requires_grad` on the critics,
+the fused Adam kernel, the targets moved with one `_foreach_lerp_`.
 """
 
 from __future__ import annotations
 
 import copy
-from typing import Any
+from collections.abc import Sequence
 
 import numpy as np
 import torch
+from torch import nn
 
+from dcur_ros.algos.agent import MemberAgent
 from dcur_ros.algos.nets import (
-    DeterministicActor,
+    MemberAdam,
+    MemberMLP,
+    MemberPolyak,
     TwinQ,
     freeze,
-    load_state_dicts,
-    polyak_update,
-    state_dicts,
-    to_obs_tensor,
+    init_generators,
+    mlp_activations,
 )
 from dcur_ros.buffers import Batch
 from dcur_ros.config import TD3Config
 from dcur_ros.transitions import EnvSpec
 
 
-def make_adam(params: list[torch.nn.Parameter], lr: float) -> torch.optim.Adam:
-    """Adam as SpinningUp builds it, but with the single-kernel (fused) implementation."""
-    return torch.optim.Adam(params, lr=lr, fused=True)
+class DeterministicActor(nn.Module):
+    """SpinningUp's `MLPActor` of each member: act_limit * tanh(MLP(s))."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], act_limit: float,
+                 generators: Sequence[torch.Generator]) -> None:
+        super().__init__()
+        sizes = [obs_dim, *hidden_sizes, act_dim]
+        self.pi = MemberMLP(sizes, mlp_activations(len(sizes) - 1, "relu", "tanh"), generators)
+        self.act_limit = act_limit
+
+    def forward(self, obs: torch.Tensor, vector: bool = False) -> torch.Tensor:
+        return self.act_limit * self.pi(obs, vector)
 
 
-class TD3Agent:
+class TD3(MemberAgent):
     algo = "td3"
     CHECKPOINTED = ("actor", "critic", "actor_targ", "critic_targ", "pi_optimizer", "q_optimizer")
 
-    def __init__(self, spec: EnvSpec, config: TD3Config, seed: int) -> None:
-        torch.manual_seed(seed)
-        self.spec = spec
-        self.config = config
-        self.act_limit = spec.act_limit
-        self.low = np.asarray(spec.action_low, dtype=np.float64)
-        self.high = np.asarray(spec.action_high, dtype=np.float64)
-        obs_dim, act_dim = spec.observation_dim, spec.action_dim
-        self.actor = DeterministicActor(obs_dim, act_dim, config.hidden_sizes, self.act_limit)
-        self.critic = TwinQ(obs_dim, act_dim, config.hidden_sizes)
+    def __init__(self, spec: EnvSpec, config: TD3Config, seeds: Sequence[int], device: torch.device) -> None:
+        super().__init__(spec, config, seeds, device)
+        obs_dim, act_dim, init = spec.observation_dim, spec.action_dim, init_generators(self.seeds)
+        self.actor = DeterministicActor(obs_dim, act_dim, config.hidden_sizes, self.act_limit,
+                                        init).to(device)
+        self.critic = TwinQ(obs_dim, act_dim, config.hidden_sizes, init).to(device)
         self.actor_targ = freeze(copy.deepcopy(self.actor))
         self.critic_targ = freeze(copy.deepcopy(self.critic))
         self.actor_params = list(self.actor.parameters())
-        self.online_params = self.actor_params + list(self.critic.parameters())
-        self.target_params = list(self.actor_targ.parameters()) + list(self.critic_targ.parameters())
-        self.pi_optimizer = make_adam(self.actor_params, config.pi_lr)
-        self.q_optimizer = make_adam(list(self.critic.parameters()), config.q_lr)
+        self.polyak = MemberPolyak([*self.actor_targ.parameters(), *self.critic_targ.parameters()],
+                                   [*self.actor_params, *self.critic.parameters()], self.members)
+        self.pi_optimizer = MemberAdam(self.actor_params, config.pi_lr, self.members)
+        self.q_optimizer = MemberAdam(list(self.critic.parameters()), config.q_lr, self.members)
 
-    @property
-    def batch_size(self) -> int:
-        return self.config.batch_size
-
-    def act(self, obs: np.ndarray, deterministic: bool, rng: np.random.Generator) -> np.ndarray:
+    def act(self, obs: np.ndarray, deterministic: bool, rngs: Sequence[np.random.Generator],
+            active: Sequence[int] | None = None) -> np.ndarray:
         with torch.no_grad():
-            a = self.actor(to_obs_tensor(obs)).numpy().astype(np.float64)
+            a = self.actor(self.observations(obs), vector=True)[:, 0].cpu().numpy().astype(np.float64)
         if not deterministic:
-            a = a + self.config.act_noise * rng.standard_normal(a.shape)
+            for m in range(self.members) if active is None else active:
+                a[m] = a[m] + self.config.act_noise * rngs[m].standard_normal(a[m].shape)
         return np.clip(a, self.low, self.high)
 
-    def update(self, batch: Batch, step: int) -> dict[str, float]:
+    def update(self, batch: Batch, step: int) -> None:
         cfg = self.config
-        obs, act, obs2 = batch.obs, batch.act, batch.obs2
-        rew, done = batch.rew.reshape(-1), batch.done.reshape(-1)
+        obs, act, obs2, rew, done = batch.obs, batch.act, batch.obs2, batch.rew, batch.done
 
         with torch.no_grad():
             pi_targ = self.actor_targ(obs2)
             # Target policy smoothing: clipped noise on the target action.
-            epsilon = (torch.randn_like(pi_targ) * cfg.target_noise).clamp_(-cfg.noise_clip, cfg.noise_clip)
+            epsilon = self.randn(pi_targ.shape[1:]) * cfg.target_noise
+            epsilon = epsilon.clamp_(-cfg.noise_clip, cfg.noise_clip)
             a2 = (pi_targ + epsilon).clamp_(-self.act_limit, self.act_limit)
-            q_pi_targ = self.critic_targ(obs2, a2).amin(dim=0)
+            q_pi_targ = self.critic_targ(obs2, a2).amin(dim=1)
             backup = rew + cfg.gamma * (1 - done) * q_pi_targ
 
-        q = self.critic(obs, act)  # (2, B): Q1 and Q2
-        loss_q = (q - backup).square().mean(dim=1).sum()
+        q = self.critic(obs, act)  # (M, 2, B): each member's Q1 and Q2
+        loss_q = (q - backup[:, None, :]).square().mean(dim=2).sum(dim=1)
         self.q_optimizer.zero_grad(set_to_none=True)
-        loss_q.backward()
+        loss_q.sum().backward()
         self.q_optimizer.step()
+        self.stats.add_q(loss_q, q)
 
-        loss_q_value, q1, q2 = torch.stack([loss_q.detach(), *q.detach().mean(dim=1)]).tolist()
-        info = {"loss_q": loss_q_value, "q1": q1, "q2": q2}
         if step % cfg.policy_delay == 0:
-            loss_pi = -self.critic.q(0, obs, self.actor(obs)).mean()
+            loss_pi = -self.critic.q1(obs, self.actor(obs)).mean(dim=1)
             self.pi_optimizer.zero_grad(set_to_none=True)
-            loss_pi.backward(inputs=self.actor_params)
+            loss_pi.sum().backward(inputs=self.actor_params)
             self.pi_optimizer.step()
-            polyak_update(self.target_params, self.online_params, cfg.polyak)
-            info["loss_pi"] = loss_pi.item()
-        return info
-
-    def state_dict(self) -> dict[str, Any]:
-        return state_dicts(self, self.CHECKPOINTED)
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        load_state_dicts(self, state, self.CHECKPOINTED)
+            self.polyak.update(cfg.polyak)
+            self.stats.add_pi(loss_pi)

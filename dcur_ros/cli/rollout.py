@@ -99,7 +99,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     from dcur_ros.algos.numerics import use_run_numerics
     from dcur_ros.appendix.rollout import rollout
     from dcur_ros.bag.writer import BagWriter
-    from dcur_ros.results.checkpoint import load_agent
+    from dcur_ros.results.checkpoint import load_policy
 
     noise = NoiseSpec.parse(args.noise)
     if args.steps <= 0:
@@ -109,7 +109,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     teacher: Path = args.teacher
     out: Path = args.out
     _check_out(out, teacher, args.overwrite)
-    agent, spec, run_config = load_agent(teacher)
+    agent, spec, run_config = load_policy(teacher)
     max_ep_len = _max_ep_len(run_config, spec.max_episode_steps)
 
     torch.manual_seed(args.seed)

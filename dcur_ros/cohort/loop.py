@@ -5,15 +5,14 @@ everything else of the loop; each has its own curriculum window, buffer, environ
 seed and random streams. Per step, as in a single run: the online step (every member
 acts in one batched call, then steps its own online environment), each member's
 minibatch from its own window (`CohortSampler`), and one batched update. After every
-epoch the members' test episodes run together (`evaluate_cohort`) and each member's
+epoch the members' test episodes run together (`evaluate_members`) and each member's
 epoch record goes to `on_epoch(m, record, evaluation)`.
 
-What each member's single run draws, and from where, is kept per member:
+What each member draws, and from where, is kept per member:
 numpy `Generator(seed)`: online exploration noise (TD3), then minibatch indices;
-torch `Generator(seed)` (in `CohortAgent`): the agent's torch noise, in its order;
+the agent's torch generators of the member (`dcur_ros.algos.agent`): its torch noise;
 its own online env (seed) and test env (seed + 10000). The global torch generator is
-never used, except that around a member's overlap measurement (a single-run function
-that reseeds and draws from it) the member's torch stream is swapped in and back out.
+never used.
 
 Like a single student's, the loop can be checkpointed every K epochs and resumed
 (`CohortState`, written by `dcur_ros.results.cohort_resume.CohortCheckpointer`): after
@@ -23,26 +22,24 @@ next epoch, per member; the caller saves the agent (weights, optimizers, torch s
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import math
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import torch
 
+from dcur_ros.algos import Agent
 from dcur_ros.algos.numerics import use_run_numerics
 from dcur_ros.buffers import ReplayBuffer
-from dcur_ros.cohort.agents import CohortAgent
 from dcur_ros.cohort.data import CohortData, CohortSampler
-from dcur_ros.cohort.evaluation import evaluate_cohort
 from dcur_ros.config import TrainConfig
 from dcur_ros.envstate import CountingEnv, EnvState
 from dcur_ros.errors import DcurError
-from dcur_ros.evaluation import EpochRecord, epoch_record, mean_or_nan
+from dcur_ros.evaluation import EpochRecord, epoch_record, evaluate_members, mean_or_nan
+from dcur_ros.evaluator import policy_snapshot
 from dcur_ros.learn import check_teacher_data, measure_overlap, online_interval
 from dcur_ros.teach import check_spec
 from dcur_ros.transitions import EnvPort, EvaluationResult
@@ -95,23 +92,8 @@ class CohortState:
 CohortCheckpoint = Callable[[CohortState], None]
 
 
-@contextlib.contextmanager
-def member_global_rng(generator: torch.Generator) -> Iterator[None]:
-    """The global CPU torch generator runs member `generator`'s stream inside the block."""
-    if generator.device.type != "cpu":
-        yield
-        return
-    saved = torch.random.get_rng_state()
-    torch.random.set_rng_state(generator.get_state())
-    try:
-        yield
-    finally:
-        generator.set_state(torch.random.get_rng_state())
-        torch.random.set_rng_state(saved)
-
-
 def run_cohort(
-    agent: CohortAgent,
+    agent: Agent,
     train_cfgs: Sequence[TrainConfig],
     data: CohortData,
     online_envs: Sequence[EnvPort] | None,
@@ -210,16 +192,15 @@ def run_cohort(
 
         stats = agent.stats.take()
         sizes = [0 if s is None else s.size for s in students]
-        evaluations = evaluate_cohort(agent, test_envs, cfg.num_test_episodes, cfg.max_ep_len, epoch=epoch,
-                                      env_steps=sizes, gradient_steps=max(0, epoch_end - cfg.update_after),
-                                      start_time=start_time)
+        policy, _ = policy_snapshot(agent, epoch, deep=False)
+        evaluations = evaluate_members(policy, test_envs, cfg.num_test_episodes, cfg.max_ep_len, epoch=epoch,
+                                       env_steps=sizes, gradient_steps=max(0, epoch_end - cfg.update_after),
+                                       start_time=start_time)
         for m in range(members):
             overlap = math.nan
             if train_cfgs[m].overlap_states > 0:
-                with member_global_rng(agent.generators[m]):
-                    overlap = measure_overlap(agent.member_agent(m), test_envs[m], data.teacher, windows[m],
-                                              train_cfgs[m], seed=train_cfgs[m].seed + epoch)
-                agent.reclaim(m)
+                overlap = measure_overlap(policy, test_envs[m], data.teacher, windows[m], train_cfgs[m],
+                                          seed=train_cfgs[m].seed + epoch, member=m)
             record = epoch_record(evaluations[m], stats[m], windows[m], sizes[m],
                                   mean_or_nan(online_returns[m]), overlap)
             records[m].append(record)

@@ -1,9 +1,10 @@
 """The deterministic policy of a run as one torch module, and its export to ONNX or TorchScript.
 
 `load_policy(RUN_DIR or policy.pt)` rebuilds the agent with the project's one loader
-(`dcur_ros.results.checkpoint.load_agent`, so a change of the policy.pt format flows through)
-and wraps the networks that act. Every module maps float32 observations [batch, obs_dim] to
-float32 actions [batch, act_dim]:
+(`dcur_ros.results.checkpoint.load_policy`, so a change of the policy.pt format flows through)
+and wraps the networks that act (an agent of one member: its networks take a leading member
+axis of 1). Every module maps float32 observations [batch, obs_dim] to float32 actions
+[batch, act_dim]:
 
 - TD3: the actor, act_limit * tanh(MLP(s)): what the run's test episodes act with.
 - SAC: the mean action, act_limit * tanh(mu(s)) (the squashed Gaussian's noise-free action,
@@ -58,7 +59,7 @@ class TD3Policy(nn.Module):
         self.actor = agent.actor
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.actor(obs)
+        return self.actor(obs.unsqueeze(0)).squeeze(0)
 
 
 class SACPolicy(nn.Module):
@@ -71,7 +72,7 @@ class SACPolicy(nn.Module):
         self.act_limit = float(agent.actor.act_limit)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.act_limit * torch.tanh(self.mu_layer(self.net(obs)))
+        return self.act_limit * torch.tanh(self.mu_layer(self.net(obs.unsqueeze(0)))).squeeze(0)
 
 
 class BCQPolicy(nn.Module):
@@ -92,8 +93,9 @@ class BCQPolicy(nn.Module):
         # takes any batch: every observation is paired with each of the n latents.
         state = obs.unsqueeze(1).expand(-1, n, -1).reshape(-1, obs_dim)
         z = (self.latents.unsqueeze(0) + torch.zeros_like(obs[:, :1]).unsqueeze(-1)).reshape(-1, latent_dim)
+        state, z = state.unsqueeze(0), z.unsqueeze(0)
         candidates = self.actor(state, self.vae.decode(state, z))
-        q1 = self.critic.q(0, state, candidates).reshape(-1, n)
+        q1 = self.critic.q1(state, candidates).reshape(-1, n)
         return candidates.reshape(-1, n, candidates.shape[-1]), q1
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
@@ -164,13 +166,14 @@ def _policy_file(source: Path) -> Path:
 
 def load_policy(source: str | Path, latent_seed: int = 0) -> LoadedPolicy:
     """The deterministic policy of a run directory (teacher, student, cohort member) or a policy.pt."""
-    from dcur_ros.results.checkpoint import load_agent
+    from dcur_ros.results.checkpoint import load_policy as load_saved_policy
     from dcur_ros.results.runlog import CONFIG_FILE
     from dcur_ros.run import spec_provenance
 
     path = _policy_file(Path(source))
     try:
-        agent, spec, run_config = load_agent(path)
+        saved, spec, run_config = load_saved_policy(path)
+        agent = saved.agent
     except DcurError:
         raise
     except Exception as exc:  # a torch file of something else: one line, not the loader's traceback

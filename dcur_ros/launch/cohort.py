@@ -51,7 +51,8 @@ def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort
     environments already brought to its state; checkpoints are written every
     `cohort.checkpoint_every` epochs.
     """
-    from dcur_ros.cohort.agents import make_cohort_agent, resolve_device
+    from dcur_ros.algos import make_agent
+    from dcur_ros.algos.agent import resolve_device
     from dcur_ros.cohort.loop import run_cohort
     from dcur_ros.launch.runs import epoch_logger
     from dcur_ros.results.cohort_resume import CohortCheckpointer
@@ -62,7 +63,7 @@ def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort
     spec = test_envs[0].spec
     device = resolve_device(cohort.device)
     first = members[0]
-    agent = make_cohort_agent(first.algo, spec, first.config.algo, cohort.seeds, device)
+    agent = make_agent(first.algo, spec, first.config.algo, cohort.seeds, device)
     if resume is not None:
         agent.load_state_dict(resume.agent_state)
     checkpointer = CohortCheckpointer(cohort, agent, resume) if cohort.checkpoint_every else None
@@ -90,16 +91,16 @@ def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort
                              on_epoch=log_epoch, checkpoint=checkpointer,
                              checkpoint_every=cohort.checkpoint_every,
                              resume=None if resume is None else resume.loop)
-    save_policies(cohort, [agent.member_agent(m) for m in range(len(members))], spec)
+    save_policies(cohort, agent, spec)
     return records
 
 
-def save_policies(cohort: LearnCohort, agents: Sequence[Any], spec: EnvSpec) -> None:
-    """Member m's final policy, `agents[m]` (a single agent), to its policy.pt."""
-    from dcur_ros.results.checkpoint import POLICY_FILE, save_agent
+def save_policies(cohort: LearnCohort, agent: Any, spec: EnvSpec) -> None:
+    """Member m's final policy to its policy.pt."""
+    from dcur_ros.results.checkpoint import POLICY_FILE, save_policy
 
-    for member, agent in zip(cohort.members, agents, strict=True):
-        save_agent(member.out / POLICY_FILE, agent, member.config, spec)
+    for m, member in enumerate(cohort.members):
+        save_policy(member.out / POLICY_FILE, agent, m, member.config, spec)
 
 
 def prepare_cohort_dirs(cohort: LearnCohort, overwrite: bool = False) -> None:
@@ -201,9 +202,6 @@ def save_missing_policies(cohort: LearnCohort, loaded: Any, env_id: str) -> None
     spec = test_env.spec
     env.close()
     test_env.close()
-    agents = []
-    for member, state in zip(cohort.members, loaded.agent_state["members"], strict=True):
-        agent = make_agent(member.algo, spec, member.config.algo, member.seed)
-        agent.load_state_dict(state)
-        agents.append(agent)
-    save_policies(cohort, agents, spec)
+    agent = make_agent(first.algo, spec, first.config.algo, cohort.seeds)
+    agent.load_state_dict(loaded.agent_state)
+    save_policies(cohort, agent, spec)

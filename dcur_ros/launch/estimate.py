@@ -139,7 +139,7 @@ def probe_seconds_per_step(job: Job) -> float:
     import numpy as np
     import torch
 
-    from dcur_ros.cohort.agents import make_cohort_agent
+    from dcur_ros.algos import make_agent
     from dcur_ros.sim import env_spec_of, make_env
 
     members = job.shape.members
@@ -148,7 +148,7 @@ def probe_seconds_per_step(job: Job) -> float:
     env = make_env(job.shape.env_id)
     try:
         spec = env_spec_of(env, job.shape.env_id)
-        agent = make_cohort_agent(job.shape.algo, spec, job.algo_config, list(range(members)))
+        agent = make_agent(job.shape.algo, spec, job.algo_config, list(range(members)))
         rows = agent.batch_size
         obs_shape, act_shape = (members, rows, spec.observation_dim), (members, rows, spec.action_dim)
         batch = SimpleNamespace(obs=torch.randn(obs_shape), act=torch.rand(act_shape),

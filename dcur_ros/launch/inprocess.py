@@ -92,7 +92,7 @@ def finish_complete_run(run: TeachRun | LearnRun, loaded: Any) -> None:
     checkpoint is written just before it, with the very agent it would have held.
     """
     from dcur_ros.algos import make_agent
-    from dcur_ros.results.checkpoint import POLICY_FILE, save_agent
+    from dcur_ros.results.checkpoint import POLICY_FILE, save_policy
     from dcur_ros.results.resume import prepare_bag
     from dcur_ros.results.runlog import read_config
 
@@ -106,9 +106,9 @@ def finish_complete_run(run: TeachRun | LearnRun, loaded: Any) -> None:
     spec = env.spec
     env.close()
     test_env.close()
-    agent = make_agent(run.algo, spec, run.config.algo, run.seed)
+    agent = make_agent(run.algo, spec, run.config.algo, [run.seed])
     agent.load_state_dict(loaded.agent_state)
-    save_agent(policy, agent, run.config, spec)
+    save_policy(policy, agent, 0, run.config, spec)
     print(f"dcur {run.command}: wrote {policy} from the last checkpoint", flush=True)
 
 

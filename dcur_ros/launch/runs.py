@@ -63,7 +63,7 @@ def _agent(run: TeachRun | LearnRun, spec: EnvSpec, resume: Any) -> Any:
     """The run's agent, seeded as the run says, with the checkpoint's state when resuming."""
     from dcur_ros.algos import make_agent
 
-    agent = make_agent(run.algo, spec, run.config.algo, run.seed)
+    agent = make_agent(run.algo, spec, run.config.algo, [run.seed])
     if resume is not None:
         agent.load_state_dict(resume.agent_state)
     return agent
@@ -87,7 +87,7 @@ def execute_teach(run: TeachRun, env: EnvPort, test_env: EnvPort, sink: Transiti
     `resume` is a loaded checkpoint (`dcur_ros.results.resume.load_checkpoint`) to continue
     from; `before_checkpoint(state)` runs before each checkpoint is written.
     """
-    from dcur_ros.results.checkpoint import POLICY_FILE, save_agent
+    from dcur_ros.results.checkpoint import POLICY_FILE, save_policy
     from dcur_ros.teach import run_teacher
 
     spec = env.spec
@@ -101,7 +101,7 @@ def execute_teach(run: TeachRun, env: EnvPort, test_env: EnvPort, sink: Transiti
                               checkpoint=_checkpointer(run, agent, "teacher", resume, before_checkpoint),
                               checkpoint_every=run.checkpoint_every,
                               resume=None if resume is None else resume.loop, evaluation=run.evaluation)
-    save_agent(run.out / POLICY_FILE, agent, run.config, spec)
+    save_policy(run.out / POLICY_FILE, agent, 0, run.config, spec)
     return records
 
 
@@ -113,7 +113,7 @@ def execute_learn(run: LearnRun, data: Any, online_env: EnvPort | None, test_env
     `resume` is a loaded student checkpoint to continue from.
     """
     from dcur_ros.learn import run_student
-    from dcur_ros.results.checkpoint import POLICY_FILE, save_agent
+    from dcur_ros.results.checkpoint import POLICY_FILE, save_policy
 
     spec = test_env.spec
     agent = _agent(run, spec, resume)
@@ -128,7 +128,7 @@ def execute_learn(run: LearnRun, data: Any, online_env: EnvPort | None, test_env
                               checkpoint=_checkpointer(run, agent, "student", resume),
                               checkpoint_every=run.checkpoint_every,
                               resume=None if resume is None else resume.loop, evaluation=run.evaluation)
-    save_agent(run.out / POLICY_FILE, agent, run.config, spec)
+    save_policy(run.out / POLICY_FILE, agent, 0, run.config, spec)
     return records
 
 

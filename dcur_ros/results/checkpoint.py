@@ -1,7 +1,10 @@
-"""Saving and loading a trained agent (the teacher's final policy, say).
+"""A trained policy on disk (policy.pt): one member of an agent, with what is needed to rebuild it.
 
-A checkpoint holds the algorithm, the environment spec, the run config and the
-agent's state dict, so `load_agent` can rebuild the agent without any other file.
+`save_policy(path, agent, member, cfg, spec)` writes member `member` of `agent` (a single
+run's only member, or a cohort's member m) as the state of an agent of one member,
+together with the algorithm, the environment spec and the run config. `load_policy(path)`
+is the one way to read it back: it returns a `Policy` (the agent of one member, acting on
+one observation at a time), the spec and the run config, without any other file.
 """
 
 from __future__ import annotations
@@ -10,33 +13,55 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
+from dcur_ros.algos import Agent, make_agent
 from dcur_ros.config import RunConfig, apply_overrides, default_algo_config, to_dict
 from dcur_ros.errors import DcurError
 from dcur_ros.transitions import EnvSpec
 
 POLICY_FILE = "policy.pt"
+POLICY_FORMAT = "dcur-policy-2"
+"""policy.pt's layout: "state_dict" is an agent of one member (`dcur_ros.algos.agent.AGENT_FORMAT`)."""
 
 
-def save_agent(path: Path, agent: Any, cfg: RunConfig, spec: EnvSpec) -> Path:
-    """Write `agent` with what is needed to rebuild it; returns the path."""
+@dataclasses.dataclass(frozen=True)
+class Policy:
+    """A saved policy: an agent of one member, acting on one observation at a time."""
+
+    agent: Agent
+
+    @property
+    def algo(self) -> str:
+        return self.agent.algo
+
+    @property
+    def spec(self) -> EnvSpec:
+        return self.agent.spec
+
+    def act(self, obs: np.ndarray, deterministic: bool, rng: np.random.Generator) -> np.ndarray:
+        """The action (float64, within the bounds) for one observation, as the agent's `act` gives it."""
+        return self.agent.act(np.asarray(obs, dtype=np.float64)[None], deterministic, [rng])[0]
+
+
+def save_policy(path: Path, agent: Agent, member: int, cfg: RunConfig, spec: EnvSpec) -> Path:
+    """Write member `member` of `agent` with what is needed to rebuild it; returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     torch.save({
+        "format": POLICY_FORMAT,
         "algo": cfg.algo_name,
         "algo_config": to_dict(cfg.algo),
         "run_config": to_dict(cfg),
         "spec": dataclasses.asdict(spec),
-        "state_dict": agent.state_dict(),
+        "state_dict": agent.member_state_dict(member),
     }, path)
     return path
 
 
-def load_agent(path: Path) -> tuple[Any, EnvSpec, dict[str, Any]]:
-    """The agent, its environment spec, and the run config it was trained with."""
-    from dcur_ros.algos import make_agent
-
+def load_policy(path: Path) -> tuple[Policy, EnvSpec, dict[str, Any]]:
+    """The policy saved at `path` (a policy.pt, or a run directory holding one), its spec and run config."""
     path = Path(path)
     if path.is_dir():
         path = path / POLICY_FILE
@@ -46,6 +71,10 @@ def load_agent(path: Path) -> tuple[Any, EnvSpec, dict[str, Any]]:
         saved = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as exc:  # a truncated or foreign file: say so in one line
         raise DcurError(f"cannot read policy {path}: {exc}") from None
+    if not isinstance(saved, dict) or saved.get("format") != POLICY_FORMAT:
+        raise DcurError(f"{path} was written by dcur-ros before TD3, SAC and BCQ had one implementation "
+                        f"over a member axis (not format {POLICY_FORMAT}); it cannot be loaded, "
+                        f"train the run again")
     spec_fields = dict(saved["spec"])
     spec_fields["action_low"] = tuple(spec_fields["action_low"])
     spec_fields["action_high"] = tuple(spec_fields["action_high"])
@@ -54,9 +83,10 @@ def load_agent(path: Path) -> tuple[Any, EnvSpec, dict[str, Any]]:
     overrides = [f"{key}={_as_text(value)}" for key, value in saved["algo_config"].items()
                  if value is not None]
     algo_config = apply_overrides(default_algo_config(algo), overrides)
-    agent = make_agent(algo, spec, algo_config, seed=0)
-    agent.load_state_dict(saved["state_dict"])
-    return agent, spec, saved["run_config"]
+    state = saved["state_dict"]
+    agent = make_agent(algo, spec, algo_config, seeds=state.get("seeds") or [0])
+    agent.load_state_dict(state)
+    return Policy(agent), spec, saved["run_config"]
 
 
 def _as_text(value: Any) -> str:

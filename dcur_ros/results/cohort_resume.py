@@ -6,9 +6,9 @@ any moment leaves every member at the previous checkpoint or every member at the
 one, never members at different epochs.
 
 * `state.pt`: the cohort's identity (`cohort_identity`: algorithm, shared settings and
-  each member's name, curriculum and seed), the epoch, the cohort agent's state
-  (`CohortAgent.state_dict`: member m's single-agent state dict, networks, targets and
-  optimizers, as a single run's checkpoint holds it, and the members' torch generators),
+  each member's name, curriculum and seed), the epoch, the agent's state
+  (`dcur_ros.algos.agent.MemberAgent.state_dict`: the members' stacked networks, targets and
+  optimizers and their torch generators, the layout of a single run's, a cohort of one),
   and the loop's state (`dcur_ros.cohort.loop.CohortState` without its buffers: each
   member's numpy Generator state, test environment, and with online steps its online
   environment, episode in progress and observation), with how many rows of each
@@ -60,7 +60,7 @@ from dcur_ros.results.resume import (
 )
 
 if TYPE_CHECKING:
-    from dcur_ros.cohort.agents import CohortAgent
+    from dcur_ros.algos import Agent
     from dcur_ros.cohort.loop import CohortState
     from dcur_ros.run import LearnCohort
 
@@ -143,7 +143,7 @@ class CohortCheckpointer:
     without one, whatever an earlier cohort left in OUT/checkpoint is removed first.
     """
 
-    def __init__(self, cohort: LearnCohort, agent: CohortAgent, start: Loaded | None = None) -> None:
+    def __init__(self, cohort: LearnCohort, agent: Agent, start: Loaded | None = None) -> None:
         self.directory = Path(cohort.out) / CHECKPOINT_DIR
         self.agent = agent
         self.identity = cohort_identity(cohort)

@@ -2,9 +2,9 @@
 
 A checkpoint lives in OUT/checkpoint/:
 
-* `state.pt`: the agent's state dict (networks, targets, optimizers), the loop's state
+* `state.pt`: the agent's state dict (networks, targets, optimizers, torch streams), the loop's state
   (`dcur_ros.teach.TeacherState` / `dcur_ros.learn.StudentState` without its buffer:
-  numpy Generator and torch RNG states, counters, the episode in progress, both
+  numpy Generator state, counters, the episode in progress, both
   environments' `EnvState`), the number of buffer rows it covers and, for a teacher,
   the bag's position (transitions, episodes, evaluations). Written to a temporary
   file, synced, then renamed: a kill at any moment leaves the previous checkpoint or
@@ -219,6 +219,12 @@ def read_payload(path: Path, kind: str) -> dict[str, Any]:
         raise DcurError(f"{path} is not a dcur checkpoint (format {FORMAT})")
     if payload.get("kind") != kind:
         raise DcurError(f"{path} is a {payload.get('kind')} checkpoint, not a {kind}'s")
+    from dcur_ros.algos.agent import AGENT_FORMAT
+
+    agent = payload.get("agent")
+    if not isinstance(agent, dict) or agent.get("format") != AGENT_FORMAT:
+        raise DcurError(f"{path} was written by dcur-ros before TD3, SAC and BCQ had one implementation over "
+                        f"a member axis; it cannot be resumed, start the run again")
     return payload
 
 
