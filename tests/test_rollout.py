@@ -336,7 +336,8 @@ def test_teach_rollout_learn(tmp_path: Path, capsys: pytest.CaptureFixture[str])
                  "--set", "start_steps=100", "--set", "update_after=100", "--set", "hidden_sizes=16,16",
                  "--seed", "0", "--out", str(teacher)]) == 0
     noise = "gaussian:max_std=0.5,prob=0.9"
-    rollout_args = ["--teacher", str(teacher), "--noise", noise, "--steps", "500", "--seed", "4", "--no-filter"]
+    rollout_args = ["--teacher", str(teacher), "--noise", noise, "--steps", "500", "--seed", "4",
+                    "--no-filter"]
     assert dcur_rollout(*rollout_args, "--out", str(data)) == 0
 
     report = verify_bag(data / "bag")
