@@ -40,7 +40,6 @@ from torch import nn
 
 from dcur_ros import __version__
 from dcur_ros.deploy.metadata import FORMAT_VERSION, INPUT_NAME, OUTPUT_NAME, TORCHSCRIPT_METADATA
-from dcur_ros.deploy.runtime import find_policy_file
 from dcur_ros.errors import DcurError
 from dcur_ros.transitions import EnvSpec
 
@@ -148,13 +147,30 @@ class LoadedPolicy:
     metadata: dict[str, str]
 
 
+def _policy_file(source: Path) -> Path:
+    """The policy.pt of `source` (a run directory or the file); a one-line DcurError if there is none."""
+    from dcur_ros.results.checkpoint import POLICY_FILE
+
+    if not source.exists():
+        raise DcurError(f"{source}: no such run directory or policy file")
+    if source.is_file():
+        return source
+    path = source / POLICY_FILE
+    if not path.exists():
+        members = sorted(p.parent.name for p in source.glob(f"*/{POLICY_FILE}"))
+        hint = (f"; these directories in it have one (cohort members?): {', '.join(members)}" if members
+                else " (is the run finished?)")
+        raise DcurError(f"{source} holds no policy ({POLICY_FILE}){hint}")
+    return path
+
+
 def load_policy(source: str | Path, latent_seed: int = 0) -> LoadedPolicy:
     """The deterministic policy of a run directory (teacher, student, cohort member) or a policy.pt."""
     from dcur_ros.results.checkpoint import load_policy as load_saved_policy
     from dcur_ros.results.runlog import CONFIG_FILE
     from dcur_ros.run import spec_provenance
 
-    path = find_policy_file(source)
+    path = _policy_file(Path(source))
     try:
         saved, spec, run_config = load_saved_policy(path)
         agent = saved.agent
