@@ -14,9 +14,9 @@ an agent of one member). This package holds what only a cohort of several needs:
 - `data`: the teacher data held once, each member's window (`InProcessCohortData`, or
   `GatedCohortData` over the ROS player's union-gated feed) and each member's minibatch
   (`CohortSampler`);
-- `loop`: `run_cohort`, the student loop for every member at once, checkpointed and resumed
-  through `CohortState` (the files: `dcur_ros.results.cohort_resume`); its test episodes are
-  `dcur_ros.evaluation.evaluate_members`;
+- the loop is the students' one loop, `dcur_ros.learn.run_students` (a single student is a
+  cohort of one), checkpointed and resumed through `CohortState` (a cohort's files:
+  `dcur_ros.results.cohort_resume`); its test episodes are `dcur_ros.evaluation.evaluate_members`;
 - `schedule`: the members' curricula and their union, which the ROS player releases by.
 
 Random streams, per member (`dcur_ros.algos.agent`): numpy `default_rng(seed)` for

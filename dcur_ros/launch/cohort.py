@@ -2,7 +2,7 @@
 
 `execute_cohort` builds the cohort agent, opens every member's run log (config.json,
 progress.csv, test_returns.csv and, unless turned off, TensorBoard scalars) in the
-member's own directory, runs `dcur_ros.cohort.loop.run_cohort` against whatever teacher
+member's own directory, runs `dcur_ros.learn.run_students` against whatever teacher
 data and environments it is handed (gymnasium here, or the player and the members'
 simulator nodes over ROS), and saves each member's final policy (policy.pt). A member's
 directory then holds the files its single run would write, with one more key in
@@ -53,8 +53,8 @@ def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort
     """
     from dcur_ros.algos import make_agent
     from dcur_ros.algos.agent import resolve_device
-    from dcur_ros.cohort.loop import run_cohort
     from dcur_ros.launch.runs import epoch_logger
+    from dcur_ros.learn import run_students
     from dcur_ros.results.cohort_resume import CohortCheckpointer
 
     members = cohort.members
@@ -86,7 +86,7 @@ def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort
         def log_epoch(m: int, record: EpochRecord, evaluation: EvaluationResult) -> None:
             writers[m](record, evaluation)
 
-        records = run_cohort(agent, [m.config.train for m in members], data,
+        records = run_students(agent, [m.config.train for m in members], data,
                              online_envs if first.online_percent else None, first.online_percent, test_envs,
                              on_epoch=log_epoch, checkpoint=checkpointer,
                              checkpoint_every=cohort.checkpoint_every,

@@ -9,7 +9,7 @@ one, never members at different epochs.
   each member's name, curriculum and seed), the epoch, the agent's state
   (`dcur_ros.algos.agent.MemberAgent.state_dict`: the members' stacked networks, targets and
   optimizers and their torch generators, the layout of a single run's, a cohort of one),
-  and the loop's state (`dcur_ros.cohort.loop.CohortState` without its buffers: each
+  and the loop's state (`dcur_ros.learn.CohortState` without its buffers: each
   member's numpy Generator state, test environment, and with online steps its online
   environment, episode in progress and observation), with how many rows of each
   member's buffer it covers. Written with `save_atomically` (temporary file, fsync,
@@ -61,7 +61,7 @@ from dcur_ros.results.resume import (
 
 if TYPE_CHECKING:
     from dcur_ros.algos import Agent
-    from dcur_ros.cohort.loop import CohortState
+    from dcur_ros.learn import CohortState
     from dcur_ros.run import LearnCohort
 
 KIND = "cohort"
@@ -137,7 +137,7 @@ def clear_checkpoint(out: Path) -> None:
 
 
 class CohortCheckpointer:
-    """The `checkpoint` callback of `run_cohort`, writing the cohort's OUT/checkpoint.
+    """The `checkpoint` callback of `run_students` for a cohort, writing the cohort's OUT/checkpoint.
 
     `start` is the checkpoint the cohort resumed from (its buffer rows are on disk already);
     without one, whatever an earlier cohort left in OUT/checkpoint is removed first.
@@ -166,7 +166,9 @@ class CohortCheckpointer:
                 else [env.to_dict() for env in state.online_envs],
                 "observations": state.observations, "ep_rets": state.ep_rets, "ep_lens": state.ep_lens}
         payload = {"format": FORMAT, "kind": KIND, "epoch": int(state.epoch), "identity": self.identity,
-                   "agent": self.agent.state_dict(), "loop": loop, "buffer_rows": rows,
+                   # The agent as it was at the epoch's end (with concurrent evaluation training has gone on).
+                   "agent": self.agent.state_dict() if state.agent_state is None else state.agent_state,
+                   "loop": loop, "buffer_rows": rows,
                    "buffer_dims": [buffer_dims(s) for s in students]}
         save_atomically(self.directory / STATE_FILE, payload)
         self.saved.append(int(state.epoch))
@@ -177,7 +179,7 @@ def load_cohort_checkpoint(cohort: LearnCohort) -> Loaded | None:
 
     DcurError (one line) when it is unreadable, not a cohort's, or another cohort's.
     """
-    from dcur_ros.cohort.loop import CohortState
+    from dcur_ros.learn import CohortState
 
     path = checkpoint_path(cohort.out)
     if not path.exists():
