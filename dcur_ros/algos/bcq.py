@@ -24,6 +24,11 @@ Member m's latents come from its own `act_generators[m]`, seeded from the member
 updates draw from), and its state is part of `state_dict`: the same seed gives the same
 actions in the same order, acting never moves the update stream, and a restored agent
 continues the same stream. (Fujimoto draws them from the global torch RNG.)
+
+The DCUR authors' BCQ student script departs from the paper in three ways that this
+agent does not copy (docs/experiments.md): it bootstrapped only at terminal transitions
+(`not_done = data['done']`), sampled the whole buffer instead of the curriculum's window,
+and trained from iteration 0 instead of from t = update_after.
 """
 
 from __future__ import annotations
