@@ -4,7 +4,7 @@ In one run, on the same data, side by side (best of `--repeats` timings each):
 
 * TransitionBatch of 20k Hopper-sized rows (observation_dim 11, action_dim 3), the
   player's message: encode and decode, `dcur_ros.messages` (typestore) against the
-  numpy codec the player used to have (tests/helpers/cdr_reference.py);
+  hand-written numpy codec (`dcur_ros.messages.reference`);
 * bulk Transition decode of `--n` messages into TransitionArrays (the bag loader's path):
   the hand-written numpy view (`dcur_ros.messages.decode_transitions`) against the
   typestore, one `deserialize_cdr` per message then stacked;
@@ -31,9 +31,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from dcur_ros import messages  # noqa: E402
-from dcur_ros.transitions import Transition, TransitionArrays  # noqa: E402
-from tests.helpers import cdr_reference  # noqa: E402
-from tests.helpers.data import random_arrays  # noqa: E402
+from dcur_ros.messages import reference as cdr_reference  # noqa: E402
+from dcur_ros.transitions import Transition, TransitionArrays, random_arrays  # noqa: E402
 
 OBS, ACT = 11, 3
 

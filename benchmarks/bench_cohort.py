@@ -38,8 +38,7 @@ from dcur_ros.buffers import MixedSampler, TeacherData  # noqa: E402
 from dcur_ros.cohort.data import CohortSampler, InProcessCohortData  # noqa: E402
 from dcur_ros.config import default_algo_config  # noqa: E402
 from dcur_ros.curriculum import Curriculum, CurriculumSchedule  # noqa: E402
-from dcur_ros.transitions import EnvSpec  # noqa: E402
-from tests.helpers.data import random_arrays  # noqa: E402
+from dcur_ros.transitions import EnvSpec, random_arrays  # noqa: E402
 
 OBS, ACT, N, START = 11, 3, 100_000, 1000  # Hopper's dims; the student clock starts at update_after
 CURRICULA = ("all", "scale:c=1.1")

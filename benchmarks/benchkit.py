@@ -113,6 +113,12 @@ def print_summary(results: list[tuple[str, float]], goal: float, identical: bool
     print(f"  {what} identical in every repeat: {identical}")
 
 
+def child_pid(parent: int, needle: str) -> int | None:
+    """The process id of a live child of `parent` whose command line contains `needle`, or None."""
+    found = subprocess.run(["pgrep", "-P", str(parent), "-f", needle], capture_output=True, text=True).stdout
+    return int(found.split()[0]) if found.split() else None
+
+
 def write_synthetic_bag(path: Path, n: int, obs_dim: int = 11, act_dim: int = 3,
                         env_id: str = "Hopper-v5") -> float:
     """n random transitions in episodes of 1000, pre-encoded and written through `write_raw` (as the

@@ -29,7 +29,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchkit import ROOT, bench_domain_id
+from benchkit import ROOT, bench_domain_id, child_pid
 
 NODES = ("simulator", "logger", "teacher")
 
@@ -47,7 +47,6 @@ def rss_mib(pid: int) -> float | None:
 def main() -> int:
     from dcur_ros.bag import open_bag, verify_bag
     from dcur_ros.bag.recover import chunk_compression
-    from tests.proctools import child_running
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=1_000_000)
@@ -84,7 +83,7 @@ def main() -> int:
         while process.poll() is None:
             sample = {}
             for node in NODES:
-                pid = child_running(process.pid, f"dcur_nodes.{node}")
+                pid = child_pid(process.pid, f"dcur_nodes.{node}")
                 value = rss_mib(pid) if pid else None
                 if value is not None:
                     sample[node] = value

@@ -23,3 +23,15 @@ class InvalidAction(DcurError, ValueError):
 
 class NodeDied(DcurError):
     """A node (or the peer it talks to) stopped unexpectedly."""
+
+
+def one_line(exc: BaseException, max_chars: int = 300) -> str:
+    """`exc` as one line of an error message: its type and its text, white space folded, cut at `max_chars`.
+
+    Libraries' exceptions (h5py, onnxruntime, rosbags, ray) span lines or pages; the first
+    characters say what is wrong.
+    """
+    text = " ".join(str(exc).split())
+    if len(text) > max_chars:
+        text = text[: max_chars - 3].rstrip() + "..."
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__

@@ -32,61 +32,9 @@ from dcur_ros.cli import bag as bag_cli
 from dcur_ros.errors import BagError, ContinuityError, DcurError
 from dcur_ros.messages import encode_transition
 from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition
+from tests.helpers.bags import ACT, OBS, PROVENANCE, make_history
 
 REPO = Path(__file__).resolve().parents[1]
-OBS, ACT = 11, 3
-PROVENANCE: dict[str, object] = {
-    "env_id": "Hopper-v4",
-    "observation_dim": OBS,
-    "action_dim": ACT,
-    "action_low": (-1.0, -1.0, -1.0),
-    "action_high": (1.0, 1.0, 1.0),
-    "seed": 7,
-    "algo": "td3",
-    "hyperparameters": {"lr": 0.001, "hidden": [256, 256]},
-    "producer": "in-process",
-    "team.note": "passed through",
-}
-
-
-def make_history(n: int, episode_len: int = 10, seed: int = 0):
-    """n transitions in episodes of `episode_len` (last one unfinished) and their EpisodeResults."""
-    rng = np.random.default_rng(seed)
-    obs = rng.standard_normal((n + 1, OBS))
-    transitions, episodes = [], []
-    for i in range(n):
-        ep, step = divmod(i, episode_len)
-        last = step == episode_len - 1
-        transitions.append(
-            Transition(
-                index=i,
-                episode=ep,
-                step=step,
-                observation=obs[i],
-                action=np.tanh(obs[i, :ACT]),
-                reward=float(obs[i, 0] * 0.5),
-                next_observation=obs[i + 1],
-                terminated=last and ep % 2 == 0,
-                truncated=last and ep % 2 == 1,
-            )
-        )
-        if last:
-            first = i - episode_len + 1
-            episodes.append(
-                EpisodeResult(
-                    episode=ep,
-                    episode_return=float(sum(t.reward for t in transitions[first:])),
-                    length=episode_len,
-                    first_index=first,
-                    end_index=i + 1,
-                    terminated=ep % 2 == 0,
-                    truncated=ep % 2 == 1,
-                    wall_time=0.01 * i,
-                )
-            )
-    return transitions, episodes
-
-
 EVALUATION = EvaluationResult(
     epoch=1,
     env_steps=100,
@@ -191,7 +139,7 @@ def test_provenance_round_trip(bag) -> None:
 
 def test_write_raw_equals_typed(tmp_path: Path) -> None:
     transitions, _ = make_history(30)
-    from tests.helpers.cdr_reference import encode_transition as handwritten
+    from dcur_ros.messages.reference import encode_transition as handwritten
 
     assert encode_transition(transitions[3]) == handwritten(transitions[3])
     for name, raw in (("typed", False), ("raw", True)):
@@ -378,8 +326,7 @@ WRITER_SCRIPT = textwrap.dedent(
     """
     import sys, time
     sys.path.insert(0, {repo!r})
-    sys.path.insert(0, {tests!r})
-    from test_bag import PROVENANCE, make_history
+    from tests.helpers.bags import PROVENANCE, make_history
     from dcur_ros.bag import BagWriter
     transitions, episodes = make_history({n})
     by_end = {{e.end_index: e for e in episodes}}
@@ -396,7 +343,7 @@ WRITER_SCRIPT = textwrap.dedent(
 
 def test_recover_killed_writer(tmp_path: Path) -> None:
     path, n = tmp_path / "killed", 400
-    script = WRITER_SCRIPT.format(repo=str(REPO), tests=str(REPO / "tests"), n=n, path=str(path))
+    script = WRITER_SCRIPT.format(repo=str(REPO), n=n, path=str(path))
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout is not None and proc.stdout.readline().strip() == "written"

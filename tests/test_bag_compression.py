@@ -31,7 +31,7 @@ from dcur_ros.bag.recover import chunk_compression, truncate_bag
 from dcur_ros.cli import bag as bag_cli
 from dcur_ros.errors import BagError, DcurError
 from dcur_ros.transitions import EvaluationResult
-from tests.test_bag import PROVENANCE, make_history
+from tests.helpers.bags import PROVENANCE, make_history
 
 N = 3000
 
@@ -175,8 +175,8 @@ def test_truncate_then_append_equals_one_writer(tmp_path: Path) -> None:
 
 
 def test_the_player_plays_a_compressed_split_bag(processes, tmp_path: Path) -> None:
-    from tests.rosclient import ros_client
-    from tests.test_player import EVERY, START, make_feed
+    from tests.helpers.player import EVERY, START, make_feed
+    from tests.helpers.rosclient import ros_client
 
     path = tmp_path / "packed"
     _write(path, compression="zstd", max_bag_size=100_000)

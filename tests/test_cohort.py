@@ -28,11 +28,11 @@ from dcur_ros.cli import main
 from dcur_ros.cohort.schedule import UnionSchedule, curricula_spec, parse_curricula, union_schedule
 from dcur_ros.curriculum import Curriculum, CurriculumSchedule
 from dcur_ros.errors import DcurError
+from dcur_ros.grid import member_name, parse_seeds, split_curricula
 from dcur_ros.launch import execute
-from dcur_ros.results.checkpoint import load_policy
 from dcur_ros.results.runlog import read_progress
-from dcur_ros.run import LearnCohort, LearnRun, member_name, parse_seeds, run_from_dict, split_curricula
-from tests.csvtools import without_wall_time
+from dcur_ros.run import LearnCohort, LearnRun, run_from_dict
+from tests.helpers.compare import same_run
 
 torch.set_num_threads(1)
 
@@ -74,31 +74,6 @@ def _single(bag: Path, out: Path, algo: str, curriculum: str, seed: int) -> Path
     return out
 
 
-def _same_run(a: Path, b: Path) -> None:
-    rows = read_progress(a)
-    assert rows and without_wall_time(rows) == without_wall_time(read_progress(b)), (a, b)
-    assert (a / "test_returns.csv").read_text() == (b / "test_returns.csv").read_text()
-    policy_a, _, _ = load_policy(a)
-    policy_b, _, _ = load_policy(b)
-    _same_state(policy_a.agent.state_dict(), policy_b.agent.state_dict(), "agent")
-
-
-def _same_state(a: object, b: object, where: str) -> None:
-    """Networks, optimizer moments and streams, equal to the bit."""
-    if isinstance(a, torch.Tensor):
-        assert isinstance(b, torch.Tensor) and torch.equal(a, b), where
-    elif isinstance(a, dict):
-        assert isinstance(b, dict) and a.keys() == b.keys(), where
-        for key in a:
-            _same_state(a[key], b[key], f"{where}.{key}")
-    elif isinstance(a, list | tuple):
-        assert isinstance(b, list | tuple) and len(a) == len(b), where
-        for i, (x, y) in enumerate(zip(a, b, strict=True)):
-            _same_state(x, y, f"{where}[{i}]")
-    else:
-        assert a == b, where
-
-
 @pytest.mark.parametrize("algo", ["td3", "sac", "bcq"])
 def test_cohort_members_equal_their_single_runs(bag: Path, tmp_path: Path, algo: str) -> None:
     curricula, seeds, online, _ = CASES[algo]
@@ -109,7 +84,7 @@ def test_cohort_members_equal_their_single_runs(bag: Path, tmp_path: Path, algo:
     for member in cohort.members:
         single = _single(bag, tmp_path / "single" / member.out.name, algo, member.curriculum.spec,
                          member.seed)
-        _same_run(single, member.out)
+        same_run(single, member.out)
         assert sorted(p.name for p in single.iterdir() if p.name in {"config.json", "progress.csv",
                                                                       "test_returns.csv", "policy.pt"}) == \
             sorted(p.name for p in member.out.iterdir() if p.suffix in {".json", ".csv", ".pt"})
@@ -126,7 +101,7 @@ def test_cohort_members_equal_their_single_runs(bag: Path, tmp_path: Path, algo:
     alone = LearnCohort(members=(first.replace(out=tmp_path / "alone" / "m"),), out=tmp_path / "alone",
                         ros=False)
     assert execute(alone, show_progress=False) == 0
-    _same_run(tmp_path / "single" / first.out.name, alone.members[0].out)
+    same_run(tmp_path / "single" / first.out.name, alone.members[0].out)
 
 
 def test_the_cli_trains_a_cohort_and_one_value_each_is_a_single_run(bag: Path, tmp_path: Path) -> None:
@@ -138,7 +113,7 @@ def test_the_cli_trains_a_cohort_and_one_value_each_is_a_single_run(bag: Path, t
     assert names == ["add_p300_f100_s90", "add_p300_f100_s91", "all_s90", "all_s91", "checkpoint"]
     assert main([*common, "--seed", "91", "--curriculum", "add:p=300,f=100",
                  "--out", str(tmp_path / "s")]) == 0
-    _same_run(tmp_path / "s", tmp_path / "c" / "add_p300_f100_s91")
+    same_run(tmp_path / "s", tmp_path / "c" / "add_p300_f100_s91")
     cohort = run_from_dict(json.loads((tmp_path / "c" / "cohort.json").read_text()))
     assert isinstance(cohort, LearnCohort) and cohort.seeds == (90, 91, 90, 91)
 
@@ -172,7 +147,7 @@ def test_batched_products_equal_the_single_ops() -> None:
 def test_the_cohort_sampler_draws_each_members_single_batch() -> None:
     from dcur_ros.buffers import MixedSampler, ReplayBuffer, TeacherData
     from dcur_ros.cohort.data import CohortSampler
-    from tests.helpers.data import random_arrays
+    from dcur_ros.transitions import random_arrays
 
     teacher = TeacherData.from_arrays(random_arrays(500, 3, 1, seed=2))
     students = [None, ReplayBuffer(3, 1, 50), ReplayBuffer(3, 1, 50)]

@@ -37,11 +37,11 @@ from dcur_ros.results.checkpoint import POLICY_FILE
 from dcur_ros.results.resume import checkpoint_path
 from dcur_ros.results.runlog import read_progress
 from dcur_ros.run import LearnCohort
-from tests.conftest import ROOT, run_dcur
-from tests.csvtools import without_wall_time
+from tests.helpers.compare import same_run
+from tests.helpers.csvtools import without_wall_time
 from tests.helpers.experiments import tiny_experiment
-from tests.proctools import children_of, gone, wait_gone
-from tests.test_cohort import _same_run
+from tests.helpers.proctools import children_of, gone, wait_gone
+from tests.helpers.project import ROOT, run_dcur
 
 pytestmark = pytest.mark.timeout(300)
 torch.set_num_threads(1)
@@ -118,7 +118,7 @@ def _same_cohort(reference: Path, resumed: Path) -> None:
     assert [m.name for m in members] == [m.name for m in _members(resumed)] and len(members) == 2
     for a, b in zip(members, _members(resumed), strict=True):
         assert len(read_progress(b)) == EPOCHS
-        _same_run(a, b)  # progress.csv without wall times, test_returns.csv, policy.pt
+        same_run(a, b)  # progress.csv without wall times, test_returns.csv, policy.pt
 
 
 def test_an_offline_cohort_killed_at_epoch_2_resumes_to_the_same_result(bag, offline_reference, tmp_path):
@@ -215,7 +215,7 @@ def test_bad_input_is_a_one_line_error_and_a_complete_cohort_restores_its_polici
     assert "is complete (4 epochs); nothing to resume" in _resume(complete)
     for member, twin in zip(copied, reference, strict=True):
         assert (member / POLICY_FILE).exists()
-        _same_run(twin, member)
+        same_run(twin, member)
 
 
 @pytest.mark.parametrize(("algo", "online", "settings"), [
@@ -253,7 +253,7 @@ def test_sac_and_bcq_cohorts_resume_exactly(bag, tmp_path, monkeypatch, algo, on
     assert execute(stopped.replace(resume=True), show_progress=False) == 0
     for a, b in zip(reference.members, stopped.members, strict=True):
         assert len(read_progress(b.out)) == EPOCHS
-        _same_run(a.out, b.out)
+        same_run(a.out, b.out)
 
 
 ROS_LEARN = ["--algo", "td3", "--steps-per-epoch", "300", "--set", "update_after=100",
@@ -308,7 +308,7 @@ def test_a_ros_cohort_killed_after_epoch_2_resumes_over_ros_to_the_same_result(b
     for a, b in zip(_members(reference), _members(out), strict=True):
         rows = read_progress(b)
         assert len(rows) == EPOCHS and rows[-1]["student_buffer_size"] == (1200 - 100) // 10
-        _same_run(a, b)  # progress.csv without wall times, test_returns.csv, policy.pt
+        same_run(a, b)  # progress.csv without wall times, test_returns.csv, policy.pt
     for m in range(2):
         assert "restored from" in (out / "logs" / f"simulator_m{m}.log").read_text()
 
@@ -389,7 +389,7 @@ def test_a_sweep_resumes_its_interrupted_cohort(tmp_path, ros_env, ros):
     assert execute(reference, show_progress=False) == 0
     for member, twin in zip(members, reference.members, strict=True):
         assert without_wall_time(read_progress(member)) == without_wall_time(read_progress(twin.out))
-        _same_run(twin.out, member)
+        same_run(twin.out, member)
     leftover = subprocess.run(["pgrep", "-f", f"dcur_ros.launch.worker .*{out}"], capture_output=True)
     assert leftover.returncode == 1, "no worker outlives its sweep"
     nodes = subprocess.run(["pgrep", "-f", f"dcur_nodes.* .*{out}"], capture_output=True, text=True)

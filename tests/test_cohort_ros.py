@@ -12,8 +12,8 @@ import pytest
 
 from dcur_ros.results.cohort_resume import checkpoint_epoch
 from dcur_ros.results.runlog import read_config, read_progress
-from tests.conftest import run_dcur
-from tests.csvtools import without_wall_time
+from tests.helpers.csvtools import without_wall_time
+from tests.helpers.project import run_dcur
 
 pytestmark = pytest.mark.timeout(400)
 

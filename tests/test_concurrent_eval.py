@@ -27,7 +27,7 @@ from dcur_ros.launch.inprocess import learn_in_process, make_envs, teach_in_proc
 from dcur_ros.results.checkpoint import POLICY_FILE
 from dcur_ros.results.runlog import read_progress, read_test_returns
 from dcur_ros.run import LearnRun, TeachRun
-from tests.csvtools import without_wall_time
+from tests.helpers.csvtools import without_wall_time
 
 pytestmark = pytest.mark.timeout(300)
 

@@ -24,8 +24,8 @@ import torch
 from dcur_ros.cli import main as dcur
 from dcur_ros.deploy.policy import compare_actions, load_policy, torch_actions
 from dcur_ros.results.checkpoint import load_policy as load_saved_policy
-from tests.conftest import ROOT
 from tests.helpers.policy_runs import ENV, tiny_runs
+from tests.helpers.project import ROOT
 
 TOLERANCE = 1e-5
 
@@ -143,7 +143,7 @@ def test_a_bad_run_directory_is_a_one_line_error(runs, tmp_path, capsys):
 
 
 def test_the_torch_free_runtime_names_the_policy_file_as_the_loader_does():
-    from dcur_ros.deploy import runtime
+    from dcur_ros.deploy import metadata
     from dcur_ros.results import checkpoint
 
-    assert runtime.POLICY_FILE == checkpoint.POLICY_FILE
+    assert metadata.POLICY_FILE == checkpoint.POLICY_FILE

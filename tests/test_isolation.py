@@ -15,8 +15,8 @@ import pytest
 
 from dcur_ros.bag.reader import load_transitions, open_bag
 from dcur_ros.results.runlog import read_config, read_progress
-from tests.conftest import ROOT, run_dcur
-from tests.csvtools import without_wall_time
+from tests.helpers.csvtools import without_wall_time
+from tests.helpers.project import ROOT, run_dcur
 
 pytestmark = pytest.mark.timeout(500)
 

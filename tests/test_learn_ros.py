@@ -18,10 +18,10 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
 from dcur_ros.bag import BagWriter
 from dcur_ros.results.runlog import read_progress
-from tests.conftest import ROOT, run_dcur
-from tests.csvtools import without_wall_time
-from tests.proctools import child_running, children_of, wait_gone
-from tests.rosclient import wait_for
+from tests.helpers.csvtools import without_wall_time
+from tests.helpers.proctools import child_running, children_of, wait_gone
+from tests.helpers.project import ROOT, run_dcur
+from tests.helpers.rosclient import wait_for
 
 pytestmark = pytest.mark.timeout(400)
 

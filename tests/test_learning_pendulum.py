@@ -32,7 +32,7 @@ from pathlib import Path
 import pytest
 
 from dcur_ros.results.runlog import read_progress
-from tests.conftest import ROOT
+from tests.helpers.project import ROOT
 
 pytestmark = pytest.mark.timeout(900)
 

@@ -16,8 +16,8 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import Reader
 
 from dcur_ros.bag.reader import load_transitions, open_bag
-from tests.conftest import ROOT, run_dcur
-from tests.rosclient import wait_for
+from tests.helpers.project import ROOT, run_dcur
+from tests.helpers.rosclient import wait_for
 
 pytestmark = pytest.mark.timeout(300)
 STEPS = 5000
@@ -76,7 +76,7 @@ def test_logger_exits_non_zero_on_a_gap_and_keeps_the_bag(processes, tmp_path):
     from dcur_interfaces.msg import Transition as TransitionMsg
     from dcur_nodes.common import LOSSLESS_QOS
 
-    from tests.rosclient import ros_client
+    from tests.helpers.rosclient import ros_client
 
     bag = tmp_path / "bag"
     provenance = '{"dcur.env_id": "Fake-v0", "dcur.observation_dim": 2, "dcur.action_dim": 1}'

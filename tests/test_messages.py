@@ -41,9 +41,8 @@ from dcur_ros.messages import (
     new_message,
     transition_from_message,
 )
-from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition, TransitionArrays
-from tests.helpers import cdr_reference
-from tests.helpers.data import random_arrays
+from dcur_ros.messages import reference as cdr_reference
+from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition, TransitionArrays, random_arrays
 
 ROOT = Path(__file__).resolve().parents[1]
 SHAPES = [(0, 11, 3), (1, 11, 3), (5, 3, 1), (7, 2, 2), (64, 17, 6), (20_000, 11, 3)]

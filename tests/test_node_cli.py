@@ -8,8 +8,8 @@ import pytest
 
 from dcur_ros.cli.node import node_ros_arguments
 from dcur_ros.launch.nodes import BOOL, NODES
-from tests.conftest import run_dcur
-from tests.rosclient import call, ros_client, wait_for
+from tests.helpers.project import run_dcur
+from tests.helpers.rosclient import call, ros_client, wait_for
 
 pytestmark = pytest.mark.timeout(120)
 

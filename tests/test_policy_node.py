@@ -25,9 +25,9 @@ from std_msgs.msg import Float64MultiArray
 from dcur_ros.cli import main as dcur
 from dcur_ros.deploy.policy import compare_actions, load_policy, torch_actions
 from dcur_ros.results.runlog import read_test_returns
-from tests.conftest import ROOT
 from tests.helpers.policy_runs import TEST_ENV_SEED, tiny_runs
-from tests.rosclient import call, ros_client, spin_for, wait_for
+from tests.helpers.project import ROOT
+from tests.helpers.rosclient import call, ros_client, spin_for, wait_for
 
 pytestmark = pytest.mark.timeout(300)
 TOLERANCE = 1e-5

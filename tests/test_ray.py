@@ -18,9 +18,9 @@ from pathlib import Path
 import pytest
 
 from dcur_ros.results.runlog import read_progress
-from tests.conftest import ROOT, run_dcur
-from tests.csvtools import without_wall_time
+from tests.helpers.csvtools import without_wall_time
 from tests.helpers.experiments import tiny_experiment
+from tests.helpers.project import ROOT, run_dcur
 
 pytest.importorskip("ray")
 pytestmark = pytest.mark.timeout(500)

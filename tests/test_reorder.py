@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import csv
 from pathlib import Path
 
 import numpy as np
@@ -14,37 +13,10 @@ from dcur_ros.appendix.reorder import reorder
 from dcur_ros.cli.data import add_data_parser, reorder_bag
 from dcur_ros.errors import DcurError
 from dcur_ros.transitions import TransitionArrays
+from tests.helpers.csvtools import progress_rows
+from tests.helpers.pendulum_runs import LEARN, tiny_teacher
 
 torch.set_num_threads(1)
-
-TEACH = ["teach", "--in-process", "--env", "Pendulum-v1", "--epochs", "1", "--steps-per-epoch", "300",
-         "--set", "start_steps=100", "--set", "update_after=100", "--set", "hidden_sizes=16,16",
-         "--seed", "0"]
-LEARN = ["learn", "--in-process", "--curriculum", "add:f=100", "--epochs", "1", "--steps-per-epoch", "200",
-         "--set", "update_after=100", "--set", "num_test_episodes=1", "--set", "hidden_sizes=16,16",
-         "--seed", "1"]
-_TEACHER: dict[str, Path] = {}
-
-
-def tiny_teacher(factory: pytest.TempPathFactory) -> Path:
-    """A 300-step Pendulum-v1 teacher run directory (made once per test session)."""
-    if "run" not in _TEACHER:
-        from dcur_ros.cli import main
-
-        out = factory.mktemp("tiny_teacher") / "T"
-        assert main([*TEACH, "--out", str(out)]) == 0
-        _TEACHER["run"] = out
-    return _TEACHER["run"]
-
-
-def progress_rows(path: Path) -> list[dict[str, str]]:
-    """progress.csv rows without the wall-time column."""
-    from dcur_ros.results.runlog import WALL_TIME_COLUMNS
-
-    with open(path, newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    assert rows
-    return [{k: v for k, v in row.items() if k not in WALL_TIME_COLUMNS} for row in rows]
 
 
 def synthetic(episodes: list[list[float]]) -> TransitionArrays:

@@ -23,7 +23,7 @@ from dcur_ros.results.runlog import (
     read_progress,
     read_test_returns,
 )
-from tests import fake_runs
+from tests.helpers import fake_runs
 
 
 @dataclass

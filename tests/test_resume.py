@@ -24,9 +24,9 @@ from dcur_ros.bag import load_teacher_bag, open_bag, verify_bag
 from dcur_ros.bag.recover import chunk_compression
 from dcur_ros.results.resume import checkpoint_path
 from dcur_ros.results.runlog import read_progress, read_test_returns
-from tests.conftest import ROOT, run_dcur
-from tests.csvtools import without_wall_time
-from tests.proctools import child_running
+from tests.helpers.csvtools import without_wall_time
+from tests.helpers.proctools import child_running
+from tests.helpers.project import ROOT, run_dcur
 
 pytestmark = pytest.mark.timeout(600)
 

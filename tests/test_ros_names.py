@@ -12,9 +12,10 @@ from dcur_interfaces.srv import DescribeEnv
 from rcl_interfaces.srv import DescribeParameters, GetParameters
 
 from dcur_ros.launch.nodes import NODES, hyperparameter_parameters, node_command
-from dcur_ros.run import LearnRun, TeachRun, check_namespace, derived_namespace
-from tests.conftest import ROOT, run_dcur
-from tests.rosclient import call, ros_client
+from dcur_ros.namespaces import check_namespace, derived_namespace
+from dcur_ros.run import LearnRun, TeachRun
+from tests.helpers.project import ROOT, run_dcur
+from tests.helpers.rosclient import call, ros_client
 
 pytestmark = pytest.mark.timeout(180)
 

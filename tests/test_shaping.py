@@ -14,7 +14,8 @@ from dcur_ros.buffers import Batch, TeacherData
 from dcur_ros.config import RunConfig, TrainConfig, apply_overrides, default_algo_config
 from dcur_ros.errors import DcurError
 from dcur_ros.transitions import TransitionArrays
-from tests.test_reorder import LEARN, progress_rows, tiny_teacher
+from tests.helpers.csvtools import progress_rows
+from tests.helpers.pendulum_runs import LEARN, tiny_teacher
 
 torch.set_num_threads(1)
 

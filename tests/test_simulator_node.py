@@ -7,7 +7,7 @@ import math
 import pytest
 from dcur_interfaces.srv import ActEnv, DescribeEnv, ResetEnv, StepEnv
 
-from tests.rosclient import call, ros_client
+from tests.helpers.rosclient import call, ros_client
 
 pytestmark = pytest.mark.timeout(120)
 

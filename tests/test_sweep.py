@@ -13,12 +13,13 @@ from pathlib import Path
 import pytest
 
 from dcur_ros.errors import DcurError
-from dcur_ros.experiment import Experiment, parse_seeds
+from dcur_ros.experiment import Experiment
+from dcur_ros.grid import parse_seeds
 from dcur_ros.launch.sweep import plan_units
 from dcur_ros.results.runlog import read_progress
-from tests.conftest import ROOT, run_dcur
-from tests.csvtools import without_wall_time
+from tests.helpers.csvtools import without_wall_time
 from tests.helpers.experiments import tiny_experiment
+from tests.helpers.project import ROOT, run_dcur
 
 pytestmark = pytest.mark.timeout(400)
 
@@ -89,9 +90,9 @@ def test_bad_experiment_files_are_one_line_errors(tmp_path, text, message):
 
 
 def test_seed_lists():
-    assert parse_seeds("90-94") == [90, 91, 92, 93, 94]
-    assert parse_seeds("1,3-4") == [1, 3, 4]
-    assert parse_seeds(7) == [7] and parse_seeds([2, 1]) == [2, 1]
+    assert parse_seeds("90-94") == (90, 91, 92, 93, 94)
+    assert parse_seeds("1,3-4") == (1, 3, 4)
+    assert parse_seeds(7) == (7,) and parse_seeds([2, 1]) == (2, 1)
     for bad in ("9-1", "x", [], [1.5], True):
         with pytest.raises(DcurError):
             parse_seeds(bad)

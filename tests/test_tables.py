@@ -15,7 +15,7 @@ from dcur_ros.errors import DcurError
 from dcur_ros.results import metrics, report
 from dcur_ros.results.figures import mean_and_se, smooth
 from dcur_ros.results.tables import latex_document, to_csv, to_latex, to_markdown
-from tests import fake_runs
+from tests.helpers import fake_runs
 
 
 def test_both_conventions_against_hand_computed_numbers(tmp_path: Path) -> None:

@@ -12,10 +12,10 @@ import pytest
 
 from dcur_ros.bag.reader import load_transitions, read_evaluations
 from dcur_ros.results.runlog import read_progress
-from tests.conftest import ROOT, run_dcur
-from tests.csvtools import without_wall_time
-from tests.proctools import child_running, children_of, wait_gone
-from tests.rosclient import wait_for
+from tests.helpers.csvtools import without_wall_time
+from tests.helpers.proctools import child_running, children_of, wait_gone
+from tests.helpers.project import ROOT, run_dcur
+from tests.helpers.rosclient import wait_for
 
 pytestmark = pytest.mark.timeout(400)
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 from pathlib import Path
@@ -12,9 +11,10 @@ import torch
 import yaml
 
 from dcur_ros.cli import main
-from dcur_ros.results.runlog import WALL_TIME_COLUMNS, read_progress
-from dcur_ros.results.tensorboard import TENSORBOARD_DIR, scalar_tag
+from dcur_ros.results.runlog import read_progress
+from dcur_ros.results.tensorboard import TENSORBOARD_DIR, read_scalars, scalar_tag
 from dcur_ros.run import LearnRun, TeachRun
+from tests.helpers.csvtools import progress_rows
 
 torch.set_num_threads(1)
 
@@ -27,24 +27,10 @@ LEARN = ["learn", "--in-process", "--curriculum", "scale:c=1.1", "--epochs", "2"
 
 
 def event_scalars(run_dir: Path) -> dict[str, dict[int, float]]:
-    """{tag: {step: value}} read back with tensorboard's own EventAccumulator."""
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-    from tensorboard.util import tensor_util
-
+    """{tag: {step: value}} of the run's one event file, read back with `read_scalars`."""
     files = list((run_dir / TENSORBOARD_DIR).glob("events.out.tfevents.*"))
     assert len(files) == 1, files
-    accumulator = EventAccumulator(str(run_dir / TENSORBOARD_DIR), size_guidance={"tensors": 0})
-    accumulator.Reload()
-    return {tag: {event.step: float(tensor_util.make_ndarray(event.tensor_proto).item())
-                  for event in accumulator.Tensors(tag)}
-            for tag in accumulator.Tags()["tensors"]}
-
-
-def progress_text(run_dir: Path) -> list[dict[str, str]]:
-    """progress.csv's cells as written, without the wall-time column."""
-    with open(run_dir / "progress.csv", newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    return [{k: v for k, v in row.items() if k not in WALL_TIME_COLUMNS} for row in rows]
+    return {tag: dict(points) for tag, points in read_scalars(run_dir).items()}
 
 
 def assert_scalars_equal_progress(run_dir: Path, teacher: bool) -> None:
@@ -84,7 +70,7 @@ def test_runs_write_the_progress_columns_to_tensorboard_and_no_tensorboard_chang
     assert main([*LEARN, "--bag", str(teacher), "--out", str(quiet), "--no-tensorboard"]) == 0
     assert not (quiet / TENSORBOARD_DIR).exists()
     assert json.loads((quiet / "config.json").read_text())["tensorboard"] is False
-    assert progress_text(quiet) == progress_text(student)  # the same numbers, NaN included
+    assert progress_rows(quiet / "progress.csv") == progress_rows(student / "progress.csv")  # NaN included
 
 
 def test_the_flag_travels_with_the_run_and_to_the_nodes(tmp_path: Path) -> None:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dcur_ros.messages.checks import InvalidTransition, TransitionCheck
-from tests.helpers.data import random_arrays
+from dcur_ros.transitions import random_arrays
 
 
 def test_time_ordered_data_passes_in_any_batching():

@@ -22,7 +22,7 @@ import yaml
 from rosbags.rosbag2 import Reader
 
 from dcur_ros.bag.schema import EPISODES_TOPIC, EVALUATIONS_TOPIC, TRANSITIONS_TOPIC, decode_provenance
-from dcur_ros.errors import BagError, ContinuityError
+from dcur_ros.errors import BagError, ContinuityError, one_line
 from dcur_ros.messages import decode_episode, decode_evaluation, decode_transitions_with_index
 from dcur_ros.transitions import EpisodeResult, EvaluationResult, TransitionArrays
 
@@ -120,7 +120,7 @@ def read_metadata(path: Path) -> dict[str, object]:
             raise TypeError("rosbag2_bagfile_information is not a mapping")
     except (OSError, UnicodeError, yaml.YAMLError, TypeError, KeyError) as exc:
         raise BagError(
-            f"bag {path} has an unreadable metadata.yaml ({_one_line(exc)}); try `dcur bag recover {path}`"
+            f"bag {path} has an unreadable metadata.yaml ({one_line(exc)}); try `dcur bag recover {path}`"
         ) from None
     return info
 
@@ -141,11 +141,6 @@ def storage_files(path: Path) -> list[Path]:
     return [path / Path(str(name)).name for name in names]
 
 
-def _one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split())
-    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
-
-
 def _open_reader(path: Path) -> tuple[Reader, list[Path]]:
     """rosbags' Reader, opened; any failure becomes a one-line BagError."""
     try:
@@ -153,7 +148,7 @@ def _open_reader(path: Path) -> tuple[Reader, list[Path]]:
         reader.open()
     except Exception as exc:  # rosbags raises ReaderError, FileNotFoundError, struct/zstd errors, ...
         raise BagError(
-            f"bag {path} is unreadable (truncated or corrupt?): {_one_line(exc)}; "
+            f"bag {path} is unreadable (truncated or corrupt?): {one_line(exc)}; "
             f"try `dcur bag recover {path}`"
         ) from None
     files = storage_files(path)
@@ -179,7 +174,7 @@ def _decompress(data: bytes | memoryview, compression: str, size: int, where: st
 
             return lz4.frame.decompress(bytes(data))
     except Exception as exc:
-        raise BagError(f"{where}: cannot decompress {compression} chunk: {_one_line(exc)}") from None
+        raise BagError(f"{where}: cannot decompress {compression} chunk: {one_line(exc)}") from None
     raise BagError(f"{where}: unsupported chunk compression {compression!r}")
 
 
@@ -235,7 +230,7 @@ def scan_mcap(file: Path, topics: Iterable[str] | None = None) -> dict[str, RawT
     try:
         buf = file.read_bytes()
     except OSError as exc:
-        raise BagError(f"cannot read {file}: {_one_line(exc)}") from None
+        raise BagError(f"cannot read {file}: {one_line(exc)}") from None
     if buf[:8] != MCAP_MAGIC:
         raise BagError(f"{file} is not an MCAP file (bad magic)")
     schemas: dict[int, str] = {}
@@ -287,7 +282,7 @@ def scan_mcap(file: Path, topics: Iterable[str] | None = None) -> dict[str, RawT
     try:
         records(memoryview(buf), 8, str(file))
     except struct.error as exc:
-        raise BagError(f"{file} is corrupt: {_one_line(exc)}") from None
+        raise BagError(f"{file} is corrupt: {one_line(exc)}") from None
     return out
 
 
@@ -313,7 +308,7 @@ def open_bag(path: Path | str) -> BagInfo:
         topics = {name: TopicInfo(t.msgtype or "", int(t.msgcount)) for name, t in reader.topics.items()}
         count, start, end = reader.message_count, reader.start_time, reader.end_time
     except Exception as exc:
-        raise BagError(f"bag {path} is unreadable: {_one_line(exc)}") from None
+        raise BagError(f"bag {path} is unreadable: {one_line(exc)}") from None
     finally:
         reader.close()
     first = last = None

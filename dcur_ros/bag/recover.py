@@ -47,7 +47,7 @@ from dcur_ros.bag.schema import (
     TRANSITIONS_TOPIC,
 )
 from dcur_ros.bag.writer import BagWriter
-from dcur_ros.errors import BagError, DcurError
+from dcur_ros.errors import BagError, DcurError, one_line
 from dcur_ros.messages import peek_transition
 
 WORK_DIR = ".dcur-recover"
@@ -126,8 +126,7 @@ def salvage_mcap(file: Path) -> _Salvage:
                     out.complete = True
                     break
         except Exception as exc:  # the truncated/corrupt tail: keep what came before it
-            text = " ".join(str(exc).split())[:200]
-            out.stop_reason = f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+            out.stop_reason = one_line(exc, max_chars=200)
     return out
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from dcur_ros.deploy.metadata import INPUT_NAME, OUTPUT_NAME
+from dcur_ros.deploy.metadata import INPUT_NAME, OUTPUT_NAME, find_policy_file
 
 
 def add_export_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -38,8 +38,6 @@ def add_export_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from dcur_ros.deploy.runtime import find_policy_file
-
     find_policy_file(args.run_dir)  # a wrong path fails here, before torch is imported
     from dcur_ros.deploy.policy import export_policy
 

@@ -51,12 +51,11 @@ from dcur_ros.datasets.common import (
     check_unsigned,
     episodes_from_done,
     load_source_bag,
-    one_line,
     replacing,
     steps_within,
     write_bag,
 )
-from dcur_ros.errors import DcurError
+from dcur_ros.errors import DcurError, one_line
 from dcur_ros.transitions import TransitionArrays
 
 FORMAT = "d4rl"

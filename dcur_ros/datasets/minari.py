@@ -51,13 +51,12 @@ from dcur_ros.datasets.common import (
     check_finite,
     check_provenance_dims,
     load_source_bag,
-    one_line,
     replacing,
     segment_starts,
     spec_custom_data,
     write_bag,
 )
-from dcur_ros.errors import DcurError
+from dcur_ros.errors import DcurError, one_line
 from dcur_ros.transitions import TransitionArrays
 
 FORMAT_VERSION = 1

@@ -23,8 +23,9 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
-from dcur_ros.errors import DcurError
+from dcur_ros.errors import DcurError, one_line
 
 FORMAT_VERSION = "1"
 """The version of the metadata layout below; a reader refuses files with another."""
@@ -32,6 +33,8 @@ TORCHSCRIPT_METADATA = "dcur.json"
 """The TorchScript archive's extra file holding the metadata (a JSON object of strings)."""
 INPUT_NAME, OUTPUT_NAME = "observation", "action"
 """The exported graph's input (float32 [batch, obs_dim]) and output (float32 [batch, act_dim])."""
+POLICY_FILE = "policy.pt"
+"""A run's saved policy (`dcur_ros.results.checkpoint.POLICY_FILE`; that module imports torch)."""
 
 
 @dataclass(frozen=True)
@@ -64,4 +67,23 @@ def info_from_metadata(metadata: Mapping[str, str], source: str) -> PolicyInfo:
             action_high=tuple(float(x) for x in json.loads(metadata["dcur.action_high"])),
             metadata=dict(metadata))
     except (KeyError, ValueError, TypeError) as exc:
-        raise DcurError(f"{source}: incomplete dcur metadata ({type(exc).__name__}: {exc})") from None
+        raise DcurError(f"{source}: incomplete dcur metadata ({one_line(exc)})") from None
+
+
+def find_policy_file(source: str | Path) -> Path:
+    """The policy.pt of a run directory, or `source` itself if it is a file; a one-line DcurError else.
+
+    Torch-free, so a wrong path fails before torch is imported (seconds on a small machine).
+    """
+    source = Path(source)
+    if not source.exists():
+        raise DcurError(f"{source}: no such run directory or policy file")
+    if source.is_file():
+        return source
+    path = source / POLICY_FILE
+    if not path.is_file():
+        members = sorted(p.parent.name for p in source.glob(f"*/{POLICY_FILE}"))
+        hint = (f"; these directories in it have one (cohort members?): {', '.join(members)}" if members
+                else " (is the run finished?)")
+        raise DcurError(f"{source} holds no policy ({POLICY_FILE}){hint}")
+    return path

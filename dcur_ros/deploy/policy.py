@@ -39,8 +39,15 @@ import torch
 from torch import nn
 
 from dcur_ros import __version__
-from dcur_ros.deploy.metadata import FORMAT_VERSION, INPUT_NAME, OUTPUT_NAME, TORCHSCRIPT_METADATA
-from dcur_ros.errors import DcurError
+from dcur_ros.algos.nets import freeze
+from dcur_ros.deploy.metadata import (
+    FORMAT_VERSION,
+    INPUT_NAME,
+    OUTPUT_NAME,
+    TORCHSCRIPT_METADATA,
+    find_policy_file,
+)
+from dcur_ros.errors import DcurError, one_line
 from dcur_ros.transitions import EnvSpec
 
 FORMATS = ("onnx", "torchscript")
@@ -122,9 +129,7 @@ def deterministic_policy(agent: Any, latent_seed: int = 0) -> nn.Module:
     else:
         raise DcurError(f"cannot export a {agent.algo} policy; dcur exports td3, sac and bcq")
     module.eval()
-    for p in module.parameters():
-        p.requires_grad_(False)
-    return module
+    return freeze(module)
 
 
 def _computes(agent: Any, latent_seed: int) -> str:
@@ -147,37 +152,20 @@ class LoadedPolicy:
     metadata: dict[str, str]
 
 
-def _policy_file(source: Path) -> Path:
-    """The policy.pt of `source` (a run directory or the file); a one-line DcurError if there is none."""
-    from dcur_ros.results.checkpoint import POLICY_FILE
-
-    if not source.exists():
-        raise DcurError(f"{source}: no such run directory or policy file")
-    if source.is_file():
-        return source
-    path = source / POLICY_FILE
-    if not path.exists():
-        members = sorted(p.parent.name for p in source.glob(f"*/{POLICY_FILE}"))
-        hint = (f"; these directories in it have one (cohort members?): {', '.join(members)}" if members
-                else " (is the run finished?)")
-        raise DcurError(f"{source} holds no policy ({POLICY_FILE}){hint}")
-    return path
-
-
 def load_policy(source: str | Path, latent_seed: int = 0) -> LoadedPolicy:
     """The deterministic policy of a run directory (teacher, student, cohort member) or a policy.pt."""
+    from dcur_ros.provenance import spec_provenance
     from dcur_ros.results.checkpoint import load_policy as load_saved_policy
     from dcur_ros.results.runlog import CONFIG_FILE
-    from dcur_ros.run import spec_provenance
 
-    path = _policy_file(Path(source))
+    path = find_policy_file(source)
     try:
         saved, spec, run_config = load_saved_policy(path)
         agent = saved.agent
     except DcurError:
         raise
     except Exception as exc:  # a torch file of something else: one line, not the loader's traceback
-        raise DcurError(f"{path} is not a dcur policy: {type(exc).__name__}: {exc}") from None
+        raise DcurError(f"{path} is not a dcur policy: {one_line(exc)}") from None
     module = deterministic_policy(agent, latent_seed)
     metadata: dict[str, Any] = {
         "dcur.format_version": FORMAT_VERSION,

@@ -27,13 +27,12 @@ from dcur_ros.deploy.metadata import (
     OUTPUT_NAME,
     TORCHSCRIPT_METADATA,
     PolicyInfo,
+    find_policy_file,
     info_from_metadata,
 )
-from dcur_ros.errors import DcurError
+from dcur_ros.errors import DcurError, one_line
 
 BACKENDS = ("auto", "onnx", "torch")
-POLICY_FILE = "policy.pt"
-"""A run's saved policy (`dcur_ros.results.checkpoint.POLICY_FILE`; that module imports torch)."""
 
 
 class RuntimePolicy(Protocol):
@@ -63,8 +62,8 @@ class OnnxPolicy:
         try:
             self.session = ort.InferenceSession(str(path), sess_options=options,
                                                 providers=["CPUExecutionProvider"])
-        except Exception as exc:  # onnxruntime's errors are long: the first line says what is wrong
-            raise DcurError(f"cannot load ONNX policy {path}: {str(exc).splitlines()[0]}") from None
+        except Exception as exc:  # onnxruntime raises several types, with long texts
+            raise DcurError(f"cannot load ONNX policy {path}: {one_line(exc)}") from None
         metadata = self.session.get_modelmeta().custom_metadata_map
         self.info = info_from_metadata(metadata, str(path))
 
@@ -93,9 +92,8 @@ class TorchPolicy:
             extra = {TORCHSCRIPT_METADATA: ""}
             try:
                 self.module = torch.jit.load(str(path), map_location="cpu", _extra_files=extra)
-            except Exception as exc:  # a damaged archive: its first line says why
-                first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-                raise DcurError(f"cannot load TorchScript policy {path}: {first}") from None
+            except Exception as exc:  # a damaged archive
+                raise DcurError(f"cannot load TorchScript policy {path}: {one_line(exc)}") from None
             self.info = info_from_metadata(json.loads(extra[TORCHSCRIPT_METADATA]), str(path))
         else:
             from dcur_ros.deploy.policy import load_policy
@@ -123,25 +121,6 @@ def is_torchscript(path: Path) -> bool:
         return False
     with zipfile.ZipFile(path) as archive:
         return any(name.endswith(f"/extra/{TORCHSCRIPT_METADATA}") for name in archive.namelist())
-
-
-def find_policy_file(source: str | Path) -> Path:
-    """The policy.pt of a run directory, or `source` itself if it is a file; a one-line DcurError else.
-
-    Torch-free, so a wrong path fails before torch is imported (seconds on a small machine).
-    """
-    source = Path(source)
-    if not source.exists():
-        raise DcurError(f"{source}: no such run directory or policy file")
-    if source.is_file():
-        return source
-    path = source / POLICY_FILE
-    if not path.is_file():
-        members = sorted(p.parent.name for p in source.glob(f"*/{POLICY_FILE}"))
-        hint = (f"; these directories in it have one (cohort members?): {', '.join(members)}" if members
-                else " (is the run finished?)")
-        raise DcurError(f"{source} holds no policy ({POLICY_FILE}){hint}")
-    return path
 
 
 def choose_backend(path: Path, backend: str) -> str:

@@ -32,7 +32,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from dcur_ros.errors import DcurError
+from dcur_ros.errors import DcurError, one_line
 from dcur_ros.experiment import Experiment
 from dcur_ros.launch.sweep import Engine, Unit, start_worker, stop_worker
 from dcur_ros.run import LearnCohort
@@ -80,8 +80,7 @@ class RayEngine(Engine):
             try:
                 ray.init(**init)
             except Exception as exc:  # ray raises ConnectionError, RuntimeError, ValueError, ...
-                raise DcurError(f"cannot start or reach Ray ({address or 'local'}): "
-                                f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+                raise DcurError(f"cannot start or reach Ray ({address or 'local'}): {one_line(exc)}") from None
             self._started_ray = True
         self._ray = ray
         self._cpus_per_run = cpus_per_run
@@ -109,7 +108,7 @@ class RayEngine(Engine):
         try:
             return int(self._ray.get(handle))
         except Exception as exc:  # the task failed past its retries, or was cancelled
-            print(f"dcur sweep: ray task failed: {str(exc).splitlines()[0] if str(exc) else exc!r}",
+            print(f"dcur sweep: ray task failed: {one_line(exc)}",
                   file=sys.stderr)
             return -1
 

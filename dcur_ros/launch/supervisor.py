@@ -12,7 +12,6 @@ import contextlib
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -34,11 +33,6 @@ class NodeSpec:
     main: bool = False
     log_path: Path | None = None
     env: dict[str, str] = field(default_factory=dict)
-
-
-def dcur_node_argv(node: str, *options: str) -> list[str]:
-    """The command line that runs `dcur node NODE OPTIONS...` with this interpreter."""
-    return [sys.executable, "-m", "dcur_ros.cli", "node", node, *options]
 
 
 def describe_exit(returncode: int) -> str:

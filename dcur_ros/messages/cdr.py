@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from dcur_ros.errors import BagError, ContinuityError
+from dcur_ros.errors import BagError, ContinuityError, one_line
 from dcur_ros.messages.convert import (
     BATCH_COLUMNS,
     batch_from_message,
@@ -65,10 +65,6 @@ _HEADER_LEN = len(CDR_LE_HEADER)
 # --------------------------------------------------------------------------- generic
 
 
-def _one_line(exc: BaseException) -> str:
-    return " ".join(str(exc).split()) or type(exc).__name__
-
-
 def new_message(msgtype: str, **fields: Any) -> Any:
     """A rosbags message object of `msgtype` with these fields (all of them must be given)."""
     return get_typestore().types[msgtype](**fields)
@@ -87,7 +83,7 @@ def deserialize(data: bytes | memoryview, msgtype: str) -> Any:
     try:
         return get_typestore().deserialize_cdr(memoryview(data), msgtype)
     except Exception as exc:  # rosbags' generated decoders raise several types for malformed CDR
-        raise BagError(f"cannot decode {msgtype} message ({len(data)} bytes): {_one_line(exc)}") from None
+        raise BagError(f"cannot decode {msgtype} message ({len(data)} bytes): {one_line(exc)}") from None
 
 
 # --------------------------------------------------------------------------- Transition
@@ -307,6 +303,6 @@ def decode_batch(data: bytes | memoryview) -> TransitionArrays:
     except Exception as exc:  # rosbags' generated decoders raise several types for malformed CDR
         raise ContinuityError(
             f"TransitionBatch at index {first_index} is truncated or malformed: "
-            f"{size} bytes for {count} rows ({_one_line(exc)})"
+            f"{size} bytes for {count} rows ({one_line(exc)})"
         ) from None
     return batch_from_message(msg, copy=False)

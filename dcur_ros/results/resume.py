@@ -39,7 +39,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from dcur_ros.envstate import EnvState
-from dcur_ros.errors import DcurError
+from dcur_ros.errors import DcurError, one_line
 
 if TYPE_CHECKING:  # torch is imported only where a checkpoint is written or read
     from dcur_ros.buffers import ReplayBuffer
@@ -214,7 +214,7 @@ def read_payload(path: Path, kind: str) -> dict[str, Any]:
     try:
         payload = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as exc:  # a foreign or damaged file: say so in one line
-        raise DcurError(f"cannot read checkpoint {path}: {' '.join(str(exc).split())[:200]}") from None
+        raise DcurError(f"cannot read checkpoint {path}: {one_line(exc, max_chars=200)}") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise DcurError(f"{path} is not a dcur checkpoint (format {FORMAT})")
     if payload.get("kind") != kind:

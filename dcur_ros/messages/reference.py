@@ -1,9 +1,9 @@
-"""Hand-written CDR of TransitionBatch and Transition: the independent reference.
+"""Hand-written CDR of TransitionBatch and Transition (numpy and struct): an independent reference.
 
-The library encodes these with rosbags' typestore (`dcur_ros.messages`). This module
-keeps the numpy/struct codecs the player and the bag writer used before, as a second,
-independent implementation: tests/test_messages.py checks the two byte for byte (and
-both against rclpy), and benchmarks/bench_codecs.py times one against the other.
+The library encodes these with rosbags' typestore (`dcur_ros.messages`); this second
+implementation of the same layouts is what tests/test_messages.py checks the library's
+bytes against (and both against rclpy), and the baseline benchmarks/bench_codecs.py times
+the typestore against. Nothing in the library calls it.
 
 TransitionBatch as XCDR1 little-endian: 4-byte encapsulation header, then the fields in
 .msg order; each primitive is aligned to its size relative to the payload start, and a
