@@ -80,7 +80,8 @@ class RayEngine(Engine):
             try:
                 ray.init(**init)
             except Exception as exc:  # ray raises ConnectionError, RuntimeError, ValueError, ...
-                raise DcurError(f"cannot start or reach Ray ({address or 'local'}): {one_line(exc)}") from None
+                where = address or "local"
+                raise DcurError(f"cannot start or reach Ray ({where}): {one_line(exc)}") from None
             self._started_ray = True
         self._ray = ray
         self._cpus_per_run = cpus_per_run
