@@ -71,7 +71,7 @@ def main() -> int:
     os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE",
                                            "RMW_IMPLEMENTATION")})
     import rclpy
-    from dcur_nodes.feed import PlayerFeed
+    from dcur_nodes.transport.feed import PlayerFeed
     from rclpy.executors import SingleThreadedExecutor
 
     rclpy.init()

@@ -19,8 +19,8 @@ PATHS = {"fast": "1", "public": "0"}
 CLIENT = r"""
 import json, os, sys, time
 import numpy as np, rclpy
-from dcur_nodes.clients import SimulatorClient
 from dcur_nodes.common import init_ros, shutdown_ros
+from dcur_nodes.transport.clients import SimulatorClient
 
 def cpu(pid):
     fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()

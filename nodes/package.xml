@@ -4,7 +4,7 @@
   <name>dcur_nodes</name>
   <version>0.1.0</version>
   <description>
-    The ROS 2 nodes of dcur-ros (simulator, logger, teacher, player, student).
+    The ROS 2 nodes of dcur-ros (simulator, logger, teacher, player, student, policy).
     They also need the pure-Python library dcur_ros (this repository's root, `pip install`),
     which has no rosdep key, together with its PyPI dependencies (torch, gymnasium[mujoco],
     rosbags, mcap): install it with pip into the Python that runs the nodes.
@@ -17,6 +17,10 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>dcur_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+
+  <test_depend>ament_flake8</test_depend>
+  <test_depend>ament_pep257</test_depend>
+  <test_depend>python3-pytest</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -1,9 +1,10 @@
-"""The colcon/ament_python packaging of nodes/ (package.xml, setup.py, setup.cfg), checked without colcon."""
+"""The colcon/ament_python package in nodes/: its files checked directly, and a real colcon build run."""
 
 from __future__ import annotations
 
 import ast
 import configparser
+import os
 import runpy
 import subprocess
 import sys
@@ -13,21 +14,30 @@ from pathlib import Path
 import pytest
 import setuptools
 from catkin_pkg.package import parse_package
+from dcur_interfaces.srv import DescribeEnv
 
-from tests.conftest import ROOT
+from tests.helpers.proctools import ProcessGroup
+from tests.helpers.project import ROOT
+from tests.helpers.rosclient import call, ros_client
 
 NODES_DIR = ROOT / "nodes"
+PACKAGE_DIR = NODES_DIR / "dcur_nodes"
 NODES = {"simulator", "logger", "teacher", "player", "student", "policy"}
+TRANSPORT = {"clients", "feed", "flow", "integrity", "waitset"}
+COLCON = Path(sys.executable).parent / "colcon"
 
 
-def _setup_kwargs(run_name: str = "__main__") -> dict | None:
-    """The keyword arguments nodes/setup.py hands to setup(), captured as colcon does; None if not called."""
+def _setup_kwargs() -> dict | None:
+    """The keyword arguments nodes/setup.py hands to setup(), run from nodes/ as colcon runs it."""
     captured: list[dict] = []
     real = setuptools.setup
     setuptools.setup = lambda **kwargs: captured.append(kwargs)
+    cwd = Path.cwd()
+    os.chdir(NODES_DIR)
     try:
-        runpy.run_path(str(NODES_DIR / "setup.py"), run_name=run_name)
+        runpy.run_path(str(NODES_DIR / "setup.py"), run_name="__main__")
     finally:
+        os.chdir(cwd)
         setuptools.setup = real
     return captured[0] if captured else None
 
@@ -55,7 +65,7 @@ def _console_scripts(setup_kwargs: dict) -> dict[str, str]:
 def _main_def(module: str) -> ast.FunctionDef:
     package, _, name = module.partition(".")
     assert package == "dcur_nodes", module
-    path = NODES_DIR / f"{name}.py"
+    path = PACKAGE_DIR / f"{name}.py"
     assert path.is_file(), f"{module} has no file {path}"
     tree = ast.parse(path.read_text(), filename=str(path))
     mains = [n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "main"]
@@ -69,6 +79,7 @@ def test_package_xml_is_a_valid_ament_python_package(package):
     assert package.package_format == 3
     assert package.get_build_type() == "ament_python"
     assert {d.name for d in package.exec_depends} == {"rclpy", "std_msgs", "dcur_interfaces", "python3-numpy"}
+    assert {d.name for d in package.test_depends} == {"ament_flake8", "ament_pep257", "python3-pytest"}
     # dcur_ros has no rosdep key; the package says it is installed with pip instead.
     assert "pip" in package.description and "dcur_ros" in package.description
 
@@ -100,14 +111,30 @@ def test_node_mains_run_without_arguments(setup_kwargs):
 
 def test_setup_py_is_ament_python_style(setup_kwargs):
     assert setup_kwargs["name"] == "dcur_nodes"
-    assert setup_kwargs["package_dir"] == {"dcur_nodes": "."}
-    assert setup_kwargs["packages"] == ["dcur_nodes"]
+    assert "package_dir" not in setup_kwargs, "the package folder is nodes/dcur_nodes, found by find_packages"
+    assert sorted(setup_kwargs["packages"]) == ["dcur_nodes", "dcur_nodes.transport"]
+    assert "cmdclass" not in setup_kwargs
     data_files = dict(setup_kwargs["data_files"])
     assert data_files["share/ament_index/resource_index/packages"] == ["resource/dcur_nodes"]
     assert data_files["share/dcur_nodes"] == ["package.xml"]
     for files in data_files.values():
         for rel in files:
             assert (NODES_DIR / rel).is_file(), rel
+
+
+def test_layout_is_that_of_ros2_examples():
+    """Nodes in nodes/dcur_nodes/, transport helpers in their own subpackage, linters in nodes/test/."""
+    assert {p.stem for p in PACKAGE_DIR.glob("*.py")} == NODES | {"__init__", "common"}
+    assert {p.stem for p in (PACKAGE_DIR / "transport").glob("*.py")} == TRANSPORT | {"__init__"}
+    assert {p.name for p in NODES_DIR.glob("*.py")} == {"setup.py"}
+    assert {p.name for p in (NODES_DIR / "test").glob("test_*.py")} == {"test_flake8.py", "test_pep257.py"}
+
+
+def test_root_pyproject_maps_the_same_package_folder():
+    """`pip install -e .` and colcon must import the same files as `dcur_nodes`."""
+    tool = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    assert tool["package-dir"]["dcur_nodes"] == "nodes/dcur_nodes"
+    assert {"dcur_nodes", "dcur_nodes.transport"} <= set(tool["packages"])
 
 
 def test_setup_cfg_puts_scripts_where_ros2_run_looks():
@@ -124,8 +151,8 @@ def test_versions_agree(setup_kwargs, package):
     assert interfaces.version == package.version
 
 
-def test_built_package_has_every_node_module_and_not_setup_py(tmp_path: Path):
-    """What colcon installs: setup.py's build_py, run as colcon runs it, from inside nodes/."""
+def test_built_package_has_every_module_and_nothing_else(tmp_path: Path):
+    """What a plain colcon build installs: setup.py's build_py, run from inside nodes/."""
     out = tmp_path / "lib"
     result = subprocess.run(
         [sys.executable, "setup.py", "-q", "build_py", "--build-lib", str(out)],
@@ -135,12 +162,44 @@ def test_built_package_has_every_node_module_and_not_setup_py(tmp_path: Path):
         timeout=120,
     )
     assert result.returncode == 0, result.stdout + result.stderr
-    built = {p.name for p in (out / "dcur_nodes").glob("*.py")}
-    expected = {p.name for p in NODES_DIR.glob("*.py")} - {"setup.py"}
+    built = {str(p.relative_to(out)) for p in out.rglob("*.py")}
+    expected = {str(p.relative_to(NODES_DIR)) for p in PACKAGE_DIR.rglob("*.py")}
     assert built == expected
-    assert {f"{name}.py" for name in NODES} <= built
+    assert {f"dcur_nodes/{name}.py" for name in NODES} <= built
 
 
-def test_importing_setup_as_a_module_does_nothing():
-    """The root wheel maps nodes/ to dcur_nodes, so it ships dcur_nodes/setup.py: its import must be inert."""
-    assert _setup_kwargs(run_name="dcur_nodes.setup") is None
+def _sourced(workspace: Path, command: str) -> list[str]:
+    """`command` run as a user runs it: in bash, after sourcing the workspace's local_setup.bash."""
+    return ["bash", "-c", f'source "{workspace}/install/local_setup.bash" && {command}']
+
+
+@pytest.mark.timeout(120)
+def test_colcon_symlink_install_runs_the_simulator_in_a_namespace(tmp_path: Path, processes: ProcessGroup):
+    """colcon build --symlink-install, then the installed lib/dcur_nodes/simulator under -r __ns:=..."""
+    workspace = tmp_path / "ws"
+    workspace.mkdir()
+    build = subprocess.run(
+        [str(COLCON), "--log-base", "log", "build", "--symlink-install", "--base-paths", str(NODES_DIR)],
+        cwd=workspace, env=processes.env, capture_output=True, text=True, timeout=90,
+    )
+    assert build.returncode == 0, build.stdout + build.stderr
+    assert "1 package finished" in build.stdout, build.stdout
+    executable = workspace / "install" / "dcur_nodes" / "lib" / "dcur_nodes" / "simulator"
+    assert os.access(executable, os.X_OK), sorted(p.name for p in executable.parent.iterdir())
+
+    imported = subprocess.run(
+        _sourced(workspace, f'"{sys.executable}" -c "import dcur_nodes; print(dcur_nodes.__file__)"'),
+        env=processes.env, capture_output=True, text=True, timeout=30,
+    )
+    module = Path(imported.stdout.strip())
+    assert module.is_relative_to(workspace), f"dcur_nodes came from {module}, not the workspace"
+    assert module.resolve() == PACKAGE_DIR / "__init__.py", "a symlink install links back to the sources"
+
+    processes.start("installed_simulator", _sourced(
+        workspace, f'exec "{executable}" --ros-args -r __ns:=/colcon_ws/run1 -p env_id:=Pendulum-v1'))
+    with ros_client("colcon_client") as (node, executor):
+        describe = node.create_client(DescribeEnv, "/colcon_ws/run1/sim/describe")
+        spec = call(node, executor, describe, DescribeEnv.Request(), timeout=60)
+        assert (spec.env_id, spec.observation_dim, spec.action_dim) == ("Pendulum-v1", 3, 1)
+        assert not node.create_client(DescribeEnv, "/sim/describe").wait_for_service(timeout_sec=1.0), \
+            "the simulator must serve only in the namespace it was given"

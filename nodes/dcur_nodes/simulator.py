@@ -1,19 +1,13 @@
-"""The simulator node: a gymnasium environment answering reset and step requests.
+"""The simulator node: a gymnasium environment answering reset, step and act requests.
 
-Training steps (service `sim/step`) are published on `transitions`, with a gap-free
-index, and finished episodes on `episodes`. A second environment, seeded apart,
-answers `sim/eval/reset` and `sim/eval/step` for test episodes; it is never
-published, so evaluation cannot disturb the training episodes or their index.
-`sim/describe` tells the spaces. All names are relative: they resolve in the node's
-namespace (`--ros-args -r __ns:=/lab/run3`). Parameters: see `dcur node simulator --help`.
-
-Nothing it publishes is lost: every transition and episode is kept until the logger
-acknowledges it, and sent again when the logger asks or rematches
-(`dcur_nodes.flow.RetainedPublisher`; the protocol is in `dcur_nodes.logger`).
-
-The node serves its services through `dcur_nodes.waitset.serve_services` (`serve`):
-from a wait set that holds only them where rclpy allows, instead of
-`executor.spin_once` per request, with the executor as the fallback.
+Training steps (`sim/step`, or a segment of them with `sim/act`) are published on
+`transitions` with a gap-free index, finished episodes on `episodes`; both are kept until
+the logger acknowledges them (`dcur_nodes.transport.flow.RetainedPublisher`). A second
+environment, seeded apart, answers `sim/eval/{reset,step}` and is never published.
+`sim/describe` tells the spaces. All names are relative to the node's namespace
+(`--ros-args -r __ns:=/lab/run3`). Requests are served from a wait set of the node's
+services where rclpy allows (`dcur_nodes.transport.waitset.serve_services`), with the
+executor as the fallback. Parameters: see `dcur node simulator --help`.
 """
 
 from __future__ import annotations
@@ -26,6 +20,8 @@ import rclpy
 from dcur_interfaces.msg import EpisodeResult as EpisodeResultMsg
 from dcur_interfaces.msg import Transition as TransitionMsg
 from dcur_interfaces.srv import ActEnv, DescribeEnv, ResetEnv, StepEnv
+from rclpy.node import Node
+
 from dcur_nodes.common import (
     StopFlag,
     declare_parameters,
@@ -34,10 +30,8 @@ from dcur_nodes.common import (
     shutdown_ros,
     warn_undeclared,
 )
-from dcur_nodes.flow import RetainedPublisher
-from dcur_nodes.waitset import serve_services
-from rclpy.node import Node
-
+from dcur_nodes.transport.flow import RetainedPublisher
+from dcur_nodes.transport.waitset import serve_services
 from dcur_ros.acting import Segment, SegmentServer
 from dcur_ros.errors import DcurError, InvalidAction
 from dcur_ros.launch.nodes import SIMULATOR
@@ -137,7 +131,7 @@ class SimulatorNode(Node):
                 publisher.publish(number, as_message(payload))
 
     def _act_train(self, request: ActEnv.Request, response: ActEnv.Response):
-        """A segment of training steps (`dcur_ros.acting`), each published as `sim/step` publishes it."""
+        """Act a segment of training steps (`dcur_ros.acting`), each published as `sim/step` publishes it."""
         segment = Segment(first_step=request.first_step, steps=request.steps,
                           start_steps=request.start_steps, episode_length=request.episode_length,
                           max_episode_length=request.max_episode_length)
@@ -211,7 +205,7 @@ class PublishingTrainEnv:
 
 
 def as_message(payload):
-    """The message to publish for an outbox entry: a Transition or EpisodeResult converted, else itself."""
+    """Return the message to publish for an outbox entry: a Transition or EpisodeResult converted, else it."""
     if isinstance(payload, Transition):
         return fill_transition(TransitionMsg(), payload)
     if isinstance(payload, EpisodeResult):

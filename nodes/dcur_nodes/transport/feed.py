@@ -1,24 +1,13 @@
 """`PlayerFeed`: the student's side of the player protocol (a `StudentData`).
 
-It learns N, the curriculum and the refresh schedule from the player's latched
-`PlayerInfo` (refusing a player that plays another curriculum or schedule, data of
-other dims, or that is taken), announces each refresh step on `student/progress`
-(relative to the node's namespace, like every name of the protocol), and spins until
-the player's window for that step and every batch below its `high` have arrived. As
-soon as they have, it announces the next refresh step, so that its data travels while
-the student trains on this one (the student samples only inside its current window).
-Batches are taken as raw CDR and decoded with numpy straight into `TeacherData`, whose
-`append` rejects gaps and duplicates.
-
-Nothing is lost when the student stalls (the player's docstring has the protocol): the
-feed acknowledges every batch on `student/received` (latched), drops a batch it already
-holds (a re-sent one), asks the player to send again from the first missing index on a
-gap (`student/resend`), and repeats its step announcement when no answer came for
-`REANNOUNCE_S`. After a stall of this process (`dcur_nodes.flow.StallWatch`) the DDS
-liveliness of the player, or its match, may be gone for a moment until discovery runs
-again: then the feed waits up to `PLAYER_LOST_GRACE_S` for the player to come back
-before it calls it stopped (a player that dies while this process runs is still
-noticed within its liveliness lease).
+It checks the player's latched `PlayerInfo` (same curriculum, schedule and dims, not
+taken), announces each refresh step on `student/progress`, and spins until that step's
+window and every batch below its `high` have arrived, announcing the next step at once so
+its data travels while the student trains. Batches are decoded with numpy straight into
+`TeacherData`, whose `append` rejects gaps and duplicates. Flow control: it acknowledges
+on `student/received`, asks for a resend on a gap (`student/resend`), repeats an
+unanswered announcement after `REANNOUNCE_S`, and after a stall of this process waits up
+to `PLAYER_LOST_GRACE_S` for the player's liveliness to come back (docs/reliability.md).
 """
 
 from __future__ import annotations
@@ -29,15 +18,15 @@ from pathlib import Path
 
 import numpy as np
 from dcur_interfaces.msg import CurriculumWindow, PlayerInfo, StudentProgress, TransitionBatch
-from dcur_nodes.common import LATCHED_QOS, LOSSLESS_QOS, StopFlag
-from dcur_nodes.flow import StallWatch
-from dcur_nodes.integrity import guarded_subscription
-from dcur_nodes.player import INFO_QOS, WINDOW_QOS, PlayerTopics
 from rclpy.event_handler import QoSLivelinessChangedInfo, SubscriptionEventCallbacks
 from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
 from std_msgs.msg import UInt64
 
+from dcur_nodes.common import LATCHED_QOS, LOSSLESS_QOS, StopFlag
+from dcur_nodes.player import INFO_QOS, WINDOW_QOS, PlayerTopics
+from dcur_nodes.transport.flow import StallWatch
+from dcur_nodes.transport.integrity import guarded_subscription
 from dcur_ros.buffers import TeacherData
 from dcur_ros.cohort.schedule import curricula_spec, parse_curricula, union_schedule
 from dcur_ros.errors import ContinuityError, DcurError, NodeDied
@@ -117,7 +106,7 @@ class PlayerFeed:
         """Refresh steps `window` has answered."""
 
         liveliness = SubscriptionEventCallbacks(liveliness=self._on_liveliness)
-        # Only the run's player may feed this student (dcur_nodes.integrity); an intruder fails the feed.
+        # Only the run's player may feed this student (transport.integrity); an intruder fails the feed.
         # Windows and batches must come from the node whose info the feed took.
         info_sub, info_guard = guarded_subscription(
             node, PlayerInfo, self.topics.info, self._on_info, INFO_QOS, "player", on_error=self._on_intruder,
@@ -180,7 +169,7 @@ class PlayerFeed:
     # ------------------------------------------------------------------ StudentData
 
     def window(self, t: int) -> tuple[int, int]:
-        """The window [low, high) at student step t; every index below high has arrived."""
+        """Return the window [low, high) at student step t, once every index below high has arrived."""
         step = self.schedule.refresh_step(t)
         if step == self._step:
             return self._window
@@ -346,4 +335,3 @@ class PlayerFeed:
         for subscription in self._subscriptions:
             self.node.destroy_subscription(subscription)
         self.node.destroy_publisher(self.progress_pub)
-

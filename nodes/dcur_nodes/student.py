@@ -1,23 +1,14 @@
 """The student node: the student loop of `dcur_ros.learn`, fed by a player node.
 
-Teacher data arrives from the curriculum-gated player (`dcur_nodes.feed.PlayerFeed`);
-online steps (parameter `online` > 0) go to the student's own simulator (`sim/...` in
-the node's namespace), never the teacher's. The test episodes run, by default
-(`evaluator: local`), on a copy of that simulator's test environment built here from
-`sim/describe`, with the same results as its `sim/eval/*` services and no round trip
-per test step (`evaluator: simulator` uses the services). It rebuilds the
-run (`dcur_ros.run.LearnRun`) from its parameters and writes the same run files as
-`dcur learn --in-process`. Parameters: see `dcur node student --help`.
-
-With the `cohort` parameter (its members as JSON) one node hosts a whole cohort
-(`dcur_ros.run.LearnCohort`): its player plays the members' curricula (`curriculum` is
-them joined by ';') and releases by their union, each member samples its own window, and
-member i steps online on its own simulator, `m<i>/sim/...` below this node's namespace,
-and tests on a local copy of its test environment (or on `m<i>/sim/eval/*`). Each
-member writes the files of `dcur learn --in-process` for that cohort, and the node
-checkpoints the cohort every `checkpoint_every` epochs to OUT/checkpoint as in-process
-(`dcur_ros.results.cohort_resume`); with `resume` it continues that checkpoint, its
-members' simulators restored by the launcher and their local test environments here.
+Teacher data comes from the curriculum-gated player (`dcur_nodes.transport.feed.PlayerFeed`);
+online steps (`online` > 0) go to the student's own simulator (`sim/...` in the node's
+namespace), and test episodes run on a local copy of its test environment (`evaluator:
+local`) or on its `sim/eval/*` services. It rebuilds the `LearnRun` from its parameters and
+writes the same run files as `dcur learn --in-process`. With the `cohort` parameter (its
+members as JSON) one node hosts a whole `LearnCohort`: member i steps on its own simulator
+under `m<i>/`, samples its own window of the player's union, and the node checkpoints the
+cohort as in-process does (`dcur_ros.results.cohort_resume`). Parameters: see
+`dcur node student --help`.
 """
 
 from __future__ import annotations
@@ -28,11 +19,11 @@ import sys
 from pathlib import Path
 
 import rclpy
-from dcur_nodes.clients import SimulatorClient, make_test_env, services_evaluate_inline
-from dcur_nodes.common import StopFlag, declare_run_parameters, require, run_node, shutdown_ros
-from dcur_nodes.feed import PlayerFeed
 from rclpy.node import Node
 
+from dcur_nodes.common import StopFlag, declare_run_parameters, require, run_node, shutdown_ros
+from dcur_nodes.transport.clients import SimulatorClient, make_test_env, services_evaluate_inline
+from dcur_nodes.transport.feed import PlayerFeed
 from dcur_ros.cohort.schedule import parse_curricula
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord
@@ -64,7 +55,7 @@ class StudentNode(Node):
             raise DcurError(f"the simulator has {env_id}, the student's parameter env_id is {self.env_id}")
 
     def run_for(self, env_id: str, bag: str) -> LearnRun:
-        """The run these parameters describe, on `env_id`, from the player's `bag`."""
+        """Return the run these parameters describe, on `env_id`, from the player's `bag`."""
         return LearnRun(bag=Path(str(self.values["bag"]) or bag), curriculum=self.curriculum,
                         config=self.config, out=self.out, online_percent=self.online, env_id=env_id,
                         ros=True, namespace=self.get_namespace(), overwrite=bool(self.values["overwrite"]),
@@ -72,9 +63,8 @@ class StudentNode(Node):
                         checkpoint_every=int(self.values["checkpoint_every"]),
                         resume=bool(self.values["resume"]), evaluation=str(self.values["evaluation"]))
 
-
     def cohort_for(self, env_id: str, bag: str) -> LearnCohort:
-        """The cohort these parameters describe (member i: the i-th entry of the cohort parameter)."""
+        """Return the cohort these parameters describe (member i: the i-th entry of `cohort`)."""
         try:
             entries = json.loads(str(self.values["cohort"]))
             curricula = [str(e["curriculum"]) for e in entries]

@@ -1,43 +1,15 @@
 """Waiting on a service client or a node's services without `executor.spin_once` per call.
 
-Why the fast path exists: every `executor.spin_once` (and so every slice of
-`spin_until_future_complete`) rebuilds an rcl wait set over every entity of every node
-of the executor (the parameter services, all clients, subscriptions, guard
-conditions), enters each entity's handle, makes a timeout timer when a timeout is
-given, and runs what is ready as a task; a client's future additionally has its done
-callbacks scheduled as a task for a further spin. For a simulator answering one small
-request per environment step that bookkeeping was most of a round trip's cost.
-
-The fast path uses rclpy's private C extension
-(`rclpy.impl.implementation_singleton.rclpy_implementation`) directly:
-
-- `ResponseWaiter.wait`: a wait set holding only the one client, built once per
-  client, waited on in slices; the response is taken and handed to the request's
-  future exactly as the executor's `_take_client` does.
-- `serve_services`: a wait set of only the node's services (rebuilt when they change);
-  each request is taken, answered by the service's callback and its response sent, and
-  then `after_response()` runs (the simulator publishes what the step deferred, so the
-  caller gets its answer before the simulator publishes). The executor still spins once
-  (timeout 0) when the services are idle and every `SPIN_EVERY` requests, for whatever
-  else the node has.
-
-The public path does the same with the public API only: `ResponseWaiter.wait` runs
-`executor.spin_once` (at most `PUBLIC_SLICE_S` each) until the future is done (not
-`spin_until_future_complete`, which measured several times slower per call), and
-`serve_services` runs `executor.spin_once(timeout)` in a loop and calls
-`after_response()` after each (the executor sends a response as soon as its callback
-returns, so the order on every topic is the same as on the fast path). Stop flags,
-timeouts and error messages are the same on both paths.
-
-Which path is used is decided once per process (`fast_path_status`): the fast path
-only when the installed rclpy's distribution version is within `KNOWN_GOOD_VERSIONS`
-and the private attributes are there with the call signatures this module uses
-(`private_api_problem`). The environment variable `DCUR_RCLPY_FAST_PATH` overrides:
-
-- unset, empty or `auto`: that check decides;
-- `0`: always the public path;
-- `1`: always the fast path; `FastPathUnavailable` is raised, with the reason, when
-  the check fails.
+Each `spin_once` rebuilds a wait set over every entity of every node of the executor,
+which was most of a round trip's cost for a simulator answering one small request per
+step. The fast path uses rclpy's private C extension directly: `ResponseWaiter.wait` waits
+on a wait set of only its client, `serve_services` on one of only the node's services and
+runs `after_response()` once each response is sent. The public path does the same with
+`executor.spin_once`. Which path runs is decided once per process (`fast_path_status`):
+the fast path only on rclpy versions in `KNOWN_GOOD_VERSIONS` whose private API has the
+expected shape (`private_api_problem`); `DCUR_RCLPY_FAST_PATH=0` forces the public path,
+`1` the fast path (`FastPathUnavailable` if it cannot). Details: docs/ROS.md, "The service
+fast path".
 """
 
 from __future__ import annotations
@@ -98,7 +70,7 @@ class FastPathUnavailable(RuntimeError):
 
 
 def rclpy_version() -> str | None:
-    """The installed rclpy distribution's version, or None when no distribution is found."""
+    """Return the installed rclpy distribution's version, or None when no distribution is found."""
     for name in RCLPY_DISTRIBUTIONS:
         with contextlib.suppress(importlib.metadata.PackageNotFoundError):
             return importlib.metadata.version(name)
@@ -121,7 +93,7 @@ def version_problem(version: str | None) -> str | None:
 
 
 def _parameter_count(function: object) -> int | None:
-    """The number of parameters in a pybind11 function's signature line, or None."""
+    """Count the parameters in a pybind11 function's signature line; None if it has none."""
     doc = getattr(function, "__doc__", None) or ""
     first = doc.strip().splitlines()[0] if doc.strip() else ""
     match = re.match(r"^\w+\((.*)\)\s*->", first)

@@ -1,30 +1,16 @@
-"""The teacher node: the TD3/SAC online loop of `dcur_ros.teach`, driving a simulator.
+"""The teacher node: the TD3/SAC online loop of `dcur_ros.teach`, driving a simulator node.
 
-It drives the simulator node's training environment through `ActingSimulatorClient`:
-the steps between two updates go in one `sim/act` call, the simulator acting with a copy
-of the policy and the loop's random streams (`dcur_ros.acting`; the same transitions as
-step by step, with one round trip per segment). With `segments: false` every step is a
-`sim/step` call (`SimulatorClient`), so a real robot's driver with only `sim/step` could
-stand in; a simulator that offers no `sim/act` is stepped that way too, whatever `segments` says.
-The test episodes run, by
-default (`evaluator: local`), on a copy of the simulator's test environment in this
-process, built from `sim/describe` (same id, seed, limit and clipping, so the same
-results as over the services, with no round trip per test step); `evaluator:
-simulator` runs them on the node's `sim/eval/*` services instead. The simulator
-publishes every transition (the logger records them); this node publishes the
-per-epoch evaluations on `evaluations`, and writes the same run files as
-`dcur teach --in-process`: it rebuilds the run (`dcur_ros.run.TeachRun`) from its
-parameters and hands it to the shared loop.
-Parameters (algo, out, train.*, td3.* or sac.*): see `dcur node teacher --help`.
-
-With `wait_for_logger` nothing the run produces is lost (`dcur_nodes.logger` explains
-the protocol): the teacher never steps more than `logger_window` transitions (or
-episodes) ahead of what the logger has acknowledged on disk, keeps its evaluations
-until they are acknowledged (and sends them again when asked), waits for the logger
-before each checkpoint, and finishes only when everything, the last evaluation
-included, is on disk. With `resume` it continues from OUT/checkpoint; the simulator
-must have been restored from the same checkpoint (its `restore` parameter) and the
-logger must continue the bag (`append`).
+The steps between two updates go to the simulator in one `sim/act` call, acted there with a
+copy of the policy and the loop's random streams (`dcur_ros.acting`: the same transitions
+as step by step). With `segments: false`, or a simulator without `sim/act` (a robot's
+driver), each step is a `sim/step` call. Test episodes run on a local copy of the
+simulator's test environment (`evaluator: local`) or on its `sim/eval/*` services
+(`evaluator: simulator`), with the same results. It rebuilds the `TeachRun` from its
+parameters, publishes the per-epoch evaluations on `evaluations`, and writes the same run
+files as `dcur teach --in-process`. With `wait_for_logger` it stays within `logger_window`
+of the logger's acknowledgements and ends only when everything is on disk
+(docs/reliability.md). Parameters (algo, out, train.*, td3.* or sac.*): see
+`dcur node teacher --help`.
 """
 
 from __future__ import annotations
@@ -34,7 +20,8 @@ from pathlib import Path
 
 import rclpy
 from dcur_interfaces.msg import EvaluationResult as EvaluationResultMsg
-from dcur_nodes.clients import ActingSimulatorClient, SimulatorClient, make_test_env, services_evaluate_inline
+from rclpy.node import Node
+
 from dcur_nodes.common import (
     StopFlag,
     declare_run_parameters,
@@ -43,9 +30,13 @@ from dcur_nodes.common import (
     run_node,
     shutdown_ros,
 )
-from dcur_nodes.flow import LoggerWindow, RetainedPublisher
-from rclpy.node import Node
-
+from dcur_nodes.transport.clients import (
+    ActingSimulatorClient,
+    SimulatorClient,
+    make_test_env,
+    services_evaluate_inline,
+)
+from dcur_nodes.transport.flow import LoggerWindow, RetainedPublisher
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord
 from dcur_ros.launch.nodes import TEACHER
@@ -55,8 +46,7 @@ from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition
 
 
 class EvaluationPublisher:
-    """The teacher's `TransitionSink` over ROS: transitions and episodes are already
-    published by the simulator, so only evaluations go out from here."""
+    """The teacher's `TransitionSink` over ROS: evaluations; the simulator publishes the rest."""
 
     def __init__(self, node: Node) -> None:
         self.publisher = RetainedPublisher(node, EvaluationResultMsg, "evaluations", "evaluations")
@@ -80,7 +70,7 @@ class TeacherNode(Node):
         self.resume = bool(self.values["resume"])
 
     def run_for(self, env_id: str) -> TeachRun:
-        """The run these parameters describe, on the simulator's environment `env_id`."""
+        """Return the run these parameters describe, on the simulator's environment `env_id`."""
         expected = str(self.values["env_id"])
         if expected and expected != env_id:
             raise DcurError(f"parameter env_id is {expected}, but the simulator runs {env_id}")

@@ -1,21 +1,13 @@
-"""A simulator node seen through the `EnvPort` interface, so the loops of `dcur_ros`
-drive it exactly as they drive an in-process `Simulator`.
+"""Service clients of the simulator node, seen through the `EnvPort` interface.
 
-A call waits through `dcur_nodes.waitset.ResponseWaiter`: on rclpy versions known to
-work, on a small wait set that holds only its own client (taking the response itself)
-instead of spinning the caller's executor, whose `spin_once` costs most of a round
-trip; otherwise, or with `DCUR_RCLPY_FAST_PATH=0`, by spinning the executor. Other
-callbacks of the node run whenever its executor spins next (all of its subscriptions
-are reliable and keep their messages until then).
-
-Given a `dcur_nodes.flow.LoggerWindow` (`flow`), a training client holds each step
-back until the logger is less than the window behind, and counts what it produced.
-
-After this process stalled for `RESYNC_AFTER_STALL_S` or more (SIGSTOP, say; see
-`dcur_nodes.flow.StallWatch`), DDS may drop and then rediscover the simulator (its
-participant lease, 20 s by default, ran out meanwhile). A request sent in between is
-lost, and a step cannot simply be sent again (the simulator may have taken it). So the
-next call first waits for the service to be lost and found again (`_resync`).
+The loops of `dcur_ros` drive a simulator node through these exactly as they drive an
+in-process `Simulator`. A call waits through `dcur_nodes.transport.waitset.ResponseWaiter`
+(a wait set of its own client where rclpy allows, else the executor). Given a
+`LoggerWindow` (`flow`), a training client holds each step back until the logger is less
+than the window behind. After this process stalled for `RESYNC_AFTER_STALL_S` or more, DDS
+may have dropped and rediscovered the simulator, losing a request sent in between; a step
+cannot simply be sent again, so the next call first waits for the service to be lost and
+found again (`_resync`).
 """
 
 from __future__ import annotations
@@ -27,12 +19,12 @@ from typing import Any
 import numpy as np
 import rclpy
 from dcur_interfaces.srv import ActEnv, DescribeEnv, ResetEnv, StepEnv
-from dcur_nodes.common import StopFlag, transition_from_msg
-from dcur_nodes.flow import LoggerWindow, StallWatch
-from dcur_nodes.integrity import require_one_server
-from dcur_nodes.waitset import ResponseWaiter
 from rclpy.node import Node
 
+from dcur_nodes.common import StopFlag, transition_from_msg
+from dcur_nodes.transport.flow import LoggerWindow, StallWatch
+from dcur_nodes.transport.integrity import require_one_server
+from dcur_nodes.transport.waitset import ResponseWaiter
 from dcur_ros.acting import (
     MAX_SEGMENT_STEPS,
     Segment,
@@ -84,7 +76,7 @@ class SimulatorClient:
         self._stalls_seen = self._stall_watch.stalls
         self._last_call = time.monotonic()
         self.fast_path = self._waiter.fast
-        """Whether responses are taken from a private wait set (see `dcur_nodes.waitset`)."""
+        """Whether responses are taken from a private wait set (see `dcur_nodes.transport.waitset`)."""
         for client in (self._describe, self._reset, self._step):
             if not client.wait_for_service(timeout_sec=SERVICE_WAIT_S):
                 raise NodeDied(f"{self.name}: service {client.srv_name} not found in {SERVICE_WAIT_S:.0f} s")
@@ -245,7 +237,7 @@ class ActingSimulatorClient(SimulatorClient):
 
 
 def local_test_env(simulator: SimulatorClient):
-    """The simulator node's test environment, built here from its description (no round trips).
+    """Build the simulator node's test environment here, from its description (no round trips).
 
     Same id, seed (+ EVAL_SEED_OFFSET), episode limit and action clipping as the node's
     `sim/eval` environment, so test episodes give the same results as over the
@@ -267,7 +259,7 @@ EVALUATORS = ("local", "simulator")
 
 def make_test_env(node: Node, executor: rclpy.executors.Executor, stop: StopFlag, evaluator: str,
                   prefix: str = ""):
-    """The test environment `evaluator` names: local (a copy built here) or the simulator's sim/eval/*.
+    """Return the test environment `evaluator` names: local (a copy built here) or the simulator's sim/eval/*.
 
     Local test episodes give the same results as the services, with no round trip per step.
     """

@@ -152,7 +152,7 @@ def warn_undeclared(node: Node) -> None:
 
 
 def require(values: dict[str, Any], name: str, node: str) -> Any:
-    """The value of a required string parameter; DcurError when it is empty."""
+    """Return a required string parameter's value; DcurError when it is empty."""
     value = values[name]
     if value in ("", None):
         raise DcurError(f"node {node} needs the parameter {name} (-p {name}:=... or a --params-file)")

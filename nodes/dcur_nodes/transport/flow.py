@@ -1,19 +1,14 @@
 """Flow control between producers and the logger: what is kept until acknowledged, and the window.
 
-The protocol is explained in `dcur_nodes.logger`. This module holds its producer side:
+The producer side of the protocol in docs/reliability.md, "Flow control":
 
-* `RetainedPublisher`: publishes a stream with sequence numbers, keeps every message
-  the logger has not acknowledged yet (at most `capacity`), and publishes them again
-  when the logger asks (`logger/resend/<stream>`) or when the publisher matches a
-  reader anew (the logger's rematch after a DDS lease expiry). Used by the simulator
-  (transitions, episodes) and the teacher (evaluations).
-* `LoggerWindow`: the driver's side (the teacher). It follows the logger's
-  acknowledgements and holds the producer back: no step is taken while W transitions
-  or W episodes are unacknowledged; `wait_until` waits for a position (a checkpoint,
-  the end of the run).
+* `RetainedPublisher` publishes a stream with sequence numbers, keeps what the logger has
+  not acknowledged (at most `capacity`), and publishes it again when the logger asks
+  (`logger/resend/<stream>`) or when the publisher matches a reader anew.
+* `LoggerWindow` holds the driver (the teacher) back: no step while W transitions or W
+  episodes are unacknowledged; `wait_until` waits for a position (a checkpoint, the end).
 
-Acknowledgements only reach a node when its executor runs; both classes spin it
-themselves while they wait, and take whatever is queued without waiting otherwise.
+Acknowledgements reach a node only when its executor runs, so both spin it while they wait.
 """
 
 from __future__ import annotations
@@ -23,12 +18,12 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-from dcur_nodes.common import LATCHED_QOS, LOSSLESS_QOS, StopFlag
-from dcur_nodes.integrity import guarded_subscription
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
 from std_msgs.msg import UInt64
 
+from dcur_nodes.common import LATCHED_QOS, LOSSLESS_QOS, StopFlag
+from dcur_nodes.transport.integrity import guarded_subscription
 from dcur_ros.errors import NodeDied
 
 ACK_TOPICS = {
@@ -45,7 +40,7 @@ DEFAULT_CAPACITY = 8192
 
 
 def expected_after(stream: str, acknowledged: int) -> int:
-    """The first sequence number not covered by an acknowledgement of `acknowledged` messages."""
+    """Return the first sequence number not covered by an acknowledgement of `acknowledged` messages."""
     return acknowledged + 1 if stream == "evaluations" else acknowledged
 
 
@@ -246,7 +241,7 @@ class StallWatch:
 
     @classmethod
     def shared(cls) -> StallWatch:
-        """The process's one watch (started on first use)."""
+        """Return the process's one watch (started on first use)."""
         if cls._shared is None:
             cls._shared = cls()
         return cls._shared

@@ -1,32 +1,13 @@
 """One producer per stream: every stream a node reads is bound to the one publisher it expects.
 
-Namespaces keep runs apart by accident, not by intent: any program on the domain can
-publish on a run's topics. So each subscription the project reads (the logger's
-transitions, episodes and evaluations; the player's batches, window and info to the
-student; the student's progress and acknowledgements to the player; the logger's
-acknowledgements and resend requests to the producers) goes through a `StreamGuard`:
-
-* The stream is bound to one publisher, by its endpoint GID from the ROS graph: the one
-  on the topic when the first message comes, which must be in the receiving node's
-  namespace (the run's). When several are there already, the one of the expected node
-  (`simulator` for transitions, ...) in that namespace is taken and the others are
-  intruders.
-* A message is used only while the reader is matched with that one writer and no other
-  publisher is on the topic. Why not per message by its sender: rclpy 7.1.6 (the Jazzy
-  wheels on PyPI) gives a callback a MessageInfo of timestamps and sequence numbers only
-  (no publisher GID), so a message cannot be told apart from a forger's. What can be
-  known before any of a writer's data is taken is that the reader matched it (DDS takes
-  data only from matched writers; `get_publisher_count` asks the reader), and the graph
-  says who it is: node name, namespace, GID.
-* Another publisher is an intruder. The default (`intruders: fail`) raises
-  `IntruderError` with one line naming it (node, namespace, GID), and the node fails. With
-  `intruders: warn` the node logs it and drops every message of the stream while the
-  intruder is there; once it is gone, `on_clean` runs so that the receiver can ask the
-  producer to send again what was dropped (the flow control's resend).
-
-What this does not do: authenticate anyone. A program that starts before the run's own
-producer, in its namespace, is bound instead (the run then fails when the real producer
-appears, naming it); see docs/reliability.md.
+Any program on the domain can publish on a run's topics, so each subscription the project
+reads goes through a `StreamGuard`: the stream is bound, by endpoint GID from the ROS
+graph, to the publisher in the node's namespace (the expected node's when several are
+there), and a message is used only while the reader is matched with that one writer and no
+other publisher is on the topic. Another publisher is an intruder: `intruders: fail` (the
+default) raises `IntruderError` naming it, `intruders: warn` drops the stream's messages
+while it is there and then asks for a resend (`on_clean`). It does not authenticate anyone;
+the rules and their limits: docs/reliability.md, "One producer per stream".
 """
 
 from __future__ import annotations
@@ -79,7 +60,7 @@ def gid_text(gid: Any) -> str:
 
 
 def intruder_policy(node: Node) -> str:
-    """The node's `intruders` parameter (fail when it has none, as a test's own node)."""
+    """Return the node's `intruders` parameter (fail when it has none, as a test's own node)."""
     policy = str(node.get_parameter("intruders").value) if node.has_parameter("intruders") else "fail"
     if policy not in INTRUDER_POLICIES:
         raise DcurError(f"parameter intruders is fail or warn, got {policy!r}")
@@ -138,7 +119,7 @@ class StreamGuard:
                 for info in self.node.get_publishers_info_by_topic(self.topic)]
 
     def _settled(self, count: int) -> list[Endpoint]:
-        """The graph's publishers once it lists `count` of them, all named (or after NAME_WAIT_S)."""
+        """Return the graph's publishers once it lists `count` of them, all named (or after NAME_WAIT_S)."""
         deadline = time.monotonic() + NAME_WAIT_S
         while True:
             endpoints = self._endpoints()
@@ -167,7 +148,7 @@ class StreamGuard:
         return False
 
     def _choose(self, endpoints: list[Endpoint]) -> Endpoint | None:
-        """The producer among the topic's first publishers (None: none may be bound).
+        """Pick the producer among the topic's first publishers (None: none may be bound).
 
         The expected node in this namespace, if it publishes there; else the one publisher in this
         namespace (a stand-in: a robot's driver, a test's node), unless the expected node is up.
@@ -253,7 +234,7 @@ def guarded_subscription(node: Node, msg_type: Any, topic: str, callback: Callab
 
 
 def servers_of(node: Node, service: str) -> list[str]:
-    """The nodes (namespace/name) the graph lists as servers of `service` (resolved in `node`'s namespace)."""
+    """Return the nodes (namespace/name) the graph lists as servers of `service` (in `node`'s namespace)."""
     resolved = node.resolve_service_name(service)
     found = []
     for name, namespace in node.get_node_names_and_namespaces():
@@ -267,7 +248,7 @@ def servers_of(node: Node, service: str) -> list[str]:
 
 
 def require_one_server(node: Node, service: str, what: str) -> None:
-    """IntruderError when more than one server offers `service`: a client cannot tell whose answer it gets.
+    """Raise IntruderError when more than one server offers `service`: whose answer a client gets is unknown.
 
     `wait_for_service` returns once one server is seen; a second one's endpoints may be discovered
     a moment later. So the first check of each node watches the count for SERVER_SETTLE_S.

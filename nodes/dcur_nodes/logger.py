@@ -1,59 +1,15 @@
 """The logger node: records transitions, episodes and evaluations to an MCAP bag, losing nothing.
 
-It subscribes with reliable, keep-all delivery and takes the messages as raw CDR
-bytes, which go into the bag unchanged. Topic names are relative to the node's
-namespace; the bag always uses the canonical names /dcur/transitions, /dcur/episodes,
-/dcur/evaluations. Parameters: see `dcur node logger --help`.
-
-Why reliable keep-all QoS alone still lost data (measured: `dcur teach` over ROS,
-Pendulum-v1, 3 epochs of 2,000 steps, the logger stopped with SIGSTOP for 25 s: the
-teacher finished with 3,351 of 6,000 transitions recorded; the same run with a 12 s
-pause lost nothing). RELIABLE + KEEP_ALL promises delivery only to a *matched* reader,
-and under rmw_fastrtps a reader stays matched only while its participant is alive:
-
-* Fast DDS drops a remote participant whose announcements stop for its lease duration
-  (20 s by default). A stopped process announces nothing, so 20 s into the pause the
-  simulator's transitions writer unmatches the logger's reader, and every sample it
-  held for that reader counts as delivered (no reader is left to wait for).
-* When the logger runs again both sides rediscover each other and rematch, but the
-  topic is VOLATILE: a new match receives only samples written after it. The gap is
-  silent: the transport reports nothing, and the logger saw a clean stream that
-  simply stopped earlier (`dcur bag verify` passed a bag of the first 3,351).
-* Without the lease expiry a keep-all writer must keep every unacknowledged sample.
-  Fast DDS bounds that history (resource limits, 5,000 samples by default); a full
-  history makes `write` block for max_blocking_time and then fail (rmw_fastrtps turns
-  that into an error of `publish`), and a stalled reader's own keep-all history, its
-  socket buffers and the shared-memory port are bounded too (not reached in the
-  measurements above). "Keep all" means "keep all while the reader keeps up": a
-  producer that runs arbitrarily far ahead of its recorder needs unbounded memory
-  somewhere, or loses data.
-
-What is done instead (flow control with acknowledgements and repair, end to end):
-
-* Every stream carries a sequence number: transitions their index, episodes their
-  episode number, evaluations their epoch. The logger checks each against the next it
-  expects. A duplicate (a re-sent message) is dropped. A gap is seen the moment the
-  next message arrives: the logger asks the producer to send the stream again from the
-  first missing number (`logger/resend/<stream>`, std_msgs/UInt64) and drops what
-  follows until the gap is closed. A producer that cannot repair (nobody subscribes to
-  the resend topic), or a gap not closed within `repair_timeout` seconds, fails the
-  logger at once (exit 3; the bag is closed and what was written stays readable).
-* The logger acknowledges what is on disk: after each flush of the bag (every
-  `ack_every` messages and every 0.1 s) it publishes, latched, the counts of
-  transitions, episodes and evaluations written so far on `logger/recorded`,
-  `logger/episodes_recorded` and `logger/evaluations_recorded` (std_msgs/UInt64).
-* Producers keep what is not yet acknowledged (the simulator its transitions and
-  episodes, the teacher its evaluations) and send it again when asked, and when their
-  publisher matches a reader anew (the rematch after a lease expiry). The teacher
-  never steps more than a window W (`logger_window`, default 1,024) of transitions or
-  episodes ahead of the acknowledged counts, so what a producer keeps, and what any
-  DDS history holds, stays below W plus what is in flight, far under the transport's
-  limits; and at the end it waits until every transition, episode and evaluation is
-  acknowledged, the last evaluation included.
-
-SIGINT or SIGTERM closes the bag cleanly. With `append` the logger continues an
-existing closed bag (a resumed run): its counts start at the bag's and new messages go
-to a new storage file.
+It subscribes with reliable, keep-all delivery and writes the messages' raw CDR bytes into
+the bag unchanged, under the canonical names /dcur/transitions, /dcur/episodes and
+/dcur/evaluations whatever the run's namespace. Keep-all QoS alone loses data when a node
+stalls, so every stream is acknowledged end to end: the logger checks each message's
+sequence number, drops duplicates, asks for a resend at a gap (`logger/resend/<stream>`,
+failing if it is not repaired within `repair_timeout`), and after each flush publishes,
+latched, how much is on disk (`logger/*recorded`). The protocol and why it is needed:
+docs/reliability.md, "Flow control". SIGINT or SIGTERM closes the bag cleanly; with `append`
+it continues a closed bag in a new storage file (a resumed run). Parameters: see
+`dcur node logger --help`.
 """
 
 from __future__ import annotations
@@ -71,6 +27,9 @@ from dcur_interfaces.msg import EpisodeResult as EpisodeResultMsg
 from dcur_interfaces.msg import EvaluationResult as EvaluationResultMsg
 from dcur_interfaces.msg import Transition as TransitionMsg
 from dcur_interfaces.srv import DescribeEnv
+from rclpy.node import Node
+from std_msgs.msg import UInt64
+
 from dcur_nodes.common import (
     LATCHED_QOS,
     LOSSLESS_QOS,
@@ -81,11 +40,8 @@ from dcur_nodes.common import (
     shutdown_ros,
     warn_undeclared,
 )
-from dcur_nodes.flow import ACK_TOPICS, RESEND_TOPICS, expected_after
-from dcur_nodes.integrity import guarded_subscription, require_one_server
-from rclpy.node import Node
-from std_msgs.msg import UInt64
-
+from dcur_nodes.transport.flow import ACK_TOPICS, RESEND_TOPICS, expected_after
+from dcur_nodes.transport.integrity import guarded_subscription, require_one_server
 from dcur_ros import __version__
 from dcur_ros.bag.schema import EPISODES_TOPIC, EVALUATIONS_TOPIC, TRANSITIONS_TOPIC
 from dcur_ros.bag.writer import BagWriter
@@ -93,7 +49,7 @@ from dcur_ros.errors import DcurError
 from dcur_ros.launch.nodes import LOGGER
 from dcur_ros.messages import peek_transition, transition_dtype, transition_payload_size
 from dcur_ros.messages.checks import InvalidTransition, TransitionCheck
-from dcur_ros.run import spec_provenance
+from dcur_ros.provenance import spec_provenance
 from dcur_ros.transitions import EnvSpec
 
 EXIT_CONTINUITY = 3
@@ -109,12 +65,12 @@ STREAMS = {
     "evaluations": (EvaluationResultMsg, EVALUATIONS_TOPIC),
 }
 PRODUCERS = {"transitions": "simulator", "episodes": "simulator", "evaluations": "teacher"}
-"""The node each stream is expected from (in the logger's namespace); see dcur_nodes.integrity."""
+"""The node each stream is expected from (in the logger's namespace); see dcur_nodes.transport.integrity."""
 _WHAT = {"transitions": "transition index", "episodes": "episode number", "evaluations": "evaluation epoch"}
 
 
 def sequence_number(stream: str, data: bytes | memoryview) -> int:
-    """A raw CDR message's sequence number: transition index, episode number or evaluation epoch."""
+    """Return a raw CDR message's sequence number: transition index, episode number or epoch."""
     if len(data) < 12 or bytes(data[:2]) != b"\x00\x01":
         raise DcurError(f"raw {stream} message is not little-endian CDR")
     if stream == "transitions":
@@ -274,7 +230,7 @@ class LoggerNode(Node):
                                 row["action"], row["reward"], row["next_observation"])
 
     def _gap(self, state: Stream, got: int) -> None:
-        """A message beyond the next expected one: ask the producer to re-send, or fail."""
+        """Handle a message beyond the next expected one: ask the producer to re-send, or fail."""
         what = f"{_WHAT[state.name]} gap: expected {state.expected}, got {got}"
         if self.resend_pubs[state.name].get_subscription_count() == 0:
             self.error = f"{state.bag_topic}: {what} (no producer listens on {RESEND_TOPICS[state.name]} "
@@ -330,7 +286,7 @@ class LoggerNode(Node):
 
 
 def _dim(provenance: dict, key: str) -> int | None:
-    """A dimension the environment's description (or the given provenance) states; None: from the data."""
+    """Return the dimension the environment's description (or provenance) states; None: from the data."""
     try:
         return int(provenance[key])
     except (KeyError, TypeError, ValueError):

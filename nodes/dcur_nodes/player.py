@@ -1,37 +1,15 @@
 """The player node: replays a teacher bag to a student, gated by the data curriculum.
 
-Protocol (names relative to the node's namespace):
-
-* on start the player loads the bag and publishes, latched, a `PlayerInfo` on
-  `player/info`: N, the canonical curriculum spec, the refresh schedule (start_step,
-  refresh_every), the bag's dims and env id, and `released` = 0. After each answer it
-  publishes the info again with `released` > 0, so a second student sees that this
-  player is taken: one player serves one student run;
-* a student publishes `StudentProgress{step=t}` on `student/progress` before it starts
-  the block of updates at refresh step t: its feed announces a step as soon as the
-  previous one was answered, so that the data arrives while the student trains (no step
-  at or past the end of the student's clock);
-* the player answers with every not-yet-released index below high(t) as
-  `TransitionBatch` messages on `player/batches` (in order, in chunks), then
-  `CurriculumWindow{step=t, low, high, released, total, curriculum}` on
-  `player/window`. It never releases an index at or above the high of the latest
-  announced step.
-
-A cohort's player (one student node hosting many students, `dcur_ros.run.LearnCohort`)
-plays the members' curricula, given joined by ';' (`all;scale:c=1.1`): its window at a
-step is their union, (min low, max high), so it releases up to the largest member high
-and never past it; each member then samples only its own window.
-
-Flow control, so nothing is lost when the student stalls (see `dcur_nodes.logger` for
-why reliable keep-all QoS alone does not guarantee that): the student acknowledges,
-latched on `student/received` (std_msgs/UInt64), how many transitions it holds; the
-player never has more than `window` transitions released beyond that. It releases
-again from the acknowledged count when the student asks (`student/resend`, UInt64: the
-first missing index), when its batches publisher matches the student anew (after a
-DDS lease expiry), and when the student announces a step it already answered (the
-student repeats a request that got no answer), answering that step's window again.
-
-Parameters: see `dcur node player --help`.
+It publishes, latched, a `PlayerInfo` on `player/info` (N, curriculum, refresh schedule,
+dims; `released` > 0 once it has answered, so one player serves one student). For each
+`StudentProgress{step=t}` on `student/progress` it releases every index below high(t) as
+`TransitionBatch` messages on `player/batches`, then answers `CurriculumWindow` on
+`player/window`; it never releases past the high of the latest announced step. A cohort's
+player plays its members' curricula joined by ';' and releases by their union. Flow
+control: the student acknowledges on `student/received`, the player stays at most `window`
+transitions ahead and releases again on `student/resend`, on a rematch, or on a repeated
+announcement. The protocol: docs/ARCHITECTURE.md, "The gating protocol";
+docs/reliability.md, "Flow control". Parameters: see `dcur node player --help`.
 """
 
 from __future__ import annotations
@@ -42,6 +20,12 @@ from dataclasses import dataclass
 
 import rclpy
 from dcur_interfaces.msg import CurriculumWindow, PlayerInfo, StudentProgress, TransitionBatch
+from rclpy.duration import Duration
+from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.node import Node
+from rclpy.qos import LivelinessPolicy, QoSProfile
+from std_msgs.msg import UInt64
+
 from dcur_nodes.common import (
     LATCHED_QOS,
     LOSSLESS_QOS,
@@ -52,13 +36,7 @@ from dcur_nodes.common import (
     shutdown_ros,
     warn_undeclared,
 )
-from dcur_nodes.integrity import guarded_subscription
-from rclpy.duration import Duration
-from rclpy.event_handler import PublisherEventCallbacks
-from rclpy.node import Node
-from rclpy.qos import LivelinessPolicy, QoSProfile
-from std_msgs.msg import UInt64
-
+from dcur_nodes.transport.integrity import guarded_subscription
 from dcur_ros.cohort.schedule import curricula_spec, parse_curricula, union_schedule
 from dcur_ros.errors import BagError, ContinuityError, DcurError
 from dcur_ros.launch.nodes import PLAYER
@@ -144,7 +122,7 @@ class PlayerNode(Node):
             event_callbacks=PublisherEventCallbacks(matched=self._on_matched))
         self.window_pub = self.create_publisher(CurriculumWindow, self.topics.window, WINDOW_QOS)
         self.info_pub = self.create_publisher(PlayerInfo, self.topics.info, INFO_QOS)
-        # Only the run's student may steer the player (dcur_nodes.integrity): an intruder fails it.
+        # Only the run's student may steer the player (dcur_nodes.transport.integrity): an intruder fails it.
         guarded_subscription(self, StudentProgress, self.topics.progress, self._on_progress, LOSSLESS_QOS,
                              "student")
         guarded_subscription(self, UInt64, self.topics.received, self._on_received, LATCHED_QOS, "student")

@@ -18,11 +18,11 @@ import array
 import sys
 
 import rclpy
-from dcur_nodes.common import StopFlag, declare_parameters, require, run_node, shutdown_ros, warn_undeclared
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float32MultiArray, Float64MultiArray
 
+from dcur_nodes.common import StopFlag, declare_parameters, require, run_node, shutdown_ros, warn_undeclared
 from dcur_ros.deploy.runtime import Controller, InvalidObservation, open_policy
 from dcur_ros.errors import DcurError
 from dcur_ros.launch.nodes import POLICY
