@@ -21,10 +21,10 @@ import pytest
 from dcur_ros.bag import load_teacher_bag, verify_bag
 from dcur_ros.bag.reader import load_transitions, read_episodes
 from dcur_ros.results.runlog import read_progress, read_test_returns
-from tests.conftest import ROOT, run_dcur
-from tests.csvtools import without_wall_time
-from tests.proctools import child_running
-from tests.rosclient import ros_client, spin_for, wait_for
+from tests.helpers.csvtools import without_wall_time
+from tests.helpers.proctools import child_running
+from tests.helpers.project import ROOT, run_dcur
+from tests.helpers.rosclient import ros_client, spin_for, wait_for
 
 pytestmark = pytest.mark.timeout(600)
 
@@ -108,7 +108,7 @@ def test_a_gap_is_seen_at_once_and_repaired_from_the_producers_window(processes,
     """A producer whose transport lost transition 3 and episode 1: the logger asks, the producer re-sends."""
     from dcur_interfaces.msg import EpisodeResult as EpisodeResultMsg
     from dcur_interfaces.msg import Transition as TransitionMsg
-    from dcur_nodes.flow import RetainedPublisher
+    from dcur_nodes.transport.flow import RetainedPublisher
 
     bag = tmp_path / "bag"
     provenance = '{"dcur.env_id": "Fake-v0", "dcur.observation_dim": 2, "dcur.action_dim": 1}'
@@ -154,10 +154,10 @@ def test_a_gap_is_seen_at_once_and_repaired_from_the_producers_window(processes,
 
 def test_player_repairs_a_lost_batch_and_a_lost_answer(processes, tmp_path, monkeypatch):
     """The student's transport loses one batch and one window answer; the player sends them again."""
-    from dcur_nodes.feed import PlayerFeed
+    from dcur_nodes.transport.feed import PlayerFeed
 
-    from tests.helpers.data import random_arrays
-    from tests.test_player import ACT, EVERY, OBS, START, N, assert_same_rows, make_feed, write_bag
+    from dcur_ros.transitions import random_arrays
+    from tests.helpers.player import ACT, EVERY, OBS, START, N, assert_same_rows, make_feed, write_bag
 
     arrays = random_arrays(N)
     bag = write_bag(tmp_path / "teacher", arrays)
@@ -196,8 +196,8 @@ def test_player_never_runs_more_than_its_window_ahead_of_the_students_acknowledg
     from dcur_nodes.player import INFO_QOS, WINDOW_QOS
     from std_msgs.msg import UInt64
 
-    from tests.helpers.data import random_arrays
-    from tests.test_player import EVERY, START, N, write_bag
+    from dcur_ros.transitions import random_arrays
+    from tests.helpers.player import EVERY, START, N, write_bag
 
     bag = write_bag(tmp_path / "teacher", random_arrays(N))
     processes.dcur("player", "node", "player", "--bag", str(bag), "--curriculum", "all", "--start-step",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-from tests.conftest import ROOT
+from tests.helpers.project import ROOT
 
 LIBRARY = ROOT / "dcur_ros"
 
@@ -50,7 +50,7 @@ def test_nothing_below_the_cli_imports_it():
 
 
 def test_the_nodes_do_not_import_the_cli():
-    for path in (ROOT / "nodes").glob("*.py"):
+    for path in (ROOT / "nodes" / "dcur_nodes").rglob("*.py"):
         bad = sorted(name for name in _imports(path) if name.startswith("dcur_ros.cli"))
         assert not bad, f"{path.name} imports the CLI: {bad}"
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from dcur_nodes.common import StopFlag, spin_until
-from dcur_nodes.feed import PlayerFeed
+from dcur_nodes.transport.feed import PlayerFeed
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from dcur_ros.bag import BagWriter
@@ -18,55 +18,28 @@ from dcur_ros.bag.schema import TOPIC_TYPES, TRANSITIONS_TOPIC, encode_provenanc
 from dcur_ros.curriculum import Curriculum, CurriculumSchedule
 from dcur_ros.errors import ContinuityError, DcurError, NodeDied
 from dcur_ros.messages import encode_transition, get_typestore
-from dcur_ros.transitions import Transition, TransitionArrays
-from tests.conftest import run_dcur
-from tests.helpers.data import random_arrays
-from tests.rosclient import ros_client, spin_for
+from dcur_ros.transitions import Transition, TransitionArrays, random_arrays
+from tests.helpers.player import (
+    ACT,
+    EVERY,
+    OBS,
+    START,
+    N,
+    assert_same_rows,
+    make_feed,
+    start_player,
+    write_bag,
+)
+from tests.helpers.project import run_dcur
+from tests.helpers.rosclient import ros_client, spin_for
 
 pytestmark = pytest.mark.timeout(120)
-
-N, OBS, ACT = 3000, 11, 3
-START, EVERY = 100, 50
-
-
-def write_bag(path: Path, arrays: TransitionArrays) -> Path:
-    provenance = {"env_id": "Hopper-v5", "observation_dim": arrays.observation_dim,
-                  "action_dim": arrays.action_dim, "producer": "in-process"}
-    with BagWriter(path, provenance) as writer:
-        for i in range(len(arrays)):
-            writer.write_transition(Transition(
-                index=i, episode=int(arrays.episode[i]), step=int(arrays.step[i]),
-                observation=arrays.observations[i], action=arrays.actions[i],
-                reward=float(arrays.rewards[i]), next_observation=arrays.next_observations[i],
-                terminated=bool(arrays.terminated[i]), truncated=bool(arrays.truncated[i]),
-            ))
-    return path
 
 
 @pytest.fixture(scope="module")
 def teacher_bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, TransitionArrays]:
     arrays = random_arrays(N)
     return write_bag(tmp_path_factory.mktemp("player") / "teacher", arrays), arrays
-
-
-def start_player(processes, bag: Path, curriculum: str, name: str = "player"):
-    return processes.dcur(name, "node", "player", "--bag", str(bag), "--curriculum", curriculum,
-                          "--start-step", str(START), "--refresh-every", str(EVERY), "--chunk-size", "700")
-
-
-def make_feed(node, executor, **kwargs) -> PlayerFeed:
-    options = {"start_step": START, "refresh_every": EVERY, "startup_timeout_s": 60.0,
-               "window_timeout_s": 20.0, **kwargs}
-    return PlayerFeed(node, executor, (OBS, ACT), **options)
-
-
-def assert_same_rows(feed: PlayerFeed, arrays: TransitionArrays) -> None:
-    teacher, n = feed.teacher, feed.teacher.size
-    np.testing.assert_array_equal(teacher.obs_buf[:n], arrays.observations[:n].astype(np.float32))
-    np.testing.assert_array_equal(teacher.act_buf[:n], arrays.actions[:n].astype(np.float32))
-    np.testing.assert_array_equal(teacher.rew_buf[:n], arrays.rewards[:n].astype(np.float32))
-    np.testing.assert_array_equal(teacher.obs2_buf[:n], arrays.next_observations[:n].astype(np.float32))
-    np.testing.assert_array_equal(teacher.done_buf[:n], arrays.terminated[:n].astype(np.float32))
 
 
 # --------------------------------------------------------------------------- wire format

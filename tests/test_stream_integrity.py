@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from dcur_ros.bag.reader import load_transitions
-from tests.conftest import ROOT, run_dcur
-from tests.rosclient import ros_client, wait_for
+from tests.helpers.project import ROOT, run_dcur
+from tests.helpers.rosclient import ros_client, wait_for
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -135,7 +135,7 @@ def test_a_driver_without_sim_act_is_stepped_one_by_one_with_the_same_results(tm
     import subprocess
 
     from dcur_ros.results.runlog import read_progress
-    from tests.csvtools import without_wall_time
+    from tests.helpers.csvtools import without_wall_time
 
     ros_out, local_out = tmp_path / "ros", tmp_path / "local"
     args = [*SMALL, "--epochs", "1", "--steps-per-epoch", "600"]  # random steps, then the policy's
@@ -175,10 +175,10 @@ def test_a_driver_without_sim_act_is_stepped_one_by_one_with_the_same_results(tm
 
 def test_a_forged_batch_never_reaches_the_student(processes, tmp_path):
     """A second publisher on player/batches fails the student's feed, naming it; nothing it sent is kept."""
-    from dcur_nodes.integrity import IntruderError
+    from dcur_nodes.transport.integrity import IntruderError
 
-    from tests.helpers.data import random_arrays
-    from tests.test_player import ACT, OBS, START, N, make_feed, start_player, write_bag
+    from dcur_ros.transitions import random_arrays
+    from tests.helpers.player import ACT, OBS, START, N, make_feed, start_player, write_bag
 
     start_player(processes, write_bag(tmp_path / "teacher", random_arrays(N)), "scale:c=1.0")
     forger(processes, "batch", "/", "--obs-dim", str(OBS), "--act-dim", str(ACT), "--count", "700")
@@ -201,8 +201,8 @@ def test_a_forged_batch_never_reaches_the_student(processes, tmp_path):
 ], ids=["nan-reward", "step-number"])
 def test_a_bad_batch_fails_the_student_and_is_never_kept(processes, tmp_path, case, error):
     from dcur_ros.messages.checks import InvalidTransition
-    from tests.helpers.data import random_arrays
-    from tests.test_player import START, N, make_feed, start_player, write_bag
+    from dcur_ros.transitions import random_arrays
+    from tests.helpers.player import START, N, make_feed, start_player, write_bag
 
     arrays = random_arrays(N)
     if case == "nan reward":
@@ -222,8 +222,8 @@ def test_a_forged_progress_fails_the_player_naming_it(processes, tmp_path):
     from dcur_interfaces.msg import StudentProgress
     from dcur_nodes.common import LOSSLESS_QOS
 
-    from tests.helpers.data import random_arrays
-    from tests.test_player import START, N, start_player, write_bag
+    from dcur_ros.transitions import random_arrays
+    from tests.helpers.player import START, N, start_player, write_bag
 
     player = start_player(processes, write_bag(tmp_path / "teacher", random_arrays(N)), "all")
     with ros_client("student") as (node, _), ros_client("forger") as (forger_node, _):

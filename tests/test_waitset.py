@@ -15,8 +15,8 @@ import sys
 
 import pytest
 
-from tests.conftest import ROOT
-from tests.rosclient import wait_for
+from tests.helpers.project import ROOT
+from tests.helpers.rosclient import wait_for
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -29,9 +29,9 @@ import json, sys
 import numpy as np
 import rclpy
 from dcur_interfaces.msg import Transition
-from dcur_nodes.clients import SimulatorClient
 from dcur_nodes.common import LOSSLESS_QOS, init_ros, shutdown_ros, spin_until
-from dcur_nodes.waitset import fast_path_status
+from dcur_nodes.transport.clients import SimulatorClient
+from dcur_nodes.transport.waitset import fast_path_status
 
 out, steps, prefixes = sys.argv[1], int(sys.argv[2]), sys.argv[3:]
 stop = init_ros()
@@ -68,7 +68,7 @@ with open(out, "w") as f:
 
 
 def test_fast_and_public_paths_give_identical_transitions(processes, ros_env, tmp_path):
-    from dcur_nodes import waitset
+    from dcur_nodes.transport import waitset
 
     problem = waitset.capability_problem()
     if problem is not None:
@@ -126,7 +126,7 @@ def test_fast_and_public_paths_give_identical_transitions(processes, ros_env, tm
 
 
 def test_capability_check_rejects_a_too_new_rclpy(monkeypatch):
-    from dcur_nodes import waitset
+    from dcur_nodes.transport import waitset
 
     problem = waitset.capability_problem(version="99.0.0")
     assert problem is not None and "99.0.0" in problem and "known to work" in problem
