@@ -16,9 +16,9 @@ import argparse
 import time
 
 from dcur_ros.algos import make_agent
+from dcur_ros.config import build_config
 from dcur_ros.evaluator import usable_cores
 from dcur_ros.launch.inprocess import make_envs
-from dcur_ros.run import build_config
 from dcur_ros.teach import run_teacher
 
 

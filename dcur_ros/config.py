@@ -16,11 +16,12 @@ import math
 import textwrap
 import types
 import typing
-from collections.abc import Mapping
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any, TypeVar, Union
 
 from dcur_ros.errors import DcurError
+from dcur_ros.roles import BOOKKEEPING
 
 
 @dataclass(frozen=True)
@@ -157,7 +158,7 @@ class TrainConfig:
     """Episodes are cut (and bootstrapped) after this many steps."""
     seed: int = 0
     """Seeds torch, the loop's numpy Generator, and the environments."""
-    torch_threads: int = 1
+    torch_threads: int = field(default=1, metadata=BOOKKEEPING)
     """torch.set_num_threads for the run; small networks gain nothing from more."""
     overlap_states: int = 0
     """Student diagnostic (paper appendix, overlap analysis): if > 0, after every epoch
@@ -170,34 +171,32 @@ class TrainConfig:
     network. The original DCUR code (DanielTakeshi/DCUR, `OverlapOfflineRL`) also used
     256,256, with two softmax outputs."""
     overlap_lr: float = 1e-4
-    """Overlap classifier: Adam learning rate; 1e-4 as in the original DCUR code. The
-    project used 1e-3 before (with `overlap_weight_decay=0`)."""
+    """Overlap classifier: Adam learning rate; 1e-4 as in the original DCUR code."""
     overlap_weight_decay: float = 1e-6
     """Overlap classifier: Adam's weight decay (an L2 term added to the gradient, not
-    AdamW); 1e-6 as in the original DCUR code. 0 turns it off, as the project had it."""
+    AdamW); 1e-6 as in the original DCUR code. 0 turns it off."""
     overlap_batch_size: int = 100
-    """Overlap classifier: minibatch size; 100 as in the original DCUR code (the project
-    used 256 before). With `overlap_balanced_batches` each minibatch is half student,
-    half teacher states."""
+    """Overlap classifier: minibatch size; 100 as in the original DCUR code. With
+    `overlap_balanced_batches` each minibatch is half student, half teacher states."""
     overlap_balanced_batches: bool = True
     """Overlap classifier: draw every minibatch as batch_size // 2 student and as many
     teacher training states, uniformly with replacement, floor(2 n_train / batch_size)
     minibatches an epoch, as the original DCUR code did. False: one shuffled pass over
-    the training split per epoch (the project's earlier scheme)."""
+    the training split per epoch."""
     overlap_epochs: int = 20
     """Overlap classifier: training epochs; a fixed 20 as in the original DCUR code (or
-    fewer if `overlap_patience` stops it early). The project used up to 100 before."""
+    fewer if `overlap_patience` stops it early)."""
     overlap_patience: int = 0
     """Overlap classifier: if > 0, stop once the validation accuracy has not improved for
-    this many epochs. 0 never stops early, as in the original DCUR code (the project used
-    5 before). Either way Acc is the best validation accuracy seen."""
+    this many epochs. 0 never stops early, as in the original DCUR code. Either way Acc
+    is the best validation accuracy seen."""
     overlap_val_fraction: float = 0.2
     """Overlap classifier: share of each class held out (stratified) to measure the
     validation accuracy Acc. The original DCUR code also held out 20% (train_frac 0.8)."""
     overlap_standardize: bool = False
     """Overlap classifier: standardise the states with the training split's mean and std.
-    False feeds raw states, as the original DCUR code did; the project standardised
-    before (MuJoCo state components differ in scale by orders of magnitude)."""
+    False feeds raw states, as the original DCUR code did (MuJoCo state components
+    differ in scale by orders of magnitude)."""
     time_shaping_alpha: float = 0.0
     """Student (paper appendix, time-based reward shaping): if > 0, a time predictor
     h(s) ~ i/N is first fitted to the teacher states and every sampled minibatch (teacher
@@ -211,17 +210,16 @@ class TrainConfig:
     time_shaping_zero_terminal: bool = True
     """Time shaping: no bonus on terminal rows (done = terminated, not a time-limit cut), as
     the original DCUR code did (`offline_utils.get_revised_reward`: `r_extra[d == 1] = 0`).
-    False shapes them too, as the project did before (the paper's equation as written)."""
+    False shapes them too (the paper's equation as written)."""
     time_predictor_epochs: int = 80
     """Time shaping: passes of the time predictor's MSE regression over the teacher states;
-    80 as the original DCUR code trained it (`bash/train_predictor_time.sh`, EP=80; the
-    argparse default of `noise_predictor.py` was 50). The project used 10 before."""
+    80 as the original DCUR code trained it (`bash/train_predictor_time.sh`, EP=80)."""
     time_predictor_hidden_sizes: tuple[int, ...] = (256, 256)
     """Time shaping: hidden widths of the time predictor h(s) (ReLU, sigmoid output). The
     original DCUR code also used 256,256 (with a linear output)."""
     time_predictor_lr: float = 1e-4
     """Time shaping: Adam learning rate of the time predictor; 1e-4 as in the original DCUR
-    code (`noise_predictor.py`). The project used 1e-3 before."""
+    code (`noise_predictor.py`)."""
     time_predictor_batch_size: int = 256
     """Time shaping: minibatch size of the time predictor's regression. The original DCUR
     code used 64."""
@@ -371,8 +369,8 @@ def _attribute_docs(cls: type) -> dict[str, str]:
     return docs
 
 
-def config_from_values(algo: str, values: Mapping[str, Any]) -> RunConfig:
-    """A validated RunConfig from {key: value} with keys as in `config_fields`.
+def config_from_values(algo: str, values: Mapping[str, Any], validate: bool = True) -> RunConfig:
+    """A RunConfig (validated unless not `validate`) from {key: value}, keys as in `config_fields`.
 
     Values are already typed (from ROS parameters, say): lists (or tuples) for tuple
     fields, None for unset optionals; ints are accepted for floats and integral floats
@@ -390,8 +388,29 @@ def config_from_values(algo: str, values: Mapping[str, Any]) -> RunConfig:
         sections[key.partition(".")[0]][field.name] = _coerce_value(value, field.hint, key)
     cfg = RunConfig(algo_name=algo, train=TrainConfig(**sections["train"]),
                     algo=ALGO_CONFIGS[algo](**sections["algo"]))
-    cfg.validate()
+    if validate:
+        cfg.validate()
     return cfg
+
+
+def build_config(algo: str, epochs: int, seed: int, steps_per_epoch: int | None = None,
+                 overrides: Sequence[str] = ()) -> RunConfig:
+    """A run's config: the defaults, then epochs, seed and steps_per_epoch, then `--set` "key=value" texts."""
+    values: dict[str, Any] = {"train.epochs": epochs, "train.seed": seed}
+    if steps_per_epoch is not None:
+        values["train.steps_per_epoch"] = steps_per_epoch
+    return apply_overrides(config_from_values(algo, values, validate=False), list(overrides))
+
+
+def config_from_document(document: Mapping[str, Any]) -> RunConfig:
+    """The RunConfig that `to_dict(cfg)` recorded (config.json's algo_name, train and algo)."""
+    try:
+        algo = str(document["algo_name"])
+        train, algo_values = dict(document["train"]), dict(document["algo"])
+    except (KeyError, TypeError, ValueError):
+        raise DcurError("a run description needs algo_name, train and algo") from None
+    return config_from_values(algo, {**{f"train.{key}": value for key, value in train.items()},
+                                     **{f"algo.{key}": value for key, value in algo_values.items()}})
 
 
 def config_values(cfg: RunConfig) -> dict[str, Any]:

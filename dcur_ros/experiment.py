@@ -44,8 +44,8 @@ from typing import Any
 
 from dcur_ros.curriculum import Curriculum
 from dcur_ros.errors import DcurError
-from dcur_ros.run import LEARN_ALGOS, TEACH_ALGOS, LearnRun, Run, TeachRun
-from dcur_ros.run import parse_seeds as parse_seed_text
+from dcur_ros.grid import curriculum_slug, parse_seeds
+from dcur_ros.run import LEARN_ALGOS, SWEEP_LABEL, TEACH_ALGOS, LearnRun, Run, TeachRun
 
 RUN_KEYS = {"epochs", "steps_per_epoch", "set", "ros"}
 TEACHER_KEYS = RUN_KEYS | {"env", "algo", "seed"}
@@ -84,7 +84,7 @@ class PlannedRun:
             return train.epochs * train.steps_per_epoch
         if not self.run.online_percent:
             return 0
-        from dcur_ros.learn import online_interval
+        from dcur_ros.learn import online_interval  # learn imports torch; planning a sweep need not
 
         return -(-self.gradient_steps // online_interval(self.run.online_percent))
 
@@ -204,14 +204,9 @@ def _expand_block(experiment: str, block: str, spec: Mapping[str, Any], where: s
                                 bag=teacher_run.bag_path, curriculum=curriculum, out=out / name,
                                 epochs=epochs, seed=seed, algo=algo, online_percent=percent,
                                 steps_per_epoch=spec.get("steps_per_epoch"), overrides=overrides,
-                                env_id=spec.get("env"), ros=ros).replace(extra={"sweep": labels})
+                                env_id=spec.get("env"), ros=ros).replace(extra={SWEEP_LABEL: labels})
                         planned.append(PlannedRun(name, run, after=(f"teachers/{teacher}",), labels=labels))
     return planned
-
-
-def curriculum_slug(curriculum: Curriculum) -> str:
-    """A curriculum as a directory name: scale:c=1.1 -> scale_c1.1, add:p=800K,f=0 -> add_p800K_f0."""
-    return curriculum.spec.replace(":", "_").replace("=", "").replace(",", "_")
 
 
 @contextlib.contextmanager
@@ -278,24 +273,9 @@ def _one_or_many(table: Mapping[str, Any], one: str, many: str, where: str, kind
     return list(values)
 
 
-def _seeds(value: Any, where: str) -> list[int]:
-    """Seeds as a list [90, 91], one integer, or a range "90-94" (inclusive)."""
+def _seeds(value: Any, where: str) -> tuple[int, ...]:
+    """Seeds as a list [90, 91], one integer, or a text "90-94", "90,91,95" (`parse_seeds`)."""
     if value is None:
         raise DcurError(f"{where}: seeds is required")
-    return parse_seeds(value, where)
-
-
-def parse_seeds(value: Any, where: str = "seeds") -> list[int]:
-    """[90, 91], 90, or a text `dcur_ros.run.parse_seeds` reads ("90-94", "90,91,95") as a list of seeds."""
-    if isinstance(value, bool):
-        raise DcurError(f"{where}: seeds must be integers, got {value!r}")
-    if isinstance(value, int):
-        return [value]
-    if isinstance(value, list) and value and all(type(v) is int for v in value):
-        return list(value)
-    if isinstance(value, str):
-        try:
-            return list(parse_seed_text(value))
-        except DcurError as exc:
-            raise DcurError(f"{where}: {exc}") from None
-    raise DcurError(f"{where}: seeds must be a list of integers or a range like \"90-94\", got {value!r}")
+    with _context(where):
+        return parse_seeds(value)

@@ -1,105 +1,59 @@
-"""A run: one teacher or one student, described once, validated once, passed down.
+"""A run: one teacher, one student or a cohort of students, described once, validated once.
 
-`TeachRun` and `LearnRun` are what every entry point builds and every launcher takes:
-the CLI builds one from its arguments, the demo and (later) a sweep build thousands
-from code, the in-process launcher (`dcur_ros.launch.inprocess`) and the ROS launcher
-(`dcur_ros.launch.ros`) execute one, and the ROS nodes rebuild one from their
-declared parameters. A run is a frozen dataclass: construction validates it, so a
-run that exists is a run that can start.
-
-Over ROS every run lives in a namespace of its own. Unless the user names one, it is
-derived from the run directory plus a short random suffix
-(`/dcur/<out dir name>_<6 hex digits>`), so any number of runs on one machine and one
-ROS_DOMAIN_ID never see each other's topics or services. The namespace is recorded
-in the run's config.json and printed at start.
+`TeachRun`, `LearnRun` and `LearnCohort` are what every entry point builds and every launcher
+takes: the CLI and experiment files build them, the in-process and ROS launchers execute them,
+the ROS nodes rebuild them from their parameters. Each is a frozen dataclass whose fields say
+once whether they define the run's result or are bookkeeping (`dcur_ros.roles`); config.json
+(`to_dict`, `from_dict`), the sweep's check of a run directory (`run_identity`), the report's
+pooling (`bookkeeping_keys`) and what a cohort's members share (`cohort_key`) are derived from
+those declarations. Construction validates, so a run that exists is a run that can start.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import re
-import secrets
-from collections.abc import Sequence
+import json
+import typing
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Self
 
-from dcur_ros.config import RunConfig, TrainConfig, apply_overrides, default_algo_config, to_dict
+from dcur_ros.bag.writer import check_compression, check_max_bag_size
+from dcur_ros.config import RunConfig, TrainConfig, build_config, config_from_document, to_dict
 from dcur_ros.curriculum import Curriculum
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluator import check_evaluation_mode, student_evaluation_mode
-from dcur_ros.transitions import EnvSpec
+from dcur_ros.grid import member_name
+from dcur_ros.namespaces import check_namespace, derived_namespace
+from dcur_ros.roles import (
+    BOOKKEEPING,
+    DEFINES_RESULT,
+    NOT_RECORDED,
+    SHARED_BOOKKEEPING,
+    SHARED_RESULT,
+    bookkeeping_names,
+    is_recorded,
+    is_shared,
+)
 
 TEACH_ALGOS = ("td3", "sac")
 LEARN_ALGOS = ("td3", "sac", "bcq")
 BAG_SUBDIR = "bag"
 """Where a teach run puts its bag inside its run directory."""
-NAMESPACE_ROOT = "/dcur"
-"""Derived namespaces live under this one."""
-
-_NAME_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
-
-
-def check_namespace(namespace: str) -> str:
-    """`namespace` as an absolute ROS namespace; DcurError if it is not a valid one.
-
-    A relative namespace ("lab/run3") is taken from the root ("/lab/run3"); "/" is the
-    root namespace itself (every run there shares its names: isolation is then the user's).
-    """
-    text = namespace.strip()
-    if text in ("", "/"):
-        if text == "/":
-            return "/"
-        raise DcurError("the ROS namespace is empty")
-    absolute = text if text.startswith("/") else f"/{text}"
-    tokens = absolute[1:].rstrip("/").split("/")
-    if absolute.endswith("/") or not all(_NAME_TOKEN.fullmatch(token) for token in tokens):
-        raise DcurError(f"{namespace!r} is not a valid ROS namespace: use tokens of letters, digits "
-                        "and underscores (not starting with a digit) separated by '/', e.g. /lab/run3")
-    return absolute
-
-
-def derived_namespace(out: Path) -> str:
-    """A namespace of its own for the run in `out`: /dcur/<out dir name>_<6 random hex digits>."""
-    name = re.sub(r"[^A-Za-z0-9_]+", "_", Path(out).resolve().name).strip("_") or "run"
-    if name[0].isdigit():
-        name = f"run_{name}"
-    return f"{NAMESPACE_ROOT}/{name}_{secrets.token_hex(3)}"
-
-
-def build_config(algo: str, epochs: int, seed: int, steps_per_epoch: int | None = None,
-                 overrides: tuple[str, ...] | list[str] = ()) -> RunConfig:
-    """The run's hyperparameters: defaults, then epochs/seed/steps_per_epoch, then "key=value" overrides."""
-    train: dict[str, Any] = {"epochs": int(epochs), "seed": int(seed)}
-    if steps_per_epoch is not None:
-        train["steps_per_epoch"] = int(steps_per_epoch)
-    try:
-        train_cfg = TrainConfig(**train)
-    except TypeError as exc:
-        raise DcurError(str(exc)) from None
-    cfg = RunConfig(algo_name=algo, train=train_cfg, algo=default_algo_config(algo))
-    return apply_overrides(cfg, list(overrides))
-
-
-def config_from_dict(document: dict[str, Any]) -> RunConfig:
-    """The RunConfig recorded by `to_dict(cfg)` (as in config.json): algo_name, train, algo."""
-    try:
-        algo = str(document["algo_name"])
-        train, algo_values = dict(document["train"]), dict(document["algo"])
-    except (KeyError, TypeError):
-        raise DcurError("a run description needs algo_name, train and algo") from None
-    overrides = [f"train.{key}={_as_override(value)}" for key, value in train.items()]
-    overrides += [f"algo.{key}={_as_override(value)}" for key, value in algo_values.items()]
-    cfg = RunConfig(algo_name=algo, train=TrainConfig(), algo=default_algo_config(algo))
-    return apply_overrides(cfg, overrides)
-
-
-def _as_override(value: Any) -> str:
-    if value is None:
-        return "none"
-    if isinstance(value, list | tuple):
-        return ",".join(str(v) for v in value)
-    return str(value)
+COMMAND = "command"
+"""The key of config.json (and of a run file) that says which kind of run it describes."""
+CONFIG_KEYS = ("algo_name", "train", "algo")
+"""The keys under which a run's `RunConfig` is recorded (`dcur_ros.config.to_dict`)."""
+LOG_ENTRIES: dict[str, bool] = {
+    "producer": False, "versions": False, "cohort": False, "teacher_provenance": False, "teacher_size": True,
+}
+"""What config.json holds besides a run's fields, and whether it defines the result: how it ran
+(producer), the library versions, the cohort it trained in, the teacher's provenance (the
+report reads the teacher's algorithm from it) and the teacher data's size."""
+SWEEP_LABEL = "sweep"
+"""The label (a key of `LearnRun.extra`) under which a sweep records a run's experiment, block and
+teacher: bookkeeping, like every label."""
 
 
 def _check_checkpoint_every(every: int) -> None:
@@ -113,9 +67,117 @@ def _check_out(out: Path | str | None) -> Path:
     return Path(out)
 
 
+# --------------------------------------------------------------------------- derived from the fields
+
+
+def _recorded_fields(cls: type) -> list[dataclasses.Field]:
+    return [item for item in dataclasses.fields(cls) if is_recorded(item)]
+
+
+def _as_json(value: Any) -> Any:
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, Curriculum):
+        return value.spec
+    if isinstance(value, tuple) and all(hasattr(v, "to_dict") for v in value):
+        return [v.to_dict() for v in value]
+    return value
+
+
+def _from_json(cls: type, name: str, value: Any, hint: Any) -> Any:
+    where = f"{cls.command} run description: {name}"
+    if hint is Path or hint is Curriculum:
+        if not isinstance(value, str):
+            raise DcurError(f"{where} is a path or spec text, got {value!r}")
+        return Path(value) if hint is Path else Curriculum.parse(value)
+    if typing.get_origin(hint) is tuple:
+        member = typing.get_args(hint)[0]
+        if not isinstance(value, list):
+            raise DcurError(f"{where} is a list, got {value!r}")
+        return tuple(member.from_dict(v) for v in value)
+    if hint is float and isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value)
+    if hint in (bool, int, str) and type(value) is hint:
+        return value
+    raise DcurError(f"{where} is a {getattr(hint, '__name__', hint)}, got {value!r}")
+
+
+def _known_keys(cls: type) -> set[str]:
+    return {COMMAND, *CONFIG_KEYS, *LOG_ENTRIES, *cls.derived_keys,
+            *(item.name for item in _recorded_fields(cls))}
+
+
+def _to_dict(run: Any) -> dict[str, Any]:
+    document: dict[str, Any] = {COMMAND: run.command}
+    config: dict[str, Any] = {}
+    for item in _recorded_fields(type(run)):
+        value = getattr(run, item.name)
+        if isinstance(value, RunConfig):
+            config = to_dict(value)
+        elif isinstance(value, dict):
+            document.update(value)  # free-form labels, at the top level
+        else:
+            document[item.name] = _as_json(value)
+    return {**document, **run.derived_entries(), **config}
+
+
+def _from_dict(cls: type, document: Mapping[str, Any]) -> Any:
+    if not isinstance(document, Mapping):
+        raise DcurError(f"a {cls.command} run description is a JSON object")
+    if document.get(COMMAND, cls.command) != cls.command:
+        raise DcurError(f"not a {cls.command} run: command is {document.get(COMMAND)!r}")
+    hints = typing.get_type_hints(cls)
+    values: dict[str, Any] = {}
+    for item in _recorded_fields(cls):
+        hint = hints[item.name]
+        if hint is RunConfig:
+            values[item.name] = config_from_document(document)
+        elif typing.get_origin(hint) is dict:
+            known = _known_keys(cls)
+            values[item.name] = {k: v for k, v in document.items() if k not in known}
+        elif document.get(item.name) is not None:
+            values[item.name] = _from_json(cls, item.name, document[item.name], hint)
+        elif item.default is dataclasses.MISSING and item.default_factory is dataclasses.MISSING:
+            raise DcurError(f"a {cls.command} run description needs {item.name}")
+    return cls(**values)
+
+
+def bookkeeping_keys(cls: type) -> frozenset[str]:
+    """The entries of a `cls` run's config.json (and run file) that change nothing it computes.
+
+    Dotted for the loop's bookkeeping ("train.torch_threads"); `run_identity` leaves them out.
+    """
+    names = {name for name in bookkeeping_names(cls) if name not in ("extra",)}
+    names |= {key for key, defines in LOG_ENTRIES.items() if not defines} | {SWEEP_LABEL}
+    names |= {f"train.{name}" for name in bookkeeping_names(TrainConfig)}
+    return frozenset({COMMAND, *names, *(k for k, defines in cls.derived_keys.items() if not defines)})
+
+
+def run_identity(document: Mapping[str, Any]) -> dict[str, Any]:
+    """The entries of a run file (or config.json) that define the result: bookkeeping and labels left out."""
+    cls = _run_class(document)
+    skip = bookkeeping_keys(cls)
+    known = _known_keys(cls)
+    has_labels = any(isinstance(item.default_factory, type) and item.default_factory is dict
+                     for item in dataclasses.fields(cls))
+    identity: dict[str, Any] = {}
+    for key, value in document.items():
+        if key in skip or (has_labels and key not in known):
+            continue
+        if key == "train" and isinstance(value, Mapping):
+            value = {k: v for k, v in value.items() if f"train.{k}" not in skip}
+        elif key == "members" and isinstance(value, list):
+            value = [run_identity(m) for m in value]
+        identity[key] = value
+    return identity
+
+
 class _RunCommon:
     """What teach and learn runs share (both are frozen dataclasses with config, ros, ...)."""
 
+    command: ClassVar[str]
+    derived_keys: ClassVar[dict[str, bool]] = {}
+    """Entries `to_dict` adds that follow from the fields (a teacher's bag): do they define the result?"""
     config: RunConfig
     ros: bool
 
@@ -131,9 +193,21 @@ class _RunCommon:
     def producer(self) -> str:
         return "ros" if self.ros else "in-process"
 
-    def replace(self, **changes: Any) -> Any:
+    def replace(self, **changes: Any) -> Self:
         """A copy with `changes`, validated again."""
-        return dataclasses.replace(self, **changes)
+        return dataclasses.replace(self, **changes)  # type: ignore[type-var]
+
+    def derived_entries(self) -> dict[str, Any]:
+        return {}
+
+    def to_dict(self) -> dict[str, Any]:
+        """The run as JSON-ready data (config.json holds it; `from_dict` reads it back)."""
+        return _to_dict(self)
+
+    @classmethod
+    def from_dict(cls, document: Mapping[str, Any]) -> Self:
+        """The run that `to_dict` (or a run's config.json) describes."""
+        return _from_dict(cls, document)
 
 
 @dataclass(frozen=True)
@@ -141,35 +215,34 @@ class TeachRun(_RunCommon):
     """A teacher: TD3 or SAC learning `env_id` online; its whole history becomes the bag OUT/bag."""
 
     command: ClassVar[str] = "teach"
+    derived_keys: ClassVar[dict[str, bool]] = {"bag": False}
 
-    env_id: str
-    config: RunConfig
-    out: Path
-    ros: bool = True
-    """Over ROS (simulator, teacher and logger nodes) or in this process."""
-    namespace: str = ""
+    env_id: str = field(metadata=DEFINES_RESULT)
+    config: RunConfig = field(metadata=DEFINES_RESULT)
+    out: Path = field(metadata=BOOKKEEPING)
+    ros: bool = field(default=True, metadata=BOOKKEEPING)
+    """Over ROS (simulator, teacher and logger nodes) or in this process (the same results)."""
+    namespace: str = field(default="", metadata=BOOKKEEPING)
     """The ROS namespace of the run's nodes (over ROS; filled in by `create` when not given)."""
-    overwrite: bool = False
-    tensorboard: bool = True
+    overwrite: bool = field(default=False, metadata=BOOKKEEPING)
+    tensorboard: bool = field(default=True, metadata=BOOKKEEPING)
     """Also write the progress.csv columns as TensorBoard scalars to OUT/tensorboard/."""
-    checkpoint_every: int = 1
+    checkpoint_every: int = field(default=1, metadata=BOOKKEEPING)
     """Checkpoint (OUT/checkpoint) every this many epochs and after the last; 0: never."""
-    compression: str = "none"
+    compression: str = field(default="none", metadata=BOOKKEEPING)
     """The bag's MCAP chunk compression: none or zstd."""
-    max_bag_size: int = 0
+    max_bag_size: int = field(default=0, metadata=BOOKKEEPING)
     """Split the bag into files of at most this many bytes; 0: one file."""
-    evaluation: str = "inline"
+    evaluation: str = field(default="inline", metadata=BOOKKEEPING)
     """Where the test episodes run: inline, concurrent (beside the next epoch's training) or auto
-    (concurrent with 2 usable cores); the same results (`dcur_ros.evaluator`). Not a hyperparameter."""
-    step_by_step: bool = False
+    (concurrent with 2 usable cores); the same results (`dcur_ros.evaluator`)."""
+    step_by_step: bool = field(default=False, metadata=BOOKKEEPING)
     """Over ROS: one sim/step call per step, instead of one sim/act call per segment between two
-    updates (`dcur_ros.acting`); the same results. Not a hyperparameter."""
-    resume: bool = field(default=False, compare=False)
+    updates (`dcur_ros.acting`); the same results."""
+    resume: bool = field(default=False, compare=False, metadata=NOT_RECORDED)
     """Continue the run in `out` from its last checkpoint (not recorded in config.json)."""
 
     def __post_init__(self) -> None:
-        from dcur_ros.bag.writer import check_compression, check_max_bag_size
-
         object.__setattr__(self, "out", _check_out(self.out))
         _check_checkpoint_every(self.checkpoint_every)
         check_evaluation_mode(self.evaluation)
@@ -188,44 +261,23 @@ class TeachRun(_RunCommon):
 
     @classmethod
     def create(cls, *, env_id: str, out: Path | str, epochs: int, seed: int, algo: str = "td3",
-               steps_per_epoch: int | None = None, overrides: tuple[str, ...] | list[str] = (),
-               ros: bool = True, namespace: str | None = None, overwrite: bool = False,
-               tensorboard: bool = True, checkpoint_every: int = 1, compression: str = "none",
-               max_bag_size: int = 0, evaluation: str = "inline", step_by_step: bool = False) -> TeachRun:
-        """A validated teach run; over ROS without a namespace, one of its own is derived from `out`."""
+               steps_per_epoch: int | None = None, overrides: Sequence[str] = (),
+               ros: bool = True, namespace: str | None = None, **bookkeeping_fields: Any) -> TeachRun:
+        """A validated teach run; over ROS without a namespace, one of its own is derived from `out`.
+
+        `bookkeeping_fields` are any other fields (overwrite, tensorboard, checkpoint_every, ...).
+        """
         out = _check_out(out)
         config = build_config(algo, epochs, seed, steps_per_epoch, overrides)
         return cls(env_id=env_id, config=config, out=out, ros=ros,
-                   namespace=namespace or (derived_namespace(out) if ros else ""), overwrite=overwrite,
-                   tensorboard=tensorboard, checkpoint_every=checkpoint_every, compression=compression,
-                   max_bag_size=max_bag_size, evaluation=evaluation, step_by_step=step_by_step)
+                   namespace=namespace or (derived_namespace(out) if ros else ""), **bookkeeping_fields)
 
     @property
     def bag_path(self) -> Path:
         return self.out / BAG_SUBDIR
 
-    def to_dict(self) -> dict[str, Any]:
-        """The run as JSON-ready data (config.json holds it; `from_dict` reads it back)."""
-        return {"command": self.command, "env_id": self.env_id, "out": str(self.out), "ros": self.ros,
-                "namespace": self.namespace, "overwrite": self.overwrite, "bag": str(self.bag_path),
-                "tensorboard": self.tensorboard, "checkpoint_every": self.checkpoint_every,
-                "compression": self.compression, "max_bag_size": self.max_bag_size,
-                "evaluation": self.evaluation, "step_by_step": self.step_by_step, **to_dict(self.config)}
-
-    @classmethod
-    def from_dict(cls, document: dict[str, Any]) -> TeachRun:
-        _check_command(document, cls.command)
-        return cls(env_id=str(document.get("env_id") or ""), config=config_from_dict(document),
-                   out=document.get("out"), ros=bool(document.get("ros", True)),
-                   namespace=str(document.get("namespace") or ""),
-                   overwrite=bool(document.get("overwrite", False)),
-                   tensorboard=bool(document.get("tensorboard", True)),
-                   checkpoint_every=int(document.get("checkpoint_every", 1)),
-                   compression=str(document.get("compression") or "none"),
-                   max_bag_size=int(document.get("max_bag_size") or 0),
-                   evaluation=str(document.get("evaluation") or "inline"),
-                   step_by_step=bool(document.get("step_by_step", False)))
-
+    def derived_entries(self) -> dict[str, Any]:
+        return {"bag": str(self.bag_path)}
 
 
 @dataclass(frozen=True)
@@ -234,31 +286,33 @@ class LearnRun(_RunCommon):
 
     command: ClassVar[str] = "learn"
 
-    bag: Path
+    bag: Path = field(metadata=SHARED_RESULT)
     """The teacher's bag directory (a teach run directory is resolved to its OUT/bag)."""
-    curriculum: Curriculum
-    config: RunConfig
-    out: Path
-    online_percent: float = 0.0
+    curriculum: Curriculum = field(metadata=DEFINES_RESULT)
+    config: RunConfig = field(metadata=SHARED_RESULT)
+    """Every member of a cohort shares it, but for the seed."""
+    out: Path = field(metadata=BOOKKEEPING)
+    online_percent: float = field(default=0.0, metadata=SHARED_RESULT)
     """X% online: one exploring env step every round(100 / X) updates; 0 is offline."""
-    env_id: str = ""
+    env_id: str = field(default="", metadata=SHARED_RESULT)
     """The student's environment; "" means the bag's."""
-    ros: bool = True
-    namespace: str = ""
-    overwrite: bool = False
-    tensorboard: bool = True
+    ros: bool = field(default=True, metadata=SHARED_BOOKKEEPING)
+    namespace: str = field(default="", metadata=BOOKKEEPING)
+    overwrite: bool = field(default=False, metadata=BOOKKEEPING)
+    tensorboard: bool = field(default=True, metadata=SHARED_BOOKKEEPING)
     """Also write the progress.csv columns as TensorBoard scalars to OUT/tensorboard/."""
-    checkpoint_every: int = 1
+    checkpoint_every: int = field(default=1, metadata=BOOKKEEPING)
     """Checkpoint (OUT/checkpoint) every this many epochs and after the last; 0: never."""
-    evaluation: str = "inline"
+    evaluation: str = field(default="inline", metadata=BOOKKEEPING)
     """Where the test episodes run: inline, concurrent (beside the next epoch's training) or auto
-    (concurrent with 2 usable cores); the same results (`dcur_ros.evaluator`). Not a hyperparameter."""
-    resume: bool = field(default=False, compare=False)
+    (concurrent with 2 usable cores); the same results (`dcur_ros.evaluator`)."""
+    resume: bool = field(default=False, compare=False, metadata=NOT_RECORDED)
     """Continue the run in `out` from its last checkpoint (not recorded in config.json)."""
-    extra: dict[str, Any] = field(default_factory=dict, compare=False)
-    """Free-form labels recorded in config.json (a sweep's cell name, say)."""
+    extra: dict[str, Any] = field(default_factory=dict, compare=False, metadata=BOOKKEEPING)
+    """Free-form labels recorded at the top level of config.json (a sweep's, say)."""
 
     def __post_init__(self) -> None:
+        # learn imports torch; a run description stays torch-free (the CLI and the sweep planner load it).
         from dcur_ros.learn import online_interval
 
         object.__setattr__(self, "out", _check_out(self.out))
@@ -284,66 +338,20 @@ class LearnRun(_RunCommon):
     @classmethod
     def create(cls, *, bag: Path | str, curriculum: str | Curriculum, out: Path | str, epochs: int,
                seed: int, algo: str = "td3", online_percent: float = 0.0,
-               steps_per_epoch: int | None = None, overrides: tuple[str, ...] | list[str] = (),
+               steps_per_epoch: int | None = None, overrides: Sequence[str] = (),
                env_id: str | None = None, ros: bool = True, namespace: str | None = None,
-               overwrite: bool = False, tensorboard: bool = True, checkpoint_every: int = 1,
-               evaluation: str = "inline") -> LearnRun:
-        """A validated learn run; over ROS without a namespace, one of its own is derived from `out`."""
+               **bookkeeping_fields: Any) -> LearnRun:
+        """A validated learn run; over ROS without a namespace, one of its own is derived from `out`.
+
+        `bookkeeping_fields` are any other fields (overwrite, tensorboard, checkpoint_every, ...).
+        """
         out = _check_out(out)
         if isinstance(curriculum, str):
             curriculum = Curriculum.parse(curriculum)
         config = build_config(algo, epochs, seed, steps_per_epoch, overrides)
         return cls(bag=Path(bag), curriculum=curriculum, config=config, out=out,
                    online_percent=online_percent, env_id=env_id or "", ros=ros,
-                   namespace=namespace or (derived_namespace(out) if ros else ""), overwrite=overwrite,
-                   tensorboard=tensorboard, checkpoint_every=checkpoint_every, evaluation=evaluation)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"command": self.command, "env_id": self.env_id, "bag": str(self.bag),
-                "curriculum": self.curriculum.spec, "online_percent": self.online_percent,
-                "out": str(self.out), "ros": self.ros, "namespace": self.namespace,
-                "overwrite": self.overwrite, "tensorboard": self.tensorboard,
-                "checkpoint_every": self.checkpoint_every, "evaluation": self.evaluation, **self.extra,
-                **to_dict(self.config)}
-
-    @classmethod
-    def from_dict(cls, document: dict[str, Any]) -> LearnRun:
-        _check_command(document, cls.command)
-        known = {"command", "env_id", "bag", "curriculum", "online_percent", "out", "ros", "namespace",
-                 "overwrite", "tensorboard", "checkpoint_every", "evaluation", "algo_name", "train", "algo",
-                 "versions",
-                 "producer", "teacher_size", "teacher_provenance"}
-        return cls(bag=Path(str(document.get("bag") or "")), curriculum=str(document.get("curriculum", "")),
-                   config=config_from_dict(document), out=document.get("out"),
-                   online_percent=float(document.get("online_percent") or 0.0),
-                   env_id=str(document.get("env_id") or ""), ros=bool(document.get("ros", True)),
-                   namespace=str(document.get("namespace") or ""),
-                   overwrite=bool(document.get("overwrite", False)),
-                   tensorboard=bool(document.get("tensorboard", True)),
-                   checkpoint_every=int(document.get("checkpoint_every", 1)),
-                   evaluation=str(document.get("evaluation") or "inline"),
-                   extra={k: v for k, v in document.items() if k not in known})
-
-
-
-Run = TeachRun | LearnRun
-
-
-def run_from_dict(document: dict[str, Any]) -> Run | LearnCohort:
-    """A TeachRun, LearnRun or LearnCohort from its `to_dict` form (say, a run file of a sweep)."""
-    command = document.get("command") if isinstance(document, dict) else None
-    if command == TeachRun.command:
-        return TeachRun.from_dict(document)
-    if command == LearnRun.command:
-        return LearnRun.from_dict(document)
-    if command == LearnCohort.command:
-        return LearnCohort.from_dict(document)
-    raise DcurError(f"a run description's command is 'teach', 'learn' or 'learn-cohort', got {command!r}")
-
-
-def _check_command(document: dict[str, Any], command: str) -> None:
-    if document.get("command", command) != command:
-        raise DcurError(f"not a {command} run: command is {document.get('command')!r}")
+                   namespace=namespace or (derived_namespace(out) if ros else ""), **bookkeeping_fields)
 
 
 def resolve_bag_path(path: Path) -> Path:
@@ -351,45 +359,6 @@ def resolve_bag_path(path: Path) -> Path:
     if not (path / "metadata.yaml").exists() and (path / BAG_SUBDIR / "metadata.yaml").exists():
         return path / BAG_SUBDIR
     return path
-
-
-def spec_provenance(spec: EnvSpec, seed: int | None = None) -> dict[str, object]:
-    """What a bag records of the environment its transitions come from."""
-    record: dict[str, object] = {
-        "dcur.env_id": spec.env_id,
-        "dcur.observation_dim": spec.observation_dim,
-        "dcur.action_dim": spec.action_dim,
-        "dcur.action_low": list(spec.action_low),
-        "dcur.action_high": list(spec.action_high),
-        "dcur.max_episode_steps": spec.max_episode_steps,
-    }
-    if seed is not None:
-        record["dcur.seed"] = int(seed)
-    return record
-
-
-def teacher_provenance(run: TeachRun, spec: EnvSpec | None = None) -> dict[str, object]:
-    """The provenance record of a teach run's bag (metadata.yaml custom_data).
-
-    Over ROS the logger fills the environment's part from the simulator's describe
-    service (`spec` None here); in-process it comes from the environment itself.
-    """
-    import json
-
-    from dcur_ros import __version__
-
-    record: dict[str, object] = {
-        "dcur.version": __version__,
-        "dcur.producer": run.producer,
-        "dcur.algo": run.algo,
-        "dcur.seed": run.seed,
-        "dcur.hyperparameters": json.dumps(to_dict(run.config), sort_keys=True),
-    }
-    if run.namespace:
-        record["dcur.namespace"] = run.namespace
-    if spec is not None:
-        record.update(spec_provenance(spec, run.seed))
-    return record
 
 
 def prepare_out_dir(out: Path, overwrite: bool) -> None:
@@ -402,53 +371,34 @@ def prepare_out_dir(out: Path, overwrite: bool) -> None:
 
 # --------------------------------------------------------------------------- cohorts
 
-COHORT_SHARED = ("bag", "env_id", "online_percent", "ros", "tensorboard")
-"""What every member of a cohort shares besides its hyperparameters (all but train.seed)."""
+
+def _shared_fields() -> list[str]:
+    return [item.name for item in dataclasses.fields(LearnRun) if is_shared(item)]
 
 
-def member_name(curriculum: Curriculum | str, seed: int) -> str:
-    """A cohort member's directory name: all_s90, scale_c1.1_s91, add_p800K_f0_s92."""
-    spec = (Curriculum.parse(curriculum) if isinstance(curriculum, str) else curriculum).spec
-    return f"{spec.replace(':', '_').replace('=', '').replace(',', '_')}_s{int(seed)}"
+def cohort_key(run: LearnRun) -> tuple[Any, ...]:
+    """What runs must share to train as one cohort: the fields declared shared, the config but the seed."""
+    key: list[Any] = []
+    for name in _shared_fields():
+        value = getattr(run, name)
+        if isinstance(value, RunConfig):
+            value = dataclasses.replace(value, train=dataclasses.replace(value.train, seed=0))
+            value = json.dumps(to_dict(value), sort_keys=True)
+        elif isinstance(value, Path):
+            value = str(value.resolve())
+        key.append(value)
+    return tuple(key)
 
 
-def parse_seeds(text: str | int) -> tuple[int, ...]:
-    """"90-94" -> (90, ..., 94); "90,91" -> (90, 91); "90-92,95"; a single seed "90" or 90."""
-    if isinstance(text, int) and not isinstance(text, bool):
-        return (int(text),)
-    seeds: list[int] = []
-    for part in str(text).replace(" ", "").split(","):
-        match = re.fullmatch(r"(-?\d+)(?:-(-?\d+))?", part)
-        if not match:
-            raise DcurError(f"bad seeds {text!r}: use a seed (90), a range (90-94) or a list (90,91)")
-        first = int(match.group(1))
-        last = first if match.group(2) is None else int(match.group(2))
-        if last < first:
-            raise DcurError(f"bad seed range {part!r}: the end is below the start")
-        seeds.extend(range(first, last + 1))
-    if len(set(seeds)) != len(seeds):
-        raise DcurError(f"seeds {text!r} name a seed twice")
-    return tuple(seeds)
+def cohort_groups(runs: Sequence[LearnRun]) -> list[tuple[LearnRun, ...]]:
+    """`runs` grouped into the cohorts they can form (`cohort_key`), in first-seen order.
 
-
-def split_curricula(text: str) -> tuple[str, ...]:
-    """"all,scale:c=1.1,add:p=800K,f=0" -> ("all", "scale:c=1.1", "add:p=800K,f=0").
-
-    Commas separate curricula, except before a bare key=value (it continues the curriculum
-    before it, as f=0 in add:p=800K,f=0); ';' always separates.
+    A sweep trains each group as `execute(LearnCohort(members=group, out=...))`.
     """
-    specs: list[str] = []
-    for group in str(text).split(";"):
-        current: list[str] = []
-        for piece in (p.strip() for p in group.split(",")):
-            if current and "=" in piece and ":" not in piece:
-                current[-1] = f"{current[-1]},{piece}"
-            elif piece:
-                current.append(piece)
-        specs += current
-    if not specs:
-        raise DcurError("empty curriculum string (expected e.g. add:f=50K, scale:c=1.1, all)")
-    return tuple(specs)
+    groups: dict[tuple[Any, ...], list[LearnRun]] = {}
+    for run in runs:
+        groups.setdefault(cohort_key(run), []).append(run)
+    return [tuple(group) for group in groups.values()]
 
 
 @dataclass(frozen=True)
@@ -456,36 +406,34 @@ class LearnCohort:
     """Many students trained together in one process: the members of a cohort.
 
     Each member is a full `LearnRun` (its own curriculum, seed, run directory and, as files,
-    exactly what that run alone would write); they share the teacher bag, the algorithm,
-    every other hyperparameter, the online percentage and the environment, so their
-    networks can be batched (`dcur_ros.cohort`). `out` holds what belongs to the cohort as
-    a whole (cohort.json; over ROS, ros/params.yaml and logs/); the members' directories are
-    usually inside it. `device` is where the networks live: cpu (default), cuda, or auto
-    (cuda when a GPU is visible where the cohort runs). `execute(cohort)` runs it in this
-    process or over ROS (one player, one student node hosting every member, one simulator
-    per member).
-
-    A cohort checkpoints every `checkpoint_every` epochs to OUT/checkpoint
-    (`dcur_ros.results.cohort_resume`) and `resume` continues from there, in this process
-    or over ROS (there the student node hosting the members writes and loads it).
+    exactly what that run alone would write); they share what `LearnRun` declares shared
+    (`cohort_key`), so their networks can be batched (`dcur_ros.cohort`). `out` holds what
+    belongs to the cohort as a whole (cohort.json; over ROS, ros/params.yaml and logs/); the
+    members' directories are usually inside it. `execute(cohort)` runs it in this process or
+    over ROS (one player, one student node hosting every member, one simulator per member).
+    It checkpoints every `checkpoint_every` epochs to OUT/checkpoint
+    (`dcur_ros.results.cohort_resume`) and `resume` continues from there.
     """
 
     command: ClassVar[str] = "learn-cohort"
+    derived_keys: ClassVar[dict[str, bool]] = {}
 
-    members: tuple[LearnRun, ...]
-    out: Path
-    ros: bool = True
-    namespace: str = ""
+    members: tuple[LearnRun, ...] = field(metadata=DEFINES_RESULT)
+    out: Path = field(metadata=BOOKKEEPING)
+    ros: bool = field(default=True, metadata=BOOKKEEPING)
+    namespace: str = field(default="", metadata=BOOKKEEPING)
     """The ROS namespace of the cohort's nodes (over ROS; every member records it)."""
-    device: str = "cpu"
-    overwrite: bool = False
-    checkpoint_every: int = 1
+    device: str = field(default="cpu", metadata=BOOKKEEPING)
+    """Where the networks live: cpu, cuda, or auto (cuda when a GPU is visible where it runs)."""
+    overwrite: bool = field(default=False, metadata=BOOKKEEPING)
+    checkpoint_every: int = field(default=1, metadata=BOOKKEEPING)
     """Checkpoint the whole cohort (OUT/checkpoint) every this many epochs and after the last;
     0: never. Every member records it."""
-    resume: bool = field(default=False, compare=False)
+    resume: bool = field(default=False, compare=False, metadata=NOT_RECORDED)
     """Continue the cohort in `out` from its last checkpoint (not recorded in cohort.json)."""
 
     def __post_init__(self) -> None:
+        # algos imports torch; a run description stays torch-free (the CLI and the sweep planner load it).
         from dcur_ros.algos.agent import check_device
 
         object.__setattr__(self, "out", _check_out(self.out))
@@ -509,16 +457,15 @@ class LearnCohort:
                         for m in members)
         object.__setattr__(self, "members", members)
         first = members[0]
-        shared_train = dataclasses.replace(first.config.train, seed=0)
         for m in members:
-            for name in COHORT_SHARED:
-                if getattr(m, name) != getattr(first, name):
-                    raise DcurError(f"the members of a cohort must share {name}: got "
-                                    f"{getattr(first, name)!r} and {getattr(m, name)!r}")
-            if (m.config.algo_name, m.config.algo) != (first.config.algo_name, first.config.algo) or \
-                    dataclasses.replace(m.config.train, seed=0) != shared_train:
-                raise DcurError("the members of a cohort must share the algorithm and every hyperparameter "
-                                f"but the seed ({m.out} differs from {first.out})")
+            for name in _shared_fields():
+                mine, theirs = getattr(m, name), getattr(first, name)
+                if isinstance(mine, RunConfig):
+                    if cohort_key(m) != cohort_key(first):
+                        raise DcurError("the members of a cohort must share the algorithm and every "
+                                        f"hyperparameter but the seed ({m.out} differs from {first.out})")
+                elif mine != theirs:
+                    raise DcurError(f"the members of a cohort must share {name}: got {theirs!r} and {mine!r}")
             if m.resume:
                 raise DcurError("the members of a cohort resume with it (LearnCohort.resume), not alone")
         outs = [str(m.out.resolve()) for m in members]
@@ -528,7 +475,7 @@ class LearnCohort:
     @classmethod
     def create(cls, *, bag: Path | str, curricula: Sequence[str | Curriculum], seeds: Sequence[int],
                out: Path | str, epochs: int, algo: str = "td3", online_percent: float = 0.0,
-               steps_per_epoch: int | None = None, overrides: tuple[str, ...] | list[str] = (),
+               steps_per_epoch: int | None = None, overrides: Sequence[str] = (),
                env_id: str | None = None, ros: bool = True, namespace: str | None = None,
                overwrite: bool = False, device: str = "cpu", tensorboard: bool = True,
                checkpoint_every: int = 1) -> LearnCohort:
@@ -568,40 +515,30 @@ class LearnCohort:
         """A copy with `changes`, validated again."""
         return dataclasses.replace(self, **changes)
 
+    def derived_entries(self) -> dict[str, Any]:
+        return {}
+
     def to_dict(self) -> dict[str, Any]:
-        return {"command": self.command, "out": str(self.out), "ros": self.ros, "namespace": self.namespace,
-                "device": self.device, "overwrite": self.overwrite, "checkpoint_every": self.checkpoint_every,
-                "members": [m.to_dict() for m in self.members]}
+        """The cohort as JSON-ready data (cohort.json, a sweep's run file); `from_dict` reads it back."""
+        return _to_dict(self)
 
     @classmethod
-    def from_dict(cls, document: dict[str, Any]) -> LearnCohort:
-        _check_command(document, cls.command)
-        members = document.get("members")
-        if not isinstance(members, list):
-            raise DcurError("a cohort description needs a list of members")
-        return cls(members=tuple(LearnRun.from_dict(m) for m in members), out=document.get("out"),
-                   ros=bool(document.get("ros", True)), namespace=str(document.get("namespace") or ""),
-                   device=str(document.get("device") or "cpu"),
-                   overwrite=bool(document.get("overwrite", False)),
-                   checkpoint_every=int(document.get("checkpoint_every", 1)))
+    def from_dict(cls, document: Mapping[str, Any]) -> LearnCohort:
+        return _from_dict(cls, document)
 
 
-def cohort_key(run: LearnRun) -> tuple[Any, ...]:
-    """What runs must share to train as one cohort: all but curriculum, seed, out and labels."""
-    import json
-
-    train = dataclasses.replace(run.config.train, seed=0)
-    return (str(run.bag.resolve()), run.env_id, run.online_percent, run.ros, run.tensorboard,
-            run.config.algo_name, json.dumps(to_dict(run.config.algo), sort_keys=True),
-            json.dumps(to_dict(train), sort_keys=True))
+Run = TeachRun | LearnRun
+RUN_CLASSES: dict[str, type[TeachRun] | type[LearnRun] | type[LearnCohort]] = {
+    cls.command: cls for cls in (TeachRun, LearnRun, LearnCohort)}
 
 
-def cohort_groups(runs: Sequence[LearnRun]) -> list[tuple[LearnRun, ...]]:
-    """`runs` grouped into the cohorts they can form (`cohort_key`), in first-seen order.
+def _run_class(document: Mapping[str, Any]) -> type[TeachRun] | type[LearnRun] | type[LearnCohort]:
+    command = document.get(COMMAND) if isinstance(document, Mapping) else None
+    if command not in RUN_CLASSES:
+        raise DcurError(f"a run description's command is 'teach', 'learn' or 'learn-cohort', got {command!r}")
+    return RUN_CLASSES[command]
 
-    A sweep trains each group as `execute(LearnCohort(members=group, out=...))`.
-    """
-    groups: dict[tuple[Any, ...], list[LearnRun]] = {}
-    for run in runs:
-        groups.setdefault(cohort_key(run), []).append(run)
-    return [tuple(group) for group in groups.values()]
+
+def run_from_dict(document: Mapping[str, Any]) -> Run | LearnCohort:
+    """A TeachRun, LearnRun or LearnCohort from its `to_dict` form (say, a run file of a sweep)."""
+    return _run_class(document).from_dict(document)

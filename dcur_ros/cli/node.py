@@ -105,7 +105,7 @@ def node_ros_arguments(name: str, argv: Sequence[str]) -> list[str]:
         values.update(_hyperparameter_values(kind, args))
     generated = ["--ros-args"]
     if args.namespace:
-        from dcur_ros.run import check_namespace
+        from dcur_ros.namespaces import check_namespace
 
         generated += ["-r", f"__ns:={check_namespace(args.namespace)}"]
     generated += parameter_arguments(values)

@@ -18,14 +18,13 @@ from pathlib import Path
 from dcur_ros.config import TrainConfig
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluator import EVALUATION_MODES
+from dcur_ros.grid import parse_seeds, split_curricula
 from dcur_ros.run import (
     LEARN_ALGOS,
     TEACH_ALGOS,
     LearnCohort,
     LearnRun,
     TeachRun,
-    parse_seeds,
-    split_curricula,
 )
 
 RUN_REQUIRED = {"teach": ("env", "epochs", "seed", "out"),

@@ -19,8 +19,9 @@ from typing import Any, TypeVar
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord
 from dcur_ros.launch.runs import execute_learn, execute_teach
+from dcur_ros.provenance import teacher_provenance
 from dcur_ros.results.resume import covers_all_epochs
-from dcur_ros.run import LearnRun, TeachRun, prepare_out_dir, teacher_provenance
+from dcur_ros.run import LearnRun, TeachRun, prepare_out_dir
 from dcur_ros.sim import EVAL_SEED_OFFSET, Simulator
 from dcur_ros.transitions import EvaluationResult
 

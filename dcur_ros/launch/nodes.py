@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from dcur_ros.config import RunConfig, apply_overrides, config_fields
+from dcur_ros.config import RunConfig, config_fields, config_from_values, config_values
 from dcur_ros.errors import DcurError
 
 STRING, INTEGER, DOUBLE, BOOL = "string", "integer", "double", "bool"
@@ -69,7 +69,8 @@ class NodeKind:
 
 INTRUDERS = NodeParameter(
     "intruders", STRING, "fail", "what a message from a publisher other than the stream's own producer "
-    "does (dcur_nodes.integrity): fail (the node stops with an error naming it) or warn (dropped, logged)")
+    "does (dcur_nodes.transport.integrity): fail (the node stops with an error naming it) "
+    "or warn (dropped, logged)")
 """Every node's `intruders` parameter: each stream it reads is bound to its one producer."""
 
 SIMULATOR = NodeKind("simulator", "a gymnasium environment answering sim/reset and sim/step; publishes "
@@ -116,7 +117,7 @@ EVALUATOR = NodeParameter(
     "evaluator", STRING, "local", "where the test episodes run: local (a copy of the simulator's test "
     "environment in this process, built from sim/describe) or simulator (sim/eval/* round trips, e.g. for a "
     "robot's driver)")
-"""The teacher's and the student's `evaluator` parameter (`dcur_nodes.clients.make_test_env`)."""
+"""The teacher's and the student's `evaluator` parameter (`dcur_nodes.transport.clients.make_test_env`)."""
 
 TEACHER = NodeKind("teacher", "the TD3/SAC online loop, stepping the simulator; publishes `evaluations`", (
     NodeParameter("algo", STRING, "td3", "teacher algorithm: td3 or sac"),
@@ -254,33 +255,16 @@ def hyperparameter_parameters(algo: str) -> list[NodeParameter]:
 
 def hyperparameter_values(cfg: RunConfig) -> dict[str, Any]:
     """{parameter name: value} of every hyperparameter of `cfg` (None for unset optionals)."""
-    values = {}
-    for item in config_fields(cfg.algo_name):
-        section, _, name = item.key.partition(".")
-        value = getattr(cfg.train if section == "train" else cfg.algo, name)
-        values[_parameter_name(item.key, cfg.algo_name)] = list(value) if isinstance(value, tuple) else value
-    return values
+    return {_parameter_name(key, cfg.algo_name): value for key, value in config_values(cfg).items()}
 
 
 def config_from_parameters(algo: str, values: Mapping[str, Any]) -> RunConfig:
-    """The validated RunConfig that the train.* and <algo>.* parameter `values` describe."""
-    from dcur_ros.config import RunConfig, TrainConfig, default_algo_config
+    """The validated RunConfig that the train.* and <algo>.* parameter `values` describe.
 
-    cfg = RunConfig(algo_name=algo, train=TrainConfig(), algo=default_algo_config(algo))
-    overrides = []
-    for item in config_fields(algo):
-        name = _parameter_name(item.key, algo)
-        if name not in values:
-            continue
-        value = values[name]
-        if value is None:
-            text = "none"
-        elif isinstance(value, list | tuple):
-            text = ",".join(str(v) for v in value)
-        else:
-            text = str(value)
-        overrides.append(f"{item.key}={text}")
-    return apply_overrides(cfg, overrides)
+    Parameters not given keep their defaults; values are typed as ROS parameters are.
+    """
+    keys = {_parameter_name(item.key, algo): item.key for item in config_fields(algo)}
+    return config_from_values(algo, {keys[name]: value for name, value in values.items() if name in keys})
 
 
 # --------------------------------------------------------------------------- files and command lines

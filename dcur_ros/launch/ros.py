@@ -22,8 +22,9 @@ from pathlib import Path
 from dcur_ros.errors import DcurError, NodeDied
 from dcur_ros.launch.nodes import hyperparameter_values, node_command, write_parameters_file
 from dcur_ros.launch.supervisor import NodeSpec, Supervisor
+from dcur_ros.provenance import teacher_provenance
 from dcur_ros.results.resume import covers_all_epochs
-from dcur_ros.run import LearnCohort, LearnRun, TeachRun, prepare_out_dir, teacher_provenance
+from dcur_ros.run import LearnCohort, LearnRun, TeachRun, prepare_out_dir
 from dcur_ros.sim import make_env
 
 PARAMETERS_FILE = Path("ros") / "params.yaml"

@@ -22,6 +22,8 @@ from dcur_ros.errors import DcurError, NodeDied
 from dcur_ros.launch.environment import die_with_parent, ros_environment
 
 STOP_GRACE_S = 10.0
+"""Seconds a node has after SIGINT to close cleanly (a logger flushes and closes its bag) before SIGKILL.
+The one grace time of the launchers: a sweep gives a worker twice it, its supervisor first using it."""
 
 
 @dataclass

@@ -54,14 +54,12 @@ from dcur_ros.experiment import Experiment, PlannedRun
 from dcur_ros.launch.environment import die_with_parent, ros_environment
 from dcur_ros.launch.estimate import Estimate, Job, Shape, estimate
 from dcur_ros.launch.worker import STATUS_FILE, read_status, write_run_file, write_status
-from dcur_ros.run import LearnCohort, LearnRun, Run, TeachRun, cohort_key
+from dcur_ros.run import LearnCohort, LearnRun, Run, TeachRun, cohort_key, run_identity
 
 PLAN_FILE = "plan.json"
 RUNS_DIR = "runs"
 LOGS_DIR = "logs"
 STOP_GRACE_S = 20.0
-IGNORED_FOR_IDENTITY = ("namespace", "overwrite", "out", "evaluation", "step_by_step")
-"""A run's description minus these (random, bookkeeping, or how it ran) must match its recorded one."""
 COHORTS_DIR = "cohorts"
 DEFAULT_MAX_COHORT = 20
 """Members per cohort at most: about where a CPU core's gain from batching levels off."""
@@ -203,10 +201,6 @@ def log_path(experiment: Experiment, planned: PlannedRun | Unit) -> Path:
 
 
 
-def _identity(run_document: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in run_document.items() if k not in IGNORED_FOR_IDENTITY}
-
-
 def is_done(planned: PlannedRun) -> bool:
     """Whether `planned` has finished: its worker wrote status done and its files are there."""
     status = read_status(planned.run.out)
@@ -227,10 +221,10 @@ def check_recorded(experiment: Experiment, planned: PlannedRun) -> None:
     if not recorded.exists() or not planned.run.out.exists():
         return
     try:
-        old = _identity(json.loads(recorded.read_text()))
-    except (OSError, json.JSONDecodeError):
+        old = run_identity(json.loads(recorded.read_text()))
+    except (OSError, json.JSONDecodeError, DcurError):
         return
-    new = _identity(json.loads(json.dumps(planned.run.to_dict())))
+    new = run_identity(json.loads(json.dumps(planned.run.to_dict())))
     if old != new:
         differing = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
         detail = differing[0]

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from dcur_ros.algos import Agent, make_agent
-from dcur_ros.config import RunConfig, apply_overrides, default_algo_config, to_dict
+from dcur_ros.config import RunConfig, config_from_values, to_dict
 from dcur_ros.errors import DcurError
 from dcur_ros.transitions import EnvSpec
 
@@ -80,16 +80,9 @@ def load_policy(path: Path) -> tuple[Policy, EnvSpec, dict[str, Any]]:
     spec_fields["action_high"] = tuple(spec_fields["action_high"])
     spec = EnvSpec(**spec_fields)
     algo = saved["algo"]
-    overrides = [f"{key}={_as_text(value)}" for key, value in saved["algo_config"].items()
-                 if value is not None]
-    algo_config = apply_overrides(default_algo_config(algo), overrides)
+    algo_config = config_from_values(algo, {f"algo.{key}": value
+                                            for key, value in saved["algo_config"].items()}).algo
     state = saved["state_dict"]
     agent = make_agent(algo, spec, algo_config, seeds=state.get("seeds") or [0])
     agent.load_state_dict(state)
     return Policy(agent), spec, saved["run_config"]
-
-
-def _as_text(value: Any) -> str:
-    if isinstance(value, list | tuple):
-        return ",".join(str(v) for v in value)
-    return str(value)

@@ -52,6 +52,7 @@ from dcur_ros.results.runlog import (
     read_progress,
     read_test_returns,
 )
+from dcur_ros.run import LearnRun, bookkeeping_keys
 
 ENV = "env_id"
 ONLINE = "online_percent"
@@ -60,13 +61,11 @@ BAG = "bag"
 TEACHER_ALGO = "teacher_algo"
 STUDENT_ALGO = "algo_name"
 
-NON_DEFINING = frozenset({
-    "command", "out", "namespace", "overwrite", "ros", "producer", "versions", "sweep", "seed",
-    "train.seed", "train.torch_threads", "teacher_provenance", "evaluation", "cohort", "checkpoint_every",
-    "tensorboard", "step_by_step",
-})
-"""Config entries that never block pooling (teacher_provenance is read into teacher_algo): how a run
-was trained (alone or in a cohort, checkpointed, logged to TensorBoard) changes none of its results."""
+POOLED = frozenset({"seed", "train.seed"})
+"""What a table's cell pools over: the seeds (older logs record the seed at the top level)."""
+NON_DEFINING = bookkeeping_keys(LearnRun) | POOLED
+"""Config entries that never block pooling: a student's bookkeeping, as `LearnRun` declares it
+(teacher_provenance is read into teacher_algo), and the seed."""
 
 ALIASES = {
     "env": ENV, "online": ONLINE, "algo": STUDENT_ALGO, "student_algo": STUDENT_ALGO,
