@@ -40,13 +40,6 @@ original averaged over that epoch's minibatches); an epoch has at least one mini
 f_olap is clipped to [0, 1] (the original reported 2 (1 - AccV) unclipped, above 1 when
 the best validation accuracy was under chance; `OverlapResult.val_accuracy` keeps the
 raw value).
-
-**The project's earlier settings** are one `--set` each away: standardised inputs
-(`overlap_standardize=true`), lr 1e-3 without weight decay (`overlap_lr=1e-3`,
-`overlap_weight_decay=0`), up to 100 epochs stopped after 5 without improvement
-(`overlap_epochs=100`, `overlap_patience=5`), and one shuffled pass over the training
-split per epoch in minibatches of 256 (`overlap_balanced_batches=false`,
-`overlap_batch_size=256`).
 """
 
 from __future__ import annotations
@@ -120,7 +113,7 @@ def _balanced_minibatches(n_train: int, batch_size: int, rng: np.random.Generato
 
 
 def _shuffled_minibatches(n_rows: int, batch_size: int, rng: np.random.Generator) -> list[np.ndarray]:
-    """One shuffled pass over all training rows (the project's earlier scheme)."""
+    """One shuffled pass over all training rows (`balanced_batches=False`)."""
     order = rng.permutation(n_rows)
     return [order[start : start + batch_size] for start in range(0, n_rows, batch_size)]
 

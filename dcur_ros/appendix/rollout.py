@@ -327,7 +327,7 @@ def rollout(
     `rng`, in the same order in both modes (the same seed takes the same environment
     steps; filtering only decides which of them are stored).
     """
-    from dcur_ros.teach import check_spec
+    from dcur_ros.teach import check_spec  # torch; the CLI imports this module to parse --noise
 
     if steps <= 0:
         raise DcurError(f"rollout steps must be positive, got {steps}")

@@ -19,13 +19,13 @@ time-limit cut. Here that flag is `Batch.done`, 1.0 exactly where the transition
 *terminated* (truncated rows keep their bonus, their s' is a real, non-terminal state).
 So a terminal row keeps its environment reward r (and with `sparse` its reward is 0).
 `zero_terminal=False` shapes terminal rows too, with h(s') of the terminal state, as
-the paper's equation is written and as this project did before.
+the paper's equation is written.
 
 The predictor's settings (sizes, learning rate, batch size, epochs, held-out share) are
 TrainConfig's `time_predictor_*` fields (`--set time_predictor_lr=...`), recorded in each
 run's config.json. Their defaults, 80 epochs at Adam lr 1e-4, are the original's
 (`bash/train_predictor_time.sh` runs `noise_predictor.py --epochs 80`, whose
-`Adam(..., lr=1e-4)` trains the predictor); the project used 10 epochs at 1e-3 before.
+`Adam(..., lr=1e-4)` trains the predictor).
 
 `RewardShaper.shape` rewrites *every* row of a minibatch, teacher tuples and the
 student's own online tuples alike: the mixed sampler draws both into one batch, and

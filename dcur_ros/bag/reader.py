@@ -3,8 +3,8 @@
 `open_bag` validates the rosbag2 directory with rosbags (metadata.yaml, MCAP summary and
 footer). Bulk data is then read by a linear scan of the MCAP data section
 (`scan_mcap`, plain `struct` over the chunk bytes) and decoded with one numpy
-structured view (`dcur_ros.messages.decode_transitions`): rosbags' per-message iterator alone is
-about 5x slower than the whole load (see benchmarks/bench_bag_loader.py).
+structured view (`dcur_ros.messages.decode_transitions`) rather than rosbags'
+per-message iterator (benchmarks/bench_bag_loader.py compares the two).
 
 Every problem is a `BagError` (or `ContinuityError`) with a one-line message.
 """

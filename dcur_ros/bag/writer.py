@@ -47,6 +47,7 @@ import numpy as np
 import yaml
 
 import dcur_ros
+from dcur_ros.bag.reader import check_bag_dir, open_bag, read_metadata
 from dcur_ros.bag.schema import (
     EPISODES_TOPIC,
     EVALUATIONS_TOPIC,
@@ -295,8 +296,6 @@ class BagWriter:
 
     def _continue_existing(self, given: dict[str, str]) -> dict[str, str]:
         """Take over a closed bag's files, counts and provenance; returns the provenance."""
-        from dcur_ros.bag.reader import check_bag_dir, open_bag, read_metadata
-
         path = check_bag_dir(self.path)
         info = open_bag(path)
         meta = read_metadata(path)

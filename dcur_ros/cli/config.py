@@ -8,6 +8,8 @@ import shutil
 import textwrap
 from typing import Any
 
+from dcur_ros.config import config_fields
+
 OVERRIDE_HELP = (
     "Override any of them on `dcur teach` / `dcur learn` with --set key=value (repeatable), "
     "e.g. --set train.start_steps=1000 --set algo.gamma=0.98 --set overlap_lr=3e-4. The "
@@ -40,8 +42,6 @@ def add_config_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
 
 
 def cmd_config_show(args: argparse.Namespace) -> int:
-    from dcur_ros.config import config_fields
-
     fields = config_fields(args.algo)
     rows = [(f.key, format_default(f.default), f.doc) for f in fields]
     if args.fmt == "markdown":

@@ -26,8 +26,12 @@ import argparse
 from pathlib import Path
 
 from dcur_ros.appendix.reorder import REORDER_KEYS, reorder
+from dcur_ros.bag.reader import load_teacher_bag
+from dcur_ros.bag.writer import BagWriter
+from dcur_ros.datasets import EXPORT_FORMATS, IMPORT_FORMATS, export_bag, import_dataset
 from dcur_ros.errors import DcurError
-from dcur_ros.run import BAG_SUBDIR
+from dcur_ros.run import BAG_SUBDIR, resolve_bag_path
+from dcur_ros.run import prepare_out_dir as check_out_dir
 
 
 def add_data_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -57,8 +61,6 @@ def add_data_parser(subparsers: argparse._SubParsersAction) -> argparse.Argument
 
 
 def _add_export_parser(sub: argparse._SubParsersAction) -> None:
-    from dcur_ros.datasets import EXPORT_FORMATS
-
     parser = sub.add_parser(
         "export", help="write a bag as a Minari dataset or a D4RL-style HDF5 file",
         description="Write the bag's transitions, in the teacher's time order, with its provenance: "
@@ -79,8 +81,6 @@ def _add_export_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_import_parser(sub: argparse._SubParsersAction) -> None:
-    from dcur_ros.datasets import IMPORT_FORMATS
-
     parser = sub.add_parser(
         "import", help="write a Minari dataset or a D4RL-style HDF5 file as a bag",
         description="Write DATASET's transitions, in their stored order, as the bag BAG, for "
@@ -102,8 +102,6 @@ def _add_import_parser(sub: argparse._SubParsersAction) -> None:
 
 def cmd_export(args: argparse.Namespace) -> int:
     """`dcur data export`: see `dcur_ros.datasets`."""
-    from dcur_ros.datasets import export_bag
-
     summary = export_bag(args.source, args.fmt, args.out, dataset_id=args.dataset_id,
                          overwrite=args.overwrite)
     label = f"Minari dataset {summary.dataset_id} at" if args.fmt == "minari" else "HDF5 file"
@@ -114,8 +112,6 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 def cmd_import(args: argparse.Namespace) -> int:
     """`dcur data import`: see `dcur_ros.datasets`."""
-    from dcur_ros.datasets import import_dataset
-
     summary = import_dataset(args.dataset, args.out, fmt=args.fmt, env=args.env, data_path=args.minari_path,
                              overwrite=args.overwrite)
     print(f"wrote bag {summary.path}: {summary.transitions} transitions, {summary.episodes} episodes "
@@ -131,11 +127,6 @@ def cmd_reorder(args: argparse.Namespace) -> int:
 
 def reorder_bag(source: Path | str, out: Path | str, by: str, overwrite: bool = False) -> Path:
     """Write `out`/bag, the teacher data of `source` reordered `by`; returns the new bag's path."""
-    from dcur_ros.bag.reader import load_teacher_bag
-    from dcur_ros.bag.writer import BagWriter
-    from dcur_ros.run import prepare_out_dir as check_out_dir
-    from dcur_ros.run import resolve_bag_path
-
     if by not in REORDER_KEYS:
         raise DcurError(f"unknown reorder key {by!r}; choose one of {', '.join(REORDER_KEYS)}")
     source_path = resolve_bag_path(Path(source))

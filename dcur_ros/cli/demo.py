@@ -15,7 +15,10 @@ import shutil
 import time
 from pathlib import Path
 
+from dcur_ros.cli.report import write_report
 from dcur_ros.errors import DcurError
+from dcur_ros.experiment import Experiment
+from dcur_ros.launch.sweep import LocalEngine, summarize
 
 DEFAULT_CURRICULA = ("all", "scale:c=1.0", "scale:c=1.1")
 DEMO_SETTINGS = (
@@ -61,10 +64,6 @@ def demo_experiment(args: argparse.Namespace) -> dict:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from dcur_ros.cli.report import write_report
-    from dcur_ros.experiment import Experiment
-    from dcur_ros.launch.sweep import LocalEngine, summarize
-
     experiment = Experiment.from_dict(demo_experiment(args), args.out)
     if args.out.exists():
         if not (args.out / "DEMO").exists():

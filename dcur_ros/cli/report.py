@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from dcur_ros.errors import DcurError
+from dcur_ros.results.report import build_report
 
 DESCRIPTION = """\
 Find every run below the given directories (a run directory holds config.json and
@@ -73,16 +74,12 @@ def _fields(text: str) -> list[str]:
 def write_report(runs: list[Path], teacher: Path | None, out: Path, smooth: int = 20,
                  title: str | None = None) -> str:
     """Write the tables and the figures of `runs` (and `teacher`) to `out`; return the tables' text."""
-    from dcur_ros.results.report import build_report
-
     report = build_report(runs, out, teachers=[teacher] if teacher is not None else [], smooth=smooth,
                           title=title)
     return report.markdown()
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from dcur_ros.results.report import build_report
-
     if args.smooth < 1:
         raise DcurError(f"--smooth must be at least 1, got {args.smooth}")
     if args.decimals < 0:

@@ -13,6 +13,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from dcur_ros.datasets.common import DatasetSummary
+from dcur_ros.datasets.hdf5 import export_hdf5, import_hdf5
+from dcur_ros.datasets.minari import export_minari, import_minari
 from dcur_ros.errors import DcurError
 
 EXPORT_FORMATS = ("minari", "hdf5")
@@ -24,14 +26,10 @@ def export_bag(source: Path | str, fmt: str, out: Path | str, dataset_id: str | 
                overwrite: bool = False) -> DatasetSummary:
     """Write the bag `source` (or a teach run directory) as a `fmt` dataset at `out`."""
     if fmt == "minari":
-        from dcur_ros.datasets.minari import export_minari
-
         return export_minari(source, out, dataset_id=dataset_id, overwrite=overwrite)
     if dataset_id:
         raise DcurError("--dataset-id is for --format minari")
     if fmt == "hdf5":
-        from dcur_ros.datasets.hdf5 import export_hdf5
-
         return export_hdf5(source, out, overwrite=overwrite)
     raise DcurError(f"unknown dataset format {fmt!r}; choose one of {', '.join(EXPORT_FORMATS)}")
 
@@ -56,12 +54,9 @@ def import_dataset(dataset: Path | str, out: Path | str, fmt: str = "auto", env:
     if fmt == "auto":
         fmt = detect_format(dataset)
     if fmt == "minari":
-        from dcur_ros.datasets.minari import import_minari
-
         return import_minari(dataset, out, env=env, data_path=data_path, overwrite=overwrite)
     if data_path:
         raise DcurError("--minari-path is for Minari datasets")
-    from dcur_ros.datasets.hdf5 import import_hdf5
 
     return import_hdf5(dataset, out, env=env, overwrite=overwrite)
 

@@ -17,7 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
+from dcur_ros.bag.reader import load_transitions, read_custom_data
+from dcur_ros.bag.schema import decode_provenance, encode_provenance
+from dcur_ros.bag.writer import BagWriter
 from dcur_ros.errors import DcurError
+from dcur_ros.run import resolve_bag_path
 from dcur_ros.transitions import TransitionArrays
 
 REORDERED_KEY = "dcur.reordered_by"
@@ -46,8 +50,6 @@ class SourceBag:
 
     @property
     def provenance(self) -> dict[str, object]:
-        from dcur_ros.bag.schema import decode_provenance
-
         return decode_provenance(self.custom_data)
 
     @property
@@ -57,9 +59,6 @@ class SourceBag:
 
 def load_source_bag(source: Path | str) -> SourceBag:
     """The bag at `source` (a bag directory or a `dcur teach` run directory), checked whole."""
-    from dcur_ros.bag.reader import load_transitions, read_custom_data
-    from dcur_ros.run import resolve_bag_path
-
     path = resolve_bag_path(Path(source))
     arrays = load_transitions(path)
     if arrays.first_index != 0:
@@ -187,8 +186,6 @@ def spec_custom_data(env_id: str, observation_dim: int, action_dim: int,
                      action_low: np.ndarray | None = None, action_high: np.ndarray | None = None,
                      max_episode_steps: int | None = None) -> dict[str, str]:
     """Provenance strings of data that came without dcur provenance (a foreign dataset)."""
-    from dcur_ros.bag.schema import encode_provenance
-
     record: dict[str, object] = {"dcur.env_id": env_id, "dcur.observation_dim": int(observation_dim),
                                  "dcur.action_dim": int(action_dim)}
     if action_low is not None and action_high is not None:
@@ -212,8 +209,6 @@ def check_provenance_dims(where: str, custom_data: dict[str, str], observation_d
 def write_bag(out: Path | str, custom_data: dict[str, str], arrays: TransitionArrays,
               overwrite: bool = False) -> Path:
     """A new dcur bag at `out` holding `arrays` (indices 0..N-1) with exactly this provenance."""
-    from dcur_ros.bag.writer import BagWriter
-
     out = Path(out)
     if out.exists() and not overwrite:
         raise DcurError(f"--out {out} exists; pass --overwrite to replace it")

@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from dcur_ros.bag.schema import decode_provenance
 from dcur_ros.datasets.common import (
     REORDERED_KEY,
     DatasetSummary,
@@ -87,8 +88,6 @@ def check_dataset_id(dataset_id: str, out: Path) -> str:
 
 def _spaces(custom_data: dict[str, str], observation_dim: int, action_dim: int) -> tuple[Any, Any]:
     from gymnasium.spaces import Box
-
-    from dcur_ros.bag.schema import decode_provenance
 
     provenance = decode_provenance(custom_data)
     low, high = provenance.get("dcur.action_low"), provenance.get("dcur.action_high")

@@ -72,11 +72,6 @@ class OnnxPolicy:
         (action,) = self.session.run([OUTPUT_NAME], {INPUT_NAME: obs})
         return action[0].astype(np.float64)
 
-    def act_batch(self, observations: np.ndarray) -> np.ndarray:
-        """float32 actions [batch, act_dim] for float32 observations [batch, obs_dim]."""
-        obs = np.asarray(observations, dtype=np.float32)
-        return self.session.run([OUTPUT_NAME], {INPUT_NAME: obs})[0]
-
 
 class TorchPolicy:
     """A TorchScript export, or a run's policy.pt rebuilt as the module an export would hold."""
@@ -96,7 +91,7 @@ class TorchPolicy:
                 raise DcurError(f"cannot load TorchScript policy {path}: {one_line(exc)}") from None
             self.info = info_from_metadata(json.loads(extra[TORCHSCRIPT_METADATA]), str(path))
         else:
-            from dcur_ros.deploy.policy import load_policy
+            from dcur_ros.deploy.policy import load_policy  # torch: the ONNX path never imports it
 
             loaded = load_policy(path)
             self.module = loaded.module

@@ -15,6 +15,8 @@ def execute(run: Run | LearnCohort, show_progress: bool = True) -> int:
     A `LearnCohort` trains all its members in one process (`dcur_ros.launch.cohort`), or
     over ROS with one player, one student node for every member and a simulator each.
     """
+    # Each launcher is imported when it runs: they bring torch and gymnasium, which the CLI's
+    # parsing and the nodes importing this package do not need.
     if isinstance(run, LearnCohort):
         if run.ros:
             from dcur_ros.launch.ros import cohort_over_ros

@@ -137,7 +137,7 @@ def schedule(jobs: Sequence[Job], seconds_per_step: dict[str, float], slots: int
 def probe_seconds_per_step(job: Job) -> float:
     """Time a few of the job's own updates, and its acting, on one thread (see the module docstring)."""
     import numpy as np
-    import torch
+    import torch  # only for a probe: a plan with measured rates needs neither torch nor gymnasium
 
     from dcur_ros.algos import make_agent
     from dcur_ros.sim import env_spec_of, make_env

@@ -17,6 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from dcur_ros.errors import DcurError
+from dcur_ros.launch import execute
+from dcur_ros.run import run_from_dict
 
 STATUS_FILE = "status.json"
 
@@ -46,9 +48,6 @@ def read_status(run_dir: Path) -> dict[str, Any] | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from dcur_ros.launch import execute
-    from dcur_ros.run import run_from_dict
-
     argv = list(sys.argv[1:] if argv is None else argv)
     resume = "--resume" in argv
     argv = [a for a in argv if a != "--resume"]

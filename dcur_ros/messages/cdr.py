@@ -3,17 +3,14 @@
 Every codec goes through rosbags' typestore (`get_typestore()`), which derives the wire
 format from the same `.msg` files as the ROS interface package, so the bytes equal
 rclpy's serialization (the tests check this) and nobody maintains wire code by hand.
-`benchmarks/bench_codecs.py` shows the typestore needs no help where the player and the
-nodes use it: it serializes a 20k-row `TransitionBatch` as fast as or faster than the
-numpy codec the player had, and decodes it as fast (numpy views into the buffer, given
-a memoryview); one `Transition` costs it about 10 us more than `struct` did, noise next
-to an environment step.
+Given a memoryview, its decoders return numpy views into the buffer.
 
-One path stays hand-written because the benchmark shows the need: decoding a whole
-bag's worth of `Transition` messages (`decode_transitions`), where one numpy structured
-view over the concatenated messages replaces one Python object per message and is
-about 30 times faster than the typestore. `transition_dtype` describes that layout and
+One path is hand-written: decoding a whole bag's worth of `Transition` messages
+(`decode_transitions`), where one numpy structured view over the concatenated messages
+replaces one Python object per message (benchmarks/bench_codecs.py and
+docs/benchmarks.md compare the two). `transition_dtype` describes that layout and
 `peek_transition` reads a message's index and dimensions from its first bytes.
+
 CDR layout of `dcur_interfaces/msg/Transition` (offsets relative to the payload, which
 starts after the 4-byte encapsulation header `00 01 00 00`; o = observation_dim,
 a = action_dim)::

@@ -38,8 +38,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from dcur_ros.bag.recover import truncate_bag
 from dcur_ros.envstate import EnvState
 from dcur_ros.errors import DcurError, one_line
+from dcur_ros.results.runlog import RunLog, read_progress, read_test_returns
 
 if TYPE_CHECKING:  # torch is imported only where a checkpoint is written or read
     from dcur_ros.buffers import ReplayBuffer
@@ -219,7 +221,7 @@ def read_payload(path: Path, kind: str) -> dict[str, Any]:
         raise DcurError(f"{path} is not a dcur checkpoint (format {FORMAT})")
     if payload.get("kind") != kind:
         raise DcurError(f"{path} is a {payload.get('kind')} checkpoint, not a {kind}'s")
-    from dcur_ros.algos.agent import AGENT_FORMAT
+    from dcur_ros.algos.agent import AGENT_FORMAT  # torch
 
     agent = payload.get("agent")
     if not isinstance(agent, dict) or agent.get("format") != AGENT_FORMAT:
@@ -230,8 +232,8 @@ def read_payload(path: Path, kind: str) -> dict[str, Any]:
 
 def load_checkpoint(out: Path, kind: str) -> Loaded | None:
     """The checkpoint in OUT/checkpoint (None when there is none); DcurError when it is unreadable."""
-    from dcur_ros.learn import StudentState
-    from dcur_ros.teach import TeacherState
+    from dcur_ros.learn import StudentState  # torch
+    from dcur_ros.teach import TeacherState  # torch
 
     path = checkpoint_path(out)
     if not path.exists():
@@ -251,7 +253,7 @@ def load_checkpoint(out: Path, kind: str) -> Loaded | None:
 
 def read_buffer_file(file: Path, dims: list[int] | None, rows: int) -> ReplayBuffer | None:
     """The first `rows` rows of a `BufferFile` as a ReplayBuffer of `dims` (`buffer_dims`); None for None."""
-    from dcur_ros.buffers import ReplayBuffer
+    from dcur_ros.buffers import ReplayBuffer  # torch
 
     if dims is None:
         return None
@@ -306,8 +308,6 @@ def read_restore_file(path: Path | str) -> tuple[EnvState | None, EnvState]:
 
 def prepare_bag(bag: Path, loaded: Loaded | None) -> None:
     """Bring a teacher's bag to the checkpoint: recover it if needed, drop what came after."""
-    from dcur_ros.bag.recover import truncate_bag
-
     if loaded is None:
         return
     counts = loaded.bag
@@ -322,8 +322,7 @@ def reopen_runlog(out: Path, document: Mapping[str, Any], epoch: int, board: Any
     The kept rows are written again in order (to `board`, a TensorBoard log, too); the
     run then appends its next epochs as usual.
     """
-    from dcur_ros.evaluation import EpochRecord
-    from dcur_ros.results.runlog import RunLog, read_progress, read_test_returns
+    from dcur_ros.evaluation import EpochRecord  # torch
 
     out = Path(out)
     rows = read_progress(out) if (out / "progress.csv").exists() else []

@@ -120,14 +120,6 @@ class RunLog:
         self._tests_file.flush()
         self.closed = False
 
-    @property
-    def progress_path(self) -> Path:
-        return self.out_dir / PROGRESS_FILE
-
-    @property
-    def test_returns_path(self) -> Path:
-        return self.out_dir / TEST_RETURNS_FILE
-
     def write(self, record: Any) -> None:
         """Append one row (a dataclass such as EpochRecord, or a mapping) to progress.csv."""
         items = _record_items(record)
