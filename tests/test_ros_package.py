@@ -114,6 +114,7 @@ def test_setup_py_is_ament_python_style(setup_kwargs):
     assert "package_dir" not in setup_kwargs, "the package folder is nodes/dcur_nodes, found by find_packages"
     assert sorted(setup_kwargs["packages"]) == ["dcur_nodes", "dcur_nodes.transport"]
     assert "cmdclass" not in setup_kwargs
+    assert setup_kwargs["extras_require"] == {"test": ["pytest"]}, "colcon test runs pytest only if told"
     data_files = dict(setup_kwargs["data_files"])
     assert data_files["share/ament_index/resource_index/packages"] == ["resource/dcur_nodes"]
     assert data_files["share/dcur_nodes"] == ["package.xml"]
@@ -175,7 +176,7 @@ def _sourced(workspace: Path, command: str) -> list[str]:
 
 @pytest.mark.timeout(120)
 def test_colcon_symlink_install_runs_the_simulator_in_a_namespace(tmp_path: Path, processes: ProcessGroup):
-    """colcon build --symlink-install, then the installed lib/dcur_nodes/simulator under -r __ns:=..."""
+    """colcon build --symlink-install and colcon test, then the installed simulator under -r __ns:=..."""
     workspace = tmp_path / "ws"
     workspace.mkdir()
     build = subprocess.run(
@@ -184,6 +185,13 @@ def test_colcon_symlink_install_runs_the_simulator_in_a_namespace(tmp_path: Path
     )
     assert build.returncode == 0, build.stdout + build.stderr
     assert "1 package finished" in build.stdout, build.stdout
+    tested = subprocess.run(
+        [str(COLCON), "--log-base", "log", "test", "--base-paths", str(NODES_DIR)],
+        cwd=workspace, env=processes.env, capture_output=True, text=True, timeout=90,
+    )
+    assert tested.returncode == 0, tested.stdout + tested.stderr
+    results = (workspace / "build" / "dcur_nodes" / "pytest.xml").read_text()
+    assert 'tests="2"' in results and 'failures="0"' in results and 'errors="0"' in results, results
     executable = workspace / "install" / "dcur_nodes" / "lib" / "dcur_nodes" / "simulator"
     assert os.access(executable, os.X_OK), sorted(p.name for p in executable.parent.iterdir())
 

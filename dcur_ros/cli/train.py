@@ -110,6 +110,9 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
     ros.add_argument("--print-nodes", action="store_true",
                      help="write the nodes' parameters file and print the command line of every node "
                           "this run would start, without starting them")
+    ros.add_argument("--write-launch", type=Path, default=None, metavar="FILE",
+                     help="write a ROS 2 XML launch file of the nodes this run would start (FILE, with their "
+                          "parameters files beside it; docs/ROS.md), without starting them")
 
 
 def _check_new_run(args: argparse.Namespace, command: str) -> None:
@@ -222,12 +225,19 @@ def _checkpoint_every(args: argparse.Namespace) -> int:
     return DEFAULT_CHECKPOINT_EVERY if args.checkpoint_every is None else args.checkpoint_every
 
 
+def _planning_only(args: argparse.Namespace, ros: bool) -> bool:
+    """True for --print-nodes or --write-launch over ROS: the nodes are described, not started."""
+    if args.write_launch is not None and not ros:
+        raise DcurError("--write-launch describes the nodes of a run over ROS; drop --in-process")
+    return ros and (args.print_nodes or args.write_launch is not None)
+
+
 def cmd_teach(args: argparse.Namespace) -> int:
     run = build_teach_run(args)
-    if args.print_nodes and run.ros:
+    if _planning_only(args, run.ros):
         from dcur_ros.launch.ros import teach_over_ros
 
-        return teach_over_ros(run, print_nodes=True)
+        return teach_over_ros(run, print_nodes=args.print_nodes, write_launch=args.write_launch)
     from dcur_ros.launch import execute
 
     return execute(run)
@@ -235,14 +245,14 @@ def cmd_teach(args: argparse.Namespace) -> int:
 
 def cmd_learn(args: argparse.Namespace) -> int:
     run = build_learn_run(args)
-    if args.print_nodes and run.ros and isinstance(run, LearnCohort):
+    if _planning_only(args, run.ros) and isinstance(run, LearnCohort):
         from dcur_ros.launch.ros import cohort_over_ros
 
-        return cohort_over_ros(run, print_nodes=True)
-    if args.print_nodes and run.ros:
+        return cohort_over_ros(run, print_nodes=args.print_nodes, write_launch=args.write_launch)
+    if _planning_only(args, run.ros):
         from dcur_ros.launch.ros import learn_over_ros
 
-        return learn_over_ros(run, print_nodes=True)
+        return learn_over_ros(run, print_nodes=args.print_nodes, write_launch=args.write_launch)
     from dcur_ros.launch import execute
 
     return execute(run)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import shlex
+import sys
 import time
 from pathlib import Path
 
@@ -172,13 +173,27 @@ def format_nodes(nodes: list[NodeSpec]) -> str:
     return "\n".join(shlex.join(node.argv) for node in nodes)
 
 
-def teach_over_ros(run: TeachRun, print_nodes: bool = False) -> int:
+def show_planned_nodes(nodes: list[NodeSpec], print_nodes: bool, write_launch: Path | None) -> int:
+    """`--print-nodes` and `--write-launch FILE`: the run's nodes described from one list, none started."""
+    if print_nodes:
+        print(format_nodes(nodes))
+    if write_launch is not None:
+        from dcur_ros.launch.launch_file import write_launch_file
+
+        launch, *params = write_launch_file(write_launch, nodes)
+        print(f"launch file: {launch} (parameters: {', '.join(map(str, params))})",
+              file=sys.stderr if print_nodes else sys.stdout)
+    return 0
+
+
+def teach_over_ros(run: TeachRun, print_nodes: bool = False, write_launch: Path | None = None) -> int:
     """Simulator, teacher and logger as three processes; the bag goes to OUT/bag."""
+    planning = print_nodes or write_launch is not None
     from dcur_ros.launch.inprocess import finish_complete_run, is_complete, resume_checkpoint
     from dcur_ros.results.resume import prepare_bag, write_restore_file
 
     restore = None
-    loaded = None if print_nodes else resume_checkpoint(run)
+    loaded = None if planning else resume_checkpoint(run)
     if is_complete(run, loaded):
         finish_complete_run(run, loaded)
         return 0
@@ -189,9 +204,8 @@ def teach_over_ros(run: TeachRun, print_nodes: bool = False) -> int:
         restore = write_restore_file(run.out, loaded)
     run.out.mkdir(parents=True, exist_ok=True)
     nodes = teach_nodes(run, restore)
-    if print_nodes:
-        print(format_nodes(nodes))
-        return 0
+    if planning:
+        return show_planned_nodes(nodes, print_nodes, write_launch)
     logs = run.out / LOGS_DIR
     print(f"dcur teach: namespace {run.namespace}; run directory {run.out}", flush=True)
     watcher = ProgressWatcher(run.out / "progress.csv", run.config.train.epochs,
@@ -220,13 +234,14 @@ def _print_teach_summary(run: TeachRun, watcher: ProgressWatcher) -> None:
     print(f"run: {run.out} (progress.csv, test_returns.csv, config.json)")
 
 
-def learn_over_ros(run: LearnRun, print_nodes: bool = False) -> int:
+def learn_over_ros(run: LearnRun, print_nodes: bool = False, write_launch: Path | None = None) -> int:
     """Player, student and the student's own simulator as separate processes."""
+    planning = print_nodes or write_launch is not None
     from dcur_ros.bag.reader import open_bag
     from dcur_ros.launch.inprocess import finish_complete_run, is_complete, resume_checkpoint
     from dcur_ros.results.resume import write_restore_file
 
-    loaded = None if print_nodes else resume_checkpoint(run)
+    loaded = None if planning else resume_checkpoint(run)
     if is_complete(run, loaded):
         finish_complete_run(run, loaded)
         return 0
@@ -238,9 +253,8 @@ def learn_over_ros(run: LearnRun, print_nodes: bool = False) -> int:
         raise DcurError(f"bag {run.bag} has no dcur.env_id in its provenance; pass --env")
     run.out.mkdir(parents=True, exist_ok=True)
     nodes = learn_nodes(run, env_id, None if loaded is None else write_restore_file(run.out, loaded))
-    if print_nodes:
-        print(format_nodes(nodes))
-        return 0
+    if planning:
+        return show_planned_nodes(nodes, print_nodes, write_launch)
     logs = run.out / LOGS_DIR
     print(f"dcur learn: namespace {run.namespace}; run directory {run.out}", flush=True)
     watcher = ProgressWatcher(run.out / "progress.csv", run.config.train.epochs,
@@ -300,7 +314,7 @@ def cohort_nodes(cohort: LearnCohort, env_id: str, restore: list[Path] | None = 
     return nodes
 
 
-def cohort_over_ros(cohort: LearnCohort, print_nodes: bool = False) -> int:
+def cohort_over_ros(cohort: LearnCohort, print_nodes: bool = False, write_launch: Path | None = None) -> int:
     """A cohort over ROS: its player, its members' simulators and one student node, as processes.
 
     The student node checkpoints the cohort every `cohort.checkpoint_every` epochs to
@@ -319,8 +333,9 @@ def cohort_over_ros(cohort: LearnCohort, print_nodes: bool = False) -> int:
     )
     from dcur_ros.results.cohort_resume import write_member_restore_files
 
-    loaded = None if print_nodes else resume_cohort_checkpoint(cohort)
-    if loaded is None and not print_nodes:
+    planning = print_nodes or write_launch is not None
+    loaded = None if planning else resume_cohort_checkpoint(cohort)
+    if loaded is None and not planning:
         prepare_cohort_dirs(cohort, overwrite=cohort.resume)
     first = cohort.members[0]
     info = open_bag(first.bag)
@@ -333,9 +348,8 @@ def cohort_over_ros(cohort: LearnCohort, print_nodes: bool = False) -> int:
     cohort.out.mkdir(parents=True, exist_ok=True)
     restore = None if loaded is None else write_member_restore_files(cohort.out, loaded)
     nodes = cohort_nodes(cohort, env_id, restore)
-    if print_nodes:
-        print(format_nodes(nodes))
-        return 0
+    if planning:
+        return show_planned_nodes(nodes, print_nodes, write_launch)
     write_cohort_file(cohort)
     logs = cohort.out / LOGS_DIR
     count = len(cohort.members)
