@@ -7,8 +7,9 @@ update are counted from those shapes (2 * m * k * n per product, times the batch
 batched product) and printed. Each distinct product is then timed alone, best of several
 repeats, which gives this CPU's attainable GFLOP/s at that shape; the update's ceiling
 is its FLOPs over the time its products would take at those rates. Finally the update
-itself is timed (median of repeats), and the achieved GFLOP/s is reported as a fraction
-of the ceiling. Everything runs in one process on one thread, side by side.
+itself is timed (best of repeats, as the products are: other work on the machine can
+only lengthen either), and the achieved GFLOP/s is reported as a fraction of the ceiling.
+Everything runs in one process on one thread, side by side.
 
     python benchmarks/bench_roofline.py [--env Hopper-v5] [--algos td3,sac,bcq] [--members 1,5,20]
 
@@ -20,7 +21,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import platform
-import statistics
 import subprocess
 import sys
 import time
@@ -109,7 +109,7 @@ def roofline(algo: str, env_id: str, members: int, updates: int, repeats: int) -
         for step in range(updates):
             agent.update(batch, step)
         samples.append((time.perf_counter() - start) / updates)
-    update_s = statistics.median(samples)
+    update_s = min(samples)
     return {"flops": flops, "products": sum(recorder.products.values()) / 2, "ceiling": flops / ideal_s,
             "peak": peak, "achieved": flops / update_s, "updates_per_s": 1 / update_s,
             "batch": agent.batch_size}
@@ -139,7 +139,7 @@ def main() -> int:
     parser.add_argument("--algos", default="td3,sac,bcq")
     parser.add_argument("--members", default="1,5,20")
     parser.add_argument("--updates", type=int, default=50, help="updates per timed repeat")
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=7)
     args = parser.parse_args()
     torch.set_num_threads(1)
     use_run_numerics()
