@@ -22,7 +22,7 @@ from dcur_ros.bag import load_teacher_bag, verify_bag
 from dcur_ros.bag.reader import load_transitions, read_episodes
 from dcur_ros.results.runlog import read_progress, read_test_returns
 from tests.helpers.csvtools import without_wall_time
-from tests.helpers.proctools import child_running
+from tests.helpers.proctools import child_running, start_logger
 from tests.helpers.project import ROOT, run_dcur
 from tests.helpers.rosclient import ros_client, spin_for, wait_for
 
@@ -111,9 +111,7 @@ def test_a_gap_is_seen_at_once_and_repaired_from_the_producers_window(processes,
     from dcur_nodes.transport.flow import RetainedPublisher
 
     bag = tmp_path / "bag"
-    provenance = '{"dcur.env_id": "Fake-v0", "dcur.observation_dim": 2, "dcur.action_dim": 1}'
-    logger = processes.dcur("logger", "node", "logger", "--out", str(bag), "--provenance", provenance,
-                            "--describe-timeout", "0")
+    logger = start_logger(processes, bag)
     with ros_client("lossy_producer") as (node, executor):
         transitions = RetainedPublisher(node, TransitionMsg, "transitions", "transitions")
         episodes = RetainedPublisher(node, EpisodeResultMsg, "episodes", "episodes")

@@ -16,8 +16,9 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import Reader
 
 from dcur_ros.bag.reader import load_transitions, open_bag
+from tests.helpers.proctools import start_logger
 from tests.helpers.project import ROOT, run_dcur
-from tests.helpers.rosclient import wait_for
+from tests.helpers.rosclient import ros_client, wait_for
 
 pytestmark = pytest.mark.timeout(300)
 STEPS = 5000
@@ -76,12 +77,8 @@ def test_logger_exits_non_zero_on_a_gap_and_keeps_the_bag(processes, tmp_path):
     from dcur_interfaces.msg import Transition as TransitionMsg
     from dcur_nodes.common import LOSSLESS_QOS
 
-    from tests.helpers.rosclient import ros_client
-
     bag = tmp_path / "bag"
-    provenance = '{"dcur.env_id": "Fake-v0", "dcur.observation_dim": 2, "dcur.action_dim": 1}'
-    logger = processes.dcur("logger", "node", "logger", "--out", str(bag), "--provenance", provenance,
-                            "--describe-timeout", "0")
+    logger = start_logger(processes, bag)
     with ros_client("gap_publisher") as (node, _executor):
         publisher = node.create_publisher(TransitionMsg, "transitions", LOSSLESS_QOS)
         wait_for(lambda: publisher.get_subscription_count() >= 1, 60, "the logger to subscribe")

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from dcur_ros.bag.reader import load_transitions
+from tests.helpers.proctools import start_logger
 from tests.helpers.project import ROOT, run_dcur
 from tests.helpers.rosclient import ros_client, wait_for
 
@@ -96,9 +97,7 @@ def test_a_bad_transition_fails_the_logger_and_is_never_written(processes, tmp_p
     from dcur_nodes.common import LOSSLESS_QOS
 
     bag = tmp_path / "bag"
-    provenance = '{"dcur.env_id": "Fake-v0", "dcur.observation_dim": 2, "dcur.action_dim": 1}'
-    logger = processes.dcur("logger", "node", "logger", "--out", str(bag), "--provenance", provenance,
-                            "--describe-timeout", "0")
+    logger = start_logger(processes, bag)
     with ros_client("bad_publisher") as (node, _executor):
         publisher = node.create_publisher(TransitionMsg, "transitions", LOSSLESS_QOS)
         wait_for(lambda: publisher.get_subscription_count() >= 1, 60, "the logger to subscribe")

@@ -20,7 +20,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from dcur_ros.config import RunConfig
-from dcur_ros.errors import DcurError
+from dcur_ros.errors import DcurError, one_line
 from dcur_ros.launch.environment import apply_localhost_defaults
 from dcur_ros.launch.nodes import NodeKind, NodeParameter, config_from_parameters, hyperparameter_parameters
 from dcur_ros.messages import fill_episode, fill_evaluation, transition_from_message
@@ -118,7 +118,7 @@ def declare_parameters(node: Node, params: Sequence[NodeParameter]) -> dict[str,
             node.declare_parameter(param.name, default, descriptor)
         except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
             raise DcurError(f"parameter {param.name} of node {node.get_name()} must be a {param.type}: "
-                            f"{str(exc).splitlines()[0]}") from None
+                            f"{one_line(exc)}") from None
         value = node.get_parameter_or(param.name).value  # an unset optional (declared without a value): None
         values[param.name] = list(value) if param.type.endswith("_array") and value is not None else value
     if values.get("intruders", "fail") not in ("fail", "warn"):  # checked before any stream is read
@@ -167,7 +167,7 @@ def run_node(label: str, body: Callable[[StopFlag], int | None], args: list[str]
     try:
         stop = init_ros(args)
     except Exception as exc:  # rclpy reports bad --ros-args as RCLError and friends
-        print(f"dcur {label}: error: {str(exc).splitlines()[0]}", file=sys.stderr, flush=True)
+        print(f"dcur {label}: error: {one_line(exc)}", file=sys.stderr, flush=True)
         return 2
     try:
         return int(body(stop) or 0)

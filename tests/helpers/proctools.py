@@ -98,3 +98,13 @@ class ProcessGroup:
             except subprocess.TimeoutExpired:
                 os.killpg(process.pid, signal.SIGKILL)
                 process.wait()
+
+
+FAKE_PROVENANCE = '{"dcur.env_id": "Fake-v0", "dcur.observation_dim": 2, "dcur.action_dim": 1}'
+"""What a logger started by `start_logger` records: transitions of 2 observation and 1 action values."""
+
+
+def start_logger(processes: ProcessGroup, bag: Path) -> subprocess.Popen:
+    """A logger node recording to `bag`, for a test that plays the producer (no simulator to describe)."""
+    return processes.dcur("logger", "node", "logger", "--out", str(bag), "--provenance", FAKE_PROVENANCE,
+                          "--describe-timeout", "0")

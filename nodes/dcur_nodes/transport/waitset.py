@@ -27,7 +27,7 @@ import rclpy.service
 import rclpy.utilities
 from rclpy.node import Node
 
-from dcur_ros.errors import NodeDied
+from dcur_ros.errors import NodeDied, one_line
 
 ENV_VAR = "DCUR_RCLPY_FAST_PATH"
 RCLPY_DISTRIBUTIONS = ("rclpy", "ros-jazzy-rclpy")
@@ -143,7 +143,7 @@ def private_api_problem(context: rclpy.context.Context | None = None) -> str | N
                 wait_set.clear_entities()
                 ready = (wait_set.is_ready("client", 0), wait_set.is_ready("service", 0))
         except Exception as exc:
-            return f"rclpy's WaitSet does not work as expected: {type(exc).__name__}: {exc}"
+            return f"rclpy's WaitSet does not work as expected: {one_line(exc)}"
         if ready != (False, False):
             return f"rclpy's WaitSet.is_ready answered {ready} on an empty wait set"
     return None
