@@ -15,6 +15,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
+from dcur_ros.config import RunConfig, TrainConfig, apply_overrides, default_algo_config
 from dcur_ros.errors import DcurError
 from dcur_ros.launch.nodes import (
     BOOL,
@@ -28,6 +29,7 @@ from dcur_ros.launch.nodes import (
     node_kind,
     parameter_arguments,
 )
+from dcur_ros.namespaces import check_namespace
 
 
 def nodes_help() -> str:
@@ -76,8 +78,6 @@ def _scalar(kind: str) -> Any:
 
 def _hyperparameter_values(kind: NodeKind, args: argparse.Namespace) -> dict[str, Any]:
     """The hyperparameters the options change, as {parameter name: value}."""
-    from dcur_ros.config import RunConfig, TrainConfig, apply_overrides, default_algo_config
-
     algo = args.algo or next(p.default for p in kind.parameters if p.name == "algo")
     overrides = [f"train.{name}={value}" for name, value in
                  (("epochs", args.epochs), ("seed", args.seed), ("steps_per_epoch", args.steps_per_epoch))
@@ -105,8 +105,6 @@ def node_ros_arguments(name: str, argv: Sequence[str]) -> list[str]:
         values.update(_hyperparameter_values(kind, args))
     generated = ["--ros-args"]
     if args.namespace:
-        from dcur_ros.namespaces import check_namespace
-
         generated += ["-r", f"__ns:={check_namespace(args.namespace)}"]
     generated += parameter_arguments(values)
     return [*(generated if len(generated) > 1 else []), *ros_args]

@@ -6,7 +6,6 @@ import argparse
 from pathlib import Path
 
 from dcur_ros.errors import DcurError
-from dcur_ros.results.report import build_report
 
 DESCRIPTION = """\
 Find every run below the given directories (a run directory holds config.json and
@@ -74,6 +73,8 @@ def _fields(text: str) -> list[str]:
 def write_report(runs: list[Path], teacher: Path | None, out: Path, smooth: int = 20,
                  title: str | None = None) -> str:
     """Write the tables and the figures of `runs` (and `teacher`) to `out`; return the tables' text."""
+    from dcur_ros.results.report import build_report  # loaded when used: `dcur --help` stays fast
+
     report = build_report(runs, out, teachers=[teacher] if teacher is not None else [], smooth=smooth,
                           title=title)
     return report.markdown()
@@ -89,6 +90,8 @@ def cmd_report(args: argparse.Namespace) -> int:
         if len(args.runs) != 1 or (args.runs[0] / "config.json").is_file():
             raise DcurError("--out is needed unless one directory of runs is given (then DIR/report)")
         out = args.runs[0] / "report"
+    from dcur_ros.results.report import build_report  # as in write_report
+
     report = build_report(list(args.runs), out, teachers=args.teacher, group_by=_fields(args.group_by),
                           ignore=_fields(args.ignore), conventions=args.conventions, smooth=args.smooth,
                           title=args.title, decimals=args.decimals, figures_too=not args.no_figures,

@@ -19,12 +19,16 @@ from dcur_ros.config import TrainConfig
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluator import EVALUATION_MODES
 from dcur_ros.grid import parse_seeds, split_curricula
+from dcur_ros.launch import execute
+from dcur_ros.results.cohort_resume import COHORT_FILE
+from dcur_ros.results.runlog import read_config
 from dcur_ros.run import (
     LEARN_ALGOS,
     TEACH_ALGOS,
     LearnCohort,
     LearnRun,
     TeachRun,
+    run_from_dict,
 )
 
 RUN_REQUIRED = {"teach": ("env", "epochs", "seed", "out"),
@@ -123,10 +127,6 @@ def _check_new_run(args: argparse.Namespace, command: str) -> None:
 
 def resumed_run(args: argparse.Namespace, command: str) -> TeachRun | LearnRun | LearnCohort:
     """The run in OUT/config.json (a cohort: OUT/cohort.json), to continue from its last checkpoint."""
-    from dcur_ros.results.cohort_resume import COHORT_FILE
-    from dcur_ros.results.runlog import read_config
-    from dcur_ros.run import run_from_dict
-
     options = (*RUN_REQUIRED[command], "checkpoint_every", "seeds")
     given = [f"--{name.replace('_', '-')}" for name in options if getattr(args, name, None) is not None]
     if given or args.overrides:
@@ -157,8 +157,6 @@ def resumed_run(args: argparse.Namespace, command: str) -> TeachRun | LearnRun |
 def _resumed_cohort(args: argparse.Namespace, out: Path) -> LearnCohort:
     """The cohort recorded in OUT/cohort.json, its members' directories taken relative to OUT."""
     import json
-
-    from dcur_ros.results.cohort_resume import COHORT_FILE
 
     if args.evaluation not in (None, "inline"):
         raise DcurError("a cohort tests its members inline; --evaluation applies to single runs")
@@ -235,10 +233,9 @@ def _planning_only(args: argparse.Namespace, ros: bool) -> bool:
 def cmd_teach(args: argparse.Namespace) -> int:
     run = build_teach_run(args)
     if _planning_only(args, run.ros):
-        from dcur_ros.launch.ros import teach_over_ros
+        from dcur_ros.launch.ros import teach_over_ros  # loaded when used: `dcur --help` stays fast
 
         return teach_over_ros(run, print_nodes=args.print_nodes, write_launch=args.write_launch)
-    from dcur_ros.launch import execute
 
     return execute(run)
 
@@ -246,13 +243,12 @@ def cmd_teach(args: argparse.Namespace) -> int:
 def cmd_learn(args: argparse.Namespace) -> int:
     run = build_learn_run(args)
     if _planning_only(args, run.ros) and isinstance(run, LearnCohort):
-        from dcur_ros.launch.ros import cohort_over_ros
+        from dcur_ros.launch.ros import cohort_over_ros  # only when used, as in cmd_teach
 
         return cohort_over_ros(run, print_nodes=args.print_nodes, write_launch=args.write_launch)
     if _planning_only(args, run.ros):
-        from dcur_ros.launch.ros import learn_over_ros
+        from dcur_ros.launch.ros import learn_over_ros  # only when used, as in cmd_teach
 
         return learn_over_ros(run, print_nodes=args.print_nodes, write_launch=args.write_launch)
-    from dcur_ros.launch import execute
 
     return execute(run)
