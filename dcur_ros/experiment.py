@@ -1,32 +1,12 @@
 """An experiment file: the paper's grid written once, expanded into runs.
 
-The paper's evidence is a grid, not a run: teachers (TD3 or SAC on a MuJoCo task),
-then students under many curricula, 5 seeds each, offline and X% online, same- and
-cross-algorithm. An experiment file (TOML, read with the standard library's tomllib)
-names the teachers and the student blocks; `Experiment.load` expands it into
-`PlannedRun`s, each a `TeachRun` or `LearnRun` (dcur_ros.run) with a stable name and
-directory, and the teacher it waits for. Nothing here starts a process: the sweep
-engines (`dcur_ros.launch.sweep`) run the plan.
-
-    name = "pilot"
-    ros = false                      # default for every run: over ROS (true) or in-process
-    [defaults]                       # for every teacher and student, overridable below
-    steps_per_epoch = 1000
-    set = ["hidden_sizes=64,64"]     # --set overrides, applied in order
-    [teachers.hopper]
-    env = "Hopper-v5"
-    algo = "td3"
-    seed = 0
-    epochs = 100
-    set = ["start_steps=10000"]
-    [[students]]
-    name = "table1"
-    teachers = ["hopper"]            # or teacher = "hopper"
-    algos = ["td3"]                  # or algo = "td3"
-    curricula = ["all", "scale:c=1.0", "scale:c=1.1"]
-    seeds = "90-94"                  # or [90, 91, 92, 93, 94]
-    online = [0, 5]                  # percentages
-    epochs = 100
+The paper's evidence is a grid, not a run: teachers (TD3 or SAC on a MuJoCo task), then
+students under many curricula, 5 seeds each, offline and X% online, same- and
+cross-algorithm. An experiment file (TOML, read with the standard library's tomllib; the
+format with an example in docs/experiments.md) names the teachers and the student blocks;
+`Experiment.load` expands it into `PlannedRun`s, each a `TeachRun` or `LearnRun`
+(dcur_ros.run) with a stable name and directory, and the teacher it waits for. Nothing here
+starts a process: the sweep engines (`dcur_ros.launch.sweep`) run the plan.
 
 Directory layout under the sweep's output directory: `teachers/<teacher>/` and
 `students/<block>/<teacher>-<algo>-<curriculum>-on<X>-s<seed>/`.

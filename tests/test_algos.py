@@ -369,7 +369,7 @@ def test_cli_refuses_existing_out_without_overwrite(tmp_path: Path, capsys: pyte
 
 
 def test_checkpoints_and_policies_of_single_agents_are_refused_in_one_line(tmp_path: Path) -> None:
-    from dcur_ros.results.checkpoint import load_policy
+    from dcur_ros.results.policy_file import load_policy
     from dcur_ros.results.resume import FORMAT, STATE_FILE, checkpoint_path, load_checkpoint, save_atomically
 
     old_agent = {"actor": {}, "critic": {}, "pi_optimizer": {}, "q_optimizer": {}}
@@ -387,7 +387,7 @@ def test_checkpoints_and_policies_of_single_agents_are_refused_in_one_line(tmp_p
 
 
 def test_a_saved_policy_is_its_member_alone(tmp_path: Path) -> None:
-    from dcur_ros.results.checkpoint import load_policy, save_policy
+    from dcur_ros.results.policy_file import load_policy, save_policy
 
     agent = make_agent("td3", SPEC, SMALL["td3"], [3, 4])
     batch = random_batch(SPEC)

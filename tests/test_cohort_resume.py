@@ -33,7 +33,7 @@ from dcur_ros.cli import main
 from dcur_ros.launch import execute
 from dcur_ros.launch.cohort import write_cohort_file
 from dcur_ros.results import cohort_resume
-from dcur_ros.results.checkpoint import POLICY_FILE
+from dcur_ros.results.policy_file import POLICY_FILE
 from dcur_ros.results.resume import checkpoint_path
 from dcur_ros.results.runlog import read_progress
 from dcur_ros.run import LearnCohort

@@ -65,7 +65,7 @@ def test_durations_read_in_the_unit_that_fits() -> None:
 
 def test_dry_run_estimates_from_a_timed_probe(tmp_path: Path) -> None:
     from dcur_ros.experiment import Experiment
-    from dcur_ros.launch.sweep import plan_table
+    from dcur_ros.launch.dry_run import plan_table
 
     path = tmp_path / "e.toml"
     path.write_text('name = "e"\nros = false\n[defaults]\nsteps_per_epoch = 200\nset = ["hidden_sizes=8,8"]\n'

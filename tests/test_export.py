@@ -23,7 +23,7 @@ import torch
 
 from dcur_ros.cli import main as dcur
 from dcur_ros.deploy.policy import compare_actions, load_policy, torch_actions
-from dcur_ros.results.checkpoint import load_policy as load_saved_policy
+from dcur_ros.results.policy_file import load_policy as load_saved_policy
 from tests.helpers.policy_runs import ENV, tiny_runs
 from tests.helpers.project import ROOT
 
@@ -144,6 +144,6 @@ def test_a_bad_run_directory_is_a_one_line_error(runs, tmp_path, capsys):
 
 def test_the_torch_free_runtime_names_the_policy_file_as_the_loader_does():
     from dcur_ros.deploy import metadata
-    from dcur_ros.results import checkpoint
+    from dcur_ros.results import policy_file
 
-    assert metadata.POLICY_FILE == checkpoint.POLICY_FILE
+    assert metadata.POLICY_FILE == policy_file.POLICY_FILE

@@ -14,7 +14,7 @@ import pytest
 from dcur_ros import cli
 from dcur_ros.curriculum import Curriculum
 from dcur_ros.errors import DcurError
-from dcur_ros.results import grouping, report
+from dcur_ros.results import report, run_dirs
 from dcur_ros.results.runlog import (
     WALL_TIME_COLUMNS,
     RunLog,
@@ -153,7 +153,7 @@ def _tree(root: Path) -> dict[str, Path]:
 
 def test_tree_finds_teachers_and_students(tmp_path: Path) -> None:
     _tree(tmp_path)
-    runs = grouping.collect_runs(tmp_path)
+    runs = run_dirs.collect_runs(tmp_path)
     assert len(runs.teachers) == 2 and len(runs.students) == 8
     for student in runs.students:
         assert student.teacher is not None and student.teacher.env_id == student.env_id

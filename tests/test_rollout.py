@@ -384,7 +384,7 @@ def test_teach_rollout_learn(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     fsummary = json.loads((filtered / SUMMARY_FILE).read_text())
     assert fsummary["filter"] is True and fsummary["steps"] == 500
     assert fsummary["env_steps"] == 500 + fsummary["noisy_steps"] and fsummary["noisy_fraction"] > 0.8
-    from dcur_ros.results.checkpoint import load_policy
+    from dcur_ros.results.policy_file import load_policy
 
     policy = load_policy(teacher)[0]
     pi = np.stack([policy.act(o, True, None) for o in fbag.arrays.observations])

@@ -15,7 +15,8 @@ import pytest
 from dcur_ros.errors import DcurError
 from dcur_ros.experiment import Experiment
 from dcur_ros.grid import parse_seeds
-from dcur_ros.launch.sweep import plan_units
+from dcur_ros.launch.sweep_plan import RUNS_DIR, check_recorded, plan_units
+from dcur_ros.launch.worker import write_run_file
 from dcur_ros.results.runlog import read_progress
 from tests.helpers.csvtools import without_wall_time
 from tests.helpers.experiments import tiny_experiment
@@ -87,6 +88,19 @@ def test_bad_experiment_files_are_one_line_errors(tmp_path, text, message):
     result = run_dcur(["sweep", str(path), "--dry-run"])
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1, result.stderr
+
+
+def test_a_run_directory_made_with_other_settings_is_refused_and_bookkeeping_never_is(tmp_path):
+    experiment = Experiment.load(_experiment(tmp_path), tmp_path / "out")
+    planned = next(p for p in experiment.runs if p.kind == "learn")
+    planned.run.out.mkdir(parents=True)
+    recorded = experiment.out / RUNS_DIR / f"{planned.name}.json"
+    write_run_file(recorded, planned.run.replace(overwrite=True, checkpoint_every=7, tensorboard=False,
+                                                 evaluation="concurrent", ros=not planned.run.ros))
+    check_recorded(experiment, planned)  # how a run is logged, checkpointed or run changes no result
+    write_run_file(recorded, planned.run.replace(online_percent=5.0))
+    with pytest.raises(DcurError, match=r"made with other settings \(online_percent: 5.0 there, 0.0 now\)"):
+        check_recorded(experiment, planned)
 
 
 def test_seed_lists():

@@ -99,7 +99,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     from dcur_ros.algos.numerics import use_run_numerics
     from dcur_ros.appendix.rollout import rollout
     from dcur_ros.bag.writer import BagWriter
-    from dcur_ros.results.checkpoint import load_policy
+    from dcur_ros.results.policy_file import load_policy
 
     noise = NoiseSpec.parse(args.noise)
     if args.steps <= 0:

@@ -40,7 +40,8 @@ def add_sweep_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
 def cmd_sweep(args: argparse.Namespace) -> int:
     from dcur_ros.errors import DcurError
     from dcur_ros.experiment import Experiment
-    from dcur_ros.launch.sweep import plan_table, run_sweep, summarize
+    from dcur_ros.launch.dry_run import plan_table
+    from dcur_ros.launch.sweep import run_sweep, summarize
 
     if args.jobs < 1:
         raise DcurError(f"--jobs must be at least 1, got {args.jobs}")

@@ -34,7 +34,7 @@ TORCHSCRIPT_METADATA = "dcur.json"
 INPUT_NAME, OUTPUT_NAME = "observation", "action"
 """The exported graph's input (float32 [batch, obs_dim]) and output (float32 [batch, act_dim])."""
 POLICY_FILE = "policy.pt"
-"""A run's saved policy (`dcur_ros.results.checkpoint.POLICY_FILE`; that module imports torch)."""
+"""A run's saved policy (`dcur_ros.results.policy_file.POLICY_FILE`; that module imports torch)."""
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """The deterministic policy of a run as one torch module, and its export to ONNX or TorchScript.
 
 `load_policy(RUN_DIR or policy.pt)` rebuilds the agent with the project's one loader
-(`dcur_ros.results.checkpoint.load_policy`, so a change of the policy.pt format flows through)
+(`dcur_ros.results.policy_file.load_policy`, so a change of the policy.pt format flows through)
 and wraps the networks that act (an agent of one member: its networks take a leading member
 axis of 1). Every module maps float32 observations [batch, obs_dim] to float32 actions
 [batch, act_dim]:
@@ -155,7 +155,7 @@ class LoadedPolicy:
 def load_policy(source: str | Path, latent_seed: int = 0) -> LoadedPolicy:
     """The deterministic policy of a run directory (teacher, student, cohort member) or a policy.pt."""
     from dcur_ros.provenance import spec_provenance
-    from dcur_ros.results.checkpoint import load_policy as load_saved_policy
+    from dcur_ros.results.policy_file import load_policy as load_saved_policy
     from dcur_ros.results.runlog import CONFIG_FILE
 
     path = find_policy_file(source)

@@ -53,7 +53,7 @@ def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort
     """
     from dcur_ros.algos import make_agent
     from dcur_ros.algos.agent import resolve_device
-    from dcur_ros.launch.runs import epoch_logger
+    from dcur_ros.launch.training import epoch_logger
     from dcur_ros.learn import run_students
     from dcur_ros.results.cohort_resume import CohortCheckpointer
 
@@ -68,7 +68,7 @@ def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort
         agent.load_state_dict(resume.agent_state)
     checkpointer = CohortCheckpointer(cohort, agent, resume) if cohort.checkpoint_every else None
     if teacher_provenance is None:
-        from dcur_ros.launch.runs import bag_provenance
+        from dcur_ros.launch.training import bag_provenance
 
         teacher_provenance = bag_provenance(first.bag)
     with contextlib.ExitStack() as stack:
@@ -97,7 +97,7 @@ def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort
 
 def save_policies(cohort: LearnCohort, agent: Any, spec: EnvSpec) -> None:
     """Member m's final policy to its policy.pt."""
-    from dcur_ros.results.checkpoint import POLICY_FILE, save_policy
+    from dcur_ros.results.policy_file import POLICY_FILE, save_policy
 
     for m, member in enumerate(cohort.members):
         save_policy(member.out / POLICY_FILE, agent, m, member.config, spec)
@@ -136,7 +136,7 @@ def cohort_in_process(cohort: LearnCohort, show_progress: bool = True) -> None:
     from dcur_ros.curriculum import CurriculumSchedule
     from dcur_ros.envstate import restore_simulator
     from dcur_ros.launch.inprocess import make_envs, progress_bar
-    from dcur_ros.launch.runs import bag_provenance
+    from dcur_ros.launch.training import bag_provenance
     from dcur_ros.learn import check_teacher_data
 
     if cohort.ros:
@@ -193,7 +193,7 @@ def save_missing_policies(cohort: LearnCohort, loaded: Any, env_id: str) -> None
     """
     from dcur_ros.algos import make_agent
     from dcur_ros.launch.inprocess import make_envs
-    from dcur_ros.results.checkpoint import POLICY_FILE
+    from dcur_ros.results.policy_file import POLICY_FILE
 
     if all((member.out / POLICY_FILE).exists() for member in cohort.members):
         return

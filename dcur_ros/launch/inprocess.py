@@ -18,7 +18,7 @@ from typing import Any, TypeVar
 
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord
-from dcur_ros.launch.runs import execute_learn, execute_teach
+from dcur_ros.launch.training import execute_learn, execute_teach
 from dcur_ros.provenance import teacher_provenance
 from dcur_ros.results.resume import covers_all_epochs
 from dcur_ros.run import LearnRun, TeachRun, prepare_out_dir
@@ -93,7 +93,7 @@ def finish_complete_run(run: TeachRun | LearnRun, loaded: Any) -> None:
     checkpoint is written just before it, with the very agent it would have held.
     """
     from dcur_ros.algos import make_agent
-    from dcur_ros.results.checkpoint import POLICY_FILE, save_policy
+    from dcur_ros.results.policy_file import POLICY_FILE, save_policy
     from dcur_ros.results.resume import prepare_bag
     from dcur_ros.results.runlog import read_config
 

@@ -16,6 +16,7 @@ without a value.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import typing
 from collections.abc import Iterable, Mapping, Sequence
@@ -23,8 +24,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from dcur_ros.config import RunConfig, config_fields, config_from_values, config_values
+from dcur_ros.curriculum import Curriculum
 from dcur_ros.errors import DcurError
+from dcur_ros.run import LearnCohort, LearnRun, TeachRun
 
 STRING, INTEGER, DOUBLE, BOOL = "string", "integer", "double", "bool"
 STRING_ARRAY, INTEGER_ARRAY, DOUBLE_ARRAY = "string_array", "integer_array", "double_array"
@@ -65,6 +70,21 @@ class NodeKind:
         if self.hyperparameters:
             params += hyperparameter_parameters(algo or "td3")
         return params
+
+
+_FIELD_TYPES = {str: STRING, Path: STRING, Curriculum: STRING, bool: BOOL, int: INTEGER, float: DOUBLE}
+
+
+def run_field(run_class: type, field_name: str, description: str, flag: str = "",
+              name: str = "") -> NodeParameter:
+    """The parameter (`name`, default `field_name`) that carries a field of `run_class` to a node.
+
+    Its type and default are the field's (a required field's default is empty: the node says so).
+    """
+    item = next(f for f in dataclasses.fields(run_class) if f.name == field_name)
+    kind = _FIELD_TYPES[typing.get_type_hints(run_class)[field_name]]
+    default = item.default if item.default is not dataclasses.MISSING else ""
+    return NodeParameter(name or field_name, kind, default, description, flag)
 
 
 INTRUDERS = NodeParameter(
@@ -108,8 +128,8 @@ LOGGER = NodeKind("logger", "records `transitions`, `episodes` and `evaluations`
                   "asked to send again, before the logger fails"),
     INTRUDERS,
 ))
-EVALUATION = NodeParameter(
-    "evaluation", STRING, "inline", "when the test episodes run: inline (at the end of each epoch), "
+EVALUATION = run_field(
+    TeachRun, "evaluation", "when the test episodes run: inline (at the end of each epoch), "
     "concurrent (on a thread beside the next epoch's training; same results) or auto (concurrent when "
     "this process may use 2 cores)")
 """The teacher's and the student's `evaluation` parameter (`dcur_ros.evaluator`)."""
@@ -121,30 +141,30 @@ EVALUATOR = NodeParameter(
 
 TEACHER = NodeKind("teacher", "the TD3/SAC online loop, stepping the simulator; publishes `evaluations`", (
     NodeParameter("algo", STRING, "td3", "teacher algorithm: td3 or sac"),
-    NodeParameter("env_id", STRING, "", "the environment the simulator must have (empty: any)", "--env"),
-    NodeParameter("out", STRING, "", "run directory for config.json, progress.csv, test_returns.csv and "
+    run_field(TeachRun, "env_id", "the environment the simulator must have (empty: any)", "--env"),
+    run_field(TeachRun, "out", "run directory for config.json, progress.csv, test_returns.csv and "
                   "policy.pt (required)"),
-    NodeParameter("overwrite", BOOL, False, "replace the run files in an existing run directory"),
+    run_field(TeachRun, "overwrite", "replace the run files in an existing run directory"),
     NodeParameter("wait_for_logger", BOOL, False, "start once a logger subscribes to the transitions and "
                   "finish once it has recorded all of them; never step more than logger_window ahead of it"),
     NodeParameter("logger_window", INTEGER, 1024, "transitions (or episodes) the teacher may be ahead of "
                   "the logger's acknowledgement (with wait_for_logger)"),
     NodeParameter("logger_timeout", DOUBLE, 300.0, "fail when the logger acknowledges nothing new for this "
                   "many seconds while the teacher waits for it (0: wait for ever)"),
-    NodeParameter("resume", BOOL, False, "continue from the last checkpoint in out (the simulator must be "
-                  "restored from it too)"),
-    NodeParameter("checkpoint_every", INTEGER, 1, "checkpoint to out/checkpoint every this many epochs and "
-                  "after the last (0: never)"),
+    run_field(TeachRun, "resume", "continue from the last checkpoint in out (the simulator must be "
+              "restored from it too)"),
+    run_field(TeachRun, "checkpoint_every", "checkpoint to out/checkpoint every this many epochs and "
+              "after the last (0: never)"),
     NodeParameter("segments", BOOL, True, "hand the simulator the steps between two updates in one sim/act "
                   "call, acting there with a copy of the policy (same transitions; false: one sim/step call "
                   "per step, for a driver without sim/act)"),
     EVALUATOR,
     EVALUATION,
-    NodeParameter("compression", STRING, "none", "the bag's chunk compression, recorded in config.json "
-                  "(the logger applies it)"),
-    NodeParameter("max_bag_size", INTEGER, 0, "the bag's split size, recorded in config.json (the logger "
-                  "applies it)"),
-    NodeParameter("tensorboard", BOOL, True, "also write the progress.csv columns as TensorBoard scalars to "
+    run_field(TeachRun, "compression", "the bag's chunk compression, recorded in config.json "
+              "(the logger applies it)"),
+    run_field(TeachRun, "max_bag_size", "the bag's split size, recorded in config.json (the logger "
+              "applies it)"),
+    run_field(TeachRun, "tensorboard", "also write the progress.csv columns as TensorBoard scalars to "
                   "OUT/tensorboard/"),
     INTRUDERS,
 ), hyperparameters=True)
@@ -165,24 +185,25 @@ PLAYER = NodeKind("player", "replays a teacher bag to a student through a curric
 STUDENT = NodeKind("student", "the student loop, fed by the player; X% online steps and test episodes on "
                    "its own simulator", (
     NodeParameter("algo", STRING, "td3", "student algorithm: td3, sac or bcq"),
-    NodeParameter("curriculum", STRING, "", "the curriculum the player must play (required)"),
-    NodeParameter("online", DOUBLE, 0.0, "X% online: one exploring env step every round(100/X) updates"),
-    NodeParameter("env_id", STRING, "", "the environment the simulator must have (empty: any; a cohort "
+    run_field(LearnRun, "curriculum", "the curriculum the player must play (required)"),
+    run_field(LearnRun, "online_percent", "X% online: one exploring env step every round(100/X) updates",
+              name="online"),
+    run_field(LearnRun, "env_id", "the environment the simulator must have (empty: any; a cohort "
                   "keeps it as given, so that its checkpoint is the launcher's cohort's)", "--env"),
-    NodeParameter("out", STRING, "", "run directory for config.json, progress.csv, test_returns.csv and "
-                  "policy.pt (required)"),
-    NodeParameter("overwrite", BOOL, False, "replace the run files in an existing run directory"),
-    NodeParameter("bag", STRING, "", "the bag the player plays, recorded in config.json "
+    run_field(LearnRun, "out", "run directory for config.json, progress.csv, test_returns.csv and "
+              "policy.pt (required)"),
+    run_field(LearnRun, "overwrite", "replace the run files in an existing run directory"),
+    run_field(LearnRun, "bag", "the bag the player plays, recorded in config.json "
                   "(empty: the one the player announces)"),
-    NodeParameter("tensorboard", BOOL, True, "also write the progress.csv columns as TensorBoard scalars to "
-                  "OUT/tensorboard/"),
-    NodeParameter("checkpoint_every", INTEGER, 1, "checkpoint to out/checkpoint every this many epochs and "
-                  "after the last (0: never)"),
-    NodeParameter("resume", BOOL, False, "continue from the last checkpoint in out (the simulator must be "
-                  "restored from it too)"),
+    run_field(LearnRun, "tensorboard", "also write the progress.csv columns as TensorBoard scalars to "
+              "OUT/tensorboard/"),
+    run_field(LearnRun, "checkpoint_every", "checkpoint to out/checkpoint every this many epochs and "
+              "after the last (0: never)"),
+    run_field(LearnRun, "resume", "continue from the last checkpoint in out (the simulator must be "
+              "restored from it too)"),
     EVALUATION,
     EVALUATOR,
-    NodeParameter("device", STRING, "cpu", "where the networks live: cpu, cuda or auto (cuda when a GPU is "
+    run_field(LearnCohort, "device", "where the networks live: cpu, cuda or auto (cuda when a GPU is "
                   "visible)"),
     NodeParameter("cohort", STRING, "", "a cohort in this one node: a JSON list of its members, "
                   '[{"curriculum": "all", "seed": 90, "out": "runs/c/all_s90"}, ...] (empty: one student; '
@@ -285,8 +306,6 @@ def _nested(values: Mapping[str, Any]) -> dict[str, Any]:
 
 def write_parameters_file(path: Path, nodes: Mapping[str, Mapping[str, Any]]) -> Path:
     """A ROS 2 parameters YAML: one `/**/<node>` section per node name in `nodes`."""
-    import yaml
-
     document = {f"/**/{name}": {"ros__parameters": _nested(values)} for name, values in nodes.items()}
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(yaml.safe_dump(document, sort_keys=False))
@@ -305,8 +324,6 @@ def node_command(name: str, namespace: str, parameters_file: Path | None = None,
 
 def parameter_argument(name: str, value: Any) -> list[str]:
     """`-p name:=value` with the value written as YAML, as rcl parses it."""
-    import yaml
-
     text = yaml.safe_dump(value, default_flow_style=True, width=1 << 30).strip()
     if text.endswith("\n..."):
         text = text[: -len("\n...")]

@@ -34,7 +34,9 @@ from typing import Any
 
 from dcur_ros.errors import DcurError, one_line
 from dcur_ros.experiment import Experiment
-from dcur_ros.launch.sweep import Engine, Unit, start_worker, stop_worker
+from dcur_ros.launch.sweep import Engine
+from dcur_ros.launch.sweep_plan import Unit
+from dcur_ros.launch.worker_processes import start_worker, stop_worker
 from dcur_ros.run import LearnCohort
 
 DEFAULT_MAX_RETRIES = 3

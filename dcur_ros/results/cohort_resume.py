@@ -21,7 +21,7 @@ one, never members at different epochs.
 
 What the members' directories keep is their run files: on resuming, each member's
 progress.csv and test_returns.csv keep the rows up to the checkpoint's epoch
-(`reopen_runlog`, through `dcur_ros.launch.runs.epoch_logger`) and continue.
+(`reopen_runlog`, through `dcur_ros.launch.training.epoch_logger`) and continue.
 
 `load_cohort_checkpoint(cohort)` reads the checkpoint and refuses, in one line, one
 written by another cohort (other members, other settings). `checkpoint_matches` tells

@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from dcur_ros.results import metrics
-from dcur_ros.results.grouping import Cell, ColumnGroup, RunData, TablePlan, format_percent
+from dcur_ros.results.grouping import Cell, ColumnGroup, TablePlan, format_percent
+from dcur_ros.results.run_dirs import RunData
 
 COLUMN_LABELS = {
     "test_return": "Test return",

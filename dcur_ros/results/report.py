@@ -1,6 +1,6 @@
 """The paper's outputs from run directories or a sweep directory: tables and figures.
 
-`build_report(sources, out)` finds the runs (`grouping.collect_runs`: teach runs are
+`build_report(sources, out)` finds the runs (`run_dirs.collect_runs`: teach runs are
 teachers, learn runs students, each student's teacher found by its bag), arranges
 them into tables (`grouping.plan`: runs are pooled over seeds only when everything
 else that defines the experiment agrees, else a DcurError names the field), computes
@@ -20,7 +20,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from dcur_ros.results import figures, metrics
-from dcur_ros.results.grouping import RunData, Runs, TablePlan, collect_runs, load_run, plan, select
+from dcur_ros.results.grouping import TablePlan, plan
+from dcur_ros.results.identity import select
+from dcur_ros.results.run_dirs import RunData, Runs, collect_runs, load_run
 from dcur_ros.results.tables import Table, build_table, latex_document, to_csv, to_latex, to_markdown
 
 __all__ = ["Report", "RunData", "build_report", "load_report", "load_run", "write_report_files"]

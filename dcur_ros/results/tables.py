@@ -27,16 +27,9 @@ from typing import Any
 from dcur_ros.curriculum import Curriculum
 from dcur_ros.errors import CurriculumError, DcurError
 from dcur_ros.results import metrics
-from dcur_ros.results.grouping import (
-    ENV,
-    ONLINE,
-    STUDENT_ALGO,
-    TEACHER_ALGO,
-    Cell,
-    RunData,
-    TablePlan,
-    format_percent,
-)
+from dcur_ros.results.grouping import Cell, TablePlan, format_percent
+from dcur_ros.results.identity import ENV, ONLINE, STUDENT_ALGO, TEACHER_ALGO
+from dcur_ros.results.run_dirs import RunData
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """TensorBoard scalars of a run: the columns of progress.csv, one point per epoch, in OUT/tensorboard/.
 
 Every run (teacher or student, in-process or over ROS: both call
-`dcur_ros.launch.runs`) writes them through `torch.utils.tensorboard.SummaryWriter`
+`dcur_ros.launch.training`) writes them through `torch.utils.tensorboard.SummaryWriter`
 unless it was started with `--no-tensorboard`. `tensorboard --logdir OUT` shows them.
 
 Each epoch's `EpochRecord` becomes one scalar per column, at step = the epoch number,

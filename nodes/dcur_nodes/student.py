@@ -28,7 +28,7 @@ from dcur_ros.cohort.schedule import parse_curricula
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord
 from dcur_ros.launch.nodes import STUDENT
-from dcur_ros.launch.runs import execute_learn
+from dcur_ros.launch.training import execute_learn
 from dcur_ros.run import LEARN_ALGOS, LearnCohort, LearnRun
 from dcur_ros.transitions import EvaluationResult
 

@@ -40,7 +40,7 @@ from dcur_nodes.transport.flow import LoggerWindow, RetainedPublisher
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord
 from dcur_ros.launch.nodes import TEACHER
-from dcur_ros.launch.runs import execute_teach
+from dcur_ros.launch.training import execute_teach
 from dcur_ros.run import TEACH_ALGOS, TeachRun
 from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition
 

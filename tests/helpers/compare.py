@@ -6,7 +6,7 @@ from pathlib import Path
 
 import torch
 
-from dcur_ros.results.checkpoint import load_policy
+from dcur_ros.results.policy_file import load_policy
 from dcur_ros.results.runlog import read_progress
 from tests.helpers.csvtools import without_wall_time
 

@@ -1,12 +1,11 @@
-"""A run's loop with its files: the part that in-process runs and the ROS nodes share.
+"""A run's training with its files: the part that in-process runs and the ROS nodes share.
 
 `execute_teach` and `execute_learn` build the agent, open the run log (config.json,
-progress.csv, test_returns.csv) and, unless the run has `tensorboard` off, its
-TensorBoard scalars (OUT/tensorboard/, `dcur_ros.results.tensorboard`), run the loop
-of `dcur_ros.teach` or `dcur_ros.learn` against whatever environments and teacher data
-they are handed (gymnasium in this process, or the simulator and player nodes over
-ROS), and save the final policy. Because both paths call these, the same run with the
-same seed writes the same files.
+progress.csv, test_returns.csv) and, unless the run has `tensorboard` off, its TensorBoard
+scalars (OUT/tensorboard/), run the loop of `dcur_ros.teach` or `dcur_ros.learn` against
+whatever environments and teacher data they are handed (gymnasium in this process, or the
+simulator and player nodes over ROS), and save the final policy. Because both paths call
+these, the same run with the same seed writes the same files.
 
 Both checkpoint the loop every `run.checkpoint_every` epochs (OUT/checkpoint,
 `dcur_ros.results.resume`); handed a loaded checkpoint (`resume`), they load the agent,
@@ -17,30 +16,35 @@ a teacher's bag) must already have been brought to the checkpoint by the launche
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
+from dcur_ros.algos import Agent, make_agent
+from dcur_ros.bag.reader import check_bag_dir, read_custom_data
+from dcur_ros.bag.schema import decode_provenance
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord
+from dcur_ros.learn import StudentData, run_student
+from dcur_ros.results.policy_file import POLICY_FILE, save_policy
+from dcur_ros.results.resume import Checkpointer, Loaded, reopen_runlog
+from dcur_ros.results.runlog import RunLog
+from dcur_ros.results.tensorboard import open_tensorboard
 from dcur_ros.run import LearnRun, TeachRun
+from dcur_ros.teach import run_teacher
 from dcur_ros.transitions import EnvPort, EnvSpec, EvaluationResult, TransitionSink
 
 OnEpoch = Callable[[EpochRecord, EvaluationResult], None]
 
 
 @contextlib.contextmanager
-def epoch_logger(run: TeachRun | LearnRun, document: dict[str, Any], overwrite: bool, resume: Any,
-                 on_epoch: OnEpoch | None) -> Iterator[OnEpoch]:
+def epoch_logger(run: TeachRun | LearnRun, document: Mapping[str, Any], overwrite: bool,
+                 resume: Loaded | None, on_epoch: OnEpoch | None) -> Iterator[OnEpoch]:
     """Open the run log and TensorBoard log of `run`; yield the callback that writes an epoch to both.
 
     A resumed run (`resume`, a loaded checkpoint) keeps its rows up to the checkpoint's
     epoch. The callback passes each epoch on to `on_epoch`.
     """
-    from dcur_ros.results.resume import reopen_runlog
-    from dcur_ros.results.runlog import RunLog
-    from dcur_ros.results.tensorboard import open_tensorboard
-
     with contextlib.ExitStack() as stack:
         if resume is None:
             # RunLog first: it refuses a non-empty run directory, which OUT/tensorboard would make it.
@@ -59,37 +63,31 @@ def epoch_logger(run: TeachRun | LearnRun, document: dict[str, Any], overwrite: 
         yield log_epoch
 
 
-def _agent(run: TeachRun | LearnRun, spec: EnvSpec, resume: Any) -> Any:
+def _agent(run: TeachRun | LearnRun, spec: EnvSpec, resume: Loaded | None) -> Agent:
     """The run's agent, seeded as the run says, with the checkpoint's state when resuming."""
-    from dcur_ros.algos import make_agent
-
     agent = make_agent(run.algo, spec, run.config.algo, [run.seed])
     if resume is not None:
         agent.load_state_dict(resume.agent_state)
     return agent
 
 
-def _checkpointer(run: TeachRun | LearnRun, agent: Any, kind: str, resume: Any,
-                  before: Callable[[Any], None] | None = None) -> Any:
+def _checkpointer(run: TeachRun | LearnRun, agent: Agent, kind: str, resume: Loaded | None,
+                  before: Callable[[Any], None] | None = None) -> Checkpointer | None:
     """What writes the run's checkpoints (None when `checkpoint_every` is 0)."""
-    from dcur_ros.results.resume import Checkpointer
-
     if not run.checkpoint_every:
         return None
     return Checkpointer(run.out, agent, kind, before=before, start=resume)
 
 
 def execute_teach(run: TeachRun, env: EnvPort, test_env: EnvPort, sink: TransitionSink | None,
-                  on_epoch: OnEpoch | None = None, overwrite: bool | None = None, resume: Any = None,
+                  on_epoch: OnEpoch | None = None, overwrite: bool | None = None,
+                  resume: Loaded | None = None,
                   before_checkpoint: Callable[[Any], None] | None = None) -> list[EpochRecord]:
     """Train the teacher of `run` in `env`, testing in `test_env`; every step goes to `sink`.
 
     `resume` is a loaded checkpoint (`dcur_ros.results.resume.load_checkpoint`) to continue
     from; `before_checkpoint(state)` runs before each checkpoint is written.
     """
-    from dcur_ros.results.checkpoint import POLICY_FILE, save_policy
-    from dcur_ros.teach import run_teacher
-
     spec = env.spec
     if spec.env_id != run.env_id:
         raise DcurError(f"the run is for {run.env_id}, but the environment is {spec.env_id}")
@@ -105,16 +103,13 @@ def execute_teach(run: TeachRun, env: EnvPort, test_env: EnvPort, sink: Transiti
     return records
 
 
-def execute_learn(run: LearnRun, data: Any, online_env: EnvPort | None, test_env: EnvPort,
-                  teacher_provenance: dict[str, Any] | None = None, on_epoch: OnEpoch | None = None,
-                  overwrite: bool | None = None, resume: Any = None) -> list[EpochRecord]:
-    """Train the student of `run` from `data` (a `dcur_ros.learn.StudentData`), testing in `test_env`.
+def execute_learn(run: LearnRun, data: StudentData, online_env: EnvPort | None, test_env: EnvPort,
+                  teacher_provenance: Mapping[str, Any] | None = None, on_epoch: OnEpoch | None = None,
+                  overwrite: bool | None = None, resume: Loaded | None = None) -> list[EpochRecord]:
+    """Train the student of `run` from `data`, testing in `test_env`.
 
     `resume` is a loaded student checkpoint to continue from.
     """
-    from dcur_ros.learn import run_student
-    from dcur_ros.results.checkpoint import POLICY_FILE, save_policy
-
     spec = test_env.spec
     agent = _agent(run, spec, resume)
     if teacher_provenance is None:
@@ -134,7 +129,4 @@ def execute_learn(run: LearnRun, data: Any, online_env: EnvPort | None, test_env
 
 def bag_provenance(bag: Path) -> dict[str, Any]:
     """The teacher data's provenance from the bag's metadata (over ROS a student never opens the bag)."""
-    from dcur_ros.bag.reader import check_bag_dir, read_custom_data
-    from dcur_ros.bag.schema import decode_provenance
-
     return decode_provenance(read_custom_data(check_bag_dir(bag)))
