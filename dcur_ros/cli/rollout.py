@@ -21,7 +21,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from dcur_ros.appendix.rollout import NoiseSpec, RolloutSummary
+from dcur_ros.appendix.rollout import NoiseSpec, RolloutSummary, rollout
+from dcur_ros.bag.writer import BagWriter
 from dcur_ros.errors import DcurError
 from dcur_ros.run import BAG_SUBDIR
 from dcur_ros.sim import Simulator
@@ -96,9 +97,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     import torch
     from tqdm import tqdm
 
-    from dcur_ros.algos.numerics import use_run_numerics
-    from dcur_ros.appendix.rollout import rollout
-    from dcur_ros.bag.writer import BagWriter
+    from dcur_ros.algos.numerics import use_run_numerics  # torch: only when a rollout runs
     from dcur_ros.results.policy_file import load_policy
 
     noise = NoiseSpec.parse(args.noise)

@@ -6,6 +6,12 @@ import argparse
 import os
 from pathlib import Path
 
+from dcur_ros.errors import DcurError
+from dcur_ros.experiment import Experiment
+from dcur_ros.launch.dry_run import plan_table
+from dcur_ros.launch.ray_engine import RayEngine
+from dcur_ros.launch.sweep import run_sweep, summarize
+
 
 def add_sweep_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
@@ -38,11 +44,6 @@ def add_sweep_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from dcur_ros.errors import DcurError
-    from dcur_ros.experiment import Experiment
-    from dcur_ros.launch.dry_run import plan_table
-    from dcur_ros.launch.sweep import run_sweep, summarize
-
     if args.jobs < 1:
         raise DcurError(f"--jobs must be at least 1, got {args.jobs}")
     if args.max_cohort < 1:
@@ -53,8 +54,6 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         print(plan_table(experiment, args.jobs, **grouping))
         return 0
     if args.engine == "ray":
-        from dcur_ros.launch.ray_engine import RayEngine
-
         result = RayEngine(experiment, address=args.address, max_retries=args.max_retries,
                            num_cpus=args.jobs, device=args.device, **grouping).run()
     else:

@@ -73,7 +73,7 @@ def info_from_metadata(metadata: Mapping[str, str], source: str) -> PolicyInfo:
 def find_policy_file(source: str | Path) -> Path:
     """The policy.pt of a run directory, or `source` itself if it is a file; a one-line DcurError else.
 
-    Torch-free, so a wrong path fails before torch is imported (seconds on a small machine).
+    Torch-free, so a wrong path fails before torch is imported.
     """
     source = Path(source)
     if not source.exists():

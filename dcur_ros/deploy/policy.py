@@ -48,6 +48,9 @@ from dcur_ros.deploy.metadata import (
     find_policy_file,
 )
 from dcur_ros.errors import DcurError, one_line
+from dcur_ros.provenance import spec_provenance
+from dcur_ros.results.policy_file import load_policy as load_saved_policy
+from dcur_ros.results.runlog import CONFIG_FILE
 from dcur_ros.transitions import EnvSpec
 
 FORMATS = ("onnx", "torchscript")
@@ -154,10 +157,6 @@ class LoadedPolicy:
 
 def load_policy(source: str | Path, latent_seed: int = 0) -> LoadedPolicy:
     """The deterministic policy of a run directory (teacher, student, cohort member) or a policy.pt."""
-    from dcur_ros.provenance import spec_provenance
-    from dcur_ros.results.policy_file import load_policy as load_saved_policy
-    from dcur_ros.results.runlog import CONFIG_FILE
-
     path = find_policy_file(source)
     try:
         saved, spec, run_config = load_saved_policy(path)

@@ -27,9 +27,24 @@ import json
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from dcur_ros.algos import make_agent
+from dcur_ros.algos.agent import resolve_device
+from dcur_ros.bag.reader import load_teacher_bag
+from dcur_ros.buffers import TeacherData
+from dcur_ros.cohort.data import InProcessCohortData
+from dcur_ros.curriculum import CurriculumSchedule
+from dcur_ros.envstate import restore_simulator
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord
-from dcur_ros.results.cohort_resume import COHORT_FILE, clear_checkpoint
+from dcur_ros.launch.training import bag_provenance, epoch_logger
+from dcur_ros.learn import check_teacher_data, run_students
+from dcur_ros.results.cohort_resume import (
+    COHORT_FILE,
+    CohortCheckpointer,
+    clear_checkpoint,
+    load_cohort_checkpoint,
+)
+from dcur_ros.results.policy_file import POLICY_FILE, save_policy
 from dcur_ros.results.resume import covers_all_epochs
 from dcur_ros.run import LearnCohort, prepare_out_dir
 from dcur_ros.transitions import EnvPort, EnvSpec, EvaluationResult
@@ -51,12 +66,6 @@ def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort
     environments already brought to its state; checkpoints are written every
     `cohort.checkpoint_every` epochs.
     """
-    from dcur_ros.algos import make_agent
-    from dcur_ros.algos.agent import resolve_device
-    from dcur_ros.launch.training import epoch_logger
-    from dcur_ros.learn import run_students
-    from dcur_ros.results.cohort_resume import CohortCheckpointer
-
     members = cohort.members
     if len(test_envs) != len(members):
         raise DcurError(f"a cohort of {len(members)} needs as many test environments, got {len(test_envs)}")
@@ -68,8 +77,6 @@ def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort
         agent.load_state_dict(resume.agent_state)
     checkpointer = CohortCheckpointer(cohort, agent, resume) if cohort.checkpoint_every else None
     if teacher_provenance is None:
-        from dcur_ros.launch.training import bag_provenance
-
         teacher_provenance = bag_provenance(first.bag)
     with contextlib.ExitStack() as stack:
         writers = []
@@ -97,8 +104,6 @@ def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort
 
 def save_policies(cohort: LearnCohort, agent: Any, spec: EnvSpec) -> None:
     """Member m's final policy to its policy.pt."""
-    from dcur_ros.results.policy_file import POLICY_FILE, save_policy
-
     for m, member in enumerate(cohort.members):
         save_policy(member.out / POLICY_FILE, agent, m, member.config, spec)
 
@@ -118,8 +123,7 @@ def prepare_cohort_dirs(cohort: LearnCohort, overwrite: bool = False) -> None:
 
 def resume_cohort_checkpoint(cohort: LearnCohort) -> Any:
     """The checkpoint a cohort with `resume` continues from (None: none yet, start again)."""
-    from dcur_ros.launch.inprocess import announce_resume
-    from dcur_ros.results.cohort_resume import load_cohort_checkpoint
+    from dcur_ros.launch.inprocess import announce_resume  # gymnasium: not for the ROS student node
 
     if not cohort.resume:
         return None
@@ -130,14 +134,7 @@ def resume_cohort_checkpoint(cohort: LearnCohort) -> Any:
 
 def cohort_in_process(cohort: LearnCohort, show_progress: bool = True) -> None:
     """Run `cohort` in this process: the bag loaded once, two gymnasium envs per member."""
-    from dcur_ros.bag.reader import load_teacher_bag
-    from dcur_ros.buffers import TeacherData
-    from dcur_ros.cohort.data import InProcessCohortData
-    from dcur_ros.curriculum import CurriculumSchedule
-    from dcur_ros.envstate import restore_simulator
-    from dcur_ros.launch.inprocess import make_envs, progress_bar
-    from dcur_ros.launch.training import bag_provenance
-    from dcur_ros.learn import check_teacher_data
+    from dcur_ros.launch.inprocess import make_envs, progress_bar  # gymnasium: not for the ROS student node
 
     if cohort.ros:
         cohort = cohort.replace(ros=False, namespace="")
@@ -191,9 +188,7 @@ def save_missing_policies(cohort: LearnCohort, loaded: Any, env_id: str) -> None
     The final checkpoint is written just before the policies, so it holds exactly the agents
     they would have held.
     """
-    from dcur_ros.algos import make_agent
-    from dcur_ros.launch.inprocess import make_envs
-    from dcur_ros.results.policy_file import POLICY_FILE
+    from dcur_ros.launch.inprocess import make_envs  # gymnasium: not for the ROS student node
 
     if all((member.out / POLICY_FILE).exists() for member in cohort.members):
         return

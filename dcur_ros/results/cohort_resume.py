@@ -41,6 +41,7 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from dcur_ros.config import to_dict
 from dcur_ros.envstate import EnvState
 from dcur_ros.errors import DcurError
 from dcur_ros.results.resume import (
@@ -58,6 +59,7 @@ from dcur_ros.results.resume import (
     save_atomically,
     write_env_states,
 )
+from dcur_ros.run import LearnCohort
 
 if TYPE_CHECKING:
     from dcur_ros.algos import Agent
@@ -99,8 +101,6 @@ def cohort_identity(cohort: LearnCohort) -> dict[str, Any]:
     overwrite, TensorBoard files) nor how often it is checkpointed.
     """
     import dataclasses
-
-    from dcur_ros.config import to_dict
 
     first = cohort.members[0]
     config = dataclasses.replace(first.config, train=dataclasses.replace(first.config.train, seed=0))
@@ -179,7 +179,7 @@ def load_cohort_checkpoint(cohort: LearnCohort) -> Loaded | None:
 
     DcurError (one line) when it is unreadable, not a cohort's, or another cohort's.
     """
-    from dcur_ros.learn import CohortState
+    from dcur_ros.learn import CohortState  # torch; the sweep reads checkpoint headers without it
 
     path = checkpoint_path(cohort.out)
     if not path.exists():
@@ -205,8 +205,6 @@ def load_cohort_checkpoint(cohort: LearnCohort) -> Loaded | None:
 
 def recorded_cohort(directory: Path) -> LearnCohort | None:
     """The cohort described by DIRECTORY/cohort.json (None when there is none or it is unreadable)."""
-    from dcur_ros.run import LearnCohort
-
     try:
         return LearnCohort.from_dict(json.loads((Path(directory) / COHORT_FILE).read_text()))
     except (OSError, ValueError, DcurError):
