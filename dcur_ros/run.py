@@ -102,6 +102,13 @@ def _from_json(cls: type, name: str, value: Any, hint: Any) -> Any:
     raise DcurError(f"{where} is a {getattr(hint, '__name__', hint)}, got {value!r}")
 
 
+def _labels_field(cls: type) -> str | None:
+    """The field of free-form labels (a dict recorded at the top level), if `cls` has one."""
+    hints = typing.get_type_hints(cls)
+    labels = [item.name for item in dataclasses.fields(cls) if typing.get_origin(hints[item.name]) is dict]
+    return labels[0] if labels else None
+
+
 def _known_keys(cls: type) -> set[str]:
     return {COMMAND, *CONFIG_KEYS, *LOG_ENTRIES, *cls.derived_keys,
             *(item.name for item in _recorded_fields(cls))}
@@ -132,7 +139,7 @@ def _from_dict(cls: type, document: Mapping[str, Any]) -> Any:
         hint = hints[item.name]
         if hint is RunConfig:
             values[item.name] = config_from_document(document)
-        elif typing.get_origin(hint) is dict:
+        elif item.name == _labels_field(cls):
             known = _known_keys(cls)
             values[item.name] = {k: v for k, v in document.items() if k not in known}
         elif document.get(item.name) is not None:
@@ -147,7 +154,7 @@ def bookkeeping_keys(cls: type) -> frozenset[str]:
 
     Dotted for the loop's bookkeeping ("train.torch_threads"); `run_identity` leaves them out.
     """
-    names = {name for name in bookkeeping_names(cls) if name not in ("extra",)}
+    names = {name for name in bookkeeping_names(cls) if name != _labels_field(cls)}
     names |= {key for key, defines in LOG_ENTRIES.items() if not defines} | {SWEEP_LABEL}
     names |= {f"train.{name}" for name in bookkeeping_names(TrainConfig)}
     return frozenset({COMMAND, *names, *(k for k, defines in cls.derived_keys.items() if not defines)})
@@ -158,8 +165,7 @@ def run_identity(document: Mapping[str, Any]) -> dict[str, Any]:
     cls = _run_class(document)
     skip = bookkeeping_keys(cls)
     known = _known_keys(cls)
-    has_labels = any(isinstance(item.default_factory, type) and item.default_factory is dict
-                     for item in dataclasses.fields(cls))
+    has_labels = _labels_field(cls) is not None
     identity: dict[str, Any] = {}
     for key, value in document.items():
         if key in skip or (has_labels and key not in known):
@@ -376,18 +382,20 @@ def _shared_fields() -> list[str]:
     return [item.name for item in dataclasses.fields(LearnRun) if is_shared(item)]
 
 
+def _shared_value(run: LearnRun, name: str) -> Any:
+    """Field `name` of `run` as cohort members compare it: the config but the seed, a path resolved."""
+    value = getattr(run, name)
+    if isinstance(value, RunConfig):
+        return json.dumps(to_dict(dataclasses.replace(value, train=dataclasses.replace(value.train, seed=0))),
+                          sort_keys=True)
+    if isinstance(value, Path):
+        return str(value.resolve())
+    return value
+
+
 def cohort_key(run: LearnRun) -> tuple[Any, ...]:
     """What runs must share to train as one cohort: the fields declared shared, the config but the seed."""
-    key: list[Any] = []
-    for name in _shared_fields():
-        value = getattr(run, name)
-        if isinstance(value, RunConfig):
-            value = dataclasses.replace(value, train=dataclasses.replace(value.train, seed=0))
-            value = json.dumps(to_dict(value), sort_keys=True)
-        elif isinstance(value, Path):
-            value = str(value.resolve())
-        key.append(value)
-    return tuple(key)
+    return tuple(_shared_value(run, name) for name in _shared_fields())
 
 
 def cohort_groups(runs: Sequence[LearnRun]) -> list[tuple[LearnRun, ...]]:
@@ -459,13 +467,13 @@ class LearnCohort:
         first = members[0]
         for m in members:
             for name in _shared_fields():
-                mine, theirs = getattr(m, name), getattr(first, name)
-                if isinstance(mine, RunConfig):
-                    if cohort_key(m) != cohort_key(first):
-                        raise DcurError("the members of a cohort must share the algorithm and every "
-                                        f"hyperparameter but the seed ({m.out} differs from {first.out})")
-                elif mine != theirs:
-                    raise DcurError(f"the members of a cohort must share {name}: got {theirs!r} and {mine!r}")
+                if _shared_value(m, name) == _shared_value(first, name):
+                    continue
+                if name == "config":
+                    raise DcurError("the members of a cohort must share the algorithm and every "
+                                    f"hyperparameter but the seed ({m.out} differs from {first.out})")
+                raise DcurError(f"the members of a cohort must share {name}: got "
+                                f"{getattr(first, name)!r} and {getattr(m, name)!r}")
             if m.resume:
                 raise DcurError("the members of a cohort resume with it (LearnCohort.resume), not alone")
         outs = [str(m.out.resolve()) for m in members]
