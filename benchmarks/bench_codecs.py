@@ -1,4 +1,4 @@
-"""Benchmark: rosbags' typestore against hand-written CDR, for each codec that had both.
+"""Benchmark: rosbags' typestore against hand-written CDR, for each message with both codecs.
 
 In one run, on the same data, side by side (best of `--repeats` timings each):
 

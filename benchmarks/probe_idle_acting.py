@@ -1,8 +1,8 @@
 """Probe: what 50 steps of teacher acting cost right after work, and right after an idle pause.
 
 Over ROS the simulator node acts a segment (`dcur_ros.acting.take_steps`, 50 steps with
-the policy) after waiting about a quarter of a second for the teacher's updates; in-process
-the same steps follow the updates at once. This probe runs that very function in one
+the policy) after idling while the teacher updates; in-process the same steps follow the
+updates at once. This probe runs that very function in one
 process, with one agent and one environment, after three kinds of pause, interleaved:
 
   none   no pause: segments back to back

@@ -16,7 +16,7 @@ including the next one), depend only on the actor's parameters, the loop's rando
 streams (its numpy Generator; for SAC, the agent's torch generator too), the observation to act on
 and how long the episode in progress has lasted. `take_steps` takes a segment's steps:
 
-* in-process, on the environment itself, exactly as the one-step-at-a-time loop did;
+* in-process, on the environment itself, step by step as SpinningUp's loop does;
 * over ROS, inside the simulator node (service `sim/act`, `SegmentServer`): the request
   carries the actor's parameters (`actor_parameters`) and the streams' states
   (`generator_state`), and the response the segment's transitions and the streams' new
@@ -248,8 +248,8 @@ class SegmentServer:
         self._agents: dict[str, Any] = {}
 
     def prepare(self, spec: Any) -> None:
-        """Import torch and build one agent of each teacher algorithm now (the first of each costs
-        about a second of imports), so that the first request that acts does not wait for it."""
+        """Import torch and build one agent of each teacher algorithm now, so that the first request
+        that acts does not wait for the imports."""
         from dcur_ros.algos import make_agent
 
         for algo in ("td3", "sac"):

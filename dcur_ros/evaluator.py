@@ -2,43 +2,26 @@
 
 At the end of epoch k the loop hands the evaluator a *policy snapshot* (a deep copy of
 the agent, taken right then) and a job (the test episodes, for a student maybe the
-overlap measurement). The evaluator runs the job on its own test environment and
-gives back, in epoch order, what the job returned together with the test
-environment's `EnvState` after it. Two kinds:
+overlap measurement). The evaluator runs the job on its own test environment and gives
+back, in epoch order, what the job returned and the test environment's `EnvState` after
+it. `inline` runs the job at once, in the caller's thread; `concurrent` runs it on one
+background thread while epoch k+1 trains, one job at a time in submission order, so the
+test environment sees exactly the episodes it would see inline.
 
-* `inline`: the job runs at once, in the caller's thread (what the loops always did).
-* `concurrent`: the job runs on one background thread while epoch k+1 trains. At most
-  one job runs at a time, in submission order, so the test environment sees exactly
-  the episodes it would see inline.
+A thread, not a process: the heavy parts of both sides release the GIL (torch's kernels,
+MuJoCo's `mj_step`), and a thread shares the test environment the launcher already built
+and restored, with no pickled snapshots and no environment rebuilt in a child. Neither
+helps when no core is free (a sweep running N jobs on N cores), hence `auto` and the run
+option `evaluation` (`dcur_ros.run`).
 
-Why a thread and not a process: the heavy parts of both sides release the GIL
-(torch's kernels in the updates and in `act`, MuJoCo's `mj_step`), and a thread shares
-the test environment object the launcher already built and restored (in-process, and
-the ROS nodes' local copy built from the simulator's description) with no pickling of
-snapshots, no second interpreter and no environment to rebuild and replay in a child.
-Measured on Hopper-v5 (TD3, 256x256, one torch thread), training steps beside a
-stream of test steps: a thread and a forked process did the same work in the same
-wall time, so the process buys nothing for its cost. Neither helps when no core is
-free (a sweep running N jobs on N cores): two busy threads on one core only add
-switching; hence `auto` and the run option `evaluation` (`dcur_ros.run`).
-
-Identical results in both modes, bit for bit:
-
-* the snapshot is taken at the same point (the end of the epoch's last update) and
-  the job only reads it, so training never sees the evaluation and vice versa;
-* evaluation draws from none of the training streams: TD3's and SAC's deterministic
-  `act` draws nothing, and BCQ's `act`, which draws fresh latents at every call from
-  each member's own `act_generators[m]`, acts on a snapshot whose generators are
-  reseeded with `evaluation_seed(seed, epoch)`, in both modes, so the test latents of
-  epoch k are their own stream and online BCQ exploration is not shifted by test episodes.
-* the results are emitted by the caller's thread, in epoch order, so the CSV rows,
-  the bag's evaluation messages and `on_epoch` see the same sequence.
-
-Not thread-safe, hence always inline: the student's overlap measurement
-(`train.overlap_states > 0`), whose classifier seeds its initialisation through
-`torch.random.fork_rng`, a change of the global torch RNG the training thread draws
-from; and test episodes over the simulator's services (`evaluator: simulator` over
-ROS), which share the node's executor with the training environment.
+Both modes give identical results, bit for bit: the snapshot is taken at the same point
+and only read by the job; evaluation draws from none of the training streams (TD3's and
+SAC's deterministic `act` draws nothing, and a BCQ snapshot's `act_generators` are
+reseeded with `evaluation_seed(seed, epoch)`); and the results are emitted by the
+caller's thread, in epoch order. Always inline, as not thread-safe: the student's overlap
+measurement (`train.overlap_states > 0`, whose classifier forks the global torch RNG the
+training thread draws from) and test episodes over the simulator's services (`evaluator:
+simulator` over ROS, sharing the node's executor with the training environment).
 """
 
 from __future__ import annotations

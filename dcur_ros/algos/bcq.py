@@ -11,19 +11,15 @@ bounds), critics Q1, Q2 and the targets of xi and Q:
     L_xi  = -mean_B Q1(s, xi(s, D(s, z))),   z as above
     targ <- (1 - tau) targ + tau online          (xi and Q)
 
-Acting is Fujimoto's `BCQ.select_action` (continuous_BCQ/BCQ.py; DCUR's
-`spinup/teaching/train_batchRL_BCQ.py` has the same `select_action`): the state is
-repeated `n_act_samples` (100) times, the VAE decodes one action per copy from a latent
-z ~ N(0, I) clipped to [-0.5, 0.5], the perturbation model nudges each, and the action
-with the highest Q1 is taken. `VAE.decode(state)` with no z draws those latents afresh at
-*every* call, so BCQ's policy is stochastic even at test time; there is no separate
-noise-free mode. This agent does the same: every `act` call draws fresh latents,
-`deterministic` changes nothing (and `rngs`, the loop's numpy Generators, are not used).
-Member m's latents come from its own `act_generators[m]`, seeded from the member's seed
-(`act_seed`, through `numpy.random.SeedSequence`, so the stream differs from the one its
-updates draw from), and its state is part of `state_dict`: the same seed gives the same
-actions in the same order, acting never moves the update stream, and a restored agent
-continues the same stream. (Fujimoto draws them from the global torch RNG.)
+Acting is Fujimoto's `BCQ.select_action` (DCUR's `spinup/teaching/train_batchRL_BCQ.py`
+has the same): the state is repeated `n_act_samples` (100) times, the VAE decodes one
+action per copy from a latent z ~ N(0, I) clipped to [-0.5, 0.5], the perturbation model
+nudges each, and the action with the highest Q1 is taken. The latents are fresh at every
+call, so the policy is stochastic even at test time: `deterministic` changes nothing and
+`rngs` (the loop's numpy Generators) are not used. Member m's latents come from its own
+`act_generators[m]`, seeded by `act_seed` apart from its update stream and saved in
+`state_dict` (Fujimoto draws them from the global torch RNG): the same seed gives the same
+actions, acting never moves the update stream, and a restored agent continues the stream.
 
 The DCUR authors' BCQ student script departs from the paper in three ways that this
 agent does not copy (docs/experiments.md): it bootstrapped only at terminal transitions

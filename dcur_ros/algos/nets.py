@@ -42,8 +42,8 @@ SMALL_GEMM = 400
 """torch's CPU bmm loops naively when contraction * rows * cols of one matrix is below this."""
 
 THIN = 4
-"""Below this many outputs, CPU bmm's weight gradient g^T x can round otherwise than mm's (measured
-for 2 and 3 outputs, as BCQ's decoder has): those layers take it member by member."""
+"""CPU bmm's weight gradient g^T x can round otherwise than mm's for layers of 2 or 3 outputs (BCQ's
+decoder, for small action spaces): below this many outputs it is taken member by member."""
 
 Activation = Callable[[torch.Tensor], torch.Tensor] | None
 
