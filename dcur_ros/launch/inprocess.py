@@ -16,11 +16,20 @@ import contextlib
 from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
+from dcur_ros.algos import make_agent
+from dcur_ros.bag.reader import load_teacher_bag
+from dcur_ros.bag.writer import BagWriter
+from dcur_ros.buffers import TeacherData
+from dcur_ros.curriculum import CurriculumSchedule
+from dcur_ros.envstate import restore_simulator
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord
 from dcur_ros.launch.training import execute_learn, execute_teach
+from dcur_ros.learn import InProcessStudentData, check_teacher_data
 from dcur_ros.provenance import teacher_provenance
-from dcur_ros.results.resume import covers_all_epochs
+from dcur_ros.results.policy_file import POLICY_FILE, save_policy
+from dcur_ros.results.resume import covers_all_epochs, load_checkpoint, prepare_bag
+from dcur_ros.results.runlog import read_config
 from dcur_ros.run import LearnRun, TeachRun, prepare_out_dir
 from dcur_ros.sim import EVAL_SEED_OFFSET, Simulator
 from dcur_ros.transitions import EvaluationResult
@@ -60,8 +69,6 @@ def progress_bar(epochs: int, desc: str, show: bool = True,
 
 def resume_checkpoint(run: TeachRun | LearnRun) -> Any:
     """The checkpoint a run with `resume` continues from (None: none yet, start again)."""
-    from dcur_ros.results.resume import load_checkpoint
-
     if not run.resume:
         return None
     loaded = load_checkpoint(run.out, "teacher" if isinstance(run, TeachRun) else "student")
@@ -92,11 +99,6 @@ def finish_complete_run(run: TeachRun | LearnRun, loaded: Any) -> None:
     left as it is). policy.pt, when missing, comes from the checkpoint's agent: the last
     checkpoint is written just before it, with the very agent it would have held.
     """
-    from dcur_ros.algos import make_agent
-    from dcur_ros.results.policy_file import POLICY_FILE, save_policy
-    from dcur_ros.results.resume import prepare_bag
-    from dcur_ros.results.runlog import read_config
-
     if isinstance(run, TeachRun):
         prepare_bag(run.bag_path, loaded)
     policy = run.out / POLICY_FILE
@@ -130,10 +132,6 @@ def _begin(run: RunT) -> tuple[RunT, Any] | None:
 
 
 def teach_in_process(run: TeachRun, show_progress: bool = True) -> None:
-    from dcur_ros.bag.writer import BagWriter
-    from dcur_ros.envstate import restore_simulator
-    from dcur_ros.results.resume import prepare_bag
-
     begun = _begin(run)
     if begun is None:
         return
@@ -159,12 +157,6 @@ def teach_in_process(run: TeachRun, show_progress: bool = True) -> None:
 
 
 def learn_in_process(run: LearnRun, show_progress: bool = True) -> None:
-    from dcur_ros.bag.reader import load_teacher_bag
-    from dcur_ros.buffers import TeacherData
-    from dcur_ros.curriculum import CurriculumSchedule
-    from dcur_ros.envstate import restore_simulator
-    from dcur_ros.learn import InProcessStudentData, check_teacher_data
-
     begun = _begin(run)
     if begun is None:
         return

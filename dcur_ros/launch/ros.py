@@ -20,11 +20,15 @@ import sys
 import time
 from pathlib import Path
 
+from dcur_ros.bag.reader import open_bag
+from dcur_ros.cohort.schedule import curricula_spec
 from dcur_ros.errors import DcurError, NodeDied
+from dcur_ros.launch.launch_file import write_launch_file
 from dcur_ros.launch.nodes import hyperparameter_values, node_command, write_parameters_file
 from dcur_ros.launch.supervisor import NodeSpec, Supervisor
 from dcur_ros.provenance import teacher_provenance
-from dcur_ros.results.resume import covers_all_epochs
+from dcur_ros.results.cohort_resume import write_member_restore_files
+from dcur_ros.results.resume import covers_all_epochs, prepare_bag, write_restore_file
 from dcur_ros.run import LearnCohort, LearnRun, TeachRun, prepare_out_dir
 from dcur_ros.sim import make_env
 
@@ -178,8 +182,6 @@ def show_planned_nodes(nodes: list[NodeSpec], print_nodes: bool, write_launch: P
     if print_nodes:
         print(format_nodes(nodes))
     if write_launch is not None:
-        from dcur_ros.launch.launch_file import write_launch_file
-
         launch, *params = write_launch_file(write_launch, nodes)
         print(f"launch file: {launch} (parameters: {', '.join(map(str, params))})",
               file=sys.stderr if print_nodes else sys.stdout)
@@ -188,10 +190,10 @@ def show_planned_nodes(nodes: list[NodeSpec], print_nodes: bool, write_launch: P
 
 def teach_over_ros(run: TeachRun, print_nodes: bool = False, write_launch: Path | None = None) -> int:
     """Simulator, teacher and logger as three processes; the bag goes to OUT/bag."""
-    planning = print_nodes or write_launch is not None
+    # Imported here: the in-process launcher brings torch, which describing the nodes does not need.
     from dcur_ros.launch.inprocess import finish_complete_run, is_complete, resume_checkpoint
-    from dcur_ros.results.resume import prepare_bag, write_restore_file
 
+    planning = print_nodes or write_launch is not None
     restore = None
     loaded = None if planning else resume_checkpoint(run)
     if is_complete(run, loaded):
@@ -221,8 +223,6 @@ def teach_over_ros(run: TeachRun, print_nodes: bool = False, write_launch: Path 
 
 
 def _print_teach_summary(run: TeachRun, watcher: ProgressWatcher) -> None:
-    from dcur_ros.bag.reader import open_bag
-
     info = open_bag(run.bag_path)
     row = watcher.last_row
     elapsed = time.monotonic() - watcher.start
@@ -236,11 +236,9 @@ def _print_teach_summary(run: TeachRun, watcher: ProgressWatcher) -> None:
 
 def learn_over_ros(run: LearnRun, print_nodes: bool = False, write_launch: Path | None = None) -> int:
     """Player, student and the student's own simulator as separate processes."""
-    planning = print_nodes or write_launch is not None
-    from dcur_ros.bag.reader import open_bag
-    from dcur_ros.launch.inprocess import finish_complete_run, is_complete, resume_checkpoint
-    from dcur_ros.results.resume import write_restore_file
+    from dcur_ros.launch.inprocess import finish_complete_run, is_complete, resume_checkpoint  # torch
 
+    planning = print_nodes or write_launch is not None
     loaded = None if planning else resume_checkpoint(run)
     if is_complete(run, loaded):
         finish_complete_run(run, loaded)
@@ -279,8 +277,6 @@ def cohort_nodes(cohort: LearnCohort, env_id: str, restore: list[Path] | None = 
     `restore` (a resumed cohort): member i's environment states for its simulator,
     `restore[i]`; the student node then continues the cohort's checkpoint.
     """
-    from dcur_ros.cohort.schedule import curricula_spec
-
     namespace = _require_namespace(cohort)
     first = cohort.members[0]
     train = first.config.train
@@ -324,14 +320,13 @@ def cohort_over_ros(cohort: LearnCohort, print_nodes: bool = False, write_launch
     and each member's CSVs keep their rows up to the checkpoint's epoch. Without a
     checkpoint the cohort starts again from the beginning.
     """
-    from dcur_ros.bag.reader import open_bag
+    # Imported here: the in-process cohort launcher brings torch, which describing the nodes does not need.
     from dcur_ros.launch.cohort import (
         prepare_cohort_dirs,
         resume_cohort_checkpoint,
         save_missing_policies,
         write_cohort_file,
     )
-    from dcur_ros.results.cohort_resume import write_member_restore_files
 
     planning = print_nodes or write_launch is not None
     loaded = None if planning else resume_cohort_checkpoint(cohort)
