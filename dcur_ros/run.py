@@ -51,6 +51,8 @@ LOG_ENTRIES: dict[str, bool] = {
 """What config.json holds besides a run's fields, and whether it defines the result: how it ran
 (producer), the library versions, the cohort it trained in, the teacher's provenance (the
 report reads the teacher's algorithm from it) and the teacher data's size."""
+INTRUDER_POLICIES = ("fail", "warn")
+"""What a run's nodes do with a publisher other than a stream's own producer (`intruders`)."""
 SWEEP_LABEL = "sweep"
 """The label (a key of `LearnRun.extra`) under which a sweep records a run's experiment, block and
 teacher: bookkeeping, like every label."""
@@ -59,6 +61,13 @@ teacher: bookkeeping, like every label."""
 def _check_checkpoint_every(every: int) -> None:
     if not isinstance(every, int) or isinstance(every, bool) or every < 0:
         raise DcurError(f"checkpoint_every is a whole number of epochs >= 0 (0: never), got {every!r}")
+
+
+def _check_intruders(policy: str, ros: bool) -> None:
+    if policy not in INTRUDER_POLICIES:
+        raise DcurError(f"intruders is {' or '.join(INTRUDER_POLICIES)}, got {policy!r}")
+    if policy != "fail" and not ros:
+        raise DcurError(f"--intruders {policy} applies over ROS (an in-process run reads no ROS streams)")
 
 
 def _check_out(out: Path | str | None) -> Path:
@@ -247,10 +256,15 @@ class TeachRun(_RunCommon):
     updates (`dcur_ros.acting`); the same results."""
     resume: bool = field(default=False, compare=False, metadata=NOT_RECORDED)
     """Continue the run in `out` from its last checkpoint (not recorded in config.json)."""
+    intruders: str = field(default="fail", compare=False, metadata=NOT_RECORDED)
+    """Over ROS, what every node does with a publisher other than a stream's own producer: fail or
+    warn (drop its messages, have them sent again; dcur_nodes.transport.integrity). How the nodes
+    are started, like resume: not recorded."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "out", _check_out(self.out))
         _check_checkpoint_every(self.checkpoint_every)
+        _check_intruders(self.intruders, self.ros)
         check_evaluation_mode(self.evaluation)
         object.__setattr__(self, "compression", check_compression(self.compression))
         object.__setattr__(self, "max_bag_size", check_max_bag_size(self.max_bag_size))
@@ -314,6 +328,10 @@ class LearnRun(_RunCommon):
     (concurrent with 2 usable cores); the same results (`dcur_ros.evaluator`)."""
     resume: bool = field(default=False, compare=False, metadata=NOT_RECORDED)
     """Continue the run in `out` from its last checkpoint (not recorded in config.json)."""
+    intruders: str = field(default="fail", compare=False, metadata=NOT_RECORDED)
+    """Over ROS, what every node does with a publisher other than a stream's own producer: fail or
+    warn (drop its messages, have them sent again; dcur_nodes.transport.integrity). How the nodes
+    are started, like resume: not recorded."""
     extra: dict[str, Any] = field(default_factory=dict, compare=False, metadata=BOOKKEEPING)
     """Free-form labels recorded at the top level of config.json (a sweep's, say)."""
 
@@ -323,6 +341,7 @@ class LearnRun(_RunCommon):
 
         object.__setattr__(self, "out", _check_out(self.out))
         _check_checkpoint_every(self.checkpoint_every)
+        _check_intruders(self.intruders, self.ros)
         check_evaluation_mode(self.evaluation)
         object.__setattr__(self, "bag", resolve_bag_path(Path(self.bag)))
         if isinstance(self.curriculum, str):
@@ -439,6 +458,9 @@ class LearnCohort:
     0: never. Every member records it."""
     resume: bool = field(default=False, compare=False, metadata=NOT_RECORDED)
     """Continue the cohort in `out` from its last checkpoint (not recorded in cohort.json)."""
+    intruders: str = field(default="fail", compare=False, metadata=NOT_RECORDED)
+    """Over ROS, what the cohort's nodes do with a publisher other than a stream's own producer
+    (as `LearnRun.intruders`)."""
 
     def __post_init__(self) -> None:
         # algos imports torch; a run description stays torch-free (the CLI and the sweep planner load it).
@@ -452,6 +474,7 @@ class LearnCohort:
             raise DcurError("the members of a cohort are LearnRuns")
         object.__setattr__(self, "device", check_device(self.device))
         _check_checkpoint_every(self.checkpoint_every)
+        _check_intruders(self.intruders, self.ros)
         if self.namespace:
             object.__setattr__(self, "namespace", check_namespace(self.namespace))
         elif self.ros:
@@ -486,7 +509,7 @@ class LearnCohort:
                steps_per_epoch: int | None = None, overrides: Sequence[str] = (),
                env_id: str | None = None, ros: bool = True, namespace: str | None = None,
                overwrite: bool = False, device: str = "cpu", tensorboard: bool = True,
-               checkpoint_every: int = 1) -> LearnCohort:
+               checkpoint_every: int = 1, intruders: str = "fail") -> LearnCohort:
         """Every (curriculum, seed), curriculum-major, each in OUT/`member_name(curriculum, seed)`."""
         out = _check_out(out)
         namespace = namespace or (derived_namespace(out) if ros else "")
@@ -501,7 +524,7 @@ class LearnCohort:
                             checkpoint_every=checkpoint_every)
             for curriculum in parsed for seed in seeds)
         return cls(members=members, out=out, ros=ros, namespace=namespace, device=device, overwrite=overwrite,
-                   checkpoint_every=checkpoint_every)
+                   checkpoint_every=checkpoint_every, intruders=intruders)
 
     @property
     def algo(self) -> str:

@@ -257,3 +257,51 @@ def test_a_forged_acknowledgement_fails_the_simulator_naming_it(processes):
     log = processes.log("simulator")
     assert "dcur simulator: error: intruder on /logger/recorded: node /forger" in log, log
     assert "its producer is node /logger" in log and "Traceback" not in log, log
+
+
+
+
+def test_the_intruders_flag_reaches_every_node_and_is_refused_in_process(tmp_path):
+    import shlex
+    import xml.etree.ElementTree as ET
+
+    args = ["teach", "--env", "Pendulum-v1", "--epochs", "1", "--seed", "0", "--namespace", "/lab/w"]
+    launch_file = tmp_path / "w.launch.xml"
+    warn = run_dcur([*args, "--out", str(tmp_path / "warn"), "--intruders", "warn", "--print-nodes",
+                     "--write-launch", str(launch_file)], timeout=60)
+    assert warn.returncode == 0, warn.stderr
+    lines = [shlex.split(line) for line in warn.stdout.splitlines()]
+    assert len(lines) == 3 and all(argv[-2:] == ["-p", "intruders:=warn"] for argv in lines), warn.stdout
+    launched = ET.parse(launch_file).getroot().findall("node")
+    assert [[(p.get("name"), p.get("value")) for p in node.findall("param") if p.get("name")]
+            for node in launched] == [[("intruders", "warn")]] * 3
+    default = run_dcur([*args, "--out", str(tmp_path / "fail"), "--print-nodes"], timeout=60)
+    assert default.returncode == 0 and "intruders:=" not in default.stdout, default.stdout + default.stderr
+    local = run_dcur([*args, "--out", str(tmp_path / "local"), "--intruders", "warn", "--in-process"],
+                     timeout=60)
+    assert local.returncode == 2 and "--intruders warn applies over ROS" in local.stderr, local.stderr
+    assert "Traceback" not in local.stderr and not (tmp_path / "local").exists()
+def test_warn_mode_student_drops_a_forged_batch_and_equals_in_process(processes, tmp_path, ros_env):
+    """`dcur learn --intruders warn`: a forged batch is dropped and named, the student's data sent again."""
+    from dcur_ros.results.runlog import read_progress
+    from dcur_ros.transitions import random_arrays
+    from tests.helpers.csvtools import without_wall_time
+    from tests.helpers.player import write_bag
+
+    bag = write_bag(tmp_path / "teacher", random_arrays(3000))  # Hopper-v5's sizes
+    namespace = f"/forge/student_{uuid.uuid4().hex[:6]}"
+    ros_out, local_out = tmp_path / "ros", tmp_path / "local"
+    common = ["learn", "--bag", str(bag), "--curriculum", "scale:c=1.0", "--algo", "td3", "--seed", "91",
+              "--epochs", "1", "--steps-per-epoch", "1000", "--set", "update_after=300",
+              "--set", "hidden_sizes=32,32", "--set", "num_test_episodes=1"]
+    learn = processes.dcur("learn", *common, "--out", str(ros_out), "--namespace", namespace,
+                           "--intruders", "warn")
+    forged = forger(processes, "batch", namespace, "--obs-dim", "11", "--act-dim", "3", "--linger", "3")
+    local = run_dcur([*common, "--in-process", "--out", str(local_out)], env=ros_env, timeout=120)
+    assert local.returncode == 0, local.stdout + local.stderr
+    assert forged.wait(timeout=60) == 0, processes.log("forger")
+    assert learn.wait(timeout=120) == 0, processes.log("learn")
+    log = (ros_out / "logs" / "student.log").read_text()
+    assert f"intruder on {namespace}/player/batches: node {namespace}/forger" in log, log
+    assert "the intruder is gone" in log, log
+    assert without_wall_time(read_progress(ros_out)) == without_wall_time(read_progress(local_out))

@@ -23,6 +23,7 @@ from dcur_ros.launch import execute
 from dcur_ros.results.cohort_resume import COHORT_FILE
 from dcur_ros.results.runlog import read_config
 from dcur_ros.run import (
+    INTRUDER_POLICIES,
     LEARN_ALGOS,
     TEACH_ALGOS,
     LearnCohort,
@@ -111,6 +112,11 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
     ros = parser.add_argument_group("over ROS")
     ros.add_argument("--namespace", default=None,
                      help="ROS namespace of the run's nodes (default: /dcur/<out name>_<random suffix>)")
+    ros.add_argument("--intruders", choices=INTRUDER_POLICIES, default="fail",
+                     help="what every node does with a publisher other than a stream's own producer: fail "
+                          "(default; the run stops, naming it) or warn (its messages are dropped and sent "
+                          "again once it is gone; docs/reliability.md); not recorded, so --resume may choose "
+                          "anew")
     ros.add_argument("--print-nodes", action="store_true",
                      help="write the nodes' parameters file and print the command line of every node "
                           "this run would start, without starting them")
@@ -148,7 +154,8 @@ def resumed_run(args: argparse.Namespace, command: str) -> TeachRun | LearnRun |
     if run.command != command:
         raise DcurError(f"--resume {out} is a `dcur {run.command}` run, not a `dcur {command}` run")
     # Where the test episodes run, or how steps cross ROS, changes no result: a resumed run may choose anew.
-    run = run.replace(out=out, resume=True, evaluation=args.evaluation or run.evaluation)
+    run = run.replace(out=out, resume=True, evaluation=args.evaluation or run.evaluation,
+                      intruders=args.intruders)
     if getattr(args, "step_by_step", False):
         run = run.replace(step_by_step=True)
     return run
@@ -169,7 +176,7 @@ def _resumed_cohort(args: argparse.Namespace, out: Path) -> LearnCohort:
     # there, wherever it was started from or moved to.
     members = tuple(m.replace(out=out / m.out.relative_to(recorded)) if m.out.is_relative_to(recorded) else m
                     for m in cohort.members)
-    return cohort.replace(out=out, members=members, resume=True)
+    return cohort.replace(out=out, members=members, resume=True, intruders=args.intruders)
 
 
 def build_teach_run(args: argparse.Namespace) -> TeachRun:
@@ -181,7 +188,8 @@ def build_teach_run(args: argparse.Namespace) -> TeachRun:
                            ros=not args.in_process, namespace=args.namespace, overwrite=args.overwrite,
                            tensorboard=not args.no_tensorboard, checkpoint_every=_checkpoint_every(args),
                            compression=args.compression, max_bag_size=args.max_bag_size,
-                           evaluation=args.evaluation or "inline", step_by_step=args.step_by_step)
+                           evaluation=args.evaluation or "inline", step_by_step=args.step_by_step,
+                           intruders=args.intruders)
 
 
 def build_learn_run(args: argparse.Namespace) -> LearnRun | LearnCohort:
@@ -207,7 +215,7 @@ def build_learn_run(args: argparse.Namespace) -> LearnRun | LearnCohort:
                               steps_per_epoch=args.steps_per_epoch, overrides=args.overrides, env_id=args.env,
                               ros=not args.in_process, namespace=args.namespace, overwrite=args.overwrite,
                               device=device, tensorboard=not args.no_tensorboard,
-                              checkpoint_every=_checkpoint_every(args))
+                              checkpoint_every=_checkpoint_every(args), intruders=args.intruders)
 
 
 def _single_learn_run(args: argparse.Namespace) -> LearnRun:
@@ -216,7 +224,7 @@ def _single_learn_run(args: argparse.Namespace) -> LearnRun:
                            steps_per_epoch=args.steps_per_epoch, overrides=args.overrides, env_id=args.env,
                            ros=not args.in_process, namespace=args.namespace, overwrite=args.overwrite,
                            tensorboard=not args.no_tensorboard, checkpoint_every=_checkpoint_every(args),
-                           evaluation=args.evaluation or "inline")
+                           evaluation=args.evaluation or "inline", intruders=args.intruders)
 
 
 def _checkpoint_every(args: argparse.Namespace) -> int:

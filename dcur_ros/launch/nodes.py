@@ -313,12 +313,18 @@ def write_parameters_file(path: Path, nodes: Mapping[str, Mapping[str, Any]]) ->
 
 
 def node_command(name: str, namespace: str, parameters_file: Path | None = None,
-                 ros_args: Sequence[str] = ()) -> list[str]:
-    """The command line that starts node `name` in `namespace` with this interpreter."""
+                 ros_args: Sequence[str] = (), intruders: str = INTRUDERS.default) -> list[str]:
+    """The command line that starts node `name` in `namespace` with this interpreter.
+
+    An `intruders` policy other than the default is given as `-p intruders:=...` on the command
+    line, not in the parameters file, so that `--print-nodes` shows it.
+    """
     node_kind(name)
     argv = [sys.executable, "-m", f"dcur_nodes.{name}", "--ros-args", "-r", f"__ns:={namespace}"]
     if parameters_file is not None:
         argv += ["--params-file", str(parameters_file)]
+    if intruders != INTRUDERS.default:
+        argv += parameter_argument(INTRUDERS.name, intruders)
     return [*argv, *ros_args]
 
 

@@ -131,12 +131,13 @@ def teach_nodes(run: TeachRun, restore: Path | None = None) -> list[NodeSpec]:
                     **hyperparameter_values(run.config)},
     }
     params_file = write_parameters_file(run.out / PARAMETERS_FILE, params)
-    logs = run.out / LOGS_DIR
+    logs, policy = run.out / LOGS_DIR, run.intruders
     return [
-        NodeSpec("simulator", node_command("simulator", namespace, params_file),
+        NodeSpec("simulator", node_command("simulator", namespace, params_file, intruders=policy),
                  log_path=logs / "simulator.log"),
-        NodeSpec("logger", node_command("logger", namespace, params_file), log_path=logs / "logger.log"),
-        NodeSpec("teacher", node_command("teacher", namespace, params_file), main=True,
+        NodeSpec("logger", node_command("logger", namespace, params_file, intruders=policy),
+                 log_path=logs / "logger.log"),
+        NodeSpec("teacher", node_command("teacher", namespace, params_file, intruders=policy), main=True,
                  log_path=logs / "teacher.log"),
     ]
 
@@ -162,12 +163,13 @@ def learn_nodes(run: LearnRun, env_id: str, restore: Path | None = None) -> list
                     **hyperparameter_values(run.config)},
     }
     params_file = write_parameters_file(run.out / PARAMETERS_FILE, params)
-    logs = run.out / LOGS_DIR
+    logs, policy = run.out / LOGS_DIR, run.intruders
     return [
-        NodeSpec("player", node_command("player", namespace, params_file), log_path=logs / "player.log"),
-        NodeSpec("simulator", node_command("simulator", namespace, params_file),
+        NodeSpec("player", node_command("player", namespace, params_file, intruders=policy),
+                 log_path=logs / "player.log"),
+        NodeSpec("simulator", node_command("simulator", namespace, params_file, intruders=policy),
                  log_path=logs / "simulator.log"),
-        NodeSpec("student", node_command("student", namespace, params_file), main=True,
+        NodeSpec("student", node_command("student", namespace, params_file, intruders=policy), main=True,
                  log_path=logs / "student.log"),
     ]
 
@@ -295,18 +297,19 @@ def cohort_nodes(cohort: LearnCohort, env_id: str, restore: list[Path] | None = 
                     **hyperparameter_values(first.config)},
     }
     params_file = write_parameters_file(cohort.out / PARAMETERS_FILE, params)
-    logs = cohort.out / LOGS_DIR
+    logs, policy = cohort.out / LOGS_DIR, cohort.intruders
     limit = max_episode_steps(env_id, train.max_ep_len)
-    nodes = [NodeSpec("player", node_command("player", namespace, params_file), log_path=logs / "player.log")]
+    nodes = [NodeSpec("player", node_command("player", namespace, params_file, intruders=policy),
+                      log_path=logs / "player.log")]
     for i, member in enumerate(cohort.members):
         sim_file = write_parameters_file(cohort.out / PARAMETERS_FILE.parent / f"simulator_m{i}.yaml", {
             "simulator": {"env_id": env_id, "seed": member.seed, "max_episode_steps": limit,
                           "restore": "" if restore is None else str(restore[i].resolve())}})
         member_ns = f"{namespace.rstrip('/')}/m{i}"
-        nodes.append(NodeSpec(f"simulator_m{i}", node_command("simulator", member_ns, sim_file),
-                              log_path=logs / f"simulator_m{i}.log"))
-    nodes.append(NodeSpec("student", node_command("student", namespace, params_file), main=True,
-                          log_path=logs / "student.log"))
+        simulator = node_command("simulator", member_ns, sim_file, intruders=policy)
+        nodes.append(NodeSpec(f"simulator_m{i}", simulator, log_path=logs / f"simulator_m{i}.log"))
+    nodes.append(NodeSpec("student", node_command("student", namespace, params_file, intruders=policy),
+                          main=True, log_path=logs / "student.log"))
     return nodes
 
 
