@@ -17,12 +17,13 @@ from pathlib import Path
 import numpy as np
 from rosbags.rosbag2 import Reader
 
-from benchkit import write_synthetic_bag
+from benchkit import print_table_row, write_synthetic_bag
 from dcur_ros.bag import TRANSITIONS_TOPIC, load_transitions
 from dcur_ros.messages import TRANSITION_TYPE, get_typestore
 
 OBS, ACT = 11, 3
 TARGET = 100_000
+MEASURES = "bag to numpy: `load_transitions` against rosbags' per-message deserialize"
 
 
 def time_loader(path: Path, repeats: int) -> tuple[float, int]:
@@ -68,6 +69,8 @@ def main() -> None:
         print(f"rosbags Reader+deserialize: {theirs:>12,.0f} transitions/s ({ros_s:.3f} s)")
         print(f"ratio:                      {ours / theirs:>12.1f}x")
         print(f"target >= {TARGET:,}/s: {'met' if ours >= TARGET else 'NOT met'}")
+    print_table_row("bench_bag_loader", MEASURES,
+                    f"{ours / 1e3:.0f}k transitions/s (rosbags: {theirs / 1e3:.0f}k/s), {args.n} transitions")
 
 
 if __name__ == "__main__":

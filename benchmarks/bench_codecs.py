@@ -30,11 +30,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchkit import print_table_row  # noqa: E402
 from dcur_ros import messages  # noqa: E402
 from dcur_ros.messages import reference as cdr_reference  # noqa: E402
 from dcur_ros.transitions import Transition, TransitionArrays, random_arrays  # noqa: E402
 
 OBS, ACT = 11, 3
+MEASURES = "rosbags' typestore against hand-written CDR (typestore time / hand-written time)"
 
 
 def hopper_arrays(n: int) -> TransitionArrays:
@@ -123,6 +125,10 @@ def main() -> None:
     for name, ts_ms, hw_ms in results:
         print(f"{name:<44} {ts_ms:>13.4f} {hw_ms:>16.4f} {ts_ms / hw_ms:>12.2f}")
     print("(library: typestore for TransitionBatch and single messages, hand-written for the bulk decode)")
+    encode, decode, bulk, single = (ts_ms / hw_ms for _, ts_ms, hw_ms in results)
+    print_table_row("bench_codecs", MEASURES,
+                    f"TransitionBatch encode {encode:.2f}, decode {decode:.2f}; bulk Transition decode: "
+                    f"hand-written {bulk:.0f}x faster; one Transition encode {single:.2f}")
 
 
 if __name__ == "__main__":

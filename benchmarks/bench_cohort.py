@@ -32,6 +32,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchkit import print_table_row  # noqa: E402
 from dcur_ros.algos import make_agent  # noqa: E402
 from dcur_ros.algos.agent import one_member  # noqa: E402
 from dcur_ros.buffers import MixedSampler, TeacherData  # noqa: E402
@@ -42,6 +43,7 @@ from dcur_ros.transitions import EnvSpec, random_arrays  # noqa: E402
 
 OBS, ACT, N, START = 11, 3, 100_000, 1000  # Hopper's dims; the student clock starts at update_after
 CURRICULA = ("all", "scale:c=1.1")
+MEASURES = "aggregate updates/s of a cohort / the same single runs one after another, 1 thread"
 
 
 class Singles:
@@ -82,6 +84,16 @@ def timed(fn, *args) -> tuple[float, float]:
     return time.process_time() - cpu, time.perf_counter() - wall
 
 
+def cohort_figures(algo: str, medians: dict[int, tuple[float, float, float]]) -> str:
+    """"TD3: 1.32x at 5 and 1.32x at 20 members (single runs 200 updates/s, cohorts 264 and 246)", from
+    each size's (single runs' updates/s, cohort's updates/s, CPU-time ratio)."""
+    shown = [m for m in medians if m > 1] or list(medians)
+    single = statistics.median(medians[m][0] for m in medians)
+    return (f"{algo.upper()}: " + " and ".join(f"{medians[m][2]:.2f}x at {m}" for m in shown)
+            + f" members (single runs {single:.0f} updates/s, cohorts "
+            + " and ".join(f"{medians[m][1]:.0f}" for m in shown) + ")")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--algo", default="td3", choices=("td3", "sac", "bcq"))
@@ -111,6 +123,7 @@ def main() -> None:
         t += args.steps
     print(f"{'members':>7}  {'single runs, upd/s':>18}  {'cohort, upd/s':>13}  {'ratio (CPU time)':>16}  "
           f"{'ratio (wall)':>12}")
+    medians = {}
     for m in sizes:
         updates = m * args.steps
         rows = results[m]
@@ -119,6 +132,8 @@ def main() -> None:
         ratio = statistics.median(r[0] / r[2] for r in rows)
         wall = statistics.median(r[1] / r[3] for r in rows)
         print(f"{m:>7}  {single:>18.0f}  {cohort:>13.0f}  {ratio:>15.2f}x  {wall:>11.2f}x")
+        medians[m] = (single, cohort, ratio)
+    print_table_row("bench_cohort", MEASURES, cohort_figures(args.algo, medians))
 
 
 if __name__ == "__main__":

@@ -15,11 +15,14 @@ from __future__ import annotations
 import argparse
 import time
 
+from benchkit import print_table_row
 from dcur_ros.algos import make_agent
 from dcur_ros.config import build_config
 from dcur_ros.evaluator import usable_cores
 from dcur_ros.launch.inprocess import make_envs
 from dcur_ros.teach import run_teacher
+
+MEASURES = "a teacher's wall time with test episodes concurrent / inline"
 
 
 def timed_teacher(evaluation: str, args: argparse.Namespace) -> tuple[float, list[tuple[float, ...]]]:
@@ -57,6 +60,9 @@ def main() -> None:
     print(f"{'inline':<12}{inline_s:>10.2f}")
     print(f"{'concurrent':<12}{concurrent_s:>10.2f}")
     print(f"ratio concurrent / inline: {concurrent_s / inline_s:.3f}; test returns {same}")
+    print_table_row("bench_eval", MEASURES,
+                    f"{concurrent_s / inline_s:.2f} with {usable_cores()} usable cores (above 1: concurrent "
+                    f"is slower; {inline_s:.1f} s inline); test returns {same}")
 
 
 if __name__ == "__main__":

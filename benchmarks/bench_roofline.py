@@ -13,15 +13,14 @@ Everything runs in one process on one thread, side by side.
 
     python benchmarks/bench_roofline.py [--env Hopper-v5] [--algos td3,sac,bcq] [--members 1,5,20]
 
-Each result row is printed in the format of the table in docs/benchmarks.md.
+Each result row is printed in the format of the per-case table in docs/benchmarks.md, then
+the benchmark's one-line row of the main table.
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime
-import platform
-import subprocess
 import sys
 import time
 from collections import Counter
@@ -35,10 +34,12 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from benchkit import commit, cpu_model, print_table_row  # noqa: E402
 from dcur_ros.algos import make_agent  # noqa: E402
 from dcur_ros.algos.numerics import use_run_numerics  # noqa: E402
 from dcur_ros.sim import env_spec_of, make_env  # noqa: E402
 
+MEASURES = "an update's achieved GFLOP/s against this CPU's matrix-product ceiling"
 aten = torch.ops.aten
 PRODUCTS = {aten.mm.default, aten.addmm.default, aten.bmm.default, aten.baddbmm.default}
 
@@ -115,22 +116,11 @@ def roofline(algo: str, env_id: str, members: int, updates: int, repeats: int) -
             "batch": agent.batch_size}
 
 
-def commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
-                              text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "?"
-
-
-def cpu_model() -> str:
-    try:
-        for line in subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines():
-            if line.startswith("Model name:"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "?"
+def fraction_summary(case: str, fractions: list[tuple[int, float]]) -> str:
+    """"TD3 Hopper-v5: 38% of the ceiling at M=1, 44% at 5", from (members, fraction) pairs."""
+    (members, fraction), *rest = fractions
+    return (f"{case}: {fraction:.0%} of the ceiling at M={members}"
+            + "".join(f", {f:.0%} at {m}" for m, f in rest))
 
 
 def main() -> int:
@@ -149,6 +139,7 @@ def main() -> int:
     print("| benchmark | case | MFLOP per update (products) | ceiling GFLOP/s (peak shape) "
           "| achieved GFLOP/s | fraction | updates/s | date | machine | commit |")
     print("|---|---|---|---|---|---|---|---|---|---|")
+    fractions: dict[str, list[tuple[int, float]]] = {}
     for algo in args.algos.split(","):
         for members in (int(m) for m in args.members.split(",")):
             r = roofline(algo, args.env, members, args.updates, args.repeats)
@@ -157,6 +148,10 @@ def main() -> int:
                   f"| {r['ceiling'] / 1e9:.1f} ({r['peak'] / 1e9:.1f}) | {r['achieved'] / 1e9:.1f} "
                   f"| {r['achieved'] / r['ceiling']:.0%} | {r['updates_per_s']:.1f} "
                   f"| {date} | {machine} | {sha} |", flush=True)
+            fractions.setdefault(algo, []).append((members, r["achieved"] / r["ceiling"]))
+    print_table_row("bench_roofline", MEASURES,
+                    "; ".join(fraction_summary(f"{algo.upper()} {args.env}", cases)
+                              for algo, cases in fractions.items()))
     return 0
 
 

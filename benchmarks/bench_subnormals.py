@@ -26,6 +26,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchkit import print_table_row  # noqa: E402
 from dcur_ros.algos import make_agent  # noqa: E402
 from dcur_ros.algos.agent import one_member  # noqa: E402
 from dcur_ros.algos.nets import MemberAdam  # noqa: E402
@@ -33,6 +34,7 @@ from dcur_ros.buffers import ReplayBuffer  # noqa: E402
 from dcur_ros.sim import Simulator  # noqa: E402
 
 SMALLEST_NORMAL = torch.finfo(torch.float32).tiny
+MEASURES = "TD3 updates/s, subnormals flushed to zero against kept, Hopper-v5 data"
 
 
 def random_buffer(env_id: str, transitions: int, seed: int) -> ReplayBuffer:
@@ -106,6 +108,10 @@ def main() -> int:
               flush=True)
     print(f"median ratio flushed / kept: {statistics.median(ratios):.2f} "
           f"(last half of the rounds: {statistics.median(ratios[len(ratios) // 2:]):.2f})")
+    print_table_row("bench_subnormals", MEASURES,
+                    f"flushed / kept: median {statistics.median(ratios):.2f} over {args.rounds} rounds of "
+                    f"{args.updates} updates ({args.algo}, {args.env}; last half of the rounds: "
+                    f"{statistics.median(ratios[len(ratios) // 2:]):.2f})")
     return 0
 
 

@@ -22,6 +22,7 @@ import torch
 from torch import nn
 from torch.optim import Adam
 
+from benchkit import print_table_row
 from dcur_ros.algos import make_agent
 from dcur_ros.algos.agent import one_member
 from dcur_ros.buffers import Batch
@@ -29,6 +30,7 @@ from dcur_ros.config import TD3Config
 from dcur_ros.transitions import EnvSpec
 
 OBS_DIM, ACT_DIM, BATCH = 11, 3, 100  # Hopper
+MEASURES = "TD3 updates/s, this agent (one member of the member-axis TD3) against a SpinningUp-style update"
 
 
 # ---------------------------------------------------------------- SpinningUp reference
@@ -191,6 +193,8 @@ def main() -> None:
     print(f"reference (SpinningUp style): {ref_rate:8.1f} updates/s")
     print(f"ours (one member, M = 1):     {ours_rate:8.1f} updates/s")
     print(f"ratio ours / reference:       {ours_rate / ref_rate:8.2f}")
+    print_table_row("bench_td3_update", MEASURES, f"ours / reference {ours_rate / ref_rate:.2f} "
+                    f"({ours_rate:.0f} vs {ref_rate:.0f} updates/s)")
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""What the benchmarks share: their ROS domain, `dcur` commands timed, synthetic bags, side-by-side runs.
+"""What the benchmarks share: their ROS domain, `dcur` commands timed, synthetic bags, side-by-side runs,
+and the row each prints for docs/benchmarks.md.
 
 A benchmark compares two ways of doing the same work in one run (ROS against in-process,
 flushed against kept, ...), so the machine's noise hits both. The ROS benchmarks alternate
@@ -11,7 +12,10 @@ folder first on `sys.path`.
 
 from __future__ import annotations
 
+import datetime
 import os
+import platform
+import shlex
 import shutil
 import subprocess
 import sys
@@ -140,3 +144,65 @@ def write_synthetic_bag(path: Path, n: int, obs_dim: int = 11, act_dim: int = 3,
         for i, data in enumerate(payloads):
             writer.write_raw(TRANSITIONS_TOPIC, data, 1_000_000 + i)
     return time.perf_counter() - start
+
+
+MEASURED_PATHS = ("dcur_ros", "nodes", "benchmarks")
+"""Where an uncommitted change makes a figure not the commit's: the code a benchmark runs."""
+
+
+def commit() -> str:
+    """HEAD's short hash, with `+dirty` when `MEASURED_PATHS` have uncommitted changes; "?" outside git."""
+    try:
+        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
+                             text=True, check=True).stdout.strip()
+        changes = subprocess.run(["git", "status", "--porcelain", "--", *MEASURED_PATHS], cwd=ROOT,
+                                 capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "?"
+    return sha + "+dirty" if changes else sha
+
+
+def cpu_model() -> str:
+    """`lscpu`'s model name of this machine's CPU."""
+    try:
+        for line in subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines():
+            if line.startswith("Model name:"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "?"
+
+
+def _from_root(path: str) -> str:
+    """PATH relative to the repository root when it lies inside it, else as given."""
+    try:
+        return str(Path(path).absolute().relative_to(ROOT))
+    except ValueError:
+        return path
+
+
+def command_as_run() -> str:
+    """This process's command line as typed from the repository root: interpreter, script and arguments,
+    with `PYTHONPATH=.` when this checkout was on PYTHONPATH."""
+    interpreter = _from_root(sys.executable) if Path(sys.executable).absolute().is_relative_to(ROOT) \
+        else "python"
+    paths = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
+    prefix = "PYTHONPATH=. " if any(Path(p).absolute() == ROOT for p in paths) else ""
+    return prefix + shlex.join([interpreter, _from_root(sys.argv[0]), *sys.argv[1:]])
+
+
+def table_row(benchmark: str, measures: str, figures: str) -> str:
+    """This run's row of the table in docs/benchmarks.md: benchmark, measures, command, latest figures,
+    date, machine, commit."""
+    def cell(text: str) -> str:
+        return text.replace("|", "\\|")
+
+    machine = f"{cpu_model()}, {os.cpu_count()} cores"
+    cells = [f"[{benchmark}](#{benchmark})", measures, f"`{command_as_run()}`", figures,
+             datetime.date.today().isoformat(), machine, f"`{commit()}`"]
+    return "| " + " | ".join(cell(c) for c in cells) + " |"
+
+
+def print_table_row(benchmark: str, measures: str, figures: str) -> None:
+    """Prints `table_row` under a header line, so updating docs/benchmarks.md is a paste."""
+    print(f"\n# row for docs/benchmarks.md:\n{table_row(benchmark, measures, figures)}", flush=True)

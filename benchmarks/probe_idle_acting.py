@@ -29,6 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchkit import print_table_row  # noqa: E402
 from dcur_ros.acting import Segment, take_steps  # noqa: E402
 from dcur_ros.algos import make_agent  # noqa: E402
 from dcur_ros.algos.numerics import use_run_numerics  # noqa: E402
@@ -82,6 +83,12 @@ def main() -> int:
     print("medians over all rounds: " + ", ".join(f"{mode} {m * 1e3:.2f} ms" for mode, m in medians.items())
           + f"; sleep / none = {medians['sleep'] / medians['none']:.2f}, "
           f"busy / none = {medians['busy'] / medians['none']:.2f}")
+    ms = " / ".join(f"{medians[mode] * 1e3:.1f}" for mode in ("none", "sleep", "busy"))
+    print_table_row("probe_idle_acting",
+                    f"one {STEPS}-step teacher segment after no pause / a {args.pause:g} s sleep / "
+                    f"{args.pause:g} s busy",
+                    f"{ms} ms (medians of {len(times['none'])}; sleep / none = "
+                    f"{medians['sleep'] / medians['none']:.2f})")
     env.close()
     return 0
 
