@@ -42,6 +42,7 @@ from benchkit import (
     comparable_rows,
     epoch_walls,
     print_summary,
+    print_table_row,
     run_side_by_side,
 )
 from dcur_ros.bag.writer import BagWriter
@@ -52,6 +53,7 @@ from dcur_ros.transitions import EpisodeResult
 ENV_ID = "Hopper-v5"
 GOAL = 0.99
 """Issue 11: the student over ROS at 0.99 of in-process or better, for scale:c=1.1 and all."""
+MEASURES = "a student's gradient steps/s over ROS / in-process"
 
 
 def write_random_bag(path: Path, n: int, seed: int = 0) -> None:
@@ -146,6 +148,7 @@ def main() -> int:
           f"(wall_time from the student loop's start: no process start-up); ratio = ROS / in-process")
     all_same = True
     results: list[tuple[str, float]] = []
+    repeat_ratios: dict[str, list[float]] = {}
     try:
         for curriculum in args.curricula:
             base = ["--bag", str(bag), "--algo", args.algo, "--curriculum", curriculum,
@@ -176,7 +179,13 @@ def main() -> int:
                           f"diff {dr - dl:+6.2f} s")
                 print(f"    progress rows (without wall_time) identical: {same}", flush=True)
             results.append((curriculum, float(np.median(ratios))))
+            repeat_ratios[curriculum] = ratios
         print_summary(results, GOAL, all_same, "progress")
+        print_table_row("bench_learn_ros", MEASURES,
+                        ", ".join(f"`{c}` " + " and ".join(f"{r:.3f}" for r in ratios)
+                                  for c, ratios in repeat_ratios.items())
+                        + f" ({args.algo}, {args.epochs} x {args.steps_per_epoch} steps; progress rows "
+                        + ("identical)" if all_same else "DIFFERENT)"))
     finally:
         if args.keep is None:
             shutil.rmtree(work, ignore_errors=True)

@@ -19,15 +19,21 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from benchkit import ROOT, bench_environment, write_synthetic_bag
+from benchkit import ROOT, bench_environment, print_table_row, write_synthetic_bag
 from dcur_ros.bag import load_teacher_bag
 from dcur_ros.buffers import TeacherData
 
+if TYPE_CHECKING:
+    from rclpy.executors import Executor
+    from rclpy.node import Node
+
 OBS, ACT = 11, 3
 TARGET_S = 15.0
+MEASURES = "a player node's transitions into a student's feed, against in-process"
 
 
 def start_player(bag: Path, curriculum: str, chunk_size: int, env: dict[str, str]) -> subprocess.Popen:
@@ -45,6 +51,19 @@ def stop_player(process: subprocess.Popen) -> None:
         except subprocess.TimeoutExpired:
             process.kill()
             process.wait()
+
+
+def fresh_student(executor: Executor, old: Node | None) -> Node:
+    """A new student node on `executor`, in place of `old`: each PlayerFeed gets a node of its own, since
+    a closed feed's publishers stay on its node and the player takes a second writer for an intruder."""
+    import rclpy
+
+    if old is not None:
+        executor.remove_node(old)
+        old.destroy_node()
+    node = rclpy.create_node("bench_student", namespace="/bench")
+    executor.add_node(node)
+    return node
 
 
 def main() -> int:
@@ -75,19 +94,21 @@ def main() -> int:
     from rclpy.executors import SingleThreadedExecutor
 
     rclpy.init()
-    node = rclpy.create_node("bench_student", namespace="/bench")
     executor = SingleThreadedExecutor()
-    executor.add_node(node)
+    node = None
     try:
         lossless = True
         n = args.n
+        transfer_s = []
         for chunk_size in args.chunk_size:
             player = start_player(bag, "all", chunk_size, env)
+            node = fresh_student(executor, node)
             try:
                 feed = PlayerFeed(node, executor, (OBS, ACT), startup_timeout_s=120)
                 start = time.perf_counter()
                 low, high = feed.window(1000)
                 ros_s = time.perf_counter() - start
+                transfer_s.append(ros_s)
                 feed.close()
             finally:
                 stop_player(player)
@@ -104,6 +125,7 @@ def main() -> int:
             print(f"  ratio ROS / in-process: {ros_s / in_process_s:7.1f}x   lossless: {same}")
 
         player = start_player(bag, "scale:c=1.1", args.chunk_size[0], env)
+        node = fresh_student(executor, node)
         try:
             feed = PlayerFeed(node, executor, (OBS, ACT), startup_timeout_s=120)
             steps = range(1000, 1000 + args.scale_steps)
@@ -119,9 +141,16 @@ def main() -> int:
               f"({len(steps) // 50} refreshes, {feed.teacher.size} transitions):")
         print(f"  waiting on windows: {per_1000 * 1000:.1f} ms per 1000 steps "
               f"({feed.wait_s / (len(steps) // 50) * 1000:.2f} ms per refresh; loop {loop_s:.2f} s)")
+        chunks = ", ".join(f"{s:.2f} s (chunk {c})" for s, c in zip(transfer_s, args.chunk_size, strict=True))
+        print_table_row("bench_player_transfer", MEASURES,
+                        f"{n:,} Hopper-sized transitions, curriculum `all`: {chunks}, in-process "
+                        f"{in_process_s:.2f} s, {'lossless' if lossless else 'NOT lossless'} (target: under "
+                        f"{TARGET_S:g} s per 1M); `scale:c=1.1` waits {per_1000 * 1000:.1f} ms per 1000 "
+                        "steps")
         return 0 if lossless else 1
     finally:
-        node.destroy_node()
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()
 
 

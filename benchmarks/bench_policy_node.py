@@ -28,9 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
-from benchkit import ROOT, bench_environment, run_dcur
+from benchkit import ROOT, bench_environment, print_table_row, run_dcur
 
 BACKENDS = ("torch", "onnx")
+MEASURES = "policy node latency, observation in to action out over loopback, Hopper-v5 TD3 256x256"
+BACKEND_NAMES = {"torch": "torch", "onnx": "ONNX"}
 
 
 def make_run(work: Path, env: dict[str, str]) -> Path:
@@ -137,11 +139,19 @@ def main() -> None:
               f"{info.env_id} (observation {info.observation_dim}, action {info.action_dim}); "
               f"{args.round_trips} round trips per backend, alternating")
         print(f"{'backend':<8} {'median ms':>10} {'p99 ms':>8} {'mean ms':>8} {'act alone ms':>13}")
+        round_trip, network = [], []
         for name in BACKENDS:
             values = latencies[name] * 1e3
             alone = act_latency(policies[name], name, observations) * 1e3
+            round_trip.append(f"{BACKEND_NAMES[name]} {np.median(values):.2f} / "
+                              f"{np.percentile(values, 99):.2f} ms")
+            network.append(f"{alone:.2f} ({BACKEND_NAMES[name]})")
             print(f"{name:<8} {np.median(values):>10.3f} {np.percentile(values, 99):>8.3f} "
                   f"{values.mean():>8.3f} {alone:>13.3f}")
+        print_table_row("bench_policy_node", MEASURES,
+                        f"median / p99: {'; '.join(round_trip)}; the network alone "
+                        f"{' and '.join(network)} ms "
+                        f"({info.algo} on {info.env_id}, {args.round_trips} round trips per backend)")
 
 
 if __name__ == "__main__":

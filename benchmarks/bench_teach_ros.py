@@ -42,6 +42,7 @@ from benchkit import (
     comparable_rows,
     epoch_walls,
     print_summary,
+    print_table_row,
     run_side_by_side,
 )
 from dcur_ros.bag.reader import load_transitions
@@ -55,6 +56,8 @@ FIELDS = ("episode", "step", "observations", "actions", "rewards", "next_observa
           "terminated", "truncated")
 GOAL = 0.97
 """Issue 11: the teacher over ROS at 0.97 of in-process or better, in both scenarios."""
+MEASURES = "a teacher's steps/s over ROS / in-process, Hopper-v5 defaults"
+SCENARIO_NAMES = {"random": "random actions", "policy": "policy acting"}
 
 
 def rates(out: Path) -> dict[str, float]:
@@ -108,6 +111,7 @@ def main() -> int:
           f"{'a sim/step call per step' if args.step_by_step else 'a sim/act call per segment'}", flush=True)
     all_ok = True
     summary: list[tuple[str, float]] = []
+    repeat_ratios: dict[str, list[float]] = {}
     try:
         for scenario in args.scenarios:
             base = ["--env", args.env, "--algo", args.algo, "--epochs", str(args.epochs),
@@ -135,7 +139,12 @@ def main() -> int:
                       f"{ros['grad_s'] / local['grad_s']:.3f}  (goal >= {GOAL})")
                 print(f"    bags: {n} transitions each; {verdict}: {'OK' if ok else 'MISMATCH'}", flush=True)
             summary.append((scenario, float(np.median(ratios))))
+            repeat_ratios[scenario] = ratios
         print_summary(summary, GOAL, all_ok, "data")
+        print_table_row("bench_teach_ros", MEASURES,
+                        "; ".join(f"{SCENARIO_NAMES[s]} {np.median(r):.3f} "
+                                  f"(repeats {min(r):.2f}-{max(r):.2f})" for s, r in repeat_ratios.items())
+                        + f"; {args.env} {args.algo}; data " + ("identical" if all_ok else "MISMATCH"))
     finally:
         if args.keep is None:
             shutil.rmtree(work, ignore_errors=True)

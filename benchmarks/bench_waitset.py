@@ -16,6 +16,7 @@ import sys
 STEPS = int(sys.argv[1]) if len(sys.argv) > 1 else 2000
 ROUNDS = int(sys.argv[2]) if len(sys.argv) > 2 else 3
 PATHS = {"fast": "1", "public": "0"}
+MEASURES = "CPU per simulator step, rclpy wait-set fast path against the public executor"
 CLIENT = r"""
 import json, os, sys, time
 import numpy as np, rclpy
@@ -53,7 +54,7 @@ finally:
 print(json.dumps(out))
 """
 
-from benchkit import bench_environment  # noqa: E402
+from benchkit import bench_environment, print_table_row  # noqa: E402
 
 base = bench_environment()
 sims = {}
@@ -79,11 +80,17 @@ try:
                 results.setdefault(prefix, []).append(row[:3])
     print(f"{STEPS} Pendulum-v1 steps per measurement, {ROUNDS} rounds. Per step, ms: "
           "wall of each round | medians of wall, client CPU, server CPU")
+    medians = {}
     for prefix, rows in results.items():
         client, server = prefix.strip("/").split("_")
         median = [statistics.median(row[i] for row in rows) * 1e3 for i in range(3)]
         print(f"client {client:6s} server {server:6s}: " + " ".join(f"{r[0] * 1e3:6.3f}" for r in rows)
               + f" | wall {median[0]:.3f}  client CPU {median[1]:.3f}  server CPU {median[2]:.3f}")
+        medians[prefix] = median
+    fast, public = medians["/fast_fast"], medians["/public_public"]
+    print_table_row("bench_waitset", MEASURES,
+                    f"client {fast[1]:.2f} vs {public[1]:.2f} ms, server {fast[2]:.2f} vs {public[2]:.2f} ms "
+                    f"(fast vs public; {STEPS} steps, {ROUNDS} rounds)")
 finally:
     for process in sims.values():
         if process.poll() is None:

@@ -29,9 +29,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchkit import ROOT, bench_domain_id, child_pid
+from benchkit import ROOT, bench_domain_id, child_pid, print_table_row
 
 NODES = ("simulator", "logger", "teacher")
+MEASURES = "a 1M-transition teacher over ROS: transitions lost, peak RSS per node, bag size"
 
 
 def rss_mib(pid: int) -> float | None:
@@ -134,6 +135,11 @@ def main() -> int:
             "bag_bytes": size, "bag_files": len(info.storage_files), "compression": compression,
             "resumed_at": first,
             "wall_s": elapsed, "peak_rss_mib": peaks, "rss_samples": samples}, indent=1))
+    print_table_row("soak_teach", MEASURES,
+                    f"{args.steps:,} transitions: {lost} lost, bag verify {'OK' if report.ok else 'FAILED'}; "
+                    "peak RSS " + ", ".join(f"{node} {peaks[node]:.0f}" for node in NODES) + " MiB; "
+                    f"bag {size / 2**20:.0f} MiB ({compression}); "
+                    f"{(args.steps - first) / elapsed:.0f} steps/s{resumed}")
     return 0 if lost == 0 and report.ok else 1
 
 
