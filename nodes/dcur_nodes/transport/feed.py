@@ -334,4 +334,5 @@ class PlayerFeed:
     def close(self) -> None:
         for subscription in self._subscriptions:
             self.node.destroy_subscription(subscription)
-        self.node.destroy_publisher(self.progress_pub)
+        for publisher in (self.progress_pub, self.received_pub, self.resend_pub):
+            self.node.destroy_publisher(publisher)
