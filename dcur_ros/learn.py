@@ -15,10 +15,10 @@ online exploration noise (TD3), then minibatch indices; the agent's torch genera
 the member (`dcur_ros.algos.agent`): its torch noise; its own online env (seed) and test
 env (seed + 10000). The global torch generator is never used.
 
-The loop can be checkpointed every K epochs and resumed (`CohortState`; a single run's
-`StudentState` is its one member's): per member the own buffer, the numpy Generator, the
-online episode in progress and both environments' `EnvState`; the caller saves the agent
-(weights, optimizers, torch streams).
+The loop can be checkpointed every K epochs and resumed (`CohortState`, a single run's
+too): per member the own buffer, the numpy Generator, the online episode in progress and
+both environments' `EnvState`; the caller saves the agent (weights, optimizers, torch
+streams).
 
 Test episodes (and the overlap measurement) run on an `Evaluator` (`dcur_ros.evaluator`),
 inline or beside the next epoch's training, with the same results and the same order of
@@ -32,7 +32,7 @@ import copy
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
@@ -64,29 +64,6 @@ class StudentData(Protocol):
     teacher: TeacherData
 
     def window(self, t: int) -> tuple[int, int]: ...
-
-
-@dataclass
-class StudentState:
-    """The student loop after `epoch` epochs: everything but the agent needed to continue exactly."""
-
-    epoch: int
-    rng_state: dict[str, Any]
-    elapsed_s: float
-    test_env: EnvState | None
-    """The test environment after this epoch's evaluation (filled in when that is done)."""
-    student: ReplayBuffer | None = None
-    """The student's own online buffer (None when offline)."""
-    online_env: EnvState | None = None
-    observation: np.ndarray | None = None
-    ep_ret: float = 0.0
-    ep_len: int = 0
-    extra: dict[str, Any] = field(default_factory=dict)
-    agent_state: dict[str, Any] | None = None
-    """The agent's state dict at this epoch (None: the caller's agent as it is); not stored as loop state."""
-
-
-StudentCheckpoint = Callable[[StudentState], None]
 
 
 class _OneMember:
@@ -375,46 +352,25 @@ def run_student(
     online_percent: float,
     test_env: EnvPort,
     on_epoch: OnEpoch | None = None,
-    checkpoint: StudentCheckpoint | None = None,
+    checkpoint: CohortCheckpoint | None = None,
     checkpoint_every: int = 1,
-    resume: StudentState | None = None,
+    resume: CohortState | None = None,
     evaluation: str = "inline",
 ) -> list[EpochRecord]:
     """`run_students` for an agent of one member: a single student is a cohort of one.
 
-    `data.window(t)` is its curriculum window; `checkpoint` and `resume` take the one
-    member's state as a `StudentState`.
+    `data.window(t)` is its curriculum window; `checkpoint` and `resume` take the loop's
+    state as a cohort's (`CohortState`, of one member).
     """
     if agent.members != 1:
         raise DcurError(f"run_student trains an agent of one member, not {agent.members}; see run_students")
     online = bool(online_percent)
     member_epoch = None if on_epoch is None else (lambda _m, record, result: on_epoch(record, result))
-    member_checkpoint = None if checkpoint is None else (lambda state: checkpoint(_student_state(state)))
     online_envs = [online_env] if online and online_env is not None else None
     records = run_students(agent, [train_cfg], _OneMember(data), online_envs,
-                           online_percent, [test_env], member_epoch, member_checkpoint, checkpoint_every,
-                           None if resume is None else _cohort_state(resume), evaluation)
+                           online_percent, [test_env], member_epoch, checkpoint, checkpoint_every, resume,
+                           evaluation)
     return records[0]
-
-
-def _student_state(state: CohortState) -> StudentState:
-    online = state.students is not None
-    return StudentState(
-        epoch=state.epoch, rng_state=state.rng_states[0], elapsed_s=state.elapsed_s,
-        test_env=state.test_envs[0],
-        student=state.students[0] if online else None, online_env=state.online_envs[0] if online else None,
-        observation=state.observations[0].copy() if online else None, ep_ret=state.ep_rets[0],
-        ep_len=state.ep_lens[0], agent_state=state.agent_state)
-
-
-def _cohort_state(state: StudentState) -> CohortState:
-    online = state.student is not None
-    return CohortState(
-        epoch=state.epoch, rng_states=[state.rng_state], elapsed_s=state.elapsed_s,
-        test_envs=[state.test_env],
-        students=[state.student] if online else None, online_envs=[state.online_env] if online else None,
-        observations=np.asarray(state.observation, dtype=np.float64)[None] if online else None,
-        ep_rets=[state.ep_ret], ep_lens=[state.ep_len])
 
 
 def _continue_from(resume: CohortState, students: list[ReplayBuffer | None], rngs: list[np.random.Generator],

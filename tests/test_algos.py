@@ -370,15 +370,22 @@ def test_cli_refuses_existing_out_without_overwrite(tmp_path: Path, capsys: pyte
 
 def test_checkpoints_and_policies_of_single_agents_are_refused_in_one_line(tmp_path: Path) -> None:
     from dcur_ros.results.policy_file import load_policy
-    from dcur_ros.results.resume import FORMAT, STATE_FILE, checkpoint_path, load_checkpoint, save_atomically
+    from dcur_ros.results.resume import (
+        FORMATS,
+        STATE_FILE,
+        checkpoint_path,
+        load_teacher_checkpoint,
+        save_atomically,
+    )
 
     old_agent = {"actor": {}, "critic": {}, "pi_optimizer": {}, "q_optimizer": {}}
     path = checkpoint_path(tmp_path)
     path.parent.mkdir(parents=True)
     assert path.name == STATE_FILE
-    save_atomically(path, {"format": FORMAT, "kind": "student", "epoch": 1, "agent": old_agent, "loop": {}})
+    save_atomically(path, {"format": FORMATS["teacher"], "kind": "teacher", "epoch": 1, "agent": old_agent,
+                           "loop": {}})
     with pytest.raises(DcurError, match="before TD3, SAC and BCQ had one implementation") as raised:
-        load_checkpoint(tmp_path, "student")
+        load_teacher_checkpoint(tmp_path)
     assert "\n" not in str(raised.value)
     torch.save({"algo": "td3", "state_dict": old_agent}, tmp_path / "policy.pt")
     with pytest.raises(DcurError, match="before TD3, SAC and BCQ had one implementation") as raised:

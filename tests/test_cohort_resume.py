@@ -34,7 +34,7 @@ from dcur_ros.launch import execute
 from dcur_ros.launch.cohort import write_cohort_file
 from dcur_ros.results import cohort_resume
 from dcur_ros.results.policy_file import POLICY_FILE
-from dcur_ros.results.resume import checkpoint_path
+from dcur_ros.results.resume import checkpoint_path, save_atomically
 from dcur_ros.results.runlog import read_progress
 from dcur_ros.run import LearnCohort
 from tests.helpers.compare import same_run
@@ -187,6 +187,11 @@ def test_bad_input_is_a_one_line_error_and_a_complete_cohort_restores_its_polici
         member["algo"]["gamma"] = 0.9
     (other.out / "cohort.json").write_text(json.dumps(changed))
     _one_line_error(["learn", "--resume", str(other.out)], "its settings differ (algo.gamma)")
+    # A cohort's checkpoint of the format before a single student's was a cohort of one's.
+    state = checkpoint_path(other.out)
+    save_atomically(state, {**torch.load(state, weights_only=False), "format": 1, "kind": "cohort"})
+    _one_line_error(["learn", "--resume", str(other.out)], "was written by an older checkpoint format")
+    assert not cohort_resume.checkpoint_matches(LearnCohort.from_dict(changed), other.out)
 
     # A cohort over ROS checkpoints as in-process: its student node is told how often.
     ros = other.replace(ros=True, namespace="", out=tmp_path / "ros",

@@ -5,7 +5,9 @@ field, the episodes and evaluations but their wall times, progress.csv and
 test_returns.csv but wall times); students on progress.csv and test_returns.csv.
 An uninterrupted in-process run is the reference for both the in-process and the ROS
 resumptions (tests/test_teach_ros.py and tests/test_learn_ros.py show that ROS and
-in-process runs are equal).
+in-process runs are equal). A student's checkpoint is a cohort of one's
+(`dcur_ros.results.cohort_resume`); one of an older format, a teacher's or another run's is
+refused in one line.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import pytest
 
 from dcur_ros.bag import load_teacher_bag, open_bag, verify_bag
 from dcur_ros.bag.recover import chunk_compression
-from dcur_ros.results.resume import checkpoint_path
+from dcur_ros.results.resume import checkpoint_path, save_atomically
 from dcur_ros.results.runlog import read_progress, read_test_returns
 from tests.helpers.csvtools import without_wall_time
 from tests.helpers.proctools import child_running
@@ -174,6 +176,35 @@ def test_student_killed_at_epoch_2_resumes_to_the_same_result(reference, referen
     assert checkpoint_path(out).exists()
     _resume(out, "learn", ros_env)
     _same_run_files(reference_student, out)
+
+
+def test_a_students_checkpoint_is_a_cohort_of_ones_and_a_foreign_one_is_refused_in_one_line(
+        reference, reference_student, tmp_path):
+    """An older format's checkpoint, a teacher's, and another student's in a student's directory."""
+    import copy
+    import shutil
+
+    import torch
+
+    out = tmp_path / "student"
+    shutil.copytree(reference_student, out)
+    state = checkpoint_path(out)
+    assert sorted(p.name for p in state.parent.iterdir()) == ["buffer_m0.f32", "state.pt"]
+    current = torch.load(state, weights_only=False)
+    assert current["kind"] == "students" and len(current["identity"]["members"]) == 1
+    other = copy.deepcopy(current)
+    other["identity"]["members"][0]["train"]["seed"] = 94
+    teacher = torch.load(checkpoint_path(reference), weights_only=False)
+    for payload, needle in (
+            ({**current, "format": 1, "kind": "student"}, "was written by an older checkpoint format"),
+            (teacher, "is a teacher checkpoint, not a students'"),
+            (other, "is the checkpoint of another run: its members are scale_c1.0_s94, this run's "
+                    "scale_c1.0_s93")):
+        save_atomically(state, payload)
+        result = run_dcur(["learn", "--resume", str(out)])
+        stderr = result.stderr
+        assert result.returncode == 2 and needle in stderr, stderr
+        assert len(stderr.strip().splitlines()) == 1 and "Traceback" not in stderr, stderr
 
 
 def test_a_run_killed_after_its_last_checkpoint_is_finished_on_resume(reference, reference_student, tmp_path):

@@ -75,7 +75,7 @@ def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort
     agent = make_agent(first.algo, spec, first.config.algo, cohort.seeds, device)
     if resume is not None:
         agent.load_state_dict(resume.agent_state)
-    checkpointer = CohortCheckpointer(cohort, agent, resume) if cohort.checkpoint_every else None
+    checkpointer = CohortCheckpointer(cohort.out, members, agent, resume) if cohort.checkpoint_every else None
     if teacher_provenance is None:
         teacher_provenance = bag_provenance(first.bag)
     with contextlib.ExitStack() as stack:
@@ -127,7 +127,7 @@ def resume_cohort_checkpoint(cohort: LearnCohort) -> Any:
 
     if not cohort.resume:
         return None
-    loaded = load_cohort_checkpoint(cohort)
+    loaded = load_cohort_checkpoint(cohort.out, cohort.members)
     announce_resume("dcur learn", "cohort", cohort.out, loaded, cohort.members[0].config.train.epochs)
     return loaded
 

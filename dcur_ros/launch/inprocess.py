@@ -27,8 +27,9 @@ from dcur_ros.evaluation import EpochRecord
 from dcur_ros.launch.training import execute_learn, execute_teach
 from dcur_ros.learn import InProcessStudentData, check_teacher_data
 from dcur_ros.provenance import teacher_provenance
+from dcur_ros.results.cohort_resume import load_cohort_checkpoint
 from dcur_ros.results.policy_file import POLICY_FILE, save_policy
-from dcur_ros.results.resume import covers_all_epochs, load_checkpoint, prepare_bag
+from dcur_ros.results.resume import covers_all_epochs, load_teacher_checkpoint, prepare_bag
 from dcur_ros.results.runlog import read_config
 from dcur_ros.run import LearnRun, TeachRun, prepare_out_dir
 from dcur_ros.sim import EVAL_SEED_OFFSET, Simulator
@@ -71,7 +72,9 @@ def resume_checkpoint(run: TeachRun | LearnRun) -> Any:
     """The checkpoint a run with `resume` continues from (None: none yet, start again)."""
     if not run.resume:
         return None
-    loaded = load_checkpoint(run.out, "teacher" if isinstance(run, TeachRun) else "student")
+    # A single student's checkpoint is a cohort of one's.
+    loaded = load_teacher_checkpoint(run.out) if isinstance(run, TeachRun) \
+        else load_cohort_checkpoint(run.out, [run])
     announce_resume(f"dcur {run.command}", "run", run.out, loaded, run.config.train.epochs)
     return loaded
 
@@ -173,9 +176,9 @@ def learn_in_process(run: LearnRun, show_progress: bool = True) -> None:
         schedule = CurriculumSchedule(run.curriculum, n=teacher.n, start_step=train.update_after,
                                       refresh_every=train.update_every)
         if loaded is not None:
-            if loaded.loop.online_env is not None:
-                restore_simulator(env, loaded.loop.online_env, "online environment")
-            restore_simulator(test_env, loaded.loop.test_env, "test environment")
+            if loaded.loop.online_envs is not None:
+                restore_simulator(env, loaded.loop.online_envs[0], "online environment")
+            restore_simulator(test_env, loaded.loop.test_envs[0], "test environment")
         with progress_bar(train.epochs, f"learn {run.algo} {run.curriculum.spec}", show_progress,
                           initial=0 if loaded is None else loaded.epoch) as bar:
             def on_epoch(record: EpochRecord, _evaluation: EvaluationResult) -> None:

@@ -7,8 +7,9 @@ whatever environments and teacher data they are handed (gymnasium in this proces
 simulator and player nodes over ROS), and save the final policy. Because both paths call
 these, the same run with the same seed writes the same files.
 
-Both checkpoint the loop every `run.checkpoint_every` epochs (OUT/checkpoint,
-`dcur_ros.results.resume`); handed a loaded checkpoint (`resume`), they load the agent,
+Both checkpoint the loop every `run.checkpoint_every` epochs to OUT/checkpoint (a teacher's:
+`dcur_ros.results.resume`; a student's, a cohort of one's: `dcur_ros.results.cohort_resume`);
+handed a loaded checkpoint (`resume`), they load the agent,
 keep the CSV rows up to its epoch and continue the loop from it. The environments (and
 a teacher's bag) must already have been brought to the checkpoint by the launcher.
 """
@@ -26,8 +27,9 @@ from dcur_ros.bag.schema import decode_provenance
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord
 from dcur_ros.learn import StudentData, run_student
+from dcur_ros.results.cohort_resume import CohortCheckpointer
 from dcur_ros.results.policy_file import POLICY_FILE, save_policy
-from dcur_ros.results.resume import Checkpointer, Loaded, reopen_runlog
+from dcur_ros.results.resume import Loaded, TeacherCheckpointer, reopen_runlog
 from dcur_ros.results.runlog import RunLog
 from dcur_ros.results.tensorboard import open_tensorboard
 from dcur_ros.run import LearnRun, TeachRun
@@ -71,22 +73,14 @@ def _agent(run: TeachRun | LearnRun, spec: EnvSpec, resume: Loaded | None) -> Ag
     return agent
 
 
-def _checkpointer(run: TeachRun | LearnRun, agent: Agent, kind: str, resume: Loaded | None,
-                  before: Callable[[Any], None] | None = None) -> Checkpointer | None:
-    """What writes the run's checkpoints (None when `checkpoint_every` is 0)."""
-    if not run.checkpoint_every:
-        return None
-    return Checkpointer(run.out, agent, kind, before=before, start=resume)
-
-
 def execute_teach(run: TeachRun, env: EnvPort, test_env: EnvPort, sink: TransitionSink | None,
                   on_epoch: OnEpoch | None = None, overwrite: bool | None = None,
                   resume: Loaded | None = None,
                   before_checkpoint: Callable[[Any], None] | None = None) -> list[EpochRecord]:
     """Train the teacher of `run` in `env`, testing in `test_env`; every step goes to `sink`.
 
-    `resume` is a loaded checkpoint (`dcur_ros.results.resume.load_checkpoint`) to continue
-    from; `before_checkpoint(state)` runs before each checkpoint is written.
+    `resume` is a loaded checkpoint (`dcur_ros.results.resume.load_teacher_checkpoint`) to
+    continue from; `before_checkpoint(state)` runs before each checkpoint is written.
     """
     spec = env.spec
     if spec.env_id != run.env_id:
@@ -95,8 +89,11 @@ def execute_teach(run: TeachRun, env: EnvPort, test_env: EnvPort, sink: Transiti
     document = {**run.to_dict(), "producer": run.producer}
     overwrite = run.overwrite if overwrite is None else overwrite
     with epoch_logger(run, document, overwrite, resume, on_epoch) as log_epoch:
+        # Once the run log has checked the run directory (OUT/checkpoint would make it non-empty).
+        checkpointer = TeacherCheckpointer(run.out, agent, before=before_checkpoint, start=resume) \
+            if run.checkpoint_every else None
         records = run_teacher(agent, run.config.train, env, test_env, sink=sink, on_epoch=log_epoch,
-                              checkpoint=_checkpointer(run, agent, "teacher", resume, before_checkpoint),
+                              checkpoint=checkpointer,
                               checkpoint_every=run.checkpoint_every,
                               resume=None if resume is None else resume.loop, evaluation=run.evaluation)
     save_policy(run.out / POLICY_FILE, agent, 0, run.config, spec)
@@ -108,7 +105,8 @@ def execute_learn(run: LearnRun, data: StudentData, online_env: EnvPort | None, 
                   overwrite: bool | None = None, resume: Loaded | None = None) -> list[EpochRecord]:
     """Train the student of `run` from `data`, testing in `test_env`.
 
-    `resume` is a loaded student checkpoint to continue from.
+    `resume` is a loaded student checkpoint (`dcur_ros.results.cohort_resume.load_cohort_checkpoint`,
+    a cohort of one's) to continue from.
     """
     spec = test_env.spec
     agent = _agent(run, spec, resume)
@@ -117,10 +115,15 @@ def execute_learn(run: LearnRun, data: StudentData, online_env: EnvPort | None, 
     document = {**run.to_dict(), "env_id": spec.env_id, "producer": run.producer,
                 "teacher_size": data.teacher.n, "teacher_provenance": dict(teacher_provenance)}
     overwrite = run.overwrite if overwrite is None else overwrite
+    # The run as config.json records it (its environment named), which is what a resumed run is built from.
+    recorded = run if run.env_id else run.replace(env_id=spec.env_id)
     with epoch_logger(run, document, overwrite, resume, on_epoch) as log_epoch:
+        # A single student's checkpoint is a cohort of one's.
+        checkpointer = CohortCheckpointer(run.out, [recorded], agent, resume) \
+            if run.checkpoint_every else None
         records = run_student(agent, run.config.train, data, online_env if run.online_percent else None,
                               run.online_percent, test_env, on_epoch=log_epoch,
-                              checkpoint=_checkpointer(run, agent, "student", resume),
+                              checkpoint=checkpointer,
                               checkpoint_every=run.checkpoint_every,
                               resume=None if resume is None else resume.loop, evaluation=run.evaluation)
     save_policy(run.out / POLICY_FILE, agent, 0, run.config, spec)

@@ -1,55 +1,56 @@
-"""Checkpoints of cohorts: every member's state in one file, so a killed cohort resumes exactly.
+"""Checkpoints of students: one format, a cohort's, and a single student's is a cohort of one's.
 
-A cohort's checkpoint lives in the cohort's own directory, COHORT/checkpoint/, not in its
-members' directories: one file for all members is replaced in one rename, so a kill at
-any moment leaves every member at the previous checkpoint or every member at the new
-one, never members at different epochs.
+The checkpoint of M >= 1 students trained in one loop (`dcur_ros.learn.run_students`) lives in
+the run's directory, OUT/checkpoint/ (a cohort's: the cohort's own directory, not its members'):
+one file for all members is replaced in one rename, so a kill at any moment leaves every member
+at the previous checkpoint or every member at the new one, never members at different epochs.
 
-* `state.pt`: the cohort's identity (`cohort_identity`: algorithm, shared settings and
-  each member's name, curriculum and seed), the epoch, the agent's state
+* `state.pt`: the checkpoint's identity (`cohort_identity`: what defines each member's result,
+  derived from the run's field declarations), the epoch, the agent's state
   (`dcur_ros.algos.agent.MemberAgent.state_dict`: the members' stacked networks, targets and
-  optimizers and their torch generators, the layout of a single run's, a cohort of one),
-  and the loop's state (`dcur_ros.learn.CohortState` without its buffers: each
-  member's numpy Generator state, test environment, and with online steps its online
-  environment, episode in progress and observation), with how many rows of each
-  member's buffer it covers. Written with `save_atomically` (temporary file, fsync,
-  rename), as a single run's.
-* `buffer_m<i>.f32`: member i's own online buffer (only with --online > 0), a
-  `BufferFile` as a single student's `buffer.f32`: appended with the new rows only,
-  synced before `state.pt` is replaced; rows past the checkpoint's count are ignored
-  and cut off when the cohort continues.
+  optimizers and their torch generators), and the loop's state (`dcur_ros.learn.CohortState`
+  without its buffers: each member's numpy Generator state, test environment, and with online
+  steps its online environment, episode in progress and observation), with how many rows of
+  each member's buffer it covers. Written with `save_atomically` (temporary file, fsync,
+  rename), as a teacher's.
+* `buffer_m<i>.f32`: member i's own online buffer (only with --online > 0), a `BufferFile`:
+  appended with the new rows only, synced before `state.pt` is replaced; rows past the
+  checkpoint's count are ignored and cut off when the run continues.
 
 What the members' directories keep is their run files: on resuming, each member's
 progress.csv and test_returns.csv keep the rows up to the checkpoint's epoch
 (`reopen_runlog`, through `dcur_ros.launch.training.epoch_logger`) and continue.
 
-`load_cohort_checkpoint(cohort)` reads the checkpoint and refuses, in one line, one
-written by another cohort (other members, other settings). `checkpoint_matches` tells
-the sweep the same without loading the networks (the checkpoint's header, its tensors
-left on disk), so that an interrupted cohort is continued only by that very cohort and
-any other starts clean.
+`load_cohort_checkpoint(out, members)` reads the checkpoint and refuses, in one line, one
+written by other students (other members, other settings) or in an older format.
+`checkpoint_matches` tells the sweep the same without loading the networks (the checkpoint's
+header, its tensors left on disk), so that an interrupted cohort is continued only by that
+very cohort and any other starts clean.
 
-Over ROS the student node hosting the cohort writes and loads the very same checkpoint
-(`CohortCheckpointer`, `load_cohort_checkpoint`). Member i's simulator node is restored from
-`restore_m<i>.json` (its online and test environments' states, the format of a single
-student's restore.json), which `write_member_restore_files` extracts from the checkpoint.
+Over ROS the student node writes and loads the very same checkpoint. A single student's
+simulator node is restored from restore.json (`dcur_ros.results.resume.write_restore_file`),
+member i's of a cohort from `restore_m<i>.json` (`write_member_restore_files`).
 """
 
 from __future__ import annotations
 
+import functools
 import json
+import typing
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from dcur_ros.config import to_dict
 from dcur_ros.envstate import EnvState
 from dcur_ros.errors import DcurError
+from dcur_ros.grid import member_name
 from dcur_ros.results.resume import (
     BUFFER_FILE,
     CHECKPOINT_DIR,
-    FORMAT,
+    FORMATS,
     RESTORE_FILE,
     STATE_FILE,
+    STUDENTS,
     BufferFile,
     Loaded,
     buffer_dims,
@@ -59,14 +60,13 @@ from dcur_ros.results.resume import (
     save_atomically,
     write_env_states,
 )
-from dcur_ros.run import LearnCohort
+from dcur_ros.run import LearnCohort, LearnRun, run_identity
 
 if TYPE_CHECKING:
     from dcur_ros.algos import Agent
     from dcur_ros.learn import CohortState
-    from dcur_ros.run import LearnCohort
 
-KIND = "cohort"
+KIND = STUDENTS
 COHORT_FILE = "cohort.json"
 """In a cohort's directory: the cohort's description (`LearnCohort.to_dict`)."""
 
@@ -94,40 +94,51 @@ def write_member_restore_files(out: Path, loaded: Loaded) -> list[Path]:
             for m, test in enumerate(loop.test_envs)]
 
 
-def cohort_identity(cohort: LearnCohort) -> dict[str, Any]:
-    """What makes a checkpoint this cohort's: its members and everything they share, as JSON data.
+@functools.cache
+def _path_fields() -> frozenset[str]:
+    hints = typing.get_type_hints(LearnRun)
+    return frozenset(name for name, hint in hints.items() if hint is Path)
 
-    Not the paths (a sweep directory may be moved), how the cohort runs (device, namespace,
-    overwrite, TensorBoard files) nor how often it is checkpointed.
+
+def cohort_identity(members: Sequence[LearnRun]) -> dict[str, Any]:
+    """What makes a checkpoint these students': each member's entries that define its result, as JSON data.
+
+    Derived from the fields' roles (`dcur_ros.run.run_identity`): bookkeeping (where a run
+    writes, how it runs, how often it is checkpointed) is left out, and so are paths (the bag:
+    a sweep's directory may be moved, its teachers with it).
     """
-    import dataclasses
-
-    first = cohort.members[0]
-    config = dataclasses.replace(first.config, train=dataclasses.replace(first.config.train, seed=0))
-    shared = {"env_id": first.env_id, "online_percent": first.online_percent, **to_dict(config)}
-    members = [{"name": m.out.name, "curriculum": m.curriculum.spec, "seed": m.seed} for m in cohort.members]
+    paths = _path_fields()
+    entries = [{key: value for key, value in run_identity(member.to_dict()).items() if key not in paths}
+               for member in members]
     # Through JSON, so that an identity read back from a checkpoint compares equal to a fresh one.
-    return json.loads(json.dumps({"shared": shared, "members": members}))
+    return json.loads(json.dumps({"members": entries}))
 
 
 def _describe(identity: dict[str, Any]) -> str:
-    return ", ".join(m["name"] for m in identity.get("members", [])) or "none"
+    try:
+        names = [member_name(m["curriculum"], m["train"]["seed"]) for m in identity["members"]]
+    except (KeyError, TypeError, DcurError):
+        return "unknown"
+    return ", ".join(names) or "none"
 
 
-def _difference(found: dict[str, Any], expected: dict[str, Any]) -> str:
-    if found.get("members") != expected.get("members"):
-        return f"its members are {_describe(found)}, this cohort's {_describe(expected)}"
-    old, new = found.get("shared", {}), expected.get("shared", {})
-    keys = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
-    if keys and isinstance(old.get(keys[0]), dict) and isinstance(new.get(keys[0]), dict):
-        inner = sorted(k for k in set(old[keys[0]]) | set(new[keys[0]])
-                       if old[keys[0]].get(k) != new[keys[0]].get(k))
-        keys[0] = f"{keys[0]}.{inner[0]}" if inner else keys[0]
-    return f"its settings differ ({keys[0] if keys else 'format'})"
+def _difference(found: Any, expected: dict[str, Any], what: str) -> str:
+    found = found if isinstance(found, dict) else {}
+    if _describe(found) != _describe(expected):
+        return f"its members are {_describe(found)}, this {what}'s {_describe(expected)}"
+    for old, new in zip(found["members"], expected["members"], strict=True):
+        keys = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+        if keys:
+            key = keys[0]
+            if isinstance(old.get(key), dict) and isinstance(new.get(key), dict):
+                inner = sorted(k for k in set(old[key]) | set(new[key]) if old[key].get(k) != new[key].get(k))
+                key = f"{key}.{inner[0]}"
+            return f"its settings differ ({key})"
+    return "its settings differ"
 
 
 def clear_checkpoint(out: Path) -> None:
-    """Remove what an earlier cohort left in OUT/checkpoint (a fresh cohort must not continue it)."""
+    """Remove what an earlier run left in OUT/checkpoint (a fresh run must not continue it)."""
     directory = Path(out) / CHECKPOINT_DIR
     if not directory.is_dir():
         return
@@ -137,23 +148,24 @@ def clear_checkpoint(out: Path) -> None:
 
 
 class CohortCheckpointer:
-    """The `checkpoint` callback of `run_students` for a cohort, writing the cohort's OUT/checkpoint.
+    """The `checkpoint` callback of `run_students`, writing OUT/checkpoint for `members` (one: a single run).
 
-    `start` is the checkpoint the cohort resumed from (its buffer rows are on disk already);
-    without one, whatever an earlier cohort left in OUT/checkpoint is removed first.
+    `start` is the checkpoint the run resumed from (its buffer rows are on disk already);
+    without one, whatever an earlier run left in OUT/checkpoint is removed first.
     """
 
-    def __init__(self, cohort: LearnCohort, agent: Agent, start: Loaded | None = None) -> None:
-        self.directory = Path(cohort.out) / CHECKPOINT_DIR
+    def __init__(self, out: Path, members: Sequence[LearnRun], agent: Agent,
+                 start: Loaded | None = None) -> None:
+        self.directory = Path(out) / CHECKPOINT_DIR
         self.agent = agent
-        self.identity = cohort_identity(cohort)
+        self.identity = cohort_identity(members)
         if start is None:
-            clear_checkpoint(cohort.out)
+            clear_checkpoint(out)
         self.directory.mkdir(parents=True, exist_ok=True)
         resumed = None if start is None else start.loop.students
         self.buffer_files = [BufferFile(member_buffer_file(self.directory, m),
                                         None if resumed is None else resumed[m])
-                             for m in range(len(cohort.members))]
+                             for m in range(len(members))]
         self.saved: list[int] = []
 
     def __call__(self, state: CohortState) -> None:
@@ -165,7 +177,8 @@ class CohortCheckpointer:
                 "online_envs": None if state.online_envs is None
                 else [env.to_dict() for env in state.online_envs],
                 "observations": state.observations, "ep_rets": state.ep_rets, "ep_lens": state.ep_lens}
-        payload = {"format": FORMAT, "kind": KIND, "epoch": int(state.epoch), "identity": self.identity,
+        payload = {"format": FORMATS[KIND], "kind": KIND, "epoch": int(state.epoch),
+                   "identity": self.identity,
                    # The agent as it was at the epoch's end (with concurrent evaluation training has gone on).
                    "agent": self.agent.state_dict() if state.agent_state is None else state.agent_state,
                    "loop": loop, "buffer_rows": rows,
@@ -174,21 +187,22 @@ class CohortCheckpointer:
         self.saved.append(int(state.epoch))
 
 
-def load_cohort_checkpoint(cohort: LearnCohort) -> Loaded | None:
-    """The checkpoint in COHORT/checkpoint (None when there is none).
+def load_cohort_checkpoint(out: Path, members: Sequence[LearnRun]) -> Loaded | None:
+    """The checkpoint of `members` (one: a single run) in OUT/checkpoint (None when there is none).
 
-    DcurError (one line) when it is unreadable, not a cohort's, or another cohort's.
+    DcurError (one line) when it is unreadable, not a students', of an older format, or other students'.
     """
     from dcur_ros.learn import CohortState  # torch; the sweep reads checkpoint headers without it
 
-    path = checkpoint_path(cohort.out)
+    path = checkpoint_path(out)
     if not path.exists():
         return None
     payload = read_payload(path, KIND)
-    expected = cohort_identity(cohort)
-    found = payload.get("identity") or {}
+    expected = cohort_identity(members)
+    found = payload.get("identity")
     if found != expected:
-        raise DcurError(f"{path} is the checkpoint of another cohort: {_difference(found, expected)}")
+        what = "run" if len(members) == 1 else "cohort"
+        raise DcurError(f"{path} is the checkpoint of another {what}: {_difference(found, expected, what)}")
     loop = dict(payload["loop"])
     students = [read_buffer_file(member_buffer_file(path.parent, m), dims, rows)
                 for m, (dims, rows) in enumerate(zip(payload["buffer_dims"], payload["buffer_rows"],
@@ -224,7 +238,7 @@ def _header(directory: Path) -> dict[str, Any] | None:
     try:
         # mmap: the tensors (the members' networks) stay on disk; only the small rest is read.
         payload = torch.load(path, map_location="cpu", weights_only=False, mmap=True)
-        return {"kind": payload.get("kind"), "epoch": int(payload["epoch"]),
+        return {"kind": payload.get("kind"), "format": payload.get("format"), "epoch": int(payload["epoch"]),
                 "identity": payload.get("identity")}
     except Exception:  # a damaged or foreign file
         return None
@@ -236,7 +250,8 @@ def checkpoint_matches(cohort: LearnCohort, directory: Path | None = None) -> bo
     In-process or over ROS alike: both write and continue the same checkpoint.
     """
     header = _header(Path(cohort.out if directory is None else directory))
-    return header is not None and header["kind"] == KIND and header["identity"] == cohort_identity(cohort)
+    return (header is not None and (header["kind"], header["format"]) == (KIND, FORMATS[KIND])
+            and header["identity"] == cohort_identity(cohort.members))
 
 
 def checkpoint_epoch(directory: Path) -> int | None:

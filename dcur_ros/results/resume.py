@@ -1,29 +1,25 @@
-"""Checkpoints of teachers and students, and what a resumed run needs to continue exactly.
+"""Checkpoints of teachers, what students' share with them, and what a resumed run needs to continue.
 
-A checkpoint lives in OUT/checkpoint/:
+A teacher's checkpoint lives in OUT/checkpoint/:
 
 * `state.pt`: the agent's state dict (networks, targets, optimizers, torch streams), the loop's state
-  (`dcur_ros.teach.TeacherState` / `dcur_ros.learn.StudentState` without its buffer:
-  numpy Generator state, counters, the episode in progress, both
-  environments' `EnvState`), the number of buffer rows it covers and, for a teacher,
-  the bag's position (transitions, episodes, evaluations). Written to a temporary
-  file, synced, then renamed: a kill at any moment leaves the previous checkpoint or
-  the new one, never half of one.
-* `buffer.f32`: the replay buffer (the teacher's, or the student's own online one) as
-  float32 rows, appended at each checkpoint with only the rows that are new (the
-  buffers of these loops never wrap), synced before `state.pt` is replaced. Rows past
-  the checkpoint's count (a later checkpoint that died half-way) are ignored and cut
+  (`dcur_ros.teach.TeacherState` without its buffer: numpy Generator state, counters, the episode
+  in progress, both environments' `EnvState`), the number of buffer rows it covers and the bag's
+  position (transitions, episodes, evaluations). Written to a temporary file, synced, then
+  renamed: a kill at any moment leaves the previous checkpoint or the new one, never half of one.
+* `buffer.f32`: the teacher's replay buffer as float32 rows, appended at each checkpoint with
+  only the rows that are new (the buffer never wraps), synced before `state.pt` is replaced.
+  Rows past the checkpoint's count (a later checkpoint that died half-way) are ignored and cut
   off when the run continues.
 
-`resume_position` tells the launcher where a run stands; `prepare_bag` brings the
-teacher's bag back to the checkpoint (recovering it first if its writer died);
-`reopen_runlog` keeps the CSV rows up to the checkpoint's epoch and continues them.
-Over ROS the simulator is restored from `RESTORE_FILE` (both environments' states),
-which `write_restore_file` extracts from the checkpoint.
+A student's checkpoint, a single run's as a cohort's (a cohort of one), is
+`dcur_ros.results.cohort_resume`'s; it shares the atomic write (`save_atomically`), the buffer
+file (`BufferFile`), the header checks (`read_payload`) and the restore files with this one.
 
-The two ways of writing are shared with a cohort's checkpoint
-(`dcur_ros.results.cohort_resume`): `save_atomically` (temporary file, fsync, rename,
-fsync of the directory) and `BufferFile` (a buffer's rows, appended and synced).
+`prepare_bag` brings the teacher's bag back to the checkpoint (recovering it first if its writer
+died); `reopen_runlog` keeps the CSV rows up to the checkpoint's epoch and continues them.
+Over ROS a single run's simulator is restored from `RESTORE_FILE` (its environments' states),
+which `write_restore_file` extracts from the checkpoint.
 """
 
 from __future__ import annotations
@@ -45,12 +41,18 @@ from dcur_ros.results.runlog import RunLog, read_progress, read_test_returns
 
 if TYPE_CHECKING:  # torch is imported only where a checkpoint is written or read
     from dcur_ros.buffers import ReplayBuffer
+    from dcur_ros.teach import TeacherState
 
 CHECKPOINT_DIR = "checkpoint"
 STATE_FILE = "state.pt"
 BUFFER_FILE = "buffer.f32"
 RESTORE_FILE = "restore.json"
-FORMAT = 1
+TEACHER = "teacher"
+STUDENTS = "students"
+FORMATS = {TEACHER: 1, STUDENTS: 2}
+"""The layout of each kind of checkpoint; one of another format is refused, never misread."""
+RETIRED_KINDS = ("student", "cohort")
+"""The students' checkpoints of format 1, before a single student's was a cohort of one's."""
 
 
 def _fsync_dir(directory: Path) -> None:
@@ -140,9 +142,9 @@ class Loaded:
     epoch: int
     agent_state: dict[str, Any]
     loop: Any
-    """A TeacherState or StudentState, its buffer filled."""
+    """A `TeacherState` or a students' `CohortState` (a single student's: a cohort of one), buffers filled."""
     bag: dict[str, int]
-    """Teacher: transitions, episodes, evaluations the bag holds at the checkpoint."""
+    """A teacher's: the transitions, episodes and evaluations the bag holds at the checkpoint."""
     path: Path
 
 
@@ -151,8 +153,8 @@ def covers_all_epochs(loaded: Loaded | None, epochs: int) -> bool:
     return loaded is not None and loaded.epoch >= epochs
 
 
-class Checkpointer:
-    """The `checkpoint` callback of the teacher or student loop, writing OUT/checkpoint.
+class TeacherCheckpointer:
+    """The `checkpoint` callback of the teacher loop, writing OUT/checkpoint.
 
     `before(state)` runs first (over ROS: wait until the logger has the checkpoint's
     messages on disk). The agent saved is `state.agent_state` when the loop set it (the
@@ -160,15 +162,11 @@ class Checkpointer:
     `start` is the checkpoint the run resumed from (its buffer rows are on disk already).
     """
 
-    def __init__(self, out: Path, agent: Any, kind: str, *, before: Callable[[Any], None] | None = None,
-                 start: Loaded | None = None, meta: Mapping[str, Any] | None = None) -> None:
-        if kind not in ("teacher", "student"):
-            raise ValueError(f"kind is teacher or student, got {kind!r}")
+    def __init__(self, out: Path, agent: Any, *, before: Callable[[Any], None] | None = None,
+                 start: Loaded | None = None) -> None:
         self.directory = Path(out) / CHECKPOINT_DIR
         self.agent = agent
-        self.kind = kind
         self.before = before
-        self.meta = dict(meta or {})
         self.directory.mkdir(parents=True, exist_ok=True)
         self.saved: list[int] = []
         if start is None:
@@ -176,33 +174,25 @@ class Checkpointer:
             for name in (STATE_FILE, BUFFER_FILE, RESTORE_FILE):
                 (self.directory / name).unlink(missing_ok=True)
         self.buffer_file = BufferFile(self.directory / BUFFER_FILE,
-                                      None if start is None else _loop_buffer(start.loop))
+                                      None if start is None else start.loop.buffer)
 
-    def __call__(self, state: Any) -> None:
+    def __call__(self, state: TeacherState) -> None:
         if self.before is not None:
             self.before(state)
-        buffer = _loop_buffer(state)
-        rows = 0 if buffer is None else self.buffer_file.append(buffer)
+        rows = self.buffer_file.append(state.buffer)
         loop = {f.name: getattr(state, f.name) for f in dataclasses.fields(state)
-                if f.name not in ("buffer", "student", "agent_state")}
-        for key in ("train_env", "test_env", "online_env"):
-            if isinstance(loop.get(key), EnvState):
-                loop[key] = loop[key].to_dict()
-        # The loops hand over the agent as it was at the epoch's end (training may have gone on).
+                if f.name not in ("buffer", "agent_state")}
+        for key in ("train_env", "test_env"):
+            loop[key] = loop[key].to_dict()
+        # The loop hands over the agent as it was at the epoch's end (training may have gone on).
         agent_state = self.agent.state_dict() if state.agent_state is None else state.agent_state
-        payload = {"format": FORMAT, "kind": self.kind, "epoch": int(state.epoch),
+        payload = {"format": FORMATS[TEACHER], "kind": TEACHER, "epoch": int(state.epoch),
                    "agent": agent_state, "loop": loop, "buffer_rows": rows,
-                   "buffer_dims": buffer_dims(buffer), **self.meta}
-        if self.kind == "teacher":
-            payload["bag"] = {"transitions": int(state.env_steps), "episodes": int(state.episodes),
-                              "evaluations": int(state.epoch)}
+                   "buffer_dims": buffer_dims(state.buffer),
+                   "bag": {"transitions": int(state.env_steps), "episodes": int(state.episodes),
+                           "evaluations": int(state.epoch)}}
         save_atomically(self.directory / STATE_FILE, payload)
         self.saved.append(int(state.epoch))
-
-
-def _loop_buffer(state: Any) -> ReplayBuffer | None:
-    """The teacher's replay buffer, or the student's own online buffer (None when offline)."""
-    return state.buffer if hasattr(state, "buffer") else state.student
 
 
 def checkpoint_path(out: Path) -> Path:
@@ -217,10 +207,18 @@ def read_payload(path: Path, kind: str) -> dict[str, Any]:
         payload = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as exc:  # a foreign or damaged file: say so in one line
         raise DcurError(f"cannot read checkpoint {path}: {one_line(exc, max_chars=200)}") from None
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise DcurError(f"{path} is not a dcur checkpoint (format {FORMAT})")
-    if payload.get("kind") != kind:
-        raise DcurError(f"{path} is a {payload.get('kind')} checkpoint, not a {kind}'s")
+    if not isinstance(payload, dict) or not isinstance(payload.get("format"), int):
+        raise DcurError(f"{path} is not a dcur checkpoint")
+    found = payload.get("kind")
+    if found in RETIRED_KINDS and kind == STUDENTS:
+        raise DcurError(f"{path} was written by an older checkpoint format (a {found}'s, format "
+                        f"{payload['format']}, before a single student's checkpoint was a cohort of one's); "
+                        "it cannot be resumed, start the run again")
+    if found != kind:
+        raise DcurError(f"{path} is a {found} checkpoint, not a {kind}'s")
+    if payload["format"] != FORMATS[kind]:
+        raise DcurError(f"{path} is a {kind} checkpoint of format {payload['format']}; this dcur-ros reads "
+                        f"format {FORMATS[kind]}: it cannot be resumed, start the run again")
     from dcur_ros.algos.agent import AGENT_FORMAT  # torch
 
     agent = payload.get("agent")
@@ -230,25 +228,21 @@ def read_payload(path: Path, kind: str) -> dict[str, Any]:
     return payload
 
 
-def load_checkpoint(out: Path, kind: str) -> Loaded | None:
-    """The checkpoint in OUT/checkpoint (None when there is none); DcurError when it is unreadable."""
-    from dcur_ros.learn import StudentState  # torch
+def load_teacher_checkpoint(out: Path) -> Loaded | None:
+    """The teacher's checkpoint in OUT/checkpoint (None when there is none); DcurError if unreadable."""
     from dcur_ros.teach import TeacherState  # torch
 
     path = checkpoint_path(out)
     if not path.exists():
         return None
-    payload = read_payload(path, kind)
+    payload = read_payload(path, TEACHER)
     loop = dict(payload["loop"])
-    for key in ("train_env", "test_env", "online_env"):
-        if isinstance(loop.get(key), dict):
-            loop[key] = EnvState.from_dict(loop[key])
+    for key in ("train_env", "test_env"):
+        loop[key] = EnvState.from_dict(loop[key])
     buffer = read_buffer_file(path.parent / BUFFER_FILE, payload.get("buffer_dims"),
                               int(payload.get("buffer_rows") or 0))
-    state: Any = TeacherState(buffer=buffer, **loop) if kind == "teacher" else StudentState(student=buffer,
-                                                                                              **loop)
-    return Loaded(kind=kind, epoch=int(payload["epoch"]), agent_state=payload["agent"], loop=state,
-                  bag=dict(payload.get("bag") or {}), path=path)
+    return Loaded(kind=TEACHER, epoch=int(payload["epoch"]), agent_state=payload["agent"],
+                  loop=TeacherState(buffer=buffer, **loop), bag=dict(payload.get("bag") or {}), path=path)
 
 
 def read_buffer_file(file: Path, dims: list[int] | None, rows: int) -> ReplayBuffer | None:
@@ -280,10 +274,20 @@ def read_buffer_file(file: Path, dims: list[int] | None, rows: int) -> ReplayBuf
 
 
 def write_restore_file(out: Path, loaded: Loaded) -> Path:
-    """OUT/checkpoint/restore.json: the environments' states, for the simulator node to restore."""
+    """OUT/checkpoint/restore.json: a single run's environment states, for its simulator node to restore.
+
+    A teacher's training and test environments; a single student's (a cohort of one) online
+    environment (None offline) and test environment.
+    """
     loop = loaded.loop
-    train = getattr(loop, "train_env", None) or getattr(loop, "online_env", None)
-    return write_env_states(Path(out) / CHECKPOINT_DIR / RESTORE_FILE, loaded.epoch, train, loop.test_env)
+    if loaded.kind == TEACHER:
+        train, test = loop.train_env, loop.test_env
+    elif len(loop.test_envs) == 1:
+        train, test = None if loop.online_envs is None else loop.online_envs[0], loop.test_envs[0]
+    else:
+        raise DcurError(f"{loaded.path} is a cohort's checkpoint: its members' simulators restore from "
+                        "restore_m<i>.json files")
+    return write_env_states(Path(out) / CHECKPOINT_DIR / RESTORE_FILE, loaded.epoch, train, test)
 
 
 def write_env_states(path: Path, epoch: int, train: EnvState | None, test: EnvState) -> Path:

@@ -25,10 +25,12 @@ from dcur_nodes.common import StopFlag, declare_run_parameters, require, run_nod
 from dcur_nodes.transport.clients import SimulatorClient, make_test_env, services_evaluate_inline
 from dcur_nodes.transport.feed import PlayerFeed
 from dcur_ros.cohort.schedule import parse_curricula
+from dcur_ros.envstate import restore_simulator
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation import EpochRecord
 from dcur_ros.launch.nodes import STUDENT
 from dcur_ros.launch.training import execute_learn
+from dcur_ros.results.cohort_resume import load_cohort_checkpoint
 from dcur_ros.run import LEARN_ALGOS, LearnCohort, LearnRun
 from dcur_ros.transitions import EvaluationResult
 
@@ -122,12 +124,8 @@ def _learn_cohort(node: StudentNode, stop: StopFlag) -> int:
             f"{record.test_return_mean:.1f}")
 
     # A resumed cohort continues COHORT/checkpoint (its members' simulators were restored from it).
-    from dcur_ros.results.cohort_resume import load_cohort_checkpoint
-
-    loaded = load_cohort_checkpoint(cohort) if cohort.resume else None
+    loaded = load_cohort_checkpoint(cohort.out, cohort.members) if cohort.resume else None
     if loaded is not None:
-        from dcur_ros.envstate import restore_simulator
-
         for m, test_env in enumerate(test_envs):
             if not isinstance(test_env, SimulatorClient):
                 restore_simulator(test_env, loaded.loop.test_envs[m], f"member {m}'s test environment")
@@ -168,14 +166,10 @@ def _learn(stop: StopFlag) -> int:
                 f"test return {record.test_return_mean:.1f}"
             )
 
-        # A resumed student continues OUT/checkpoint (its simulator was restored from it).
-        from dcur_ros.results.resume import load_checkpoint
-
-        loaded = load_checkpoint(run.out, "student") if run.resume else None
+        # A resumed student continues OUT/checkpoint, a cohort of one's (its simulator was restored from it).
+        loaded = load_cohort_checkpoint(run.out, [run]) if run.resume else None
         if loaded is not None and not isinstance(test_env, SimulatorClient):
-            from dcur_ros.envstate import restore_simulator
-
-            restore_simulator(test_env, loaded.loop.test_env, "test environment")
+            restore_simulator(test_env, loaded.loop.test_envs[0], "test environment")
         execute_learn(run, feed, online_env, test_env, on_epoch=on_epoch, resume=loaded)
         node.get_logger().info(feed.waited())
         return 0

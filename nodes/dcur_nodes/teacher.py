@@ -89,7 +89,7 @@ def main(args: list[str] | None = None) -> int:
 
 
 def _teach(stop: StopFlag) -> int:
-    from dcur_ros.results.resume import load_checkpoint
+    from dcur_ros.results.resume import load_teacher_checkpoint
 
     node = None
     try:
@@ -113,7 +113,7 @@ def _teach(stop: StopFlag) -> int:
             node.get_logger().info("training steps: one sim/step call per step")
         test_env = make_test_env(node, executor, stop, str(node.values["evaluator"]))
         run = services_evaluate_inline(node.run_for(env.spec.env_id), [test_env])
-        loaded = load_checkpoint(run.out, "teacher") if node.resume else None
+        loaded = load_teacher_checkpoint(run.out) if node.resume else None
         if loaded is not None and not isinstance(test_env, SimulatorClient):
             from dcur_ros.envstate import restore_simulator
 
