@@ -105,10 +105,12 @@ def cohort_identity(members: Sequence[LearnRun]) -> dict[str, Any]:
 
     Derived from the fields' roles (`dcur_ros.run.run_identity`): bookkeeping (where a run
     writes, how it runs, how often it is checkpointed) is left out, and so are paths (the bag:
-    a sweep's directory may be moved, its teachers with it).
+    a sweep's directory may be moved, its teachers with it) and the environment (the bag's).
     """
-    paths = _path_fields()
-    entries = [{key: value for key, value in run_identity(member.to_dict()).items() if key not in paths}
+    # env_id too: a student's environment is its bag's (checked when it starts), and the same
+    # run names it when rebuilt from config.json but may leave it to the bag in a sweep's file.
+    left_out = _path_fields() | {"env_id"}
+    entries = [{key: value for key, value in run_identity(member.to_dict()).items() if key not in left_out}
                for member in members]
     # Through JSON, so that an identity read back from a checkpoint compares equal to a fresh one.
     return json.loads(json.dumps({"members": entries}))
