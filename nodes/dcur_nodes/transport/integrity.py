@@ -25,9 +25,8 @@ from dcur_ros.errors import DcurError
 INTRUDER_POLICIES = ("fail", "warn")
 RECHECK_S = 0.5
 """Even with one matched writer, the graph is looked at again after this long (a swap of writers)."""
-NAME_WAIT_S = 10.0
-"""How long to wait for the graph to name a new publisher: its node's announcement can lag its first
-message by seconds on a loaded machine. Only a stream whose writers changed waits."""
+NAME_WAIT_S = 2.0
+"""How long to wait for the graph to name a new publisher (its node's announcement may lag)."""
 SERVER_SETTLE_S = 1.0
 """How long a node's first service check watches for a second server being discovered."""
 _UNKNOWN = ("_NODE_NAME_UNKNOWN_", "_NODE_NAMESPACE_UNKNOWN_")
