@@ -1,4 +1,4 @@
-"""Wall time of a teacher with inline against concurrent evaluation (dcur_ros.evaluator).
+"""Wall time of a teacher with inline against concurrent evaluation (dcur_ros.evaluation.scheduler).
 
 The same small but real Hopper-v5 TD3 teacher (one torch thread) runs twice in this
 process, once with its test episodes inline at each epoch's end and once on the
@@ -18,7 +18,7 @@ import time
 from benchkit import print_table_row
 from dcur_ros.algos import make_agent
 from dcur_ros.config import build_config
-from dcur_ros.evaluator import usable_cores
+from dcur_ros.evaluation.scheduler import usable_cores
 from dcur_ros.launch.inprocess import make_envs
 from dcur_ros.teach import run_teacher
 

@@ -20,7 +20,7 @@ too): per member the own buffer, the numpy Generator, the online episode in prog
 both environments' `EnvState`; the caller saves the agent (weights, optimizers, torch
 streams).
 
-Test episodes (and the overlap measurement) run on an `Evaluator` (`dcur_ros.evaluator`),
+Test episodes (and the overlap measurement) run on an `Evaluator` (`dcur_ros.evaluation.scheduler`),
 inline or beside the next epoch's training, with the same results and the same order of
 effects as the teacher's (see `dcur_ros.teach`): every member's records, then the
 checkpoint that covers them all.
@@ -44,8 +44,14 @@ from dcur_ros.config import TrainConfig
 from dcur_ros.curriculum import CurriculumSchedule
 from dcur_ros.envstate import CountingEnv, EnvState
 from dcur_ros.errors import DcurError
-from dcur_ros.evaluation import EpochRecord, collect_states, epoch_record, evaluate_members, mean_or_nan
-from dcur_ros.evaluator import Evaluated, Evaluator, student_evaluation_mode
+from dcur_ros.evaluation.episodes import (
+    EpochRecord,
+    collect_states,
+    epoch_record,
+    evaluate_members,
+    mean_or_nan,
+)
+from dcur_ros.evaluation.scheduler import Evaluated, Evaluator, student_evaluation_mode
 from dcur_ros.teach import OnEpoch, check_spec
 from dcur_ros.transitions import EnvPort, EnvSpec, EvaluationResult
 

@@ -23,7 +23,7 @@ from dcur_ros.bag.writer import check_compression, check_max_bag_size
 from dcur_ros.config import RunConfig, TrainConfig, build_config, config_from_document, to_dict
 from dcur_ros.curriculum import Curriculum
 from dcur_ros.errors import DcurError
-from dcur_ros.evaluator import check_evaluation_mode, student_evaluation_mode
+from dcur_ros.evaluation.scheduler import check_evaluation_mode, student_evaluation_mode
 from dcur_ros.grid import member_name
 from dcur_ros.namespaces import check_namespace, derived_namespace
 from dcur_ros.roles import (
@@ -250,7 +250,7 @@ class TeachRun(_RunCommon):
     """Split the bag into files of at most this many bytes; 0: one file."""
     evaluation: str = field(default="inline", metadata=BOOKKEEPING)
     """Where the test episodes run: inline, concurrent (beside the next epoch's training) or auto
-    (concurrent with 2 usable cores); the same results (`dcur_ros.evaluator`)."""
+    (concurrent with 2 usable cores); the same results (`dcur_ros.evaluation.scheduler`)."""
     step_by_step: bool = field(default=False, metadata=BOOKKEEPING)
     """Over ROS: one sim/step call per step, instead of one sim/act call per segment between two
     updates (`dcur_ros.acting`); the same results."""
@@ -325,7 +325,7 @@ class LearnRun(_RunCommon):
     """Checkpoint (OUT/checkpoint) every this many epochs and after the last; 0: never."""
     evaluation: str = field(default="inline", metadata=BOOKKEEPING)
     """Where the test episodes run: inline, concurrent (beside the next epoch's training) or auto
-    (concurrent with 2 usable cores); the same results (`dcur_ros.evaluator`)."""
+    (concurrent with 2 usable cores); the same results (`dcur_ros.evaluation.scheduler`)."""
     resume: bool = field(default=False, compare=False, metadata=NOT_RECORDED)
     """Continue the run in `out` from its last checkpoint (not recorded in config.json)."""
     intruders: str = field(default="fail", compare=False, metadata=NOT_RECORDED)
@@ -439,7 +439,7 @@ class LearnCohort:
     members' directories are usually inside it. `execute(cohort)` runs it in this process or
     over ROS (one player, one student node hosting every member, one simulator per member).
     It checkpoints every `checkpoint_every` epochs to OUT/checkpoint
-    (`dcur_ros.results.cohort_resume`) and `resume` continues from there.
+    (`dcur_ros.results.student_checkpoint`) and `resume` continues from there.
     """
 
     command: ClassVar[str] = "learn-cohort"

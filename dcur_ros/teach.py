@@ -11,7 +11,7 @@ two environments' `EnvState` (resets so far, the current episode's actions; see
 `dcur_ros.envstate`). A loop started from that state continues exactly as the
 uninterrupted one would.
 
-The test episodes of epoch k run on an `Evaluator` (`dcur_ros.evaluator`) with the
+The test episodes of epoch k run on an `Evaluator` (`dcur_ros.evaluation.scheduler`) with the
 policy snapshot of the end of epoch k: inline, or on a thread beside epoch k+1's
 training. Either way epoch k's effects (the sink's evaluation, the record, `on_epoch`,
 then its checkpoint) happen once its evaluation is done, in epoch order, from the
@@ -40,8 +40,8 @@ from dcur_ros.buffers import ReplayBuffer
 from dcur_ros.config import TrainConfig
 from dcur_ros.envstate import CountingEnv, EnvState
 from dcur_ros.errors import DcurError
-from dcur_ros.evaluation import NOT_APPLICABLE, EpochRecord, epoch_record, mean_or_nan
-from dcur_ros.evaluator import Evaluated, Evaluator, test_episodes
+from dcur_ros.evaluation.episodes import NOT_APPLICABLE, EpochRecord, epoch_record, mean_or_nan
+from dcur_ros.evaluation.scheduler import Evaluated, Evaluator, test_episodes
 from dcur_ros.transitions import EnvPort, EnvSpec, EpisodeResult, EvaluationResult, TransitionSink
 
 if TYPE_CHECKING:

@@ -48,8 +48,9 @@ def processes(ros_env: dict[str, str], tmp_path: Path) -> Iterator[ProcessGroup]
 
 
 SLOW_FIRST = ("test_learning_pendulum", "test_resume", "test_ray", "test_learn_ros", "test_flow_control",
-              "test_sweep", "test_cohort_resume", "test_teach_ros", "test_isolation", "test_concurrent_eval",
-              "test_player", "test_stream_integrity", "test_policy_node", "test_export")
+              "test_sweep", "test_student_checkpoint", "test_teach_ros", "test_isolation",
+              "test_concurrent_eval", "test_player", "test_stream_integrity", "test_policy_node",
+              "test_export")
 """Files that take longest, started first so that `pytest -n N --dist loadfile` ends them early."""
 
 

@@ -109,7 +109,7 @@ def test_the_cli_trains_a_cohort_and_one_value_each_is_a_single_run(bag: Path, t
     assert main([*common, "--seeds", "90,91", "--curriculum", "all,add:p=300,f=100", "--out",
                  str(tmp_path / "c")]) == 0
     names = sorted(p.name for p in (tmp_path / "c").iterdir() if p.is_dir())
-    # The members, and the cohort's one checkpoint of them all (tests/test_cohort_resume.py).
+    # The members, and the cohort's one checkpoint of them all (tests/test_student_checkpoint.py).
     assert names == ["add_p300_f100_s90", "add_p300_f100_s91", "all_s90", "all_s91", "checkpoint"]
     assert main([*common, "--seed", "91", "--curriculum", "add:p=300,f=100",
                  "--out", str(tmp_path / "s")]) == 0

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import pytest
 
-from dcur_ros.results.cohort_resume import checkpoint_epoch
 from dcur_ros.results.runlog import read_config, read_progress
+from dcur_ros.results.student_checkpoint import checkpoint_epoch
 from tests.helpers.csvtools import without_wall_time
 from tests.helpers.project import run_dcur
 
@@ -56,7 +56,7 @@ def test_ros_cohort_equals_in_process(teacher_dir, tmp_path, ros_env):
     assert logs == ["player.log", "simulator_m0.log", "simulator_m1.log", "simulator_m2.log",
                     "simulator_m3.log", "student.log"]
     # Over ROS the student node checkpoints all members in the cohort's directory, as in-process
-    # (tests/test_cohort_resume.py resumes one); resuming a complete cohort has nothing to do.
+    # (tests/test_student_checkpoint.py resumes one); resuming a complete cohort has nothing to do.
     for where in ("ros", "local"):
         files = sorted(p.name for p in (tmp_path / where / "checkpoint").iterdir())
         assert files == [f"buffer_m{i}.f32" for i in range(4)] + ["state.pt"], (where, files)

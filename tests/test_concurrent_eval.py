@@ -1,4 +1,4 @@
-"""Concurrent evaluation (dcur_ros.evaluator) gives exactly the results of inline evaluation.
+"""Concurrent evaluation (dcur_ros.evaluation.scheduler) gives exactly the results of inline evaluation.
 
 Tiny in-process runs (Pendulum-v1, 16x16 networks, 300 steps per epoch, 3 epochs) are
 run twice, inline and concurrent, and compared on everything but wall times: the
@@ -22,7 +22,7 @@ import torch
 
 from dcur_ros.bag import load_teacher_bag
 from dcur_ros.errors import DcurError
-from dcur_ros.evaluator import Evaluator, resolve_evaluation_mode
+from dcur_ros.evaluation.scheduler import Evaluator, resolve_evaluation_mode
 from dcur_ros.launch.inprocess import learn_in_process, make_envs, teach_in_process
 from dcur_ros.results.policy_file import POLICY_FILE
 from dcur_ros.results.runlog import read_progress, read_test_returns
@@ -108,7 +108,7 @@ def test_bcq_evaluation_draws_from_its_own_stream(teachers, tmp_path) -> None:
     # The test latents are reseeded per epoch: epochs' test episodes do not share one stream,
     # and the agent's own latent stream (online exploration) is never advanced by testing.
     from dcur_ros.algos import make_agent
-    from dcur_ros.evaluator import policy_snapshot
+    from dcur_ros.evaluation.scheduler import policy_snapshot
 
     env, _ = make_envs("Pendulum-v1", 0, 200)
     agent = make_agent("bcq", env.spec, None, [3])

@@ -6,7 +6,7 @@ test_returns.csv but wall times); students on progress.csv and test_returns.csv.
 An uninterrupted in-process run is the reference for both the in-process and the ROS
 resumptions (tests/test_teach_ros.py and tests/test_learn_ros.py show that ROS and
 in-process runs are equal). A student's checkpoint is a cohort of one's
-(`dcur_ros.results.cohort_resume`); one of an older format, a teacher's or another run's is
+(`dcur_ros.results.student_checkpoint`); one of an older format, a teacher's or another run's is
 refused in one line.
 """
 

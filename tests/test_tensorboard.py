@@ -99,7 +99,7 @@ def test_open_tensorboard_writes_only_when_enabled(tmp_path: Path, enabled: bool
     import dataclasses
     import math as m
 
-    from dcur_ros.evaluation import EpochRecord
+    from dcur_ros.evaluation.episodes import EpochRecord
     from dcur_ros.results.tensorboard import open_tensorboard
 
     record = EpochRecord(epoch=3, env_steps=30, gradient_steps=20, test_return_mean=1.5, test_return_std=0.0,

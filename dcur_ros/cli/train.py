@@ -17,11 +17,11 @@ from pathlib import Path
 
 from dcur_ros.config import TrainConfig
 from dcur_ros.errors import DcurError
-from dcur_ros.evaluator import EVALUATION_MODES
+from dcur_ros.evaluation.scheduler import EVALUATION_MODES
 from dcur_ros.grid import parse_seeds, split_curricula
 from dcur_ros.launch import execute
-from dcur_ros.results.cohort_resume import COHORT_FILE
 from dcur_ros.results.runlog import read_config
+from dcur_ros.results.student_checkpoint import COHORT_FILE
 from dcur_ros.run import (
     INTRUDER_POLICIES,
     LEARN_ALGOS,

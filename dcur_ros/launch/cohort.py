@@ -12,7 +12,7 @@ config.json, "cohort", naming the cohort it was trained in.
 gets its own training and test environment, seeded as its single run's.
 
 A cohort checkpoints every `cohort.checkpoint_every` epochs to COHORT/checkpoint
-(`dcur_ros.results.cohort_resume`), here and in the ROS student node hosting a cohort
+(`dcur_ros.results.student_checkpoint`), here and in the ROS student node hosting a cohort
 (`dcur_ros.launch.ros.cohort_over_ros`). A cohort with `resume` continues
 from there: every member's environments are replayed to the checkpoint's state, the
 cohort agent loads every member's state, and each member's CSVs keep their rows up to
@@ -35,17 +35,17 @@ from dcur_ros.cohort.data import InProcessCohortData
 from dcur_ros.curriculum import CurriculumSchedule
 from dcur_ros.envstate import restore_simulator
 from dcur_ros.errors import DcurError
-from dcur_ros.evaluation import EpochRecord
+from dcur_ros.evaluation.episodes import EpochRecord
 from dcur_ros.launch.training import bag_provenance, epoch_logger
 from dcur_ros.learn import check_teacher_data, run_students
-from dcur_ros.results.cohort_resume import (
-    COHORT_FILE,
-    CohortCheckpointer,
-    clear_checkpoint,
-    load_cohort_checkpoint,
-)
 from dcur_ros.results.policy_file import POLICY_FILE, save_policy
 from dcur_ros.results.resume import covers_all_epochs
+from dcur_ros.results.student_checkpoint import (
+    COHORT_FILE,
+    StudentCheckpointer,
+    clear_checkpoint,
+    load_student_checkpoint,
+)
 from dcur_ros.run import LearnCohort, prepare_out_dir
 from dcur_ros.transitions import EnvPort, EnvSpec, EvaluationResult
 
@@ -62,7 +62,7 @@ def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort
                    on_epoch: OnMemberEpoch | None = None, resume: Any = None) -> list[list[EpochRecord]]:
     """Train every member from `data` (a `CohortData`); member m tests in `test_envs[m]`.
 
-    `resume` is a loaded cohort checkpoint (`load_cohort_checkpoint`) to continue from, the
+    `resume` is a loaded cohort checkpoint (`load_student_checkpoint`) to continue from, the
     environments already brought to its state; checkpoints are written every
     `cohort.checkpoint_every` epochs.
     """
@@ -75,7 +75,9 @@ def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort
     agent = make_agent(first.algo, spec, first.config.algo, cohort.seeds, device)
     if resume is not None:
         agent.load_state_dict(resume.agent_state)
-    checkpointer = CohortCheckpointer(cohort.out, members, agent, resume) if cohort.checkpoint_every else None
+    checkpointer = None
+    if cohort.checkpoint_every:
+        checkpointer = StudentCheckpointer(cohort.out, members, agent, resume)
     if teacher_provenance is None:
         teacher_provenance = bag_provenance(first.bag)
     with contextlib.ExitStack() as stack:
@@ -127,7 +129,7 @@ def resume_cohort_checkpoint(cohort: LearnCohort) -> Any:
 
     if not cohort.resume:
         return None
-    loaded = load_cohort_checkpoint(cohort.out, cohort.members)
+    loaded = load_student_checkpoint(cohort.out, cohort.members)
     announce_resume("dcur learn", "cohort", cohort.out, loaded, cohort.members[0].config.train.epochs)
     return loaded
 

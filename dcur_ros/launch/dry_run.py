@@ -15,7 +15,7 @@ from typing import Any
 from dcur_ros.experiment import Experiment, PlannedRun
 from dcur_ros.launch.estimate import Estimate, Job, Shape, estimate, measured_rate
 from dcur_ros.launch.sweep_plan import DEFAULT_MAX_COHORT, Unit, is_done, plan_units, resumable
-from dcur_ros.results.cohort_resume import checkpoint_epoch, checkpoint_matches
+from dcur_ros.results.student_checkpoint import checkpoint_epoch, checkpoint_matches
 from dcur_ros.run import TeachRun
 
 

@@ -23,14 +23,14 @@ from dcur_ros.buffers import TeacherData
 from dcur_ros.curriculum import CurriculumSchedule
 from dcur_ros.envstate import restore_simulator
 from dcur_ros.errors import DcurError
-from dcur_ros.evaluation import EpochRecord
+from dcur_ros.evaluation.episodes import EpochRecord
 from dcur_ros.launch.training import execute_learn, execute_teach
 from dcur_ros.learn import InProcessStudentData, check_teacher_data
 from dcur_ros.provenance import teacher_provenance
-from dcur_ros.results.cohort_resume import load_cohort_checkpoint
 from dcur_ros.results.policy_file import POLICY_FILE, save_policy
 from dcur_ros.results.resume import covers_all_epochs, load_teacher_checkpoint, prepare_bag
 from dcur_ros.results.runlog import read_config
+from dcur_ros.results.student_checkpoint import load_student_checkpoint
 from dcur_ros.run import LearnRun, TeachRun, prepare_out_dir
 from dcur_ros.sim import EVAL_SEED_OFFSET, Simulator
 from dcur_ros.transitions import EvaluationResult
@@ -74,7 +74,7 @@ def resume_checkpoint(run: TeachRun | LearnRun) -> Any:
         return None
     # A single student's checkpoint is a cohort of one's.
     loaded = load_teacher_checkpoint(run.out) if isinstance(run, TeachRun) \
-        else load_cohort_checkpoint(run.out, [run])
+        else load_student_checkpoint(run.out, [run])
     announce_resume(f"dcur {run.command}", "run", run.out, loaded, run.config.train.epochs)
     return loaded
 

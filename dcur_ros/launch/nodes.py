@@ -132,7 +132,7 @@ EVALUATION = run_field(
     TeachRun, "evaluation", "when the test episodes run: inline (at the end of each epoch), "
     "concurrent (on a thread beside the next epoch's training; same results) or auto (concurrent when "
     "this process may use 2 cores)")
-"""The teacher's and the student's `evaluation` parameter (`dcur_ros.evaluator`)."""
+"""The teacher's and the student's `evaluation` parameter (`dcur_ros.evaluation.scheduler`)."""
 EVALUATOR = NodeParameter(
     "evaluator", STRING, "local", "where the test episodes run: local (a copy of the simulator's test "
     "environment in this process, built from sim/describe) or simulator (sim/eval/* round trips, e.g. for a "

@@ -27,8 +27,8 @@ from dcur_ros.launch.launch_file import write_launch_file
 from dcur_ros.launch.nodes import hyperparameter_values, node_command, write_parameters_file
 from dcur_ros.launch.supervisor import NodeSpec, Supervisor
 from dcur_ros.provenance import teacher_provenance
-from dcur_ros.results.cohort_resume import write_member_restore_files
 from dcur_ros.results.resume import covers_all_epochs, prepare_bag, write_restore_file
+from dcur_ros.results.student_checkpoint import write_member_restore_files
 from dcur_ros.run import LearnCohort, LearnRun, TeachRun, prepare_out_dir
 from dcur_ros.sim import make_env
 

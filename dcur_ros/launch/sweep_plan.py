@@ -18,8 +18,8 @@ from typing import Any
 from dcur_ros.errors import DcurError
 from dcur_ros.experiment import Experiment, PlannedRun
 from dcur_ros.launch.worker import read_status
-from dcur_ros.results.cohort_resume import checkpoint_matches, recorded_cohort
 from dcur_ros.results.resume import CHECKPOINT_DIR, STATE_FILE, checkpoint_path
+from dcur_ros.results.student_checkpoint import checkpoint_matches, recorded_cohort
 from dcur_ros.run import LearnCohort, LearnRun, Run, cohort_key, run_identity
 
 PLAN_FILE = "plan.json"

@@ -8,7 +8,7 @@ simulator and player nodes over ROS), and save the final policy. Because both pa
 these, the same run with the same seed writes the same files.
 
 Both checkpoint the loop every `run.checkpoint_every` epochs to OUT/checkpoint (a teacher's:
-`dcur_ros.results.resume`; a student's, a cohort of one's: `dcur_ros.results.cohort_resume`);
+`dcur_ros.results.resume`; a student's, a cohort of one's: `dcur_ros.results.student_checkpoint`);
 handed a loaded checkpoint (`resume`), they load the agent,
 keep the CSV rows up to its epoch and continue the loop from it. The environments (and
 a teacher's bag) must already have been brought to the checkpoint by the launcher.
@@ -25,12 +25,12 @@ from dcur_ros.algos import Agent, make_agent
 from dcur_ros.bag.reader import check_bag_dir, read_custom_data
 from dcur_ros.bag.schema import decode_provenance
 from dcur_ros.errors import DcurError
-from dcur_ros.evaluation import EpochRecord
+from dcur_ros.evaluation.episodes import EpochRecord
 from dcur_ros.learn import StudentData, run_student
-from dcur_ros.results.cohort_resume import CohortCheckpointer
 from dcur_ros.results.policy_file import POLICY_FILE, save_policy
 from dcur_ros.results.resume import Loaded, TeacherCheckpointer, reopen_runlog
 from dcur_ros.results.runlog import RunLog
+from dcur_ros.results.student_checkpoint import StudentCheckpointer
 from dcur_ros.results.tensorboard import open_tensorboard
 from dcur_ros.run import LearnRun, TeachRun
 from dcur_ros.teach import run_teacher
@@ -105,7 +105,7 @@ def execute_learn(run: LearnRun, data: StudentData, online_env: EnvPort | None, 
                   overwrite: bool | None = None, resume: Loaded | None = None) -> list[EpochRecord]:
     """Train the student of `run` from `data`, testing in `test_env`.
 
-    `resume` is a loaded student checkpoint (`dcur_ros.results.cohort_resume.load_cohort_checkpoint`,
+    `resume` is a loaded student checkpoint (`dcur_ros.results.student_checkpoint.load_student_checkpoint`,
     a cohort of one's) to continue from.
     """
     spec = test_env.spec
@@ -119,7 +119,7 @@ def execute_learn(run: LearnRun, data: StudentData, online_env: EnvPort | None, 
     recorded = run if run.env_id else run.replace(env_id=spec.env_id)
     with epoch_logger(run, document, overwrite, resume, on_epoch) as log_epoch:
         # A single student's checkpoint is a cohort of one's.
-        checkpointer = CohortCheckpointer(run.out, [recorded], agent, resume) \
+        checkpointer = StudentCheckpointer(run.out, [recorded], agent, resume) \
             if run.checkpoint_every else None
         records = run_student(agent, run.config.train, data, online_env if run.online_percent else None,
                               run.online_percent, test_env, on_epoch=log_epoch,

@@ -22,7 +22,7 @@ from dcur_ros.launch.environment import die_with_parent, ros_environment
 from dcur_ros.launch.supervisor import STOP_GRACE_S
 from dcur_ros.launch.sweep_plan import resumable
 from dcur_ros.launch.worker import write_status
-from dcur_ros.results.cohort_resume import checkpoint_matches
+from dcur_ros.results.student_checkpoint import checkpoint_matches
 from dcur_ros.run import LearnCohort, run_from_dict
 
 

@@ -13,7 +13,7 @@ A teacher's checkpoint lives in OUT/checkpoint/:
   off when the run continues.
 
 A student's checkpoint, a single run's as a cohort's (a cohort of one), is
-`dcur_ros.results.cohort_resume`'s; it shares the atomic write (`save_atomically`), the buffer
+`dcur_ros.results.student_checkpoint`'s; it shares the atomic write (`save_atomically`), the buffer
 file (`BufferFile`), the header checks (`read_payload`) and the restore files with this one.
 
 `prepare_bag` brings the teacher's bag back to the checkpoint (recovering it first if its writer
@@ -326,7 +326,7 @@ def reopen_runlog(out: Path, document: Mapping[str, Any], epoch: int, board: Any
     The kept rows are written again in order (to `board`, a TensorBoard log, too); the
     run then appends its next epochs as usual.
     """
-    from dcur_ros.evaluation import EpochRecord  # torch
+    from dcur_ros.evaluation.episodes import EpochRecord  # torch
 
     out = Path(out)
     rows = read_progress(out) if (out / "progress.csv").exists() else []

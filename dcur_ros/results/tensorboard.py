@@ -23,7 +23,7 @@ from types import TracebackType
 from typing import Any
 
 from dcur_ros.errors import DcurError
-from dcur_ros.evaluation import NOT_APPLICABLE
+from dcur_ros.evaluation.episodes import NOT_APPLICABLE
 
 TENSORBOARD_DIR = "tensorboard"
 """Where a run's event files go inside its run directory."""

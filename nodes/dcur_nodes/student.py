@@ -7,7 +7,7 @@ local`) or on its `sim/eval/*` services. It rebuilds the `LearnRun` from its par
 writes the same run files as `dcur learn --in-process`. With the `cohort` parameter (its
 members as JSON) one node hosts a whole `LearnCohort`: member i steps on its own simulator
 under `m<i>/`, samples its own window of the player's union, and the node checkpoints the
-cohort as in-process does (`dcur_ros.results.cohort_resume`). Parameters: see
+cohort as in-process does (`dcur_ros.results.student_checkpoint`). Parameters: see
 `dcur node student --help`.
 """
 
@@ -27,10 +27,10 @@ from dcur_nodes.transport.feed import PlayerFeed
 from dcur_ros.cohort.schedule import parse_curricula
 from dcur_ros.envstate import restore_simulator
 from dcur_ros.errors import DcurError
-from dcur_ros.evaluation import EpochRecord
+from dcur_ros.evaluation.episodes import EpochRecord
 from dcur_ros.launch.nodes import STUDENT
 from dcur_ros.launch.training import execute_learn
-from dcur_ros.results.cohort_resume import load_cohort_checkpoint
+from dcur_ros.results.student_checkpoint import load_student_checkpoint
 from dcur_ros.run import LEARN_ALGOS, LearnCohort, LearnRun
 from dcur_ros.transitions import EvaluationResult
 
@@ -124,7 +124,7 @@ def _learn_cohort(node: StudentNode, stop: StopFlag) -> int:
             f"{record.test_return_mean:.1f}")
 
     # A resumed cohort continues COHORT/checkpoint (its members' simulators were restored from it).
-    loaded = load_cohort_checkpoint(cohort.out, cohort.members) if cohort.resume else None
+    loaded = load_student_checkpoint(cohort.out, cohort.members) if cohort.resume else None
     if loaded is not None:
         for m, test_env in enumerate(test_envs):
             if not isinstance(test_env, SimulatorClient):
@@ -167,7 +167,7 @@ def _learn(stop: StopFlag) -> int:
             )
 
         # A resumed student continues OUT/checkpoint, a cohort of one's (its simulator was restored from it).
-        loaded = load_cohort_checkpoint(run.out, [run]) if run.resume else None
+        loaded = load_student_checkpoint(run.out, [run]) if run.resume else None
         if loaded is not None and not isinstance(test_env, SimulatorClient):
             restore_simulator(test_env, loaded.loop.test_envs[0], "test environment")
         execute_learn(run, feed, online_env, test_env, on_epoch=on_epoch, resume=loaded)

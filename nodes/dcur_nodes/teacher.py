@@ -38,7 +38,7 @@ from dcur_nodes.transport.clients import (
 )
 from dcur_nodes.transport.flow import LoggerWindow, RetainedPublisher
 from dcur_ros.errors import DcurError
-from dcur_ros.evaluation import EpochRecord
+from dcur_ros.evaluation.episodes import EpochRecord
 from dcur_ros.launch.nodes import TEACHER
 from dcur_ros.launch.training import execute_teach
 from dcur_ros.run import TEACH_ALGOS, TeachRun

@@ -21,7 +21,7 @@ What the members' directories keep is their run files: on resuming, each member'
 progress.csv and test_returns.csv keep the rows up to the checkpoint's epoch
 (`reopen_runlog`, through `dcur_ros.launch.training.epoch_logger`) and continue.
 
-`load_cohort_checkpoint(out, members)` reads the checkpoint and refuses, in one line, one
+`load_student_checkpoint(out, members)` reads the checkpoint and refuses, in one line, one
 written by other students (other members, other settings) or in an older format.
 `checkpoint_matches` tells the sweep the same without loading the networks (the checkpoint's
 header, its tensors left on disk), so that an interrupted cohort is continued only by that
@@ -149,7 +149,7 @@ def clear_checkpoint(out: Path) -> None:
         stale.unlink()
 
 
-class CohortCheckpointer:
+class StudentCheckpointer:
     """The `checkpoint` callback of `run_students`, writing OUT/checkpoint for `members` (one: a single run).
 
     `start` is the checkpoint the run resumed from (its buffer rows are on disk already);
@@ -189,7 +189,7 @@ class CohortCheckpointer:
         self.saved.append(int(state.epoch))
 
 
-def load_cohort_checkpoint(out: Path, members: Sequence[LearnRun]) -> Loaded | None:
+def load_student_checkpoint(out: Path, members: Sequence[LearnRun]) -> Loaded | None:
     """The checkpoint of `members` (one: a single run) in OUT/checkpoint (None when there is none).
 
     DcurError (one line) when it is unreadable, not a students', of an older format, or other students'.

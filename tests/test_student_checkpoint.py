@@ -1,7 +1,7 @@
 """Cohorts that resume: SIGKILL mid-run, `--resume`, and every member equals an uninterrupted cohort's.
 
 A cohort checkpoints every member at once to COHORT/checkpoint
-(`dcur_ros.results.cohort_resume`). These tests kill a cohort's process with SIGKILL at
+(`dcur_ros.results.student_checkpoint`). These tests kill a cohort's process with SIGKILL at
 epoch 2 or 3 of 4 and resume it: each member's progress.csv (wall times aside),
 test_returns.csv and policy.pt (weights and optimizer moments) equal those of the same
 cohort run without interruption, offline and with online steps (the members' own
@@ -32,7 +32,7 @@ import torch
 from dcur_ros.cli import main
 from dcur_ros.launch import execute
 from dcur_ros.launch.cohort import write_cohort_file
-from dcur_ros.results import cohort_resume
+from dcur_ros.results import student_checkpoint
 from dcur_ros.results.policy_file import POLICY_FILE
 from dcur_ros.results.resume import checkpoint_path, save_atomically
 from dcur_ros.results.runlog import read_progress
@@ -59,7 +59,7 @@ ONLINE = ["--curriculum", "scale:c=1.0", "--seeds", "90-91", "--online", "10", "
 
 @pytest.fixture(scope="module")
 def bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("cohort_resume") / "teacher"
+    out = tmp_path_factory.mktemp("student_checkpoint") / "teacher"
     assert main([*TEACH, "--out", str(out)]) == 0
     return out
 
@@ -178,7 +178,7 @@ def test_bad_input_is_a_one_line_error_and_a_complete_cohort_restores_its_polici
     shutil.copytree(offline_reference / "checkpoint", other.out / "checkpoint")
     _one_line_error(["learn", "--resume", str(other.out)], "is the checkpoint of another cohort: its members "
                     "are all_s90, scale_c1.1_s90, this cohort's all_s91, scale_c1.1_s91")
-    assert not cohort_resume.checkpoint_matches(other)
+    assert not student_checkpoint.checkpoint_matches(other)
     # The same members with another hyperparameter.
     changed = json.loads((other.out / "cohort.json").read_text())
     for index, member in enumerate(changed["members"]):
@@ -191,7 +191,7 @@ def test_bad_input_is_a_one_line_error_and_a_complete_cohort_restores_its_polici
     state = checkpoint_path(other.out)
     save_atomically(state, {**torch.load(state, weights_only=False), "format": 1, "kind": "cohort"})
     _one_line_error(["learn", "--resume", str(other.out)], "was written by an older checkpoint format")
-    assert not cohort_resume.checkpoint_matches(LearnCohort.from_dict(changed), other.out)
+    assert not student_checkpoint.checkpoint_matches(LearnCohort.from_dict(changed), other.out)
 
     # A cohort over ROS checkpoints as in-process: its student node is told how often.
     ros = other.replace(ros=True, namespace="", out=tmp_path / "ros",
@@ -202,8 +202,8 @@ def test_bad_input_is_a_one_line_error_and_a_complete_cohort_restores_its_polici
                               epochs=EPOCHS, overrides=["steps_per_epoch=400", "update_after=200",
                                                         "hidden_sizes=32,32", "num_test_episodes=2"],
                               ros=True, tensorboard=False)
-    assert cohort_resume.checkpoint_matches(twin, offline_reference)
-    assert not cohort_resume.checkpoint_matches(ros, offline_reference)
+    assert student_checkpoint.checkpoint_matches(twin, offline_reference)
+    assert not student_checkpoint.checkpoint_matches(ros, offline_reference)
     printed = run_dcur(["learn", "--bag", str(bag), "--epochs", "4", *OFFLINE, "--checkpoint-every", "2",
                         "--out", str(tmp_path / "r"), "--print-nodes"])
     assert printed.returncode == 0, printed.stderr
@@ -242,7 +242,7 @@ def test_sac_and_bcq_cohorts_resume_exactly(bag, tmp_path, monkeypatch, algo, on
     class Stopped(Exception):
         pass
 
-    write = cohort_resume.CohortCheckpointer.__call__
+    write = student_checkpoint.StudentCheckpointer.__call__
 
     def stop_at_epoch_3(self, state):
         if state.epoch == 3:
@@ -250,10 +250,10 @@ def test_sac_and_bcq_cohorts_resume_exactly(bag, tmp_path, monkeypatch, algo, on
         write(self, state)
 
     stopped = cohort(tmp_path / "stopped")
-    monkeypatch.setattr(cohort_resume.CohortCheckpointer, "__call__", stop_at_epoch_3)
+    monkeypatch.setattr(student_checkpoint.StudentCheckpointer, "__call__", stop_at_epoch_3)
     with pytest.raises(Stopped):
         execute(stopped, show_progress=False)
-    monkeypatch.setattr(cohort_resume.CohortCheckpointer, "__call__", write)
+    monkeypatch.setattr(student_checkpoint.StudentCheckpointer, "__call__", write)
     assert {len(read_progress(m.out)) for m in stopped.members} == {3}
     assert execute(stopped.replace(resume=True), show_progress=False) == 0
     for a, b in zip(reference.members, stopped.members, strict=True):
@@ -299,7 +299,7 @@ def test_a_ros_cohort_killed_after_epoch_2_resumes_over_ros_to_the_same_result(b
                 with contextlib.suppress(ProcessLookupError):
                     os.kill(pid, signal.SIGKILL)
     assert len(nodes) == 4  # player, two simulators, student
-    assert cohort_resume.checkpoint_epoch(out) == 2
+    assert student_checkpoint.checkpoint_epoch(out) == 2
     assert {len(read_progress(m)) for m in _members(out)} <= {2, 3}
     assert sorted(p.name for p in (out / "checkpoint").iterdir()) == ["buffer_m0.f32", "buffer_m1.f32",
                                                                        "state.pt"]

@@ -187,7 +187,7 @@ class Evaluator(Generic[Result]):
 def test_episodes(episodes: int, max_ep_len: int, epoch: int, env_steps: int, gradient_steps: int,
                   start_time: float) -> Job:
     """The job of an epoch's test episodes: `evaluate` with the epoch's counters fixed now."""
-    from dcur_ros.evaluation import evaluate
+    from dcur_ros.evaluation.episodes import evaluate
 
     def job(policy: Agent, test_env: CountingEnv) -> Any:
         return evaluate(policy, test_env, episodes, max_ep_len, epoch=epoch, env_steps=env_steps,

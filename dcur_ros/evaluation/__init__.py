@@ -1,0 +1,1 @@
+"""Test episodes: the one routine, the per-epoch record, and where they run (inline or beside training)."""
