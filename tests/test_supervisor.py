@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from dcur_ros.errors import NodeDied
 from dcur_ros.launch.supervisor import NodeSpec, Supervisor
+from tests.helpers.project import ROOT
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -55,3 +58,18 @@ def test_services_get_localhost_discovery(tmp_path, monkeypatch):
     code = f"import os; open({str(out)!r}, 'w').write(os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'])"
     Supervisor([NodeSpec("main", python(code), main=True)], domain_id=42).run()
     assert out.read_text() == "LOCALHOST"
+
+
+@pytest.mark.skipif(not Path("/proc/self/autogroup").exists(), reason="no autogroup scheduling here")
+def test_a_niced_supervisor_starts_nodes_whose_session_keeps_its_niceness(tmp_path):
+    """Each node runs in a session of its own, so in an autogroup of its own; the group must
+    carry the niceness too, or `nice -n 19` would not lower the node against other sessions."""
+    out = tmp_path / "autogroup.txt"
+    node = python(f"import pathlib; pathlib.Path({str(out)!r}).write_text("
+                  "pathlib.Path('/proc/self/autogroup').read_text())")
+    parent = ("import sys; from dcur_ros.launch.supervisor import NodeSpec, Supervisor; "
+              f"Supervisor([NodeSpec('main', {node!r}, main=True)]).run()")
+    subprocess.run(["nice", "-n", "7", sys.executable, "-c", parent], check=True, timeout=30, cwd=ROOT)
+    own_group = Path("/proc/self/autogroup").read_text().split()[0]
+    group, _, niceness = out.read_text().split()
+    assert group != own_group and niceness == "7"

@@ -11,6 +11,7 @@ import os
 import signal
 import sys
 from collections.abc import Mapping
+from pathlib import Path
 
 LOCALHOST_DEFAULTS = {
     "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
@@ -49,3 +50,27 @@ def die_with_parent() -> None:
 
         with contextlib.suppress(OSError, AttributeError):
             ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
+
+
+AUTOGROUP = Path("/proc/self/autogroup")
+
+
+def keep_niceness() -> None:
+    """In a child before exec, in its own session: lower its autogroup to the child's niceness.
+
+    With Linux's autogroup scheduling (`kernel.sched_autogroup_enabled`, on by default on many
+    distributions) every session is a scheduling group, the groups share the CPU equally, and a
+    nice value counts only inside its group. A run started with `nice -n 19 dcur sweep ...`
+    gives each worker and node a session of its own, and each would get a full share again,
+    as much as the user's interactive work. Setting the group's nice value keeps it low.
+    """
+    niceness = os.nice(0)
+    if niceness > 0:
+        with contextlib.suppress(OSError):
+            AUTOGROUP.write_text(str(niceness))
+
+
+def prepare_child_session() -> None:
+    """What every process dcur-ros starts in a new session runs before exec."""
+    die_with_parent()
+    keep_niceness()

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from dcur_ros.errors import DcurError, NodeDied
-from dcur_ros.launch.environment import die_with_parent, ros_environment
+from dcur_ros.launch.environment import prepare_child_session, ros_environment
 
 STOP_GRACE_S = 10.0
 """Seconds a node has after SIGINT to close cleanly (a logger flushes and closes its bag) before SIGKILL.
@@ -92,7 +92,7 @@ class Supervisor:
                 stdout=stdout,
                 stderr=subprocess.STDOUT if stdout is not None else None,
                 start_new_session=True,
-                preexec_fn=die_with_parent,
+                preexec_fn=prepare_child_session,
             )
 
     def run(self, on_poll: Callable[[], None] | None = None) -> None:

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 from dcur_ros.errors import DcurError
-from dcur_ros.launch.environment import die_with_parent, ros_environment
+from dcur_ros.launch.environment import prepare_child_session, ros_environment
 from dcur_ros.launch.supervisor import STOP_GRACE_S
 from dcur_ros.launch.sweep_plan import resumable
 from dcur_ros.launch.worker import write_status
@@ -50,7 +50,7 @@ def start_worker(run_file: Path, log: Path, run_dir: Path,
         return subprocess.Popen([sys.executable, "-m", "dcur_ros.launch.worker", str(run_file),
                                  *(["--resume"] if resume else [])],
                                 stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                env=env, start_new_session=True, preexec_fn=die_with_parent)
+                                env=env, start_new_session=True, preexec_fn=prepare_child_session)
 
 
 def _resumable_cohort(run_file: Path, cohort_dir: Path) -> bool:
