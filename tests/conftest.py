@@ -9,6 +9,11 @@ from pathlib import Path
 
 import pytest
 
+# Before torch is first imported, here and in every process the tests start (they inherit it):
+# pytest -n 3 on 2 cores leaves no core for torch's intra-op threads, whose spin-waiting only
+# burns CPU that the other workers need. The runs themselves set 1 thread (train.torch_threads).
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 from dcur_ros.launch.environment import ros_environment
 from tests.helpers.proctools import ProcessGroup
 from tests.helpers.project import ROOT
