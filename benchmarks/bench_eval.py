@@ -19,7 +19,7 @@ from benchkit import print_table_row
 from dcur_ros.algos import make_agent
 from dcur_ros.config import build_config
 from dcur_ros.evaluation.scheduler import usable_cores
-from dcur_ros.launch.inprocess import make_envs
+from dcur_ros.sim import make_envs
 from dcur_ros.teach import run_teacher
 
 MEASURES = "a teacher's wall time with test episodes concurrent / inline"

@@ -28,7 +28,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from fractions import Fraction
 
-from dcur_ros.errors import CurriculumError
+from dcur_ros.errors import CurriculumError, DcurError
 
 KINDS = ("add", "scale", "all")
 _KEYS = {"add": ("p", "f"), "scale": ("c",), "all": ()}
@@ -239,3 +239,10 @@ class CurriculumSchedule:
         if t_end <= self.start_step:
             return self.window_at(self.start_step)[1]
         return self.window_at(t_end - 1)[1]
+
+
+def online_interval(online_percent: float) -> int:
+    """Gradient updates per online step for X% online (paper: one step every 100 / X updates)."""
+    if not 0 < online_percent <= 100:
+        raise DcurError(f"online percentage must be in (0, 100], got {online_percent}")
+    return max(1, round(100.0 / online_percent))

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dcur_ros.curriculum import Curriculum
+from dcur_ros.curriculum import Curriculum, online_interval
 from dcur_ros.errors import DcurError
 from dcur_ros.grid import curriculum_slug, parse_seeds
 from dcur_ros.run import LEARN_ALGOS, SWEEP_LABEL, TEACH_ALGOS, LearnRun, Run, TeachRun
@@ -64,8 +64,6 @@ class PlannedRun:
             return train.epochs * train.steps_per_epoch
         if not self.run.online_percent:
             return 0
-        from dcur_ros.learn import online_interval  # learn imports torch; planning a sweep need not
-
         return -(-self.gradient_steps // online_interval(self.run.online_percent))
 
 

@@ -41,7 +41,7 @@ from dcur_ros.algos.numerics import use_run_numerics
 from dcur_ros.buffers import ReplayBuffer, TeacherData
 from dcur_ros.cohort.data import CohortData, CohortSampler
 from dcur_ros.config import TrainConfig
-from dcur_ros.curriculum import CurriculumSchedule
+from dcur_ros.curriculum import CurriculumSchedule, online_interval
 from dcur_ros.envstate import CountingEnv, EnvState
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation.episodes import (
@@ -95,13 +95,6 @@ class InProcessStudentData:
 
     def window(self, t: int) -> tuple[int, int]:
         return self.schedule.window_at(t)
-
-
-def online_interval(online_percent: float) -> int:
-    """Gradient updates per online step for X% online (paper: one step every 100 / X updates)."""
-    if not 0 < online_percent <= 100:
-        raise DcurError(f"online percentage must be in (0, 100], got {online_percent}")
-    return max(1, round(100.0 / online_percent))
 
 
 def check_teacher_data(teacher: TeacherData, spec: EnvSpec) -> None:

@@ -21,7 +21,7 @@ from typing import Any, ClassVar, Self
 
 from dcur_ros.bag.writer import check_compression, check_max_bag_size
 from dcur_ros.config import RunConfig, TrainConfig, build_config, config_from_document, to_dict
-from dcur_ros.curriculum import Curriculum
+from dcur_ros.curriculum import Curriculum, online_interval
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation.scheduler import check_evaluation_mode, student_evaluation_mode
 from dcur_ros.grid import member_name
@@ -336,9 +336,6 @@ class LearnRun(_RunCommon):
     """Free-form labels recorded at the top level of config.json (a sweep's, say)."""
 
     def __post_init__(self) -> None:
-        # learn imports torch; a run description stays torch-free (the CLI and the sweep planner load it).
-        from dcur_ros.learn import online_interval
-
         object.__setattr__(self, "out", _check_out(self.out))
         _check_checkpoint_every(self.checkpoint_every)
         _check_intruders(self.intruders, self.ros)

@@ -144,3 +144,15 @@ class Simulator:
 
     def close(self) -> None:
         self.env.close()
+
+
+def make_envs(env_id: str, seed: int, max_ep_len: int) -> tuple[Simulator, Simulator]:
+    """Training env (seed) and test env (seed + EVAL_SEED_OFFSET), capped at max_ep_len steps."""
+    env = Simulator(env_id, seed)
+    limit = None
+    if max_ep_len < env.spec.max_episode_steps:
+        # A shorter cap becomes the env's own time limit, so the bag marks it as truncation.
+        env.close()
+        limit = max_ep_len
+        env = Simulator(env_id, seed, max_episode_steps=limit)
+    return env, Simulator(env_id, seed + EVAL_SEED_OFFSET, max_episode_steps=limit)

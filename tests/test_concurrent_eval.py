@@ -23,10 +23,11 @@ import torch
 from dcur_ros.bag import load_teacher_bag
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation.scheduler import Evaluator, resolve_evaluation_mode
-from dcur_ros.launch.inprocess import learn_in_process, make_envs, teach_in_process
+from dcur_ros.launch.inprocess import learn_in_process, teach_in_process
 from dcur_ros.results.policy_file import POLICY_FILE
 from dcur_ros.results.runlog import read_progress, read_test_returns
 from dcur_ros.run import LearnRun, TeachRun
+from dcur_ros.sim import make_envs
 from tests.helpers.csvtools import without_wall_time
 
 pytestmark = pytest.mark.timeout(300)

@@ -31,7 +31,7 @@ import torch
 
 from dcur_ros.cli import main
 from dcur_ros.launch import execute
-from dcur_ros.launch.cohort import write_cohort_file
+from dcur_ros.launch.resuming import write_cohort_file
 from dcur_ros.results import student_checkpoint
 from dcur_ros.results.policy_file import POLICY_FILE
 from dcur_ros.results.resume import checkpoint_path, save_atomically

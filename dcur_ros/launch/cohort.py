@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import json
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -36,25 +35,23 @@ from dcur_ros.curriculum import CurriculumSchedule
 from dcur_ros.envstate import restore_simulator
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation.episodes import EpochRecord
+from dcur_ros.launch.resuming import (
+    prepare_cohort_dirs,
+    resume_cohort_checkpoint,
+    save_missing_policies,
+    write_cohort_file,
+)
 from dcur_ros.launch.training import bag_provenance, epoch_logger
 from dcur_ros.learn import check_teacher_data, run_students
-from dcur_ros.results.policy_file import POLICY_FILE, save_policy
+from dcur_ros.results.policy_file import save_member_policies
 from dcur_ros.results.resume import covers_all_epochs
 from dcur_ros.results.student_checkpoint import (
-    COHORT_FILE,
     StudentCheckpointer,
-    clear_checkpoint,
-    load_student_checkpoint,
 )
-from dcur_ros.run import LearnCohort, prepare_out_dir
-from dcur_ros.transitions import EnvPort, EnvSpec, EvaluationResult
+from dcur_ros.run import LearnCohort
+from dcur_ros.transitions import EnvPort, EvaluationResult
 
 OnMemberEpoch = Callable[[int, EpochRecord, EvaluationResult], None]
-
-
-def write_cohort_file(cohort: LearnCohort) -> None:
-    cohort.out.mkdir(parents=True, exist_ok=True)
-    (cohort.out / COHORT_FILE).write_text(json.dumps(cohort.to_dict(), indent=2) + "\n")
 
 
 def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort] | None,
@@ -100,43 +97,14 @@ def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort
                              on_epoch=log_epoch, checkpoint=checkpointer,
                              checkpoint_every=cohort.checkpoint_every,
                              resume=None if resume is None else resume.loop)
-    save_policies(cohort, agent, spec)
+    save_member_policies(cohort.members, agent, spec)
     return records
-
-
-def save_policies(cohort: LearnCohort, agent: Any, spec: EnvSpec) -> None:
-    """Member m's final policy to its policy.pt."""
-    for m, member in enumerate(cohort.members):
-        save_policy(member.out / POLICY_FILE, agent, m, member.config, spec)
-
-
-def prepare_cohort_dirs(cohort: LearnCohort, overwrite: bool = False) -> None:
-    """Refuse to write over the cohort's or a member's directory with files, unless `overwrite`.
-
-    A cohort starting afresh also removes any checkpoint an earlier cohort left in its directory.
-    """
-    overwrite = overwrite or cohort.overwrite
-    prepare_out_dir(cohort.out, overwrite)
-    for member in cohort.members:
-        if not member.out.resolve().is_relative_to(cohort.out.resolve()):
-            prepare_out_dir(member.out, overwrite or member.overwrite)
-    clear_checkpoint(cohort.out)
-
-
-def resume_cohort_checkpoint(cohort: LearnCohort) -> Any:
-    """The checkpoint a cohort with `resume` continues from (None: none yet, start again)."""
-    from dcur_ros.launch.inprocess import announce_resume  # gymnasium: not for the ROS student node
-
-    if not cohort.resume:
-        return None
-    loaded = load_student_checkpoint(cohort.out, cohort.members)
-    announce_resume("dcur learn", "cohort", cohort.out, loaded, cohort.members[0].config.train.epochs)
-    return loaded
 
 
 def cohort_in_process(cohort: LearnCohort, show_progress: bool = True) -> None:
     """Run `cohort` in this process: the bag loaded once, two gymnasium envs per member."""
-    from dcur_ros.launch.inprocess import make_envs, progress_bar  # gymnasium: not for the ROS student node
+    from dcur_ros.launch.inprocess import progress_bar  # gymnasium: not for the ROS student node
+    from dcur_ros.sim import make_envs
 
     if cohort.ros:
         cohort = cohort.replace(ros=False, namespace="")
@@ -182,23 +150,3 @@ def cohort_in_process(cohort: LearnCohort, show_progress: bool = True) -> None:
         for env, test_env in envs:
             env.close()
             test_env.close()
-
-
-def save_missing_policies(cohort: LearnCohort, loaded: Any, env_id: str) -> None:
-    """A cohort whose last epoch is checkpointed: write the members' policy.pt if a kill prevented it.
-
-    The final checkpoint is written just before the policies, so it holds exactly the agents
-    they would have held.
-    """
-    from dcur_ros.launch.inprocess import make_envs  # gymnasium: not for the ROS student node
-
-    if all((member.out / POLICY_FILE).exists() for member in cohort.members):
-        return
-    first = cohort.members[0]
-    env, test_env = make_envs(env_id, first.seed, first.config.train.max_ep_len)  # the spec trained on
-    spec = test_env.spec
-    env.close()
-    test_env.close()
-    agent = make_agent(first.algo, spec, first.config.algo, cohort.seeds)
-    agent.load_state_dict(loaded.agent_state)
-    save_policies(cohort, agent, spec)

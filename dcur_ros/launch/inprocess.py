@@ -16,7 +16,6 @@ import contextlib
 from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
-from dcur_ros.algos import make_agent
 from dcur_ros.bag.reader import load_teacher_bag
 from dcur_ros.bag.writer import BagWriter
 from dcur_ros.buffers import TeacherData
@@ -24,30 +23,16 @@ from dcur_ros.curriculum import CurriculumSchedule
 from dcur_ros.envstate import restore_simulator
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation.episodes import EpochRecord
+from dcur_ros.launch.resuming import finish_complete_run, is_complete, resume_checkpoint
 from dcur_ros.launch.training import execute_learn, execute_teach
 from dcur_ros.learn import InProcessStudentData, check_teacher_data
 from dcur_ros.provenance import teacher_provenance
-from dcur_ros.results.policy_file import POLICY_FILE, save_policy
-from dcur_ros.results.resume import covers_all_epochs, load_teacher_checkpoint, prepare_bag
-from dcur_ros.results.runlog import read_config
-from dcur_ros.results.student_checkpoint import load_student_checkpoint
+from dcur_ros.results.resume import prepare_bag
 from dcur_ros.run import LearnRun, TeachRun, prepare_out_dir
-from dcur_ros.sim import EVAL_SEED_OFFSET, Simulator
+from dcur_ros.sim import make_envs
 from dcur_ros.transitions import EvaluationResult
 
 RunT = TypeVar("RunT", TeachRun, LearnRun)
-
-
-def make_envs(env_id: str, seed: int, max_ep_len: int) -> tuple[Simulator, Simulator]:
-    """Training env (seed) and test env (seed + EVAL_SEED_OFFSET), capped at max_ep_len steps."""
-    env = Simulator(env_id, seed)
-    limit = None
-    if max_ep_len < env.spec.max_episode_steps:
-        # A shorter cap becomes the env's own time limit, so the bag marks it as truncation.
-        env.close()
-        limit = max_ep_len
-        env = Simulator(env_id, seed, max_episode_steps=limit)
-    return env, Simulator(env_id, seed + EVAL_SEED_OFFSET, max_episode_steps=limit)
 
 
 @contextlib.contextmanager
@@ -66,56 +51,6 @@ def progress_bar(epochs: int, desc: str, show: bool = True,
         yield update
     finally:
         bar.close()
-
-
-def resume_checkpoint(run: TeachRun | LearnRun) -> Any:
-    """The checkpoint a run with `resume` continues from (None: none yet, start again)."""
-    if not run.resume:
-        return None
-    # A single student's checkpoint is a cohort of one's.
-    loaded = load_teacher_checkpoint(run.out) if isinstance(run, TeachRun) \
-        else load_student_checkpoint(run.out, [run])
-    announce_resume(f"dcur {run.command}", "run", run.out, loaded, run.config.train.epochs)
-    return loaded
-
-
-def announce_resume(command: str, what: str, out: Any, loaded: Any, epochs: int) -> None:
-    """Say what resuming `what` (a run, a cohort) in `out` from checkpoint `loaded` (or none) does."""
-    if loaded is None:
-        print(f"{command}: no checkpoint in {out}; starting the {what} again", flush=True)
-    elif covers_all_epochs(loaded, epochs):
-        print(f"{command}: {out} is complete ({loaded.epoch} epochs); nothing to resume", flush=True)
-    else:
-        print(f"{command}: resuming {out} after epoch {loaded.epoch}", flush=True)
-
-
-def is_complete(run: TeachRun | LearnRun, loaded: Any) -> bool:
-    """Whether the checkpoint is the run's last epoch (a resume has nothing left to do but
-    `finish_complete_run`)."""
-    return covers_all_epochs(loaded, run.config.train.epochs)
-
-
-def finish_complete_run(run: TeachRun | LearnRun, loaded: Any) -> None:
-    """Redo what follows a run's last checkpoint: a teacher's bag closed, and policy.pt written.
-
-    The bag is recovered and cut back to the checkpoint (a closed bag that ends there is
-    left as it is). policy.pt, when missing, comes from the checkpoint's agent: the last
-    checkpoint is written just before it, with the very agent it would have held.
-    """
-    if isinstance(run, TeachRun):
-        prepare_bag(run.bag_path, loaded)
-    policy = run.out / POLICY_FILE
-    if policy.exists():
-        return
-    env_id = run.env_id or str(read_config(run.out).get("env_id") or "")
-    env, test_env = make_envs(env_id, run.seed, run.config.train.max_ep_len)  # the spec trained on
-    spec = env.spec
-    env.close()
-    test_env.close()
-    agent = make_agent(run.algo, spec, run.config.algo, [run.seed])
-    agent.load_state_dict(loaded.agent_state)
-    save_policy(policy, agent, 0, run.config, spec)
-    print(f"dcur {run.command}: wrote {policy} from the last checkpoint", flush=True)
 
 
 def _begin(run: RunT) -> tuple[RunT, Any] | None:

@@ -25,6 +25,15 @@ from dcur_ros.cohort.schedule import curricula_spec
 from dcur_ros.errors import DcurError, NodeDied
 from dcur_ros.launch.launch_file import write_launch_file
 from dcur_ros.launch.nodes import hyperparameter_values, node_command, write_parameters_file
+from dcur_ros.launch.resuming import (
+    finish_complete_run,
+    is_complete,
+    prepare_cohort_dirs,
+    resume_checkpoint,
+    resume_cohort_checkpoint,
+    save_missing_policies,
+    write_cohort_file,
+)
 from dcur_ros.launch.supervisor import NodeSpec, Supervisor
 from dcur_ros.provenance import teacher_provenance
 from dcur_ros.results.resume import covers_all_epochs, prepare_bag, write_restore_file
@@ -192,9 +201,6 @@ def show_planned_nodes(nodes: list[NodeSpec], print_nodes: bool, write_launch: P
 
 def teach_over_ros(run: TeachRun, print_nodes: bool = False, write_launch: Path | None = None) -> int:
     """Simulator, teacher and logger as three processes; the bag goes to OUT/bag."""
-    # Imported here: the in-process launcher brings torch, which describing the nodes does not need.
-    from dcur_ros.launch.inprocess import finish_complete_run, is_complete, resume_checkpoint
-
     planning = print_nodes or write_launch is not None
     restore = None
     loaded = None if planning else resume_checkpoint(run)
@@ -238,8 +244,6 @@ def _print_teach_summary(run: TeachRun, watcher: ProgressWatcher) -> None:
 
 def learn_over_ros(run: LearnRun, print_nodes: bool = False, write_launch: Path | None = None) -> int:
     """Player, student and the student's own simulator as separate processes."""
-    from dcur_ros.launch.inprocess import finish_complete_run, is_complete, resume_checkpoint  # torch
-
     planning = print_nodes or write_launch is not None
     loaded = None if planning else resume_checkpoint(run)
     if is_complete(run, loaded):
@@ -323,14 +327,6 @@ def cohort_over_ros(cohort: LearnCohort, print_nodes: bool = False, write_launch
     and each member's CSVs keep their rows up to the checkpoint's epoch. Without a
     checkpoint the cohort starts again from the beginning.
     """
-    # Imported here: the in-process cohort launcher brings torch, which describing the nodes does not need.
-    from dcur_ros.launch.cohort import (
-        prepare_cohort_dirs,
-        resume_cohort_checkpoint,
-        save_missing_policies,
-        write_cohort_file,
-    )
-
     planning = print_nodes or write_launch is not None
     loaded = None if planning else resume_cohort_checkpoint(cohort)
     if loaded is None and not planning:

@@ -10,8 +10,9 @@ one observation at a time), the spec and the run config, without any other file.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -20,6 +21,9 @@ from dcur_ros.algos import Agent, make_agent
 from dcur_ros.config import RunConfig, config_from_values, to_dict
 from dcur_ros.errors import DcurError
 from dcur_ros.transitions import EnvSpec
+
+if TYPE_CHECKING:
+    from dcur_ros.run import LearnRun
 
 POLICY_FILE = "policy.pt"
 POLICY_FORMAT = "dcur-policy-2"
@@ -58,6 +62,12 @@ def save_policy(path: Path, agent: Agent, member: int, cfg: RunConfig, spec: Env
         "state_dict": agent.member_state_dict(member),
     }, path)
     return path
+
+
+def save_member_policies(members: Sequence[LearnRun], agent: Agent, spec: EnvSpec) -> None:
+    """Each member's final policy to its own policy.pt (member m of `agent` is `members[m]`)."""
+    for m, member in enumerate(members):
+        save_policy(member.out / POLICY_FILE, agent, m, member.config, spec)
 
 
 def load_policy(path: Path) -> tuple[Policy, EnvSpec, dict[str, Any]]:

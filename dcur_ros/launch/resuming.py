@@ -1,0 +1,120 @@
+"""Where a run or a cohort starts: fresh directories, or its checkpoint loaded (the one place),
+what resuming does said, and a complete run's last steps redone.
+
+Torch-free until a checkpoint is there to load: the launcher of a run over ROS only
+supervises its nodes and should not pay for torch in a process that never computes.
+"""
+
+from __future__ import annotations
+
+import json
+
+from dcur_ros.results.resume import Loaded, covers_all_epochs, load_teacher_checkpoint, prepare_bag
+from dcur_ros.results.runlog import read_config
+from dcur_ros.results.student_checkpoint import COHORT_FILE, clear_checkpoint, load_student_checkpoint
+from dcur_ros.run import LearnCohort, LearnRun, TeachRun, prepare_out_dir
+
+
+def resume_checkpoint(run: TeachRun | LearnRun) -> Loaded | None:
+    """The checkpoint a run with `resume` continues from (None: none yet, start again)."""
+    if not run.resume:
+        return None
+    # A single student's checkpoint is a cohort of one's.
+    loaded = load_teacher_checkpoint(run.out) if isinstance(run, TeachRun) \
+        else load_student_checkpoint(run.out, [run])
+    announce_resume(f"dcur {run.command}", "run", run.out, loaded, run.config.train.epochs)
+    return loaded
+
+
+def resume_cohort_checkpoint(cohort: LearnCohort) -> Loaded | None:
+    """The checkpoint a cohort with `resume` continues from (None: none yet, start again)."""
+    if not cohort.resume:
+        return None
+    loaded = load_student_checkpoint(cohort.out, cohort.members)
+    announce_resume("dcur learn", "cohort", cohort.out, loaded, cohort.members[0].config.train.epochs)
+    return loaded
+
+
+def prepare_cohort_dirs(cohort: LearnCohort, overwrite: bool = False) -> None:
+    """Refuse to write over the cohort's or a member's directory with files, unless `overwrite`.
+
+    A cohort starting afresh also removes any checkpoint an earlier cohort left in its directory.
+    """
+    overwrite = overwrite or cohort.overwrite
+    prepare_out_dir(cohort.out, overwrite)
+    for member in cohort.members:
+        if not member.out.resolve().is_relative_to(cohort.out.resolve()):
+            prepare_out_dir(member.out, overwrite or member.overwrite)
+    clear_checkpoint(cohort.out)
+
+
+def write_cohort_file(cohort: LearnCohort) -> None:
+    cohort.out.mkdir(parents=True, exist_ok=True)
+    (cohort.out / COHORT_FILE).write_text(json.dumps(cohort.to_dict(), indent=2) + "\n")
+
+
+def announce_resume(command: str, what: str, out: object, loaded: Loaded | None, epochs: int) -> None:
+    """Say what resuming `what` (a run, a cohort) in `out` from checkpoint `loaded` (or none) does."""
+    if loaded is None:
+        print(f"{command}: no checkpoint in {out}; starting the {what} again", flush=True)
+    elif covers_all_epochs(loaded, epochs):
+        print(f"{command}: {out} is complete ({loaded.epoch} epochs); nothing to resume", flush=True)
+    else:
+        print(f"{command}: resuming {out} after epoch {loaded.epoch}", flush=True)
+
+
+def is_complete(run: TeachRun | LearnRun, loaded: Loaded | None) -> bool:
+    """Whether the checkpoint is the run's last epoch (a resume has nothing left to do but
+    `finish_complete_run`)."""
+    return covers_all_epochs(loaded, run.config.train.epochs)
+
+
+def finish_complete_run(run: TeachRun | LearnRun, loaded: Loaded) -> None:
+    """Redo what follows a run's last checkpoint: a teacher's bag closed, and policy.pt written.
+
+    The bag is recovered and cut back to the checkpoint (a closed bag that ends there is
+    left as it is). policy.pt, when missing, comes from the checkpoint's agent: the last
+    checkpoint is written just before it, with the very agent it would have held.
+    """
+    # torch and gymnasium, only for a complete run (module docstring).
+    from dcur_ros.algos import make_agent
+    from dcur_ros.results.policy_file import POLICY_FILE, save_policy
+    from dcur_ros.sim import make_envs
+
+    if isinstance(run, TeachRun):
+        prepare_bag(run.bag_path, loaded)
+    policy = run.out / POLICY_FILE
+    if policy.exists():
+        return
+    env_id = run.env_id or str(read_config(run.out).get("env_id") or "")
+    env, test_env = make_envs(env_id, run.seed, run.config.train.max_ep_len)  # the spec trained on
+    spec = env.spec
+    env.close()
+    test_env.close()
+    agent = make_agent(run.algo, spec, run.config.algo, [run.seed])
+    agent.load_state_dict(loaded.agent_state)
+    save_policy(policy, agent, 0, run.config, spec)
+    print(f"dcur {run.command}: wrote {policy} from the last checkpoint", flush=True)
+
+
+def save_missing_policies(cohort: LearnCohort, loaded: Loaded, env_id: str) -> None:
+    """A cohort whose last epoch is checkpointed: write the members' policy.pt if a kill prevented it.
+
+    The final checkpoint is written just before the policies, so it holds exactly the agents
+    they would have held.
+    """
+    # torch and gymnasium, only for a complete cohort (module docstring).
+    from dcur_ros.algos import make_agent
+    from dcur_ros.results.policy_file import POLICY_FILE, save_member_policies
+    from dcur_ros.sim import make_envs
+
+    if all((member.out / POLICY_FILE).exists() for member in cohort.members):
+        return
+    first = cohort.members[0]
+    env, test_env = make_envs(env_id, first.seed, first.config.train.max_ep_len)  # the spec trained on
+    spec = test_env.spec
+    env.close()
+    test_env.close()
+    agent = make_agent(first.algo, spec, first.config.algo, cohort.seeds)
+    agent.load_state_dict(loaded.agent_state)
+    save_member_policies(cohort.members, agent, spec)
