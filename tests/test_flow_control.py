@@ -150,6 +150,38 @@ def test_a_gap_is_seen_at_once_and_repaired_from_the_producers_window(processes,
     assert logger.returncode == 0
 
 
+def test_what_was_published_before_the_logger_matched_is_sent_again_when_it_does(processes, tmp_path):
+    """A stream's last messages, published while no reader was there, leave no gap for the logger to
+    see (as the teacher's first evaluation did when discovery was slow): the producer sends them again
+    once the logger matches."""
+    from dcur_interfaces.msg import EpisodeResult as EpisodeResultMsg
+    from dcur_interfaces.msg import Transition as TransitionMsg
+    from dcur_nodes.transport.flow import RetainedPublisher
+
+    bag = tmp_path / "bag"
+    with ros_client("early_producer") as (node, executor):
+        transitions = RetainedPublisher(node, TransitionMsg, "transitions", "transitions")
+        episodes = RetainedPublisher(node, EpisodeResultMsg, "episodes", "episodes")
+        for index in range(2):
+            transitions.publish(index, TransitionMsg(index=index, episode=0, step=index,
+                                                     observation=[0.0, 1.0], action=[0.5],
+                                                     next_observation=[1.0, 2.0], reward=1.0,
+                                                     truncated=index == 1))
+        episodes.publish(0, EpisodeResultMsg(episode=0, episode_return=2.0, length=2, first_index=0,
+                                             end_index=2, truncated=True))
+        start_logger(processes, bag)
+
+        def acknowledged() -> bool:
+            executor.spin_once(timeout_sec=0.05)
+            return transitions.acknowledged == 2 and episodes.acknowledged == 1
+        wait_for(acknowledged, 60, "the logger to acknowledge what was published before it matched")
+        assert transitions.resent == 2 and episodes.resent == 1
+    assert processes.stop("logger", signal.SIGINT) == 0
+    recorded = load_transitions(bag)
+    assert (recorded.first_index, list(recorded.step)) == (0, [0, 1])
+    assert [e.episode for e in read_episodes(bag)] == [0]
+
+
 def test_player_repairs_a_lost_batch_and_a_lost_answer(processes, tmp_path, monkeypatch):
     """The student's transport loses one batch and one window answer; the player sends them again."""
     from dcur_nodes.transport.feed import PlayerFeed

@@ -4,7 +4,9 @@ The producer side of the protocol in docs/reliability.md, "Flow control":
 
 * `RetainedPublisher` publishes a stream with sequence numbers, keeps what the logger has
   not acknowledged (at most `capacity`), and publishes it again when the logger asks
-  (`logger/resend/<stream>`) or when the publisher matches a reader anew.
+  (`logger/resend/<stream>`), when the publisher matches a reader anew, or when it matches a
+  reader after publishing to none (a volatile writer delivers nothing to a reader not yet
+  discovered, and the last messages of a stream leave no gap behind them to be asked for).
 * `LoggerWindow` holds the driver (the teacher) back: no step while W transitions or W
   episodes are unacknowledged; `wait_until` waits for a position (a checkpoint, the end).
 
@@ -58,6 +60,8 @@ class RetainedPublisher:
         self.overflowed = False
         self._acks_seen = False
         self._lost_a_reader = False
+        self._unheard_from: int | None = None
+        """The first message published while no reader was matched (None: none since the last match)."""
         self.publisher = node.create_publisher(
             msg_type, topic, LOSSLESS_QOS,
             event_callbacks=PublisherEventCallbacks(matched=self._on_matched))
@@ -77,6 +81,8 @@ class RetainedPublisher:
                 self.node.get_logger().warning(
                     f"{self.stream}: more than {self.capacity} messages unacknowledged (no logger?); the "
                     "oldest can no longer be sent again")
+        if self._unheard_from is None and self.publisher.get_subscription_count() == 0:
+            self._unheard_from = int(number)
         self.publisher.publish(msg)
 
     def get_subscription_count(self) -> int:
@@ -98,6 +104,10 @@ class RetainedPublisher:
         # Both may be reported at once: then more matches were made than readers added.
         if info.total_count_change - info.current_count_change > 0:
             self._lost_a_reader = True
+        if info.total_count_change > 0 and self._unheard_from is not None:
+            unheard, self._unheard_from = self._unheard_from, None
+            first = max(unheard, expected_after(self.stream, self.acknowledged))
+            self.resend_from(first, "published before a reader matched")
         if info.total_count_change > 0 and self._lost_a_reader:
             self._lost_a_reader = False
             if self._acks_seen and self.retained:
