@@ -8,17 +8,18 @@ start states of the test environment. Seeds are fixed, so each run is reproducib
 Teachers: SpinningUp's loop and hyperparameters except 64x64 networks (SpinningUp uses
 256x256), with 10 epochs of 1,000 steps and start_steps = 1,000: 10,000 environment
 steps, 9,000 updates. TD3 student: 10 epochs of 1,000 clock steps from t = 1,000 (9,000
-updates) on the TD3 teacher's bag with the curriculum `all`. BCQ student: the same for
-15 epochs (14,000 updates), with 64x64 networks everywhere instead of Fujimoto's 400x300
-/ 750x750 and 10 decoded actions when acting. The small networks only keep this CPU test
+updates) on the TD3 teacher's bag with the curriculum `all`. BCQ student: the same, with
+64x64 networks everywhere instead of Fujimoto's 400x300 / 750x750 and 10 decoded actions
+when acting. The small networks only keep this CPU test
 to a minute or two; the algorithms are otherwise unchanged (the paper-sized networks are
 what the experiments in experiments/ use).
 
 BCQ's threshold is lower. On Pendulum its test return swings from epoch to epoch: in a
 25-epoch trial on this bag (seed 1) the epoch means went between -250 and -740 from
-epoch 5 on, with every two-epoch mean above -700. A random policy scores about -1,300.
-So the check for BCQ is that it has clearly learned from the bag (above -800), not that
-it matches TD3.
+epoch 5 on, with every two-epoch mean above -700 (in a 15-epoch run on 2026-12-23, -549.7
+over epochs 9-10). A random policy scores about -1,300. So the check for BCQ is that it
+has clearly learned from the bag (above -800), not that it matches TD3. Ten epochs, not
+more: BCQ's update costs about three of TD3's, and this file is the suite's longest.
 
 The runs go two at a time, one per core.
 """
@@ -37,7 +38,6 @@ from tests.helpers.project import ROOT
 pytestmark = pytest.mark.timeout(900)
 
 EPOCHS = 10
-BCQ_EPOCHS = 15
 SMALL = ["--set", "hidden_sizes=64,64"]
 TEACHER_THRESHOLD = -300.0
 STUDENT_THRESHOLD = {"td3": -400.0, "bcq": -800.0}
@@ -45,9 +45,9 @@ BCQ_FOR_CPU = ["--set", "actor_hidden_sizes=64,64", "--set", "critic_hidden_size
                "--set", "vae_hidden_sizes=64,64", "--set", "n_act_samples=10"]
 
 
-def final_return(run_dir: Path, epochs: int = EPOCHS) -> float:
+def final_return(run_dir: Path) -> float:
     rows = read_progress(run_dir)
-    assert len(rows) == epochs
+    assert len(rows) == EPOCHS
     return sum(row["test_return_mean"] for row in rows[-2:]) / 2
 
 
@@ -68,9 +68,8 @@ def teach_argv(out: Path, algo: str) -> list[str]:
 
 
 def learn_argv(bag: Path, out: Path, algo: str) -> list[str]:
-    epochs = BCQ_EPOCHS if algo == "bcq" else EPOCHS
     argv = ["learn", "--in-process", "--bag", str(bag), "--algo", algo, "--curriculum", "all",
-            "--seed", "1", "--out", str(out), "--epochs", str(epochs), "--steps-per-epoch", "1000"]
+            "--seed", "1", "--out", str(out), "--epochs", str(EPOCHS), "--steps-per-epoch", "1000"]
     return argv + (BCQ_FOR_CPU if algo == "bcq" else SMALL)
 
 
@@ -117,9 +116,8 @@ def test_teacher_learns(algo: str, runs: dict[str, Path]) -> None:
 def test_student_learns_offline(algo: str, runs: dict[str, Path]) -> None:
     out = runs[f"{algo}_student"]
     rows = read_progress(out)
-    epochs = BCQ_EPOCHS if algo == "bcq" else EPOCHS
-    assert rows[-1]["gradient_steps"] == epochs * 1000 - 1000 and rows[-1]["student_buffer_size"] == 0
+    assert rows[-1]["gradient_steps"] == EPOCHS * 1000 - 1000 and rows[-1]["student_buffer_size"] == 0
     assert (rows[-1]["window_low"], rows[-1]["window_high"]) == (0, 10_000)
-    score = final_return(out, epochs)
+    score = final_return(out)
     assert score >= STUDENT_THRESHOLD[algo], (
         f"{algo} student: mean test return of the last 2 epochs {score:.1f}")
