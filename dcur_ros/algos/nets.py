@@ -170,7 +170,20 @@ class MemberMLP(nn.Module):
             self.biases.append(nn.Parameter(bias))
 
     def forward(self, x: torch.Tensor, vector: bool = False) -> torch.Tensor:
-        for weight, bias, activation in zip(self.weights, self.biases, self.activations, strict=True):
+        layers = zip(self.weights, self.biases, self.activations, strict=True)
+        if self.weights[0].shape[0] == 1:
+            # One member: member_linear's M = 1 ops, with x squeezed once for the whole network rather
+            # than at every layer (at these sizes a view costs about what a small kernel does).
+            h = x.squeeze(0)
+            for weight, bias, activation in layers:
+                if vector:
+                    h = torch.mm(h, weight.squeeze(0).t()).add_(bias.squeeze(0))
+                else:
+                    h = F.linear(h, weight.squeeze(0), bias.reshape(-1))
+                if activation is not None:
+                    h = activation(h)
+            return h.unsqueeze(0)
+        for weight, bias, activation in layers:
             x = member_linear(x, weight, bias, vector)
             if activation is not None:
                 x = activation(x)
