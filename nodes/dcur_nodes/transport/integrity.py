@@ -21,8 +21,8 @@ from typing import Any
 from rclpy.node import Node
 
 from dcur_ros.errors import DcurError
+from dcur_ros.run import INTRUDER_POLICIES
 
-INTRUDER_POLICIES = ("fail", "warn")
 RECHECK_S = 0.5
 """Even with one matched writer, the graph is looked at again after this long (a swap of writers)."""
 NAME_WAIT_S = 2.0
@@ -63,7 +63,7 @@ def intruder_policy(node: Node) -> str:
     """Return the node's `intruders` parameter (fail when it has none, as a test's own node)."""
     policy = str(node.get_parameter("intruders").value) if node.has_parameter("intruders") else "fail"
     if policy not in INTRUDER_POLICIES:
-        raise DcurError(f"parameter intruders is fail or warn, got {policy!r}")
+        raise DcurError(f"parameter intruders is {' or '.join(INTRUDER_POLICIES)}, got {policy!r}")
     return policy
 
 
