@@ -61,7 +61,8 @@ class RetainedPublisher:
         self._acks_seen = False
         self._lost_a_reader = False
         self._unheard_from: int | None = None
-        """The first message published while no reader was matched (None: none since the last match)."""
+        """The first message published before any reader was matched (None: none unsent)."""
+        self._reader_seen = False
         self.publisher = node.create_publisher(
             msg_type, topic, LOSSLESS_QOS,
             event_callbacks=PublisherEventCallbacks(matched=self._on_matched))
@@ -81,8 +82,13 @@ class RetainedPublisher:
                 self.node.get_logger().warning(
                     f"{self.stream}: more than {self.capacity} messages unacknowledged (no logger?); the "
                     "oldest can no longer be sent again")
-        if self._unheard_from is None and self.publisher.get_subscription_count() == 0:
-            self._unheard_from = int(number)
+        # Asked only until a first reader is there (not per message of a running stream): a reader
+        # lost later is the lease-expiry case of _on_matched.
+        if not self._reader_seen:
+            if self.publisher.get_subscription_count() > 0:
+                self._reader_seen = True
+            elif self._unheard_from is None:
+                self._unheard_from = int(number)
         self.publisher.publish(msg)
 
     def get_subscription_count(self) -> int:
