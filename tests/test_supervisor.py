@@ -60,7 +60,16 @@ def test_services_get_localhost_discovery(tmp_path, monkeypatch):
     assert out.read_text() == "LOCALHOST"
 
 
-@pytest.mark.skipif(not Path("/proc/self/autogroup").exists(), reason="no autogroup scheduling here")
+def _in_an_autogroup() -> bool:
+    """Whether this process is scheduled by autogroup: Linux prints nothing in
+    /proc/self/autogroup for a task whose CPU cgroup is not the root (a container, say)."""
+    try:
+        return bool(Path("/proc/self/autogroup").read_text().strip())
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not _in_an_autogroup(), reason="not scheduled by autogroup here")
 def test_a_niced_supervisor_starts_nodes_whose_session_keeps_its_niceness(tmp_path):
     """Each node runs in a session of its own, so in an autogroup of its own; the group must
     carry the niceness too, or `nice -n 19` would not lower the node against other sessions."""

@@ -7,8 +7,7 @@ supervises its nodes and should not pay for torch in a process that never comput
 
 from __future__ import annotations
 
-import json
-
+from dcur_ros.results.json_file import write_json
 from dcur_ros.results.resume import Loaded, covers_all_epochs, load_teacher_checkpoint, prepare_bag
 from dcur_ros.results.runlog import read_config
 from dcur_ros.results.student_checkpoint import COHORT_FILE, clear_checkpoint, load_student_checkpoint
@@ -50,7 +49,7 @@ def prepare_cohort_dirs(cohort: LearnCohort, overwrite: bool = False) -> None:
 
 def write_cohort_file(cohort: LearnCohort) -> None:
     cohort.out.mkdir(parents=True, exist_ok=True)
-    (cohort.out / COHORT_FILE).write_text(json.dumps(cohort.to_dict(), indent=2) + "\n")
+    write_json(cohort.out / COHORT_FILE, cohort.to_dict(), indent=2)
 
 
 def announce_resume(command: str, what: str, out: object, loaded: Loaded | None, epochs: int) -> None:

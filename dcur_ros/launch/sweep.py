@@ -14,7 +14,6 @@ log path and the others go on; the students of a failed teacher are skipped.
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import signal
@@ -41,6 +40,7 @@ from dcur_ros.launch.sweep_plan import (
 )
 from dcur_ros.launch.worker import write_run_file, write_status
 from dcur_ros.launch.worker_processes import start_worker, stop_worker
+from dcur_ros.results.json_file import write_json
 
 
 @dataclass
@@ -101,7 +101,7 @@ class Engine:
         plan = {"experiment": self.experiment.name,
                 "runs": [{"name": p.name, "kind": p.kind, "after": list(p.after), "dir": str(p.run.out)}
                          for p in self.experiment.runs]}
-        (out / PLAN_FILE).write_text(json.dumps(plan, indent=2) + "\n")
+        write_json(out / PLAN_FILE, plan, indent=2)
 
     @property
     def slots(self) -> int:

@@ -18,6 +18,7 @@ from typing import Any
 
 from dcur_ros.errors import DcurError
 from dcur_ros.launch import execute
+from dcur_ros.results.json_file import write_json
 from dcur_ros.run import run_from_dict
 
 STATUS_FILE = "status.json"
@@ -26,17 +27,14 @@ STATUS_FILE = "status.json"
 def write_run_file(path: Path, run: Any) -> Path:
     """Write `run` (a TeachRun or LearnRun) where a worker can read it."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(run.to_dict(), indent=2) + "\n")
-    return path
+    return write_json(path, run.to_dict(), indent=2)
 
 
 def write_status(run_dir: Path, state: str, **details: Any) -> None:
     """Record a run's state (running, done, failed, interrupted) atomically in RUN_DIR/status.json."""
     run_dir.mkdir(parents=True, exist_ok=True)
     document = {"state": state, "time": time.time(), "pid": os.getpid(), **details}
-    temporary = run_dir / f".{STATUS_FILE}.tmp"
-    temporary.write_text(json.dumps(document) + "\n")
-    os.replace(temporary, run_dir / STATUS_FILE)
+    write_json(run_dir / STATUS_FILE, document)
 
 
 def read_status(run_dir: Path) -> dict[str, Any] | None:

@@ -37,6 +37,7 @@ import numpy as np
 from dcur_ros.bag.recover import truncate_bag
 from dcur_ros.envstate import EnvState
 from dcur_ros.errors import DcurError, one_line
+from dcur_ros.results.json_file import write_json
 from dcur_ros.results.runlog import RunLog, read_progress, read_test_returns
 
 if TYPE_CHECKING:  # torch is imported only where a checkpoint is written or read
@@ -294,9 +295,7 @@ def write_env_states(path: Path, epoch: int, train: EnvState | None, test: EnvSt
     """PATH: a simulator's training (or None) and test environment states, for `read_restore_file`."""
     document = {"epoch": int(epoch), "train": None if train is None else train.to_dict(),
                 "eval": test.to_dict()}
-    path = Path(path)
-    path.write_text(json.dumps(document) + "\n")
-    return path
+    return write_json(path, document)
 
 
 def read_restore_file(path: Path | str) -> tuple[EnvState | None, EnvState]:

@@ -21,6 +21,7 @@ import numpy as np
 import dcur_ros
 from dcur_ros.curriculum import Curriculum
 from dcur_ros.errors import DcurError
+from dcur_ros.results.json_file import write_json
 
 CONFIG_FILE = "config.json"
 PROGRESS_FILE = "progress.csv"
@@ -110,7 +111,7 @@ class RunLog:
         # Overwrite truncates the files this class owns; other files in the
         # directory belong to their writers (who must honour --overwrite themselves).
         document = {**config, "versions": software_versions()}
-        (self.out_dir / CONFIG_FILE).write_text(json.dumps(document, indent=2) + "\n")
+        write_json(self.out_dir / CONFIG_FILE, document, indent=2)
         self._progress_file = open(self.out_dir / PROGRESS_FILE, "w", newline="")  # noqa: SIM115
         self._progress = csv.writer(self._progress_file)
         self._columns: tuple[str, ...] | None = None
