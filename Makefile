@@ -10,7 +10,7 @@ demo: setup
 	$(PY) -m dcur_ros.cli demo
 
 test: setup
-	$(PY) -m pytest -q -n 3 --dist loadfile tests
+	$(PY) -m pytest -q -n 3 --dist loadfile --no-loadscope-reorder tests
 
 lint: setup
 	.venv/bin/ruff check dcur_ros nodes tests benchmarks
