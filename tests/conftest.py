@@ -53,10 +53,9 @@ def processes(ros_env: dict[str, str], tmp_path: Path) -> Iterator[ProcessGroup]
 
 
 SLOW_FIRST = ("test_ray", "test_student_checkpoint", "test_learning_pendulum", "test_resume",
-              "test_learn_ros",
-              "test_flow_control", "test_teach_ros", "test_stream_integrity", "test_sweep", "test_isolation",
-              "test_concurrent_eval", "test_cohort", "test_determinism", "test_cohort_ros", "test_player",
-              "test_logger_pipeline", "test_policy_node")
+              "test_learn_ros", "test_flow_control", "test_teach_ros", "test_stream_integrity",
+              "test_sweep", "test_isolation", "test_concurrent_eval", "test_cohort", "test_determinism",
+              "test_cohort_ros", "test_player", "test_logger_pipeline", "test_policy_node")
 """Files that take longest (wall time within `make test`), started first so that `pytest -n N
 --dist loadfile` ends them early rather than leaving one alone on the last worker. xdist keeps
 this order only with `--no-loadscope-reorder`; by default it starts the files with the most
