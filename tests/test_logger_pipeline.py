@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -91,3 +92,17 @@ def test_logger_exits_non_zero_on_a_gap_and_keeps_the_bag(processes, tmp_path):
     assert "gap: expected 3, got 4" in log, log
     arrays = load_transitions(bag)
     assert list(range(len(arrays))) == [0, 1, 2], "what was written before the gap stays readable"
+
+
+def test_a_logger_stopped_while_waiting_for_its_simulator_exits_at_once(processes, tmp_path):
+    """SIGTERM (what a node gets when its launcher dies) during start-up interrupts the wait for
+    `sim/describe` rather than letting it run out its 120 s."""
+    logger = processes.dcur("logger", "node", "logger", "--out", str(tmp_path / "bag"),
+                            "--describe-timeout", "120")
+    with ros_client("watcher") as (node, _executor):
+        wait_for(lambda: "logger" in node.get_node_names(), 120, "the logger to start")
+    time.sleep(1.0)
+    started = time.monotonic()
+    assert processes.stop("logger", signal.SIGTERM, timeout=60) == 130
+    assert time.monotonic() - started < 30, processes.log("logger")
+    assert logger.returncode == 130 and "error" not in processes.log("logger")

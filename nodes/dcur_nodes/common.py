@@ -50,11 +50,24 @@ _UNSET_TYPES = {
 
 
 class StopFlag:
-    """Set by SIGINT or SIGTERM, so a node's loop can finish and close cleanly."""
+    """Set by SIGINT or SIGTERM, so a node's loop can finish and close cleanly.
+
+    Until the node calls `defer` (when its work begins), a signal interrupts it at once with
+    KeyboardInterrupt instead: a node still starting (importing torch, waiting for a service)
+    has nothing to finish, and one whose launcher died must not outlive its run by the rest
+    of its start-up.
+    """
 
     def __init__(self) -> None:
         self._event = threading.Event()
+        self._deferred = False
         self.signal_name = ""
+
+    def defer(self) -> None:
+        """From now on a signal only sets the flag, and the node's loop stops at its next check."""
+        self._deferred = True
+        if self:
+            raise KeyboardInterrupt
 
     def install(self) -> None:
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -63,6 +76,8 @@ class StopFlag:
     def _handle(self, signum: int, _frame: object) -> None:
         self.signal_name = signal.Signals(signum).name
         self._event.set()
+        if not self._deferred:
+            raise KeyboardInterrupt
 
     def set(self) -> None:
         self._event.set()

@@ -134,7 +134,7 @@ class LoggerNode(Node):
     def recorded(self) -> int:
         return self.state["transitions"].recorded
 
-    def open_bag(self, stop) -> None:
+    def open_bag(self) -> None:
         """Ask the simulator for its spaces (if it answers), then open (or continue) the bag."""
         provenance = {"dcur.version": __version__, "dcur.producer": "ros", **self.provenance}
         client = self.create_client(DescribeEnv, "sim/describe")
@@ -142,7 +142,7 @@ class LoggerNode(Node):
             require_one_server(self, client.srv_name, "logger")  # whose spaces would the bag record?
             future = client.call_async(DescribeEnv.Request())
             deadline = time.monotonic() + self.describe_timeout
-            while not future.done() and time.monotonic() < deadline and not stop:
+            while not future.done() and time.monotonic() < deadline:
                 rclpy.spin_once(self, timeout_sec=0.05)
             if future.done() and future.result() is not None:
                 answer = future.result()
@@ -302,7 +302,8 @@ def _record(stop: StopFlag) -> int:
     node = None
     try:
         node = LoggerNode()
-        node.open_bag(stop)
+        node.open_bag()
+        stop.defer()  # the bag is open: what arrives from here on is drained and written
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
         while not stop and node.error is None:

@@ -210,6 +210,7 @@ def main(args: list[str] | None = None) -> int:
             node = PlayerNode()
             executor = rclpy.executors.SingleThreadedExecutor()
             executor.add_node(node)
+            stop.defer()
             while not stop:
                 executor.spin_once(timeout_sec=0.01 if node.pump() else 0.1)
                 node.pump()

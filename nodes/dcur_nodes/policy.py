@@ -81,6 +81,7 @@ def main(args: list[str] | None = None) -> int:
             node = PolicyNode()
             executor = rclpy.executors.SingleThreadedExecutor()
             executor.add_node(node)
+            stop.defer()
             while not stop:
                 executor.spin_once(timeout_sec=0.1)
         finally:

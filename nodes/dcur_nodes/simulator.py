@@ -227,6 +227,7 @@ def main(args: list[str] | None = None) -> int:
             node = SimulatorNode()
             executor = rclpy.executors.SingleThreadedExecutor()
             executor.add_node(node)
+            stop.defer()
             serve(node, executor, stop)
         finally:
             shutdown_ros(node)

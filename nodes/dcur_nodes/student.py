@@ -129,6 +129,7 @@ def _learn_cohort(node: StudentNode, stop: StopFlag) -> int:
         for m, test_env in enumerate(test_envs):
             if not isinstance(test_env, SimulatorClient):
                 restore_simulator(test_env, loaded.loop.test_envs[m], f"member {m}'s test environment")
+    stop.defer()
     execute_cohort(cohort, data, online_envs, test_envs, on_epoch=on_epoch, resume=loaded)
     node.get_logger().info(feed.waited())
     return 0
@@ -170,6 +171,7 @@ def _learn(stop: StopFlag) -> int:
         loaded = load_student_checkpoint(run.out, [run]) if run.resume else None
         if loaded is not None and not isinstance(test_env, SimulatorClient):
             restore_simulator(test_env, loaded.loop.test_envs[0], "test environment")
+        stop.defer()
         execute_learn(run, feed, online_env, test_env, on_epoch=on_epoch, resume=loaded)
         node.get_logger().info(feed.waited())
         return 0

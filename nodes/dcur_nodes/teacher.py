@@ -134,6 +134,7 @@ def _teach(stop: StopFlag) -> int:
                 window.wait_until(state.env_steps, window.sent["episodes"], state.epoch,
                                   "the checkpoint's messages")
 
+        stop.defer()
         execute_teach(run, env, test_env, sink=EvaluationPublisher(node), on_epoch=on_epoch, resume=loaded,
                       before_checkpoint=before_checkpoint)
         if window is not None:
