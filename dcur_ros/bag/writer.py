@@ -47,6 +47,7 @@ import numpy as np
 import yaml
 
 import dcur_ros
+from dcur_ros.atomic_file import replacing
 from dcur_ros.bag.reader import check_bag_dir, open_bag, read_metadata
 from dcur_ros.bag.schema import (
     EPISODES_TOPIC,
@@ -489,9 +490,8 @@ class BagWriter:
         try:
             self._finish_file()
             text = yaml.safe_dump(self._metadata(), sort_keys=False)
-            tmp = self.path / "metadata.yaml.tmp"
-            tmp.write_text(text, encoding="utf8")
-            tmp.replace(self.path / "metadata.yaml")
+            with replacing(self.path / "metadata.yaml") as handle:
+                handle.write(text.encode("utf8"))
         except (OSError, BagError) as exc:
             raise BagError(f"cannot finish bag {self.path}: {exc}") from None
 

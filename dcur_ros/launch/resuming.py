@@ -7,7 +7,7 @@ supervises its nodes and should not pay for torch in a process that never comput
 
 from __future__ import annotations
 
-from dcur_ros.results.json_file import write_json
+from dcur_ros.atomic_file import write_json
 from dcur_ros.results.resume import Loaded, covers_all_epochs, load_teacher_checkpoint, prepare_bag
 from dcur_ros.results.runlog import read_config
 from dcur_ros.results.student_checkpoint import COHORT_FILE, clear_checkpoint, load_student_checkpoint

@@ -27,6 +27,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+from dcur_ros.atomic_file import write_json
 from dcur_ros.experiment import Experiment, PlannedRun
 from dcur_ros.launch.sweep_plan import (
     DEFAULT_MAX_COHORT,
@@ -40,7 +41,6 @@ from dcur_ros.launch.sweep_plan import (
 )
 from dcur_ros.launch.worker import write_run_file, write_status
 from dcur_ros.launch.worker_processes import start_worker, stop_worker
-from dcur_ros.results.json_file import write_json
 
 
 @dataclass

@@ -16,9 +16,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+from dcur_ros.atomic_file import write_json
 from dcur_ros.errors import DcurError
 from dcur_ros.launch import execute
-from dcur_ros.results.json_file import write_json
 from dcur_ros.run import run_from_dict
 
 STATUS_FILE = "status.json"

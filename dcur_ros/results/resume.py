@@ -34,10 +34,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from dcur_ros.atomic_file import replacing, write_json
 from dcur_ros.bag.recover import truncate_bag
 from dcur_ros.envstate import EnvState
 from dcur_ros.errors import DcurError, one_line
-from dcur_ros.results.json_file import write_json
 from dcur_ros.results.runlog import RunLog, read_progress, read_test_returns
 
 if TYPE_CHECKING:  # torch is imported only where a checkpoint is written or read
@@ -54,17 +54,6 @@ FORMATS = {TEACHER: 1, STUDENTS: 2}
 """The layout of each kind of checkpoint; one of another format is refused, never misread."""
 RETIRED_KINDS = ("student", "cohort")
 """The students' checkpoints of format 1, before a single student's was a cohort of one's."""
-
-
-def _fsync_dir(directory: Path) -> None:
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def _row_width(obs_dim: int, act_dim: int) -> int:
@@ -90,19 +79,12 @@ def buffer_dims(buffer: ReplayBuffer | None) -> list[int] | None:
 def save_atomically(path: Path, payload: Mapping[str, Any]) -> None:
     """torch.save `payload` to `path` so that a kill at any moment leaves the old file or the new one.
 
-    Written to PATH.tmp, synced, renamed over `path`, then the directory synced (the rename
-    itself survives a power cut).
+    `dcur_ros.atomic_file.replacing`, durable: synced, renamed over `path`, the directory synced.
     """
     import torch
 
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("wb") as handle:
+    with replacing(path, durable=True) as handle:
         torch.save(dict(payload), handle)
-        handle.flush()
-        os.fsync(handle.fileno())
-    tmp.replace(path)
-    _fsync_dir(path.parent)
 
 
 class BufferFile:

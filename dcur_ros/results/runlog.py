@@ -19,9 +19,9 @@ from typing import Any
 import numpy as np
 
 import dcur_ros
+from dcur_ros.atomic_file import write_json
 from dcur_ros.curriculum import Curriculum
 from dcur_ros.errors import DcurError
-from dcur_ros.results.json_file import write_json
 
 CONFIG_FILE = "config.json"
 PROGRESS_FILE = "progress.csv"
