@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 
 from dcur_ros.algos.agent import resolve_device
-from dcur_ros.algos.nets import member_linear, member_matmul
+from dcur_ros.algos.nets import TwinQ, init_generators, member_linear, member_matmul
 from dcur_ros.cli import main
 from dcur_ros.cohort.schedule import UnionSchedule, curricula_spec, parse_curricula, union_schedule
 from dcur_ros.curriculum import Curriculum, CurriculumSchedule
@@ -142,6 +142,40 @@ def test_batched_products_equal_the_single_ops() -> None:
         wt = w.transpose(1, 2).contiguous()
         q = torch.stack([torch.addmm(b[m][None], x[m], wt[m]) for m in range(members)])
         assert torch.equal(q, member_matmul(x, wt, b[:, None]))
+
+
+def test_the_critics_last_layer_is_each_members_alone_and_has_the_right_gradient() -> None:
+    members, rows = 20, 100
+    critic = TwinQ(11, 3, (256, 256), init_generators(range(members)))
+    rng = torch.Generator().manual_seed(1)
+    obs, act = torch.randn(members, rows, 11, generator=rng), torch.rand(members, rows, 3, generator=rng)
+    q = critic(obs, act)
+    q.square().mean(dim=2).sum().backward()
+    for m in (0, 7, members - 1):
+        alone = TwinQ(11, 3, (256, 256), init_generators([m]))
+        q_alone = alone(obs[m:m + 1], act[m:m + 1])
+        assert torch.equal(q[m], q_alone[0])
+        q_alone.square().mean(dim=2).sum().backward()
+        for stacked, single in zip(critic.parameters(), alone.parameters(), strict=True):
+            assert torch.equal(stacked.grad[2 * m:2 * m + 2], single.grad)
+        # q1 differentiates into the action only: the critic's gradients stay as they were.
+        before = [p.grad.clone() for p in alone.parameters()]
+        pi = act[m:m + 1].clone().requires_grad_()
+        alone.q1(obs[m:m + 1], pi).sum().backward()
+        assert pi.grad is not None and pi.grad.abs().sum() > 0
+        assert all(torch.equal(p.grad, b) for p, b in zip(alone.parameters(), before, strict=True))
+    # Against autograd's own derivative of the same function, in float64.
+    twin = TwinQ(5, 2, (8, 8), init_generators([0, 1])).double()
+    x, a = torch.randn(2, 6, 5, dtype=torch.float64), torch.randn(2, 6, 2, dtype=torch.float64)
+    assert torch.autograd.gradcheck(lambda *params: _twin_with(twin, params, x, a), tuple(
+        p.detach().clone().requires_grad_() for p in twin.parameters()), atol=1e-9, rtol=1e-7)
+
+
+def _twin_with(twin: TwinQ, params: tuple[torch.Tensor, ...], obs: torch.Tensor,
+               act: torch.Tensor) -> torch.Tensor:
+    """twin(obs, act) with its parameters replaced by `params` (for gradcheck)."""
+    return torch.func.functional_call(twin, dict(zip(dict(twin.named_parameters()), params, strict=True)),
+                                      (obs, act))
 
 
 def test_the_cohort_sampler_draws_each_members_single_batch() -> None:

@@ -220,21 +220,44 @@ class TwinQ(nn.Module):
         members, rows = obs.shape[0], obs.shape[1]
         x = torch.cat([obs, act], dim=-1)
         h = x.unsqueeze(1).expand(members, 2, rows, x.shape[-1]).reshape(2 * members, rows, x.shape[-1])
-        last = len(self.weights) - 1
-        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            h = torch.baddbmm(b, h, w)
-            if i < last:
-                h = h.relu_()
-        return h.reshape(members, 2, rows)
+        *hidden, (w_out, b_out) = zip(self.weights, self.biases, strict=True)
+        for w, b in hidden:
+            h = torch.baddbmm(b, h, w).relu_()
+        return _OneOutput.apply(h, w_out, b_out).reshape(members, 2, rows)
 
     def q1(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """Each member's Q1 (M, B) with the critic's weights held constant, as actor losses need them."""
         h = torch.cat([obs, act], dim=-1)
-        last = len(self.weights) - 1
-        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            h = member_matmul(h, w[0::2], b[0::2])
-            if i < last:
-                h = h.relu_()
-        return h.squeeze(-1)
+        *hidden, (w_out, b_out) = zip(self.weights, self.biases, strict=True)
+        for w, b in hidden:
+            h = member_matmul(h, w[0::2].detach(), b[0::2].detach()).relu_()
+        return _OneOutput.apply(h, w_out[0::2].detach(), b_out[0::2].detach()).squeeze(-1)
+
+
+class _OneOutput(torch.autograd.Function):
+    """h (G, R, in) @ w (G, in, 1) + b (G, 1, 1), the critics' last layer, without bmm.
+
+    CPU bmm with one output column (or a one-column operand in its backward) runs 3-20
+    times slower than the same arithmetic as a broadcast product and a sum, or as a
+    product with one output row: forward sum(h * w^T), backward g w^T and g^T h. Every
+    row's sum and every member's g^T h are computed alike whatever G is, so member m's
+    Q values do not depend on M.
+    """
+
+    @staticmethod
+    def forward(ctx, h: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(h, weight)
+        return (h * weight.transpose(1, 2)).sum(-1, keepdim=True).add_(bias)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
+        h, weight = ctx.saved_tensors
+        grad = grad.contiguous()  # a mean's gradient arrives expanded (stride 0), which bmm handles slowly
+        grad_h = grad * weight.transpose(1, 2) if ctx.needs_input_grad[0] else None
+        # (G, 1, in) and (G, in, 1) share one memory layout: the view is weight's own.
+        grad_w = torch.bmm(grad.transpose(1, 2), h).view(weight.shape) if ctx.needs_input_grad[1] else None
+        grad_b = grad.sum(1, keepdim=True) if ctx.needs_input_grad[2] else None
+        return grad_h, grad_w, grad_b
 
 
 def freeze(module: nn.Module) -> nn.Module:
