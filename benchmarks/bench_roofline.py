@@ -4,9 +4,11 @@ For each algorithm and member count M, one update of `make_agent(algo, spec, con
 seeds)` runs once under a dispatch mode that records every matrix product it executes
 (mm, addmm, bmm, baddbmm: forward and backward alike) with its shapes. The FLOPs of the
 update are counted from those shapes (2 * m * k * n per product, times the batch of a
-batched product) and printed. Each distinct product is then timed alone, best of several
-repeats, which gives this CPU's attainable GFLOP/s at that shape; the update's ceiling
-is its FLOPs over the time its products would take at those rates. Finally the update
+batched product) and printed. (The critics' one-output layer runs forward as a product and
+a sum, not a matrix product: its 2 * rows * width FLOPs, about 0.1% of an update's, are not
+counted.) Each distinct product is then timed alone, best of several repeats, which gives
+this CPU's attainable GFLOP/s at that shape; the update's ceiling is its FLOPs over the time
+its products would take at those rates. Finally the update
 itself is timed (best of repeats, as the products are: other work on the machine can
 only lengthen either), and the achieved GFLOP/s is reported as a fraction of the ceiling.
 Everything runs in one process on one thread, side by side.
