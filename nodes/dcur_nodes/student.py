@@ -24,15 +24,16 @@ from rclpy.node import Node
 from dcur_nodes.common import StopFlag, declare_run_parameters, require, run_node, shutdown_ros
 from dcur_nodes.transport.clients import SimulatorClient, make_test_env, services_evaluate_inline
 from dcur_nodes.transport.feed import PlayerFeed
+from dcur_ros.cohort.data import GatedCohortData
 from dcur_ros.cohort.schedule import parse_curricula
 from dcur_ros.envstate import restore_simulator
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation.episodes import EpochRecord
+from dcur_ros.launch.cohort import execute_cohort
 from dcur_ros.launch.nodes import STUDENT
 from dcur_ros.launch.training import execute_learn
 from dcur_ros.results.student_checkpoint import load_student_checkpoint
 from dcur_ros.run import LEARN_ALGOS, LearnCohort, LearnRun
-from dcur_ros.transitions import EvaluationResult
 
 
 class StudentNode(Node):
@@ -50,6 +51,14 @@ class StudentNode(Node):
         self.online = float(self.values["online"])
         self.out = Path(require(self.values, "out", "student"))
         self.env_id = str(self.values["env_id"])
+        self.resume = bool(self.values["resume"])
+
+    def validate(self) -> list[LearnRun]:
+        """Return the members these parameters describe, having checked the online percentage and the rest."""
+        if self.is_cohort:
+            return list(self.cohort_for(self.env_id, "").members)
+        return [LearnRun(bag=Path("."), curriculum=self.curriculum, config=self.config, out=self.out,
+                         online_percent=self.online)]
 
     def check_env(self, env_id: str) -> None:
         """Refuse a simulator with another environment than the env_id parameter (when given)."""
@@ -63,7 +72,7 @@ class StudentNode(Node):
                         ros=True, namespace=self.get_namespace(), overwrite=bool(self.values["overwrite"]),
                         tensorboard=bool(self.values["tensorboard"]),
                         checkpoint_every=int(self.values["checkpoint_every"]),
-                        resume=bool(self.values["resume"]), evaluation=str(self.values["evaluation"]))
+                        resume=self.resume, evaluation=str(self.values["evaluation"]))
 
     def cohort_for(self, env_id: str, bag: str) -> LearnCohort:
         """Return the cohort these parameters describe (member i: the i-th entry of `cohort`)."""
@@ -91,48 +100,7 @@ class StudentNode(Node):
         return LearnCohort(members=members, out=self.out, ros=True, namespace=self.get_namespace(),
                            device=str(self.values["device"]), overwrite=True,
                            checkpoint_every=int(self.values["checkpoint_every"]),
-                           resume=bool(self.values["resume"]))
-
-
-def _learn_cohort(node: StudentNode, stop: StopFlag) -> int:
-    """Every member of the cohort in this node; member i uses the simulator in namespace m<i>."""
-    from dcur_ros.cohort.data import GatedCohortData
-    from dcur_ros.launch.cohort import execute_cohort
-
-    cohort = node.cohort_for(node.env_id, "")  # validates before any ROS traffic
-    executor = rclpy.executors.SingleThreadedExecutor()
-    executor.add_node(node)
-    count = len(cohort.members)
-    evaluator = str(node.values["evaluator"])
-    test_envs = [make_test_env(node, executor, stop, evaluator, prefix=f"m{i}") for i in range(count)]
-    online_envs = [SimulatorClient(node, executor, stop, prefix=f"m{i}") for i in range(count)] \
-        if node.online else None
-    spec = test_envs[0].spec
-    node.check_env(spec.env_id)
-    train = node.config.train
-    feed = PlayerFeed(node, executor, (spec.observation_dim, spec.action_dim), stop,
-                      start_step=train.update_after, refresh_every=train.update_every,
-                      curriculum=node.curriculum_text, end_step=train.epochs * train.steps_per_epoch)
-    # The env_id as the launcher gave it (maybe empty: the bag's), as the checkpoint's identity records it.
-    cohort = node.cohort_for(node.env_id, feed.bag)
-    data = GatedCohortData(feed, cohort.curricula, train.update_after, train.update_every)
-
-    def on_epoch(m: int, record: EpochRecord, _evaluation: EvaluationResult) -> None:
-        node.get_logger().info(
-            f"member {m} ({cohort.members[m].curriculum.spec}, seed {cohort.members[m].seed}) epoch "
-            f"{record.epoch}: window [{record.window_low}, {record.window_high}), test return "
-            f"{record.test_return_mean:.1f}")
-
-    # A resumed cohort continues COHORT/checkpoint (its members' simulators were restored from it).
-    loaded = load_student_checkpoint(cohort.out, cohort.members) if cohort.resume else None
-    if loaded is not None:
-        for m, test_env in enumerate(test_envs):
-            if not isinstance(test_env, SimulatorClient):
-                restore_simulator(test_env, loaded.loop.test_envs[m], f"member {m}'s test environment")
-    stop.defer()
-    execute_cohort(cohort, data, online_envs, test_envs, on_epoch=on_epoch, resume=loaded)
-    node.get_logger().info(feed.waited())
-    return 0
+                           resume=self.resume)
 
 
 def main(args: list[str] | None = None) -> int:
@@ -141,38 +109,54 @@ def main(args: list[str] | None = None) -> int:
 
 
 def _learn(stop: StopFlag) -> int:
+    """One student, or a cohort's members (member i on the simulator in namespace m<i>)."""
     node = None
     try:
         node = StudentNode()
-        if node.is_cohort:
-            return _learn_cohort(node, stop)
-        # Validates the online percentage and the rest before any ROS traffic.
-        LearnRun(bag=Path("."), curriculum=node.curriculum, config=node.config, out=node.out,
-                 online_percent=node.online)
+        described = node.validate()  # before any ROS traffic
+        # Each member's simulators: under m<i> in a cohort, in the node's own namespace for one student.
+        prefixes = [f"m{i}" for i in range(len(described))] if node.is_cohort else [""]
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
-        test_env = make_test_env(node, executor, stop, str(node.values["evaluator"]))
-        online_env = SimulatorClient(node, executor, stop) if node.online else None
-        spec = test_env.spec
+        evaluator = str(node.values["evaluator"])
+        test_envs = [make_test_env(node, executor, stop, evaluator, prefix=p) for p in prefixes]
+        online_envs = [SimulatorClient(node, executor, stop, prefix=p) for p in prefixes] \
+            if node.online else None
+        spec = test_envs[0].spec
         node.check_env(spec.env_id)
         train = node.config.train
         feed = PlayerFeed(node, executor, (spec.observation_dim, spec.action_dim), stop,
                           start_step=train.update_after, refresh_every=train.update_every,
-                          curriculum=node.curriculum.spec, end_step=train.epochs * train.steps_per_epoch)
-        run = services_evaluate_inline(node.run_for(spec.env_id, feed.bag), [test_env])
+                          curriculum=node.curriculum_text, end_step=train.epochs * train.steps_per_epoch)
+        if node.is_cohort:
+            # The env_id as the launcher gave it (maybe empty: the bag's), as the checkpoint records it.
+            cohort = node.cohort_for(node.env_id, feed.bag)
+            members, out = list(cohort.members), cohort.out
+        else:
+            run = services_evaluate_inline(node.run_for(spec.env_id, feed.bag), test_envs)
+            members, out = [run], run.out
+        # A resumed student continues OUT/checkpoint, a cohort's COHORT/checkpoint; the simulators were
+        # restored from it, a local test environment is restored here.
+        loaded = load_student_checkpoint(out, members) if node.resume else None
+        if loaded is not None:
+            for m, test_env in enumerate(test_envs):
+                if not isinstance(test_env, SimulatorClient):
+                    restore_simulator(test_env, loaded.loop.test_envs[m], f"member {m}'s test environment")
 
-        def on_epoch(record: EpochRecord, _evaluation: EvaluationResult) -> None:
-            node.get_logger().info(
-                f"epoch {record.epoch}: window [{record.window_low}, {record.window_high}), "
-                f"test return {record.test_return_mean:.1f}"
-            )
+        def log_epoch(m: int, record: EpochRecord) -> None:
+            member = members[m]
+            who = f"member {m} ({member.curriculum.spec}, seed {member.seed}) " if node.is_cohort else ""
+            node.get_logger().info(f"{who}epoch {record.epoch}: window [{record.window_low}, "
+                                   f"{record.window_high}), test return {record.test_return_mean:.1f}")
 
-        # A resumed student continues OUT/checkpoint, a cohort of one's (its simulator was restored from it).
-        loaded = load_student_checkpoint(run.out, [run]) if run.resume else None
-        if loaded is not None and not isinstance(test_env, SimulatorClient):
-            restore_simulator(test_env, loaded.loop.test_envs[0], "test environment")
         stop.defer()
-        execute_learn(run, feed, online_env, test_env, on_epoch=on_epoch, resume=loaded)
+        if node.is_cohort:
+            data = GatedCohortData(feed, cohort.curricula, train.update_after, train.update_every)
+            execute_cohort(cohort, data, online_envs, test_envs, resume=loaded,
+                           on_epoch=lambda m, record, _evaluation: log_epoch(m, record))
+        else:
+            execute_learn(run, feed, online_envs[0] if online_envs else None, test_envs[0], resume=loaded,
+                          on_epoch=lambda record, _evaluation: log_epoch(0, record))
         node.get_logger().info(feed.waited())
         return 0
     finally:
