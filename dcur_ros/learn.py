@@ -72,7 +72,7 @@ class StudentData(Protocol):
     def window(self, t: int) -> tuple[int, int]: ...
 
 
-class _OneMember:
+class OneMemberData:
     """A single student's `StudentData` as the data of a cohort of one."""
 
     def __init__(self, data: StudentData) -> None:
@@ -366,7 +366,7 @@ def run_student(
     online = bool(online_percent)
     member_epoch = None if on_epoch is None else (lambda _m, record, result: on_epoch(record, result))
     online_envs = [online_env] if online and online_env is not None else None
-    records = run_students(agent, [train_cfg], _OneMember(data), online_envs,
+    records = run_students(agent, [train_cfg], OneMemberData(data), online_envs,
                            online_percent, [test_env], member_epoch, checkpoint, checkpoint_every, resume,
                            evaluation)
     return records[0]

@@ -1,10 +1,11 @@
 """A cohort's loop with its files: what the in-process launcher and the ROS student node share.
 
-`execute_cohort` builds the cohort agent, opens every member's run log (config.json,
+`execute_cohort` builds the cohort agent and trains it with `launch.training.train_members`,
+as a single student's `execute_learn` does: every member's run log (config.json,
 progress.csv, test_returns.csv and, unless turned off, TensorBoard scalars) in the
-member's own directory, runs `dcur_ros.learn.run_students` against whatever teacher
-data and environments it is handed (gymnasium here, or the player and the members'
-simulator nodes over ROS), and saves each member's final policy (policy.pt). A member's
+member's own directory, `dcur_ros.learn.run_students` against whatever teacher data and
+environments it is handed (gymnasium here, or the player and the members' simulator
+nodes over ROS), and each member's final policy (policy.pt). A member's
 directory then holds the files its single run would write, with one more key in
 config.json, "cohort", naming the cohort it was trained in.
 
@@ -21,9 +22,7 @@ the checkpoint's epoch. Without a checkpoint the cohort starts again from the be
 
 from __future__ import annotations
 
-import contextlib
-import functools
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 from dcur_ros.algos import make_agent
@@ -41,17 +40,11 @@ from dcur_ros.launch.resuming import (
     save_missing_policies,
     write_cohort_file,
 )
-from dcur_ros.launch.training import bag_provenance, epoch_logger
-from dcur_ros.learn import check_teacher_data, run_students
-from dcur_ros.results.policy_file import save_member_policies
+from dcur_ros.launch.training import bag_provenance, train_members
+from dcur_ros.learn import OnMemberEpoch, check_teacher_data
 from dcur_ros.results.resume import covers_all_epochs
-from dcur_ros.results.student_checkpoint import (
-    StudentCheckpointer,
-)
 from dcur_ros.run import LearnCohort
 from dcur_ros.transitions import EnvPort, EvaluationResult
-
-OnMemberEpoch = Callable[[int, EpochRecord, EvaluationResult], None]
 
 
 def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort] | None,
@@ -72,33 +65,18 @@ def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort
     agent = make_agent(first.algo, spec, first.config.algo, cohort.seeds, device)
     if resume is not None:
         agent.load_state_dict(resume.agent_state)
-    checkpointer = None
-    if cohort.checkpoint_every:
-        checkpointer = StudentCheckpointer(cohort.out, members, agent, resume)
     if teacher_provenance is None:
         teacher_provenance = bag_provenance(first.bag)
-    with contextlib.ExitStack() as stack:
-        writers = []
-        for index, member in enumerate(members):
-            document = {**member.to_dict(), "env_id": spec.env_id, "producer": member.producer,
-                        "teacher_size": data.teacher.n, "teacher_provenance": dict(teacher_provenance),
-                        "cohort": {"out": str(cohort.out), "members": len(members), "index": index,
-                                   "device": str(device)}}
-            passed_on = None if on_epoch is None else functools.partial(on_epoch, index)
-            # Member directories were prepared with the cohort's (see cohort_in_process / the launcher);
-            # resuming, each member's CSVs keep their rows up to the checkpoint's epoch.
-            writers.append(stack.enter_context(epoch_logger(member, document, True, resume, passed_on)))
-
-        def log_epoch(m: int, record: EpochRecord, evaluation: EvaluationResult) -> None:
-            writers[m](record, evaluation)
-
-        records = run_students(agent, [m.config.train for m in members], data,
-                             online_envs if first.online_percent else None, first.online_percent, test_envs,
-                             on_epoch=log_epoch, checkpoint=checkpointer,
-                             checkpoint_every=cohort.checkpoint_every,
-                             resume=None if resume is None else resume.loop)
-    save_member_policies(cohort.members, agent, spec)
-    return records
+    documents = [{**member.to_dict(), "env_id": spec.env_id, "producer": member.producer,
+                  "teacher_size": data.teacher.n, "teacher_provenance": dict(teacher_provenance),
+                  "cohort": {"out": str(cohort.out), "members": len(members), "index": index,
+                             "device": str(device)}}
+                 for index, member in enumerate(members)]
+    # Member directories were prepared with the cohort's (see cohort_in_process / the launcher);
+    # resuming, each member's CSVs keep their rows up to the checkpoint's epoch.
+    return train_members(members, documents, agent, data, online_envs, test_envs,
+                         checkpoint_dir=cohort.out, checkpoint_every=cohort.checkpoint_every, overwrite=True,
+                         resume=resume, on_epoch=on_epoch)
 
 
 def cohort_in_process(cohort: LearnCohort, show_progress: bool = True) -> None:

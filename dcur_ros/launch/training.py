@@ -5,7 +5,8 @@ progress.csv, test_returns.csv) and, unless the run has `tensorboard` off, its T
 scalars (OUT/tensorboard/), run the loop of `dcur_ros.teach` or `dcur_ros.learn` against
 whatever environments and teacher data they are handed (gymnasium in this process, or the
 simulator and player nodes over ROS), and save the final policy. Because both paths call
-these, the same run with the same seed writes the same files.
+these, the same run with the same seed writes the same files. A student is a cohort of
+one: `execute_learn` and the cohort's `execute_cohort` both train through `train_members`.
 
 Both checkpoint the loop every `run.checkpoint_every` epochs to OUT/checkpoint (a teacher's:
 `dcur_ros.results.resume`; a student's, a cohort of one's: `dcur_ros.results.student_checkpoint`);
@@ -17,17 +18,19 @@ a teacher's bag) must already have been brought to the checkpoint by the launche
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterator, Mapping
+import functools
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from dcur_ros.algos import Agent, make_agent
 from dcur_ros.bag.reader import check_bag_dir, read_custom_data
 from dcur_ros.bag.schema import decode_provenance
+from dcur_ros.cohort.data import CohortData
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation.episodes import EpochRecord
-from dcur_ros.learn import StudentData, run_student
-from dcur_ros.results.policy_file import POLICY_FILE, save_policy
+from dcur_ros.learn import OneMemberData, OnMemberEpoch, StudentData, run_students
+from dcur_ros.results.policy_file import POLICY_FILE, save_member_policies, save_policy
 from dcur_ros.results.resume import Loaded, TeacherCheckpointer, reopen_runlog
 from dcur_ros.results.runlog import RunLog
 from dcur_ros.results.student_checkpoint import StudentCheckpointer
@@ -103,7 +106,7 @@ def execute_teach(run: TeachRun, env: EnvPort, test_env: EnvPort, sink: Transiti
 def execute_learn(run: LearnRun, data: StudentData, online_env: EnvPort | None, test_env: EnvPort,
                   teacher_provenance: Mapping[str, Any] | None = None, on_epoch: OnEpoch | None = None,
                   overwrite: bool | None = None, resume: Loaded | None = None) -> list[EpochRecord]:
-    """Train the student of `run` from `data`, testing in `test_env`.
+    """Train the student of `run` from `data`, testing in `test_env`: `train_members` for a cohort of one.
 
     `resume` is a loaded student checkpoint (`dcur_ros.results.student_checkpoint.load_student_checkpoint`,
     a cohort of one's) to continue from.
@@ -114,19 +117,47 @@ def execute_learn(run: LearnRun, data: StudentData, online_env: EnvPort | None, 
         teacher_provenance = bag_provenance(run.bag)
     document = {**run.to_dict(), "env_id": spec.env_id, "producer": run.producer,
                 "teacher_size": data.teacher.n, "teacher_provenance": dict(teacher_provenance)}
-    overwrite = run.overwrite if overwrite is None else overwrite
     # The run as config.json records it (its environment named), which is what a resumed run is built from.
     recorded = run if run.env_id else run.replace(env_id=spec.env_id)
-    with epoch_logger(run, document, overwrite, resume, on_epoch) as log_epoch:
-        # A single student's checkpoint is a cohort of one's.
-        checkpointer = StudentCheckpointer(run.out, [recorded], agent, resume) \
-            if run.checkpoint_every else None
-        records = run_student(agent, run.config.train, data, online_env if run.online_percent else None,
-                              run.online_percent, test_env, on_epoch=log_epoch,
-                              checkpoint=checkpointer,
-                              checkpoint_every=run.checkpoint_every,
-                              resume=None if resume is None else resume.loop, evaluation=run.evaluation)
-    save_policy(run.out / POLICY_FILE, agent, 0, run.config, spec)
+    member_epoch = None if on_epoch is None else (lambda _m, record, result: on_epoch(record, result))
+    records = train_members([recorded], [document], agent, OneMemberData(data),
+                            None if online_env is None else [online_env], [test_env],
+                            checkpoint_dir=run.out, checkpoint_every=run.checkpoint_every,
+                            overwrite=run.overwrite if overwrite is None else overwrite, resume=resume,
+                            on_epoch=member_epoch, evaluation=run.evaluation)
+    return records[0]
+
+
+def train_members(members: Sequence[LearnRun], documents: Sequence[Mapping[str, Any]], agent: Agent,
+                  data: CohortData, online_envs: Sequence[EnvPort] | None, test_envs: Sequence[EnvPort],
+                  checkpoint_dir: Path, checkpoint_every: int, overwrite: bool, resume: Loaded | None,
+                  on_epoch: OnMemberEpoch | None, evaluation: str = "inline") -> list[list[EpochRecord]]:
+    """Train member m of `agent` as `members[m]` from `data`, with its run files; save each policy.
+
+    Member m's run log and TensorBoard scalars go to `members[m].out`, config.json starting
+    from `documents[m]`; the loop checkpoints to CHECKPOINT_DIR/checkpoint every
+    `checkpoint_every` epochs (0: never), and each member's final policy goes to its policy.pt.
+    """
+    first = members[0]
+    spec = test_envs[0].spec
+    with contextlib.ExitStack() as stack:
+        passed_on = [None if on_epoch is None else functools.partial(on_epoch, m)
+                     for m in range(len(members))]
+        writers = [stack.enter_context(epoch_logger(member, document, overwrite, resume, passed_on[m]))
+                   for m, (member, document) in enumerate(zip(members, documents, strict=True))]
+        # Once the run logs have checked their directories: a single run's OUT/checkpoint would make
+        # its OUT non-empty.
+        checkpointer = StudentCheckpointer(checkpoint_dir, members, agent, resume) \
+            if checkpoint_every else None
+
+        def log_epoch(m: int, record: EpochRecord, result: EvaluationResult) -> None:
+            writers[m](record, result)
+
+        records = run_students(agent, [member.config.train for member in members], data,
+                               online_envs if first.online_percent else None, first.online_percent, test_envs,
+                               on_epoch=log_epoch, checkpoint=checkpointer, checkpoint_every=checkpoint_every,
+                               resume=None if resume is None else resume.loop, evaluation=evaluation)
+    save_member_policies(members, agent, spec)
     return records
 
 
