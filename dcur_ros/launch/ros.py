@@ -140,15 +140,7 @@ def teach_nodes(run: TeachRun, restore: Path | None = None) -> list[NodeSpec]:
                     **hyperparameter_values(run.config)},
     }
     params_file = write_parameters_file(run.out / PARAMETERS_FILE, params)
-    logs, policy = run.out / LOGS_DIR, run.intruders
-    return [
-        NodeSpec("simulator", node_command("simulator", namespace, params_file, intruders=policy),
-                 log_path=logs / "simulator.log"),
-        NodeSpec("logger", node_command("logger", namespace, params_file, intruders=policy),
-                 log_path=logs / "logger.log"),
-        NodeSpec("teacher", node_command("teacher", namespace, params_file, intruders=policy), main=True,
-                 log_path=logs / "teacher.log"),
-    ]
+    return [_node(name, namespace, params_file, run, main=name == "teacher") for name in params]
 
 
 def learn_nodes(run: LearnRun, env_id: str, restore: Path | None = None) -> list[NodeSpec]:
@@ -172,15 +164,18 @@ def learn_nodes(run: LearnRun, env_id: str, restore: Path | None = None) -> list
                     **hyperparameter_values(run.config)},
     }
     params_file = write_parameters_file(run.out / PARAMETERS_FILE, params)
-    logs, policy = run.out / LOGS_DIR, run.intruders
-    return [
-        NodeSpec("player", node_command("player", namespace, params_file, intruders=policy),
-                 log_path=logs / "player.log"),
-        NodeSpec("simulator", node_command("simulator", namespace, params_file, intruders=policy),
-                 log_path=logs / "simulator.log"),
-        NodeSpec("student", node_command("student", namespace, params_file, intruders=policy), main=True,
-                 log_path=logs / "student.log"),
-    ]
+    return [_node(name, namespace, params_file, run, main=name == "student") for name in params]
+
+
+def _node(name: str, namespace: str, params_file: Path, run: TeachRun | LearnRun | LearnCohort,
+          main: bool = False, label: str = "") -> NodeSpec:
+    """Node `name` of `run` in `namespace`, reading `params_file`, logging to OUT/logs/<label>.log.
+
+    `label` (default: the name) tells apart nodes of one kind; `main` is the node whose exit ends the run.
+    """
+    label = label or name
+    return NodeSpec(label, node_command(name, namespace, params_file, intruders=run.intruders), main=main,
+                    log_path=run.out / LOGS_DIR / f"{label}.log")
 
 
 def format_nodes(nodes: list[NodeSpec]) -> str:
@@ -301,20 +296,15 @@ def cohort_nodes(cohort: LearnCohort, env_id: str, restore: list[Path] | None = 
                     **hyperparameter_values(first.config)},
     }
     params_file = write_parameters_file(cohort.out / PARAMETERS_FILE, params)
-    logs, policy = cohort.out / LOGS_DIR, cohort.intruders
     limit = max_episode_steps(env_id, train.max_ep_len)
-    nodes = [NodeSpec("player", node_command("player", namespace, params_file, intruders=policy),
-                      log_path=logs / "player.log")]
+    nodes = [_node("player", namespace, params_file, cohort)]
     for i, member in enumerate(cohort.members):
         sim_file = write_parameters_file(cohort.out / PARAMETERS_FILE.parent / f"simulator_m{i}.yaml", {
             "simulator": {"env_id": env_id, "seed": member.seed, "max_episode_steps": limit,
                           "restore": "" if restore is None else str(restore[i].resolve())}})
-        member_ns = f"{namespace.rstrip('/')}/m{i}"
-        simulator = node_command("simulator", member_ns, sim_file, intruders=policy)
-        nodes.append(NodeSpec(f"simulator_m{i}", simulator, log_path=logs / f"simulator_m{i}.log"))
-    nodes.append(NodeSpec("student", node_command("student", namespace, params_file, intruders=policy),
-                          main=True, log_path=logs / "student.log"))
-    return nodes
+        nodes.append(_node("simulator", f"{namespace.rstrip('/')}/m{i}", sim_file, cohort,
+                           label=f"simulator_m{i}"))
+    return [*nodes, _node("student", namespace, params_file, cohort, main=True)]
 
 
 def cohort_over_ros(cohort: LearnCohort, print_nodes: bool = False, write_launch: Path | None = None) -> int:
