@@ -397,3 +397,62 @@ def test_a_figure_heading_says_each_part_once():
         "TD3 students on Reacher-v5 (over ROS)"
     assert figure_heading("pilot", "Hopper-v5 td3 data", "Hopper-v5") == "pilot - Hopper-v5 td3 data"
     assert figure_heading(None, "offline", "Walker2d-v5") == "offline - Walker2d-v5"
+
+
+def test_hopper_students_are_set_beside_the_papers_table_i(tmp_path: Path) -> None:
+    from dcur_ros.results import paper_table
+
+    teacher = fake_runs.teacher(tmp_path / "teacher", "Hopper-v5", [3000.0] * 3, seed=50)
+    # 12 epochs: M1 is the last 10, M2 all 12. scale:c=1.1 is clearly above `all` (f=1M) in M1,
+    # and the two have the same M2.
+    for seed in range(90, 95):
+        fake_runs.student(tmp_path / f"all_s{seed}", teacher / "bag", [2000.0] * 2 + [1000.0 + seed] * 10,
+                          curriculum="all", seed=seed, env="Hopper-v5")
+        fake_runs.student(tmp_path / f"scale_s{seed}", teacher / "bag", [0.0] * 2 + [1400.0 + seed] * 10,
+                          curriculum="scale:c=1.1", seed=seed, env="Hopper-v5")
+    built = report.build_report([tmp_path], tmp_path / "report", figures_too=False)
+    text = (tmp_path / "report" / "paper_comparison.md").read_text()
+    all_row = "C_add(t; f=N) (paper: C_add(t; f=1M))"
+    assert f"| {all_row} | Hopper-v5 (Hopper-v3) | 1092.0 ± 0.7 | 2323.0 ± 323.0 |" in text
+    assert "| TD3 Teacher | Hopper-v5 (Hopper-v3) | 3000.0 | 3635.2 | 3000.0 | 2791.9 |" in text
+    orders = {(o.metric, o.first): (o.ours, o.paper, o.agrees)
+              for o in paper_table.compare(built.tables[0]).orders}
+    assert orders[("M1", all_row)] == ("below", "below", True)
+    assert orders[("M2", all_row)] == ("tie", "below", False)
+    assert f"| {all_row} | C_scale(t; c=1.10) | Hopper-v5 | M2 | tie | below | no |" in text
+
+
+def test_tables_outside_the_papers_setting_get_no_comparison(tmp_path: Path) -> None:
+    teacher = fake_runs.teacher(tmp_path / "teacher", "Hopper-v5", [3000.0] * 2)
+    for seed in (90, 91):  # SAC students of a TD3 teacher: not the setting of Table I
+        fake_runs.student(tmp_path / f"sac_s{seed}", teacher / "bag", [1.0, 2.0], seed=seed, env="Hopper-v5",
+                          algo="sac")
+    report.build_report([tmp_path], tmp_path / "report", figures_too=False)
+    assert not (tmp_path / "report" / "paper_comparison.md").exists()
+
+
+# The paper's bold entries of Table I, per environment: (M1 rows, M2 rows).
+PAPER_BOLD = {
+    "Ant-v3": ({"scale:c=1.1"}, {"scale:c=1.1"}),
+    "HalfCheetah-v3": ({"add:f=50K", "add:f=200K", "add:p=800K,f=0", "scale:c=1.0", "scale:c=1.1"},
+                       {"add:f=50K", "add:f=100K", "scale:c=1.1", "scale:c=1.25"}),
+    "Hopper-v3": ({"scale:c=0.75", "scale:c=1.1"}, {"scale:c=1.1"}),
+    "Walker2d-v3": ({"add:f=50K", "add:f=100K", "add:f=200K", "scale:c=1.25"},
+                    {"add:f=50K", "add:f=100K", "add:f=200K", "scale:c=1.1", "scale:c=1.25"}),
+}
+
+
+def test_the_transcribed_table_i_gives_the_papers_own_bolding() -> None:
+    from dcur_ros.results import metrics, paper_table
+
+    keys = list(paper_table.TABLE_I)
+    for index, environment in enumerate(paper_table.ENVIRONMENTS):
+        for metric in (0, 1):
+            means = [paper_table.TABLE_I[key][index][2 * metric] for key in keys]
+            ses = [paper_table.TABLE_I[key][index][2 * metric + 1] for key in keys]
+            bold = {key for key, is_bold in zip(keys, metrics.bold_mask(means, ses), strict=True) if is_bold}
+            assert bold == PAPER_BOLD[environment][metric], (environment, metric)
+    assert paper_table.paper_key("all") == paper_table.paper_key("add:f=1000000") == "add:f=1M"
+    assert paper_table.paper_key("scale:c=1.10") == "scale:c=1.1" and paper_table.paper_key("add:f=7") is None
+    assert paper_table.paper_environment("Hopper-v5") == 2
+    assert paper_table.paper_environment("Reacher-v5") is None

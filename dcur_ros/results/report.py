@@ -9,7 +9,9 @@ M1/M2 with standard errors and the paper's bolding (`tables`), and writes:
 - table.md, table.csv, table.tex (booktabs; every table), tables_document.tex (a
   minimal LaTeX document that holds them);
 - learning_curves[_NAME].png per table and environment, teachers.png,
-  q_values[_NAME].png and overlap[_NAME].png where progress.csv has those values.
+  q_values[_NAME].png and overlap[_NAME].png where progress.csv has those values;
+- paper_comparison.md where a table has rows of the paper's Table I (`paper_table`): our
+  values beside the paper's, and whether each pair of curricula orders as in the paper.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from dcur_ros.results import figures, metrics
+from dcur_ros.results import figures, metrics, paper_table
 from dcur_ros.results.grouping import TablePlan, plan
 from dcur_ros.results.identity import select
 from dcur_ros.results.run_dirs import RunData, Runs, collect_runs, load_run
@@ -52,6 +54,20 @@ class Report:
             names = ", ".join(self.runs.name(r) for r in self.runs.incomplete)
             parts.append(f"Left out, not finished: {names}\n")
         return "\n".join(parts)
+
+    def against_paper(self, decimals: int = 1, title: str | None = None) -> str | None:
+        """Each table's rows that the paper's Table I has, beside it (`paper_table`); None if none has any."""
+        parts = []
+        for table in self.tables:
+            comparison = paper_table.compare(table)
+            if comparison is not None:
+                name = f" ({table.title})" if table.title else ""
+                parts += [f"## Against the paper's Table I{name}, conventions {self.conventions.name}\n",
+                          paper_table.to_markdown(comparison, decimals)]
+        if not parts:
+            return None
+        heading = [f"# {title}\n"] if title else []
+        return "\n".join([*heading, *parts])
 
 
 def load_report(sources: Path | Sequence[Path], teachers: Sequence[Path] = (), group_by: Sequence[str] = (),
@@ -98,6 +114,10 @@ def write_report_files(report: Report, out: Path, smooth: int = 20, title: str |
     ]:
         (out / name).write_text(text)
         written.append(out / name)
+    against_paper = report.against_paper(decimals, title)
+    if against_paper is not None:
+        (out / "paper_comparison.md").write_text(against_paper)
+        written.append(out / "paper_comparison.md")
     if figures_too:
         groups = [(table, group) for table in report.tables for group in table.plan.columns]
         for table, group in groups:
