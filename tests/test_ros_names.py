@@ -28,7 +28,7 @@ def test_a_node_uses_the_namespace_and_the_parameters_file_it_is_given(processes
                                   "--ros-args", "-r", "__ns:=/a/b", "--params-file", str(params)])
     with ros_client("probe") as (node, executor):
         describe = node.create_client(DescribeEnv, "/a/b/sim/describe")
-        answer = call(node, executor, describe, DescribeEnv.Request(), timeout=60)
+        answer = call(node, executor, describe, DescribeEnv.Request(), timeout=60, resend_every=5)
         assert (answer.env_id, answer.seed, answer.max_episode_steps) == ("Pendulum-v1", 17, 50)
 
         names = ["env_id", "seed", "max_episode_steps", "clip_actions"]

@@ -207,7 +207,7 @@ def test_colcon_symlink_install_runs_the_simulator_in_a_namespace(tmp_path: Path
         workspace, f'exec "{executable}" --ros-args -r __ns:=/colcon_ws/run1 -p env_id:=Pendulum-v1'))
     with ros_client("colcon_client") as (node, executor):
         describe = node.create_client(DescribeEnv, "/colcon_ws/run1/sim/describe")
-        spec = call(node, executor, describe, DescribeEnv.Request(), timeout=60)
+        spec = call(node, executor, describe, DescribeEnv.Request(), timeout=60, resend_every=5)
         assert (spec.env_id, spec.observation_dim, spec.action_dim) == ("Pendulum-v1", 3, 1)
         assert not node.create_client(DescribeEnv, "/sim/describe").wait_for_service(timeout_sec=1.0), \
             "the simulator must serve only in the namespace it was given"

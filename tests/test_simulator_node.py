@@ -18,7 +18,7 @@ def test_wrong_actions_get_error_replies(processes):
         describe = node.create_client(DescribeEnv, "sim/describe")
         reset = node.create_client(ResetEnv, "sim/reset")
         step = node.create_client(StepEnv, "sim/step")
-        spec = call(node, executor, describe, DescribeEnv.Request(), timeout=60)
+        spec = call(node, executor, describe, DescribeEnv.Request(), timeout=60, resend_every=5)
         assert (spec.env_id, spec.observation_dim, spec.action_dim) == ("Hopper-v5", 11, 3)
 
         before_reset = call(node, executor, step, StepEnv.Request(action=[0.0, 0.0, 0.0]))
@@ -49,7 +49,7 @@ def test_clip_actions_clips_instead_of_rejecting(processes):
     with ros_client("clip_client") as (node, executor):
         reset = node.create_client(ResetEnv, "sim/reset")
         step = node.create_client(StepEnv, "sim/step")
-        assert call(node, executor, reset, ResetEnv.Request(seed=5), timeout=60).success
+        assert call(node, executor, reset, ResetEnv.Request(seed=5), timeout=60, resend_every=5).success
         reply = call(node, executor, step, StepEnv.Request(action=[2.0, -3.0, 0.5]))
         assert reply.success, reply.error
         assert list(reply.transition.action) == [1.0, -1.0, 0.5]

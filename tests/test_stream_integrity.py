@@ -124,8 +124,24 @@ def test_two_servers_of_a_sim_service_refuse_the_client(processes, tmp_path):
                              "--steps-per-epoch", "2000", "--namespace", namespace)
     assert teacher.wait(timeout=120) == 2, processes.log("teacher")
     log = processes.log("teacher")
-    assert f"2 servers of {namespace}/sim/describe" in log, log
+    # Seen at the first check (sim/describe) or, when this process discovers the second server
+    # late, at the next call's recount.
+    assert f"2 servers of {namespace}/sim/" in log, log
     assert f"{namespace}/simulator" in log and f"{namespace}/driver" in log, log
+    assert "Traceback" not in log, log
+
+
+def test_a_second_server_that_starts_mid_run_stops_the_client(processes, tmp_path):
+    namespace = f"/later_{uuid.uuid4().hex[:6]}"
+    processes.dcur("simulator", "node", "simulator", "--env", "Pendulum-v1", "--namespace", namespace)
+    teacher = processes.dcur("teacher", "node", "teacher", "--out", str(tmp_path / "run"), "--epochs", "1",
+                             "--steps-per-epoch", "1000000", "--namespace", namespace)
+    wait_for(lambda: "training steps" in processes.log("teacher"), 120, "the teacher to start training")
+    processes.dcur("driver", "node", "simulator", "--env", "Pendulum-v1", "--namespace", namespace,
+                   "--ros-args", "-r", "__node:=driver")
+    assert teacher.wait(timeout=120) == 2, processes.log("teacher")
+    log = processes.log("teacher")
+    assert f"2 servers of {namespace}/sim/" in log and f"{namespace}/driver" in log, log
     assert "Traceback" not in log, log
 
 

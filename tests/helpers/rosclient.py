@@ -8,6 +8,8 @@ from contextlib import contextmanager
 import rclpy
 from dcur_nodes.common import StopFlag, spin_until
 
+from dcur_ros.errors import NodeDied
+
 
 @contextmanager
 def ros_client(name: str):
@@ -25,12 +27,31 @@ def ros_client(name: str):
         rclpy.shutdown(context=context)
 
 
-def call(node, executor, client, request, timeout: float = 20.0):
+def call(node, executor, client, request, timeout: float = 20.0, resend_every: float | None = None):
+    """The answer to `request`, within `timeout` s.
+
+    `resend_every` (for an idempotent request only): send it again whenever no answer came
+    for that long. A client's first request can be answered before the server has discovered
+    the client's reply reader, and that answer is lost; under load the window is seconds wide.
+    """
     if not client.wait_for_service(timeout_sec=timeout):
         raise TimeoutError(f"service {client.srv_name} not available")
-    future = client.call_async(request)
-    spin_until(node, future.done, StopFlag(), timeout, client.srv_name, executor=executor)
-    return future.result()
+    deadline = time.monotonic() + timeout
+    futures = [client.call_async(request)]
+
+    def answered() -> bool:
+        return any(future.done() for future in futures)
+
+    while True:
+        left = deadline - time.monotonic()
+        try:
+            wait = max(min(left, resend_every or left), 0.01)
+            spin_until(node, answered, StopFlag(), wait, client.srv_name, executor=executor)
+            return next(future for future in futures if future.done()).result()
+        except NodeDied:
+            if resend_every is None or time.monotonic() >= deadline:
+                raise
+            futures.append(client.call_async(request))
 
 
 def wait_for(predicate, timeout: float, what: str, poll: float = 0.05) -> None:

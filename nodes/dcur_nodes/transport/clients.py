@@ -75,6 +75,7 @@ class SimulatorClient:
         self._stall_watch = StallWatch.shared()
         self._stalls_seen = self._stall_watch.stalls
         self._last_call = time.monotonic()
+        self._resolved: dict[object, str] = {}
         self.fast_path = self._waiter.fast
         """Whether responses are taken from a private wait set (see `dcur_nodes.transport.waitset`)."""
         for client in (self._describe, self._reset, self._step):
@@ -111,6 +112,13 @@ class SimulatorClient:
         if not future.done():
             self._waiter.wait(client, future, self.stop, self.call_timeout_s, self.name)
         self._last_call = time.monotonic()
+        # An answer is used only while the graph lists one server (8 us a count here): a second one,
+        # discovered late or started mid-run, may have been the one that answered.
+        resolved = self._resolved.get(client)
+        if resolved is None:
+            resolved = self._resolved[client] = self.node.resolve_service_name(client.srv_name)
+        if self.node.count_services(resolved) > 1:
+            require_one_server(self.node, client.srv_name, self.name)
         result = future.result()
         if result is None:
             raise NodeDied(f"{self.name}: {client.srv_name} failed: {future.exception()}")
