@@ -14,7 +14,7 @@ import pytest
 from dcur_ros import cli
 from dcur_ros.curriculum import Curriculum
 from dcur_ros.errors import DcurError
-from dcur_ros.results import report, run_dirs
+from dcur_ros.results import cost, report, run_dirs
 from dcur_ros.results.runlog import (
     WALL_TIME_COLUMNS,
     RunLog,
@@ -319,7 +319,7 @@ def test_build_report_writes_tables_and_figures(tmp_path: Path) -> None:
     out = tmp_path / "report"
     built = report.build_report(tmp_path / "runs", out, smooth=5, title="Reacher")
     names = sorted(p.name for p in built.files)
-    assert names == ["learning_curves.png", "q_values.png", "table.csv", "table.md", "table.tex",
+    assert names == ["cost.md", "learning_curves.png", "q_values.png", "table.csv", "table.md", "table.tex",
                      "tables_document.tex", "teachers.png"]  # overlap all NaN: no overlap.png
     for name in ("learning_curves.png", "q_values.png", "teachers.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and (out / name).stat().st_size > 10_000
@@ -456,3 +456,25 @@ def test_the_transcribed_table_i_gives_the_papers_own_bolding() -> None:
     assert paper_table.paper_key("scale:c=1.10") == "scale:c=1.1" and paper_table.paper_key("add:f=7") is None
     assert paper_table.paper_environment("Hopper-v5") == 2
     assert paper_table.paper_environment("Reacher-v5") is None
+
+
+def test_cost_counts_a_cohort_as_one_process(tmp_path: Path) -> None:
+    """A cohort's members share a process: their steps add up over the longest member's time."""
+    teacher = fake_runs.teacher(tmp_path / "t", returns=[1.0] * 4, epoch_seconds=[2.0, 2.0, 50.0, 2.0])
+    fake_runs.student(tmp_path / "alone", teacher / "bag", [1.0] * 3, seed=90, epoch_seconds=[4.0, 6.0, 5.0])
+    for index, seed in enumerate((91, 92)):
+        fake_runs.student(tmp_path / f"m{index}", teacher / "bag", [1.0] * 3, seed=seed,
+                          epoch_seconds=[10.0, 10.0, 10.0 + index],
+                          cohort={"out": str(tmp_path / "cohorts" / "c"), "members": 3, "index": index,
+                                  "device": "cpu"})
+    costs = {c.name: c for c in cost.process_costs(report.load_report(tmp_path).runs)}
+    assert sorted(costs) == ["alone", "c", "t"]
+    assert (costs["t"].role, costs["t"].env_steps, costs["t"].gradient_steps) == ("teacher", 4000, 4000)
+    assert costs["t"].wall_time == pytest.approx(56.0) and costs["t"].median_epoch_time == pytest.approx(2.0)
+    assert costs["alone"].gradient_steps_per_second == pytest.approx(3000 / 15.0)
+    cohort = costs["c"]
+    assert (cohort.role, cohort.runs, cohort.members, cohort.gradient_steps) == ("cohort", 2, 3, 6000)
+    assert cohort.wall_time == pytest.approx(31.0) and cohort.median_epoch_time == pytest.approx(10.0)
+    text = cost.to_markdown(list(costs.values()))
+    assert "| c | cohort | 2 of 3 | 3 | 0 | 6,000 | 31 s (0.01 h) | 193.5 | 10.0 s |" in text
+    assert "3 processes, 13,000 gradient steps in 102 s (0.03 h) of process time, 127.5 gradient" in text

@@ -13,9 +13,10 @@ progress.csv; "command": "teach" runs are teachers, "learn" runs students, each
 student's teacher is the run whose bag it learned from) and write the paper's
 tables and figures to --out: table.md, table.csv, table.tex (booktabs),
 tables_document.tex, learning_curves*.png, teachers.png, q_values*.png, overlap*.png,
-and paper_comparison.md where TD3 students of a TD3 teacher, offline, have rows and
-environments of the paper's Table I (ours beside the paper's, and whether each pair of
-curricula orders as in the paper by its overlapping-SE rule).
+cost.md (each training process's wall time and gradient steps per second, a cohort
+counted as one process), and paper_comparison.md where TD3 students of a TD3 teacher,
+offline, have rows and environments of the paper's Table I (ours beside the paper's,
+and whether each pair of curricula orders as in the paper by its overlapping-SE rule).
 
 Runs are pooled over seeds only when they agree on everything else that defines an
 experiment: env_id, bag (teacher data), teacher_algo, teacher_size, algo_name,

@@ -11,7 +11,8 @@ M1/M2 with standard errors and the paper's bolding (`tables`), and writes:
 - learning_curves[_NAME].png per table and environment, teachers.png,
   q_values[_NAME].png and overlap[_NAME].png where progress.csv has those values;
 - paper_comparison.md where a table has rows of the paper's Table I (`paper_table`): our
-  values beside the paper's, and whether each pair of curricula orders as in the paper.
+  values beside the paper's, and whether each pair of curricula orders as in the paper;
+- cost.md: each training process's wall time and gradient steps per second (`cost`).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from dcur_ros.results import figures, metrics, paper_table
+from dcur_ros.results import cost, figures, metrics, paper_table
 from dcur_ros.results.grouping import TablePlan, plan
 from dcur_ros.results.identity import select
 from dcur_ros.results.run_dirs import RunData, Runs, collect_runs, load_run
@@ -118,6 +119,11 @@ def write_report_files(report: Report, out: Path, smooth: int = 20, title: str |
     if against_paper is not None:
         (out / "paper_comparison.md").write_text(against_paper)
         written.append(out / "paper_comparison.md")
+    costs = cost.process_costs(report.runs)
+    if costs:
+        heading = f"# {title}: what the runs took\n\n" if title else "# What the runs took\n\n"
+        (out / "cost.md").write_text(heading + cost.to_markdown(costs))
+        written.append(out / "cost.md")
     if figures_too:
         groups = [(table, group) for table in report.tables for group in table.plan.columns]
         for table, group in groups:
