@@ -23,12 +23,12 @@ from dcur_ros.curriculum import CurriculumSchedule
 from dcur_ros.envstate import restore_simulator
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation.episodes import EpochRecord
-from dcur_ros.launch.resuming import finish_complete_run, is_complete, resume_checkpoint
+from dcur_ros.launch.resuming import start_run
 from dcur_ros.launch.training import execute_learn, execute_teach
 from dcur_ros.learn import InProcessStudentData, check_teacher_data
 from dcur_ros.provenance import teacher_provenance
 from dcur_ros.results.resume import prepare_bag
-from dcur_ros.run import LearnRun, TeachRun, prepare_out_dir
+from dcur_ros.run import LearnRun, TeachRun
 from dcur_ros.sim import make_envs
 from dcur_ros.transitions import EvaluationResult
 
@@ -60,13 +60,8 @@ def _begin(run: RunT) -> tuple[RunT, Any] | None:
     """
     if run.ros:
         run = run.replace(ros=False, namespace="")
-    loaded = resume_checkpoint(run)
-    if is_complete(run, loaded):
-        finish_complete_run(run, loaded)
-        return None
-    if loaded is None:
-        prepare_out_dir(run.out, run.overwrite or run.resume)
-    return run, loaded
+    start = start_run(run)
+    return None if start.done else (run, start.loaded)
 
 
 def teach_in_process(run: TeachRun, show_progress: bool = True) -> None:

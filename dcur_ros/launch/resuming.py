@@ -7,6 +7,8 @@ supervises its nodes and should not pay for torch in a process that never comput
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from dcur_ros.atomic_file import write_json
 from dcur_ros.results.resume import Loaded, covers_all_epochs, load_teacher_checkpoint, prepare_bag
 from dcur_ros.results.runlog import read_config
@@ -23,6 +25,30 @@ def resume_checkpoint(run: TeachRun | LearnRun) -> Loaded | None:
         else load_student_checkpoint(run.out, [run])
     announce_resume(f"dcur {run.command}", "run", run.out, loaded, run.config.train.epochs)
     return loaded
+
+
+@dataclass(frozen=True)
+class Start:
+    """Where a single run starts (`start_run`)."""
+
+    loaded: Loaded | None
+    """The checkpoint it continues from; None: from its first epoch."""
+    done: bool
+    """The checkpoint covers every epoch and the run's last steps are redone: nothing is left to run."""
+
+
+def start_run(run: TeachRun | LearnRun, planning: bool = False) -> Start:
+    """Load the checkpoint `run` resumes from, or check that its directory may be written.
+
+    With `planning` (its nodes only described, none started) no checkpoint is read.
+    """
+    loaded = None if planning else resume_checkpoint(run)
+    if is_complete(run, loaded):
+        finish_complete_run(run, loaded)
+        return Start(loaded, done=True)
+    if loaded is None:
+        prepare_out_dir(run.out, run.overwrite or run.resume)
+    return Start(loaded, done=False)
 
 
 def resume_cohort_checkpoint(cohort: LearnCohort) -> Loaded | None:

@@ -26,19 +26,17 @@ from dcur_ros.errors import DcurError, NodeDied
 from dcur_ros.launch.launch_file import write_launch_file
 from dcur_ros.launch.nodes import hyperparameter_values, node_command, write_parameters_file
 from dcur_ros.launch.resuming import (
-    finish_complete_run,
-    is_complete,
     prepare_cohort_dirs,
-    resume_checkpoint,
     resume_cohort_checkpoint,
     save_missing_policies,
+    start_run,
     write_cohort_file,
 )
 from dcur_ros.launch.supervisor import NodeSpec, Supervisor
 from dcur_ros.provenance import teacher_provenance
 from dcur_ros.results.resume import covers_all_epochs, prepare_bag, write_restore_file
 from dcur_ros.results.student_checkpoint import write_member_restore_files
-from dcur_ros.run import LearnCohort, LearnRun, TeachRun, prepare_out_dir
+from dcur_ros.run import LearnCohort, LearnRun, TeachRun
 from dcur_ros.sim import make_env
 
 PARAMETERS_FILE = Path("ros") / "params.yaml"
@@ -197,14 +195,11 @@ def show_planned_nodes(nodes: list[NodeSpec], print_nodes: bool, write_launch: P
 def teach_over_ros(run: TeachRun, print_nodes: bool = False, write_launch: Path | None = None) -> int:
     """Simulator, teacher and logger as three processes; the bag goes to OUT/bag."""
     planning = print_nodes or write_launch is not None
-    restore = None
-    loaded = None if planning else resume_checkpoint(run)
-    if is_complete(run, loaded):
-        finish_complete_run(run, loaded)
+    start = start_run(run, planning)
+    if start.done:
         return 0
-    if loaded is None:
-        prepare_out_dir(run.out, run.overwrite or run.resume)
-    else:
+    loaded, restore = start.loaded, None
+    if loaded is not None:
         prepare_bag(run.bag_path, loaded)
         restore = write_restore_file(run.out, loaded)
     run.out.mkdir(parents=True, exist_ok=True)
@@ -240,12 +235,10 @@ def _print_teach_summary(run: TeachRun, watcher: ProgressWatcher) -> None:
 def learn_over_ros(run: LearnRun, print_nodes: bool = False, write_launch: Path | None = None) -> int:
     """Player, student and the student's own simulator as separate processes."""
     planning = print_nodes or write_launch is not None
-    loaded = None if planning else resume_checkpoint(run)
-    if is_complete(run, loaded):
-        finish_complete_run(run, loaded)
+    start = start_run(run, planning)
+    if start.done:
         return 0
-    if loaded is None:
-        prepare_out_dir(run.out, run.overwrite or run.resume)
+    loaded = start.loaded
     info = open_bag(run.bag)
     env_id = run.env_id or str(info.provenance.get("dcur.env_id") or "")
     if not env_id:
