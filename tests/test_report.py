@@ -319,9 +319,9 @@ def test_build_report_writes_tables_and_figures(tmp_path: Path) -> None:
     out = tmp_path / "report"
     built = report.build_report(tmp_path / "runs", out, smooth=5, title="Reacher")
     names = sorted(p.name for p in built.files)
-    assert names == ["cost.md", "learning_curves.png", "q_values.png", "table.csv", "table.md", "table.tex",
-                     "tables_document.tex", "teachers.png"]  # overlap all NaN: no overlap.png
-    for name in ("learning_curves.png", "q_values.png", "teachers.png"):
+    assert names == ["cost.md", "learning_curves.png", "q_values.png", "q_values_by_seed.png", "table.csv",
+                     "table.md", "table.tex", "tables_document.tex", "teachers.png"]  # overlap all NaN: none
+    for name in ("learning_curves.png", "q_values.png", "q_values_by_seed.png", "teachers.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and (out / name).stat().st_size > 10_000
     text = (out / "table.md").read_text()
     assert text.startswith("# Reacher") and "| C_add(t; f=50K)" in text

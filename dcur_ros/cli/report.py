@@ -12,7 +12,8 @@ Find every run below the given directories (a run directory holds config.json an
 progress.csv; "command": "teach" runs are teachers, "learn" runs students, each
 student's teacher is the run whose bag it learned from) and write the paper's
 tables and figures to --out: table.md, table.csv, table.tex (booktabs),
-tables_document.tex, learning_curves*.png, teachers.png, q_values*.png, overlap*.png,
+tables_document.tex, learning_curves*.png, teachers.png, q_values*.png (the mean over
+seeds, and q_values_by_seed*.png a line per seed), overlap*.png,
 cost.md (each training process's wall time and gradient steps per second, a cohort
 counted as one process), and paper_comparison.md where TD3 students of a TD3 teacher,
 offline, have rows and environments of the paper's Table I (ours beside the paper's,

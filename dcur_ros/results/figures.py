@@ -195,6 +195,37 @@ def plot_progress_column(plan: TablePlan, group: ColumnGroup, columns: Sequence[
     return True
 
 
+def plot_by_seed(plan: TablePlan, group: ColumnGroup, column: str, out_png: Path, smooth_window: int = 20,
+                 title: str | None = None) -> bool:
+    """One panel per table row and a line per seed of `column` (q1_mean: where one seed's Q
+    estimates run away, the mean over seeds shows a hump that the others lack), the teacher's
+    beside them. Returns False (and writes nothing) when no run has a finite value there.
+    """
+    cells = [(f"{cell.label}; {format_percent(block)}" if plan.block_field is not None else cell.label, cell)
+             for block in plan.block_values for cell in group.blocks.get(block, [])]
+    cells = [(label, cell) for label, cell in cells if any(run.has_values(column) for run in cell.runs)]
+    if not cells:
+        return False
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(cells), figsize=(4.8 * len(cells), 4.2), squeeze=False, sharey=True)
+    for ax, (label, cell) in zip(axes[0], cells, strict=True):
+        for index, run in enumerate(sorted(cell.runs, key=lambda r: r.seed or 0)):
+            epochs, values = _curve(run, column, smooth_window)
+            ax.plot(epochs, values, lw=1.2, color=plt.cm.tab10(index % 10), label=f"seed {run.seed}")
+        _plot_teacher(ax, group.teacher, column, smooth_window)
+        if max((np.nanmax(np.abs(line.get_ydata())) for line in ax.lines
+                if np.isfinite(np.asarray(line.get_ydata(), dtype=float)).any()), default=0.0) > 1e4:
+            ax.set_yscale("symlog", linthresh=100.0)
+        ax.set_title(label)
+        ax.set_xlabel("Epoch")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="best")
+    axes[0][0].set_ylabel(COLUMN_LABELS.get(column, column))
+    fig.suptitle(title or group.name)
+    _save(fig, out_png)
+    return True
+
+
 def plot_teachers(teachers: Sequence[RunData], out_png: Path, smooth_window: int = 20) -> bool:
     """The teachers' test returns: one panel per environment, one line per teacher run."""
     if not teachers:

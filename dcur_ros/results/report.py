@@ -9,7 +9,8 @@ M1/M2 with standard errors and the paper's bolding (`tables`), and writes:
 - table.md, table.csv, table.tex (booktabs; every table), tables_document.tex (a
   minimal LaTeX document that holds them);
 - learning_curves[_NAME].png per table and environment, teachers.png,
-  q_values[_NAME].png and overlap[_NAME].png where progress.csv has those values;
+  q_values[_NAME].png, q_values_by_seed[_NAME].png (Q1, a line per seed) and
+  overlap[_NAME].png where progress.csv has those values;
 - paper_comparison.md where a table has rows of the paper's Table I (`paper_table`): our
   values beside the paper's, and whether each pair of curricula orders as in the paper;
 - cost.md: each training process's wall time and gradient steps per second (`cost`).
@@ -137,6 +138,9 @@ def write_report_files(report: Report, out: Path, smooth: int = 20, title: str |
                 if figures.plot_progress_column(table.plan, group, columns, path, smooth, report.conventions,
                                                 heading):
                     written.append(path)
+            path = out / f"q_values_by_seed{suffix}.png"
+            if figures.plot_by_seed(table.plan, group, "q1_mean", path, smooth, heading):
+                written.append(path)
         if figures.plot_teachers(report.runs.teachers, out / "teachers.png", smooth):
             written.append(out / "teachers.png")
     report.files = written
