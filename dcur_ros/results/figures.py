@@ -161,6 +161,21 @@ def plot_learning_curves(plan: TablePlan, group: ColumnGroup, out_png: Path, smo
     _save(fig, out_png)
 
 
+def _labelled_cells(plan: TablePlan, group: ColumnGroup) -> list[tuple[str, Cell]]:
+    """Every row of `group` with its label (and its online percentage in the online layout)."""
+    online = plan.block_field is not None
+    return [((f"{cell.label}; {format_percent(block)}" if online else cell.label), cell)
+            for block in plan.block_values for cell in group.blocks.get(block, [])]
+
+
+def _symlog_if_large(ax) -> None:
+    """Q estimates can grow by orders of magnitude offline: past 1e4, a symlog axis."""
+    finite = [np.nanmax(np.abs(line.get_ydata())) for line in ax.lines
+              if np.isfinite(np.asarray(line.get_ydata(), dtype=float)).any()]
+    if finite and max(finite) > 1e4:
+        ax.set_yscale("symlog", linthresh=100.0)
+
+
 def plot_progress_column(plan: TablePlan, group: ColumnGroup, columns: Sequence[str], out_png: Path,
                          smooth_window: int = 20, conventions: metrics.Conventions = metrics.PAPER,
                          title: str | None = None) -> bool:
@@ -176,16 +191,11 @@ def plot_progress_column(plan: TablePlan, group: ColumnGroup, columns: Sequence[
         return False
     plt = _pyplot()
     fig, axes = plt.subplots(1, len(present), figsize=(6.4 * len(present), 4.4), squeeze=False)
-    online = plan.block_field is not None
-    cells = [((f"{cell.label}; {format_percent(block)}" if online else cell.label), cell)
-             for block in plan.block_values for cell in group.blocks.get(block, [])]
+    cells = _labelled_cells(plan, group)
     for ax, column in zip(axes[0], present, strict=True):
         _plot_cells(ax, cells, column, smooth_window, conventions.ddof)
         _plot_teacher(ax, group.teacher, column, smooth_window)
-        finite = [np.nanmax(np.abs(line.get_ydata())) for line in ax.lines
-                  if np.isfinite(np.asarray(line.get_ydata(), dtype=float)).any()]
-        if finite and max(finite) > 1e4:
-            ax.set_yscale("symlog", linthresh=100.0)
+        _symlog_if_large(ax)
         ax.set_xlabel("Epoch")
         ax.set_ylabel(COLUMN_LABELS.get(column, column))
         ax.grid(alpha=0.3)
@@ -201,9 +211,8 @@ def plot_by_seed(plan: TablePlan, group: ColumnGroup, column: str, out_png: Path
     estimates run away, the mean over seeds shows a hump that the others lack), the teacher's
     beside them. Returns False (and writes nothing) when no run has a finite value there.
     """
-    cells = [(f"{cell.label}; {format_percent(block)}" if plan.block_field is not None else cell.label, cell)
-             for block in plan.block_values for cell in group.blocks.get(block, [])]
-    cells = [(label, cell) for label, cell in cells if any(run.has_values(column) for run in cell.runs)]
+    cells = [(label, cell) for label, cell in _labelled_cells(plan, group)
+             if any(run.has_values(column) for run in cell.runs)]
     if not cells:
         return False
     plt = _pyplot()
@@ -213,9 +222,7 @@ def plot_by_seed(plan: TablePlan, group: ColumnGroup, column: str, out_png: Path
             epochs, values = _curve(run, column, smooth_window)
             ax.plot(epochs, values, lw=1.2, color=plt.cm.tab10(index % 10), label=f"seed {run.seed}")
         _plot_teacher(ax, group.teacher, column, smooth_window)
-        if max((np.nanmax(np.abs(line.get_ydata())) for line in ax.lines
-                if np.isfinite(np.asarray(line.get_ydata(), dtype=float)).any()), default=0.0) > 1e4:
-            ax.set_yscale("symlog", linthresh=100.0)
+        _symlog_if_large(ax)
         ax.set_title(label)
         ax.set_xlabel("Epoch")
         ax.grid(alpha=0.3)
