@@ -14,7 +14,7 @@ import pytest
 from dcur_ros import cli
 from dcur_ros.curriculum import Curriculum
 from dcur_ros.errors import DcurError
-from dcur_ros.results import cost, report, run_dirs
+from dcur_ros.results import cost, q_peaks, report, run_dirs
 from dcur_ros.results.runlog import (
     WALL_TIME_COLUMNS,
     RunLog,
@@ -319,8 +319,9 @@ def test_build_report_writes_tables_and_figures(tmp_path: Path) -> None:
     out = tmp_path / "report"
     built = report.build_report(tmp_path / "runs", out, smooth=5, title="Reacher")
     names = sorted(p.name for p in built.files)
-    assert names == ["cost.md", "learning_curves.png", "q_values.png", "q_values_by_seed.png", "table.csv",
-                     "table.md", "table.tex", "tables_document.tex", "teachers.png"]  # overlap all NaN: none
+    # overlap is NaN throughout: no overlap.png
+    assert names == ["cost.md", "learning_curves.png", "q_peaks.md", "q_values.png", "q_values_by_seed.png",
+                     "table.csv", "table.md", "table.tex", "tables_document.tex", "teachers.png"]
     for name in ("learning_curves.png", "q_values.png", "q_values_by_seed.png", "teachers.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and (out / name).stat().st_size > 10_000
     text = (out / "table.md").read_text()
@@ -478,3 +479,30 @@ def test_cost_counts_a_cohort_as_one_process(tmp_path: Path) -> None:
     text = cost.to_markdown(list(costs.values()))
     assert "| c | cohort | 2 of 3 | 3 | 0 | 6,000 | 31 s (0.01 h) | 193.5 | 10.0 s |" in text
     assert "3 processes, 13,000 gradient steps in 102 s (0.03 h) of process time, 127.5 gradient" in text
+
+
+def test_q_peaks_find_the_hump_per_seed_and_in_the_mean(tmp_path: Path) -> None:
+    teacher = fake_runs.teacher(tmp_path / "t", returns=[1.0] * 5)
+    hump = {90: [1.0, 9.0, 4.0, 3.0, 2.0], 91: [1.0, 2.0, 3.0, 5.0, 4.0]}
+    for seed, q1 in hump.items():
+        fake_runs.student(tmp_path / f"all{seed}", teacher / "bag", [1.0] * 5, seed=seed, q1=q1)
+        fake_runs.student(tmp_path / f"scale{seed}", teacher / "bag", [1.0] * 5, seed=seed,
+                          curriculum="scale:c=1.1", q1=[1.0, 2.0, 3.0, 4.0, float("nan")])
+    built = report.build_report(tmp_path, tmp_path / "report", smooth=1, figures_too=False)
+    (table,) = built.tables
+    (group,) = table.plan.columns
+    peaks = {(p.row, p.seed): p for p in q_peaks.q_peaks(table.plan, group, smooth_window=1)}
+    assert (peaks["C_add(t; f=N)", 90].peak, peaks["C_add(t; f=N)", 90].peak_epoch) == (9.0, 2)
+    assert peaks["C_add(t; f=N)", 90].ratio == pytest.approx(4.5)
+    assert (peaks["C_add(t; f=N)", 91].peak_epoch, peaks["C_add(t; f=N)", 91].last) == (4, 4.0)
+    mean = peaks["C_add(t; f=N)", None]
+    assert (mean.peak, mean.peak_epoch, mean.last, mean.last_epoch) == (5.5, 2, 3.0, 5)
+    steady = peaks["C_scale(t; c=1.10)", None]
+    assert (steady.peak, steady.peak_epoch, steady.last_epoch, steady.ratio) == (4.0, 4, 4, 1.0)
+    text = (tmp_path / "report" / "q_peaks.md").read_text()
+    assert "| C_add(t; f=N) | mean | 5.5 | 2 | 3.0 | 5 | 1.83 |" in text
+    # Without Q estimates there is nothing to say, and no file.
+    other = tmp_path / "noq"
+    fake_runs.student(other / "s", teacher / "bag", [1.0] * 5)
+    built = report.build_report([other, teacher], tmp_path / "r2", figures_too=False)
+    assert not (tmp_path / "r2" / "q_peaks.md").exists()

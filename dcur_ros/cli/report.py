@@ -15,7 +15,8 @@ tables and figures to --out: table.md, table.csv, table.tex (booktabs),
 tables_document.tex, learning_curves*.png, teachers.png, q_values*.png (the mean over
 seeds, and q_values_by_seed*.png a line per seed), overlap*.png,
 cost.md (each training process's wall time and gradient steps per second, a cohort
-counted as one process), and paper_comparison.md where TD3 students of a TD3 teacher,
+counted as one process), q_peaks.md (per row and seed, where the Q1 estimate peaks and
+where it ends: the paper's Q "hump" in numbers), and paper_comparison.md where TD3 students of a TD3 teacher,
 offline, have rows and environments of the paper's Table I (ours beside the paper's,
 and whether each pair of curricula orders as in the paper by its overlapping-SE rule).
 

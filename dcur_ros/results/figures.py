@@ -46,7 +46,7 @@ def smooth(values: np.ndarray | Sequence[float], window: int) -> np.ndarray:
     return out
 
 
-def _seed_matrix(curves: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+def seed_matrix(curves: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
     """Align per-seed (epochs, values) on the union of epochs, NaN where a seed lacks one."""
     epochs = np.unique(np.concatenate([e for e, _ in curves]))
     matrix = np.full((len(curves), epochs.size), np.nan)
@@ -92,7 +92,7 @@ def _plot_cells(ax, cells: list[tuple[str, Cell]], column: str, window: int, ddo
         curves = [c for c in (_curve(run, column, window) for run in cell.runs) if c[0].size]
         if not curves or not any(np.isfinite(v).any() for _, v in curves):
             continue
-        epochs, matrix = _seed_matrix(curves)
+        epochs, matrix = seed_matrix(curves)
         mean, se = mean_and_se(matrix, ddof)
         color = plt.cm.tab10(index % 10)
         ax.plot(epochs, mean, color=color, lw=1.6, marker="o" if epochs.size < 8 else None,
@@ -161,7 +161,7 @@ def plot_learning_curves(plan: TablePlan, group: ColumnGroup, out_png: Path, smo
     _save(fig, out_png)
 
 
-def _labelled_cells(plan: TablePlan, group: ColumnGroup) -> list[tuple[str, Cell]]:
+def labelled_cells(plan: TablePlan, group: ColumnGroup) -> list[tuple[str, Cell]]:
     """Every row of `group` with its label (and its online percentage in the online layout)."""
     online = plan.block_field is not None
     return [((f"{cell.label}; {format_percent(block)}" if online else cell.label), cell)
@@ -191,7 +191,7 @@ def plot_progress_column(plan: TablePlan, group: ColumnGroup, columns: Sequence[
         return False
     plt = _pyplot()
     fig, axes = plt.subplots(1, len(present), figsize=(6.4 * len(present), 4.4), squeeze=False)
-    cells = _labelled_cells(plan, group)
+    cells = labelled_cells(plan, group)
     for ax, column in zip(axes[0], present, strict=True):
         _plot_cells(ax, cells, column, smooth_window, conventions.ddof)
         _plot_teacher(ax, group.teacher, column, smooth_window)
@@ -211,7 +211,7 @@ def plot_by_seed(plan: TablePlan, group: ColumnGroup, column: str, out_png: Path
     estimates run away, the mean over seeds shows a hump that the others lack), the teacher's
     beside them. Returns False (and writes nothing) when no run has a finite value there.
     """
-    cells = [(label, cell) for label, cell in _labelled_cells(plan, group)
+    cells = [(label, cell) for label, cell in labelled_cells(plan, group)
              if any(run.has_values(column) for run in cell.runs)]
     if not cells:
         return False

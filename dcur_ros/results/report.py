@@ -13,7 +13,9 @@ M1/M2 with standard errors and the paper's bolding (`tables`), and writes:
   overlap[_NAME].png where progress.csv has those values;
 - paper_comparison.md where a table has rows of the paper's Table I (`paper_table`): our
   values beside the paper's, and whether each pair of curricula orders as in the paper;
-- cost.md: each training process's wall time and gradient steps per second (`cost`).
+- cost.md: each training process's wall time and gradient steps per second (`cost`);
+- q_peaks.md where runs recorded Q estimates: per row and seed, where Q1 peaks and where it
+  ends (`q_peaks`: the paper's Q "hump" in numbers).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from dcur_ros.results import cost, figures, metrics, paper_table
+from dcur_ros.results import cost, figures, metrics, paper_table, q_peaks
 from dcur_ros.results.grouping import TablePlan, plan
 from dcur_ros.results.identity import select
 from dcur_ros.results.run_dirs import RunData, Runs, collect_runs, load_run
@@ -56,6 +58,19 @@ class Report:
             names = ", ".join(self.runs.name(r) for r in self.runs.incomplete)
             parts.append(f"Left out, not finished: {names}\n")
         return "\n".join(parts)
+
+    def q_peaks(self, smooth: int = 20, title: str | None = None) -> str | None:
+        """Where each row's Q1 estimate peaks and where it ends (`q_peaks`); None if no run has Q1."""
+        parts = []
+        for table in self.tables:
+            for group in table.plan.columns:
+                peaks = q_peaks.q_peaks(table.plan, group, smooth)
+                if peaks:
+                    parts += [f"## {figure_heading(table.title, group.name)}\n",
+                              q_peaks.to_markdown(peaks, smooth)]
+        if not parts:
+            return None
+        return "\n".join([f"# {title}: Q1 peaks\n" if title else "# Q1 peaks\n", *parts])
 
     def against_paper(self, decimals: int = 1, title: str | None = None) -> str | None:
         """Each table's rows that the paper's Table I has, beside it (`paper_table`); None if none has any."""
@@ -125,6 +140,10 @@ def write_report_files(report: Report, out: Path, smooth: int = 20, title: str |
         heading = f"# {title}: what the runs took\n\n" if title else "# What the runs took\n\n"
         (out / "cost.md").write_text(heading + cost.to_markdown(costs))
         written.append(out / "cost.md")
+    peaks = report.q_peaks(smooth, title)
+    if peaks is not None:
+        (out / "q_peaks.md").write_text(peaks)
+        written.append(out / "q_peaks.md")
     if figures_too:
         groups = [(table, group) for table in report.tables for group in table.plan.columns]
         for table, group in groups:
