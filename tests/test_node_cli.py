@@ -7,7 +7,8 @@ import uuid
 import pytest
 
 from dcur_ros.cli.node import node_ros_arguments
-from dcur_ros.launch.nodes import BOOL, NODES
+from dcur_ros.launch.nodes import BOOL, NODES, STUDENT, TEACHER, run_arguments, run_parameters
+from dcur_ros.run import LearnCohort, LearnRun, TeachRun
 from tests.helpers.project import run_dcur
 from tests.helpers.rosclient import call, ros_client, wait_for
 
@@ -37,6 +38,32 @@ def test_every_boolean_parameter_can_be_set_true_or_false(name, param):
 def test_a_true_default_can_be_turned_off():
     assert node_ros_arguments("teacher", ["--no-segments"]) == ["--ros-args", "-p", "segments:=false"]
     assert node_ros_arguments("student", ["--no-tensorboard"]) == ["--ros-args", "-p", "tensorboard:=false"]
+
+
+def test_the_run_fields_a_node_is_given_are_the_ones_it_rebuilds(tmp_path):
+    """The launcher's run_parameters and the node's run_arguments carry every declared run field both ways."""
+    teach = TeachRun.create(env_id="Pendulum-v1", out=tmp_path / "t", epochs=2, seed=3, overwrite=True,
+                            tensorboard=False, checkpoint_every=4, compression="zstd", max_bag_size=1 << 20,
+                            evaluation="concurrent")
+    values = run_parameters(TEACHER, teach)
+    assert values["out"] == str((tmp_path / "t").resolve()) and values["compression"] == "zstd"
+    back = TeachRun(**run_arguments(TEACHER, TeachRun, values), config=teach.config,
+                    ros=True, namespace=teach.namespace)
+    assert back == teach and back.checkpoint_every == 4 and back.tensorboard is False
+    bag = tmp_path / "t" / "bag"
+    learn = LearnRun.create(bag=bag, curriculum="scale:c=1.1", out=tmp_path / "s", epochs=2, seed=90,
+                            online_percent=2.5, env_id="Pendulum-v1", checkpoint_every=0,
+                            evaluation="concurrent")
+    values = run_parameters(STUDENT, learn)
+    assert (values["curriculum"], values["online"], values["bag"]) == \
+        ("scale:c=1.1", 2.5, str(bag.resolve()))
+    back = LearnRun(**run_arguments(STUDENT, LearnRun, values), config=learn.config, ros=True,
+                    namespace=learn.namespace)
+    assert back == learn and back.curriculum == learn.curriculum and back.online_percent == 2.5
+    cohort = LearnCohort.create(bag=bag, curricula=["all"], seeds=[90, 91], out=tmp_path / "c", epochs=2,
+                                device="auto", checkpoint_every=3)
+    assert run_parameters(STUDENT, cohort) == {"out": str((tmp_path / "c").resolve()), "overwrite": False,
+                                               "checkpoint_every": 3, "resume": False, "device": "auto"}
 
 
 def test_boolean_parameters_reach_the_node_both_ways(processes, ros_env):

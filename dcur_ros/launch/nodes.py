@@ -45,6 +45,9 @@ class NodeParameter:
     description: str
     flag: str = ""
     """The `dcur node` option that fills it (default: --name with dashes)."""
+    field: str = ""
+    """The run field it carries to the node (`run_field`), in every run class that has it; empty: the
+    node's own setting."""
 
     @property
     def option(self) -> str:
@@ -84,7 +87,34 @@ def run_field(run_class: type, field_name: str, description: str, flag: str = ""
     item = next(f for f in dataclasses.fields(run_class) if f.name == field_name)
     kind = _FIELD_TYPES[typing.get_type_hints(run_class)[field_name]]
     default = item.default if item.default is not dataclasses.MISSING else ""
-    return NodeParameter(name or field_name, kind, default, description, flag)
+    return NodeParameter(name or field_name, kind, default, description, flag, field_name)
+
+
+def _carried(kind: NodeKind, run_class: type) -> list[NodeParameter]:
+    names = {item.name for item in dataclasses.fields(run_class)}
+    return [p for p in kind.parameters if p.field in names]
+
+
+def run_parameters(kind: NodeKind, run: TeachRun | LearnRun | LearnCohort) -> dict[str, Any]:
+    """{parameter: value} of every field of `run` that `kind`'s parameters carry (paths resolved,
+    a curriculum as its spec): the launcher's half of `run_arguments`."""
+    values = {}
+    for param in _carried(kind, type(run)):
+        value = getattr(run, param.field)
+        values[param.name] = (str(value.resolve()) if isinstance(value, Path)
+                              else value.spec if isinstance(value, Curriculum) else value)
+    return values
+
+
+def run_arguments(kind: NodeKind, run_class: type, values: Mapping[str, Any]) -> dict[str, Any]:
+    """{field: value} of `run_class` that `kind`'s parameter `values` carry, typed as the fields are:
+    the node's half of `run_parameters`."""
+    hints = typing.get_type_hints(run_class)
+    arguments = {}
+    for param in _carried(kind, run_class):
+        hint, value = hints[param.field], values[param.name]
+        arguments[param.field] = Curriculum.parse(str(value)) if hint is Curriculum else hint(value)
+    return arguments
 
 
 INTRUDERS = NodeParameter(

@@ -24,7 +24,14 @@ from dcur_ros.bag.reader import open_bag
 from dcur_ros.cohort.schedule import curricula_spec
 from dcur_ros.errors import DcurError, NodeDied
 from dcur_ros.launch.launch_file import write_launch_file
-from dcur_ros.launch.nodes import hyperparameter_values, node_command, write_parameters_file
+from dcur_ros.launch.nodes import (
+    STUDENT,
+    TEACHER,
+    hyperparameter_values,
+    node_command,
+    run_parameters,
+    write_parameters_file,
+)
 from dcur_ros.launch.resuming import (
     prepare_cohort_dirs,
     resume_cohort_checkpoint,
@@ -130,11 +137,8 @@ def teach_nodes(run: TeachRun, restore: Path | None = None) -> list[NodeSpec]:
                    "append": restore is not None, "compression": run.compression,
                    "max_bag_size": run.max_bag_size},
         # The launcher has prepared the run directory, so the teacher writes its files into it.
-        "teacher": {"algo": run.algo, "env_id": run.env_id, "out": str(run.out.resolve()), "overwrite": True,
-                    "wait_for_logger": True, "tensorboard": run.tensorboard,
-                    "checkpoint_every": run.checkpoint_every, "resume": restore is not None,
-                    "compression": run.compression, "max_bag_size": run.max_bag_size,
-                    "evaluation": run.evaluation, "segments": not run.step_by_step,
+        "teacher": {"algo": run.algo, **run_parameters(TEACHER, run), "overwrite": True,
+                    "resume": restore is not None, "wait_for_logger": True, "segments": not run.step_by_step,
                     **hyperparameter_values(run.config)},
     }
     params_file = write_parameters_file(run.out / PARAMETERS_FILE, params)
@@ -155,11 +159,8 @@ def learn_nodes(run: LearnRun, env_id: str, restore: Path | None = None) -> list
         "simulator": {"env_id": env_id, "seed": run.seed,
                       "max_episode_steps": max_episode_steps(env_id, train.max_ep_len),
                       "restore": "" if restore is None else str(restore.resolve())},
-        "student": {"algo": run.algo, "curriculum": run.curriculum.spec, "online": run.online_percent,
-                    "out": str(run.out.resolve()), "overwrite": True, "bag": str(run.bag.resolve()),
-                    "tensorboard": run.tensorboard, "checkpoint_every": run.checkpoint_every,
-                    "resume": restore is not None, "evaluation": run.evaluation,
-                    **hyperparameter_values(run.config)},
+        "student": {"algo": run.algo, **run_parameters(STUDENT, run), "overwrite": True,
+                    "resume": restore is not None, **hyperparameter_values(run.config)},
     }
     params_file = write_parameters_file(run.out / PARAMETERS_FILE, params)
     return [_node(name, namespace, params_file, run, main=name == "student") for name in params]
@@ -278,12 +279,9 @@ def cohort_nodes(cohort: LearnCohort, env_id: str, restore: list[Path] | None = 
     params = {
         "player": {"bag": str(first.bag.resolve()), "curriculum": curricula,
                    "start_step": train.update_after, "refresh_every": train.update_every},
-        "student": {"algo": first.algo, "curriculum": curricula, "online": first.online_percent,
-                    "env_id": first.env_id, "out": str(cohort.out.resolve()), "overwrite": True,
-                    "bag": str(first.bag.resolve()),
-                    "tensorboard": first.tensorboard, "checkpoint_every": cohort.checkpoint_every,
-                    "resume": restore is not None,
-                    "device": cohort.device,
+        # The members' shared fields, then the cohort's own (its directory, checkpoints and device).
+        "student": {"algo": first.algo, **run_parameters(STUDENT, first), **run_parameters(STUDENT, cohort),
+                    "curriculum": curricula, "overwrite": True, "resume": restore is not None,
                     "cohort": json.dumps([{"curriculum": m.curriculum.spec, "seed": m.seed,
                                            "out": str(m.out.resolve())} for m in cohort.members]),
                     **hyperparameter_values(first.config)},

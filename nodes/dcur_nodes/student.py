@@ -30,7 +30,7 @@ from dcur_ros.envstate import restore_simulator
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation.episodes import EpochRecord
 from dcur_ros.launch.cohort import execute_cohort
-from dcur_ros.launch.nodes import STUDENT
+from dcur_ros.launch.nodes import STUDENT, run_arguments
 from dcur_ros.launch.training import execute_learn
 from dcur_ros.results.student_checkpoint import load_student_checkpoint
 from dcur_ros.run import LEARN_ALGOS, LearnCohort, LearnRun
@@ -67,12 +67,9 @@ class StudentNode(Node):
 
     def run_for(self, env_id: str, bag: str) -> LearnRun:
         """Return the run these parameters describe, on `env_id`, from the player's `bag`."""
-        return LearnRun(bag=Path(str(self.values["bag"]) or bag), curriculum=self.curriculum,
-                        config=self.config, out=self.out, online_percent=self.online, env_id=env_id,
-                        ros=True, namespace=self.get_namespace(), overwrite=bool(self.values["overwrite"]),
-                        tensorboard=bool(self.values["tensorboard"]),
-                        checkpoint_every=int(self.values["checkpoint_every"]),
-                        resume=self.resume, evaluation=str(self.values["evaluation"]))
+        carried = run_arguments(STUDENT, LearnRun, self.values)
+        return LearnRun(**{**carried, "bag": Path(str(self.values["bag"]) or bag), "env_id": env_id},
+                        config=self.config, ros=True, namespace=self.get_namespace())
 
     def cohort_for(self, env_id: str, bag: str) -> LearnCohort:
         """Return the cohort these parameters describe (member i: the i-th entry of `cohort`)."""

@@ -39,7 +39,7 @@ from dcur_nodes.transport.clients import (
 from dcur_nodes.transport.flow import LoggerWindow, RetainedPublisher
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation.episodes import EpochRecord
-from dcur_ros.launch.nodes import TEACHER
+from dcur_ros.launch.nodes import TEACHER, run_arguments
 from dcur_ros.launch.training import execute_teach
 from dcur_ros.run import TEACH_ALGOS, TeachRun
 from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition
@@ -74,13 +74,9 @@ class TeacherNode(Node):
         expected = str(self.values["env_id"])
         if expected and expected != env_id:
             raise DcurError(f"parameter env_id is {expected}, but the simulator runs {env_id}")
-        return TeachRun(env_id=env_id, config=self.config, out=self.out, ros=True,
-                        namespace=self.get_namespace(), overwrite=bool(self.values["overwrite"]),
-                        tensorboard=bool(self.values["tensorboard"]),
-                        checkpoint_every=int(self.values["checkpoint_every"]), resume=self.resume,
-                        compression=str(self.values["compression"]),
-                        max_bag_size=int(self.values["max_bag_size"]),
-                        evaluation=str(self.values["evaluation"]))
+        carried = run_arguments(TEACHER, TeachRun, self.values)
+        return TeachRun(**{**carried, "env_id": env_id}, config=self.config, ros=True,
+                        namespace=self.get_namespace())
 
 
 def main(args: list[str] | None = None) -> int:
