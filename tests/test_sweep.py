@@ -15,7 +15,7 @@ import pytest
 from dcur_ros.errors import DcurError
 from dcur_ros.experiment import Experiment
 from dcur_ros.grid import parse_seeds
-from dcur_ros.launch.sweep_plan import RUNS_DIR, check_recorded, plan_units
+from dcur_ros.launch.sweep_plan import RUNS_DIR, check_recorded, interrupted_cohorts, plan_units
 from dcur_ros.launch.worker import write_run_file
 from dcur_ros.results.runlog import read_progress
 from tests.helpers.csvtools import without_wall_time
@@ -148,6 +148,32 @@ epochs = 2
     singles = plan_units(experiment, list(experiment.runs), slots=2, cohorts=False)
     assert len(singles) == len(experiment.runs) and not any(u.is_cohort for u in singles)
     assert [len(u.members) for u in plan_units(experiment, list(experiment.runs[:3]), slots=2)] == [1, 1, 1]
+
+
+def test_an_interrupted_cohort_whose_checkpoint_this_version_cannot_continue_is_refused(tmp_path):
+    """Planning it anew would delete the epochs its checkpoint holds: the sweep says so and stops."""
+    import torch
+
+    from dcur_ros.launch.resuming import write_cohort_file
+    from dcur_ros.results.resume import checkpoint_path
+    from dcur_ros.results.student_checkpoint import cohort_identity
+
+    experiment = Experiment.load(_experiment(tmp_path), tmp_path / "out")
+    students = [p for p in experiment.runs if p.kind == "learn"]
+    (cohort,) = [u for u in plan_units(experiment, students, slots=1) if u.is_cohort]
+    write_cohort_file(cohort.run)
+    path = checkpoint_path(cohort.out)
+    path.parent.mkdir(parents=True)
+    identity = cohort_identity(cohort.run.members)
+    torch.save({"kind": "students", "format": 2, "epoch": 1, "identity": identity}, path)
+    assert [u.name for u in interrupted_cohorts(experiment, students)] == [cohort.name]
+    torch.save({"kind": "cohort", "format": 1, "epoch": 1, "identity": identity}, path)
+    with pytest.raises(DcurError, match=r"cannot resume: its checkpoint has kind 'cohort' and format 1.*"
+                                        r"or delete .*ip-td3-all-on0-s90\+3"):
+        plan_units(experiment, students, slots=1)
+    result = run_dcur(["sweep", str(tmp_path / "tiny.toml"), "--out", str(tmp_path / "out"), "--dry-run"])
+    assert result.returncode == 2 and "cannot resume" in result.stderr and "Traceback" not in result.stderr
+    assert path.exists(), "nothing is deleted"
 
 
 def test_a_sweep_killed_with_one_of_its_runs_resumes_and_equals_an_uninterrupted_one(tmp_path):

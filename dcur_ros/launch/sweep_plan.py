@@ -19,7 +19,7 @@ from dcur_ros.errors import DcurError
 from dcur_ros.experiment import Experiment, PlannedRun
 from dcur_ros.launch.worker import read_status
 from dcur_ros.results.resume import CHECKPOINT_DIR, STATE_FILE, checkpoint_path
-from dcur_ros.results.student_checkpoint import checkpoint_matches, recorded_cohort
+from dcur_ros.results.student_checkpoint import checkpoint_mismatch, recorded_cohort
 from dcur_ros.run import LearnCohort, LearnRun, Run, cohort_key, run_identity
 
 PLAN_FILE = "plan.json"
@@ -122,9 +122,11 @@ def interrupted_cohorts(experiment: Experiment, runs: list[PlannedRun], device: 
 
     Each is found by its checkpoint under OUT/cohorts, its members by its cohort.json. It is
     planned again as the same unit (same members in the same order, so the same name and
-    directory) when every member is among `runs` (still to do), the members still form one
-    cohort, and the experiment describes them as the checkpoint's cohort
-    (`checkpoint_matches`). Otherwise it is left alone, and its members are planned anew.
+    directory) when every member is among `runs` (still to do) and the members still form one
+    cohort; otherwise it is left alone, and its members are planned anew. A DcurError when such
+    a cohort's checkpoint cannot be continued (`checkpoint_mismatch`: written by another
+    version's format, or unreadable): starting its members again would delete the epochs it
+    holds, so that is left to the user.
     """
     base = experiment.out / COHORTS_DIR
     if not base.is_dir():
@@ -140,10 +142,16 @@ def interrupted_cohorts(experiment: Experiment, runs: list[PlannedRun], device: 
                 len({(planned.after, cohort_key(planned.run)) for planned in members}) != 1:
             continue
         unit = _cohort_unit(experiment, members, device)
-        if unit.out.resolve() == state.parent.parent.resolve() and checkpoint_matches(unit.run):
-            units.append(unit)
-            for planned in members:
-                del by_dir[planned.run.out.resolve()]
+        if unit.out.resolve() != state.parent.parent.resolve():
+            continue
+        why = checkpoint_mismatch(unit.run)
+        if why is not None:
+            raise DcurError(f"cohort {unit.name} in {experiment.out} cannot resume: {why}. Resume it with "
+                            f"the dcur-ros that wrote it, or delete {unit.out} and its members' run "
+                            "directories to train them again")
+        units.append(unit)
+        for planned in members:
+            del by_dir[planned.run.out.resolve()]
     return units
 
 

@@ -246,14 +246,28 @@ def _header(directory: Path) -> dict[str, Any] | None:
         return None
 
 
-def checkpoint_matches(cohort: LearnCohort, directory: Path | None = None) -> bool:
-    """Whether DIRECTORY (default: the cohort's) holds a checkpoint that `cohort` can continue.
+def checkpoint_mismatch(cohort: LearnCohort, directory: Path | None = None) -> str | None:
+    """Why `cohort` cannot continue the checkpoint in DIRECTORY (default: the cohort's); None if it can.
 
     In-process or over ROS alike: both write and continue the same checkpoint.
     """
-    header = _header(Path(cohort.out if directory is None else directory))
-    return (header is not None and (header["kind"], header["format"]) == (KIND, FORMATS[KIND])
-            and header["identity"] == cohort_identity(cohort.members))
+    directory = Path(cohort.out if directory is None else directory)
+    if not checkpoint_path(directory).exists():
+        return "there is no checkpoint"
+    header = _header(directory)
+    if header is None:
+        return "its checkpoint cannot be read"
+    if (header["kind"], header["format"]) != (KIND, FORMATS[KIND]):
+        return (f"its checkpoint has kind {header['kind']!r} and format {header['format']}, and this "
+                f"dcur-ros continues kind {KIND!r}, format {FORMATS[KIND]}")
+    if header["identity"] != cohort_identity(cohort.members):
+        return f"its checkpoint is of other students ({_describe(header['identity'])})"
+    return None
+
+
+def checkpoint_matches(cohort: LearnCohort, directory: Path | None = None) -> bool:
+    """Whether DIRECTORY (default: the cohort's) holds a checkpoint that `cohort` can continue."""
+    return checkpoint_mismatch(cohort, directory) is None
 
 
 def checkpoint_epoch(directory: Path) -> int | None:
