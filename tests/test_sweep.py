@@ -150,7 +150,7 @@ epochs = 2
     assert [len(u.members) for u in plan_units(experiment, list(experiment.runs[:3]), slots=2)] == [1, 1, 1]
 
 
-def test_an_interrupted_cohort_whose_checkpoint_this_version_cannot_continue_is_refused(tmp_path):
+def test_an_interrupted_cohort_resumes_and_one_this_version_cannot_continue_is_refused(tmp_path):
     """Planning it anew would delete the epochs its checkpoint holds: the sweep says so and stops."""
     import torch
 
@@ -167,6 +167,9 @@ def test_an_interrupted_cohort_whose_checkpoint_this_version_cannot_continue_is_
     identity = cohort_identity(cohort.run.members)
     torch.save({"kind": "students", "format": 2, "epoch": 1, "identity": identity}, path)
     assert [u.name for u in interrupted_cohorts(experiment, students)] == [cohort.name]
+    # With cohorts off too: alone, its members would start again and their epochs so far be lost.
+    assert [u.name for u in plan_units(experiment, students, slots=1, cohorts=False) if u.is_cohort] == \
+        [cohort.name]
     torch.save({"kind": "cohort", "format": 1, "epoch": 1, "identity": identity}, path)
     with pytest.raises(DcurError, match=r"cannot resume: its checkpoint has kind 'cohort' and format 1.*"
                                         r"or delete .*ip-td3-all-on0-s90\+3"):

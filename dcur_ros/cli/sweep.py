@@ -32,7 +32,8 @@ def add_sweep_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
                         help="with --engine ray: the Ray cluster (default: a local Ray on loopback)")
     parser.add_argument("--no-cohorts", action="store_true",
                         help="train every student alone (default: students that differ only in curriculum "
-                             "and seed train together as cohorts, with identical results)")
+                             "and seed train together as cohorts, with identical results); a cohort that "
+                             "an earlier attempt interrupted still resumes as the cohort it was")
     parser.add_argument("--max-cohort", type=int, default=20, metavar="N",
                         help="students per cohort at most (default %(default)s)")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda", "auto"),

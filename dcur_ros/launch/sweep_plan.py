@@ -62,7 +62,7 @@ def plan_units(experiment: Experiment, runs: list[PlannedRun], slots: int, cohor
     """`runs` as units of the schedule, in plan order: teachers alone, students in cohorts.
 
     An interrupted cohort that left a checkpoint (`interrupted_cohorts`) is planned again as
-    it was, so that it resumes. The other students group by what a cohort shares
+    it was, so that it resumes, with `cohorts` off too. The other students group by what a cohort shares
     (`dcur_ros.run.cohort_key`) and the runs they wait for (one with a checkpoint of its
     own resumes alone); a group of n is cut into ceil(n / size) cohorts of near-equal
     size, where size = min(max_cohort, ceil(n / slots)). A cohort of one is trained as its
@@ -72,8 +72,8 @@ def plan_units(experiment: Experiment, runs: list[PlannedRun], slots: int, cohor
         raise DcurError(f"the largest cohort must have at least 1 member, got {max_cohort}")
     groups: dict[tuple, list[PlannedRun]] = {}
     order: list[tuple] = []
-    resumed = {unit.members[0].name: unit for unit in interrupted_cohorts(experiment, runs, device)} \
-        if cohorts else {}
+    # Even with cohorts off: its members' progress is in its checkpoint, which they alone would not continue.
+    resumed = {unit.members[0].name: unit for unit in interrupted_cohorts(experiment, runs, device)}
     in_resumed = {planned.name for unit in resumed.values() for planned in unit.members}
     for planned in runs:
         if planned.name in in_resumed:
