@@ -51,6 +51,14 @@ def test_a_units_own_progress_beats_a_probe_and_one_probe_serves_a_shape(tmp_pat
     assert "about 2.8 h" in result.summary(2)
 
 
+def test_the_measured_rate_is_the_median_epochs_so_a_pause_does_not_count(tmp_path: Path) -> None:
+    rows = [(4000, 40.0), (8000, 80.0), (12000, 1000.0), (16000, 1040.0)]
+    paused = write_progress(tmp_path / "paused.csv", rows)
+    assert measured_rate(paused) == pytest.approx(0.01)  # the whole run's average: 0.065
+    slower = write_progress(tmp_path / "slower.csv", [(4000, 40.0), (8000, 120.0), (12000, 200.0)])
+    assert measured_rate(slower) == pytest.approx(0.02)
+
+
 def test_unreadable_progress_counts_as_unmeasured(tmp_path: Path) -> None:
     assert measured_rate(tmp_path / "missing.csv") is None
     assert measured_rate(write_progress(tmp_path / "empty.csv", [])) is None

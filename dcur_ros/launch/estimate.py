@@ -3,8 +3,9 @@
 A unit's seconds per gradient step (`Rate`) come, in this order of preference, from
 
 * its own progress: a run or cohort that has written progress.csv rows (running, or
-  interrupted and resuming) took ``wall_time / gradient_steps`` so far, everything
-  included (acting, test episodes, checkpoints);
+  interrupted and resuming) took the seconds per gradient step of its median epoch,
+  everything included (acting, test episodes, checkpoints) but pauses and bursts of other
+  load, which the median leaves out;
 * a unit of the same shape already measured in the same plan (the same kind, algorithm,
   environment and number of members);
 * a probe: a few updates of the unit's own algorithm, networks and cohort size on random
@@ -20,7 +21,9 @@ schedule is the estimate.
 from __future__ import annotations
 
 import csv
+import itertools
 import math
+import statistics
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -92,17 +95,23 @@ def format_duration(seconds: float) -> str:
 
 
 def measured_rate(progress: Path | None) -> float | None:
-    """Seconds per gradient step from a progress.csv's last row, None without a usable row."""
+    """Seconds per gradient step of a progress.csv's median epoch, None without a usable row.
+
+    The median, not the total's average: an epoch during which the run was paused (SIGSTOP)
+    or shared the cores with other work would make the rest of a long run look that slow.
+    """
     if progress is None or not progress.is_file():
         return None
     try:
         with progress.open(newline="") as handle:
             rows = list(csv.DictReader(handle))
-        last = rows[-1]
-        steps, wall = float(last["gradient_steps"]), float(last["wall_time"])
-    except (OSError, IndexError, KeyError, ValueError):
+        points = [(float(row["gradient_steps"]), float(row["wall_time"])) for row in rows]
+    except (OSError, KeyError, ValueError, TypeError):
         return None
-    return wall / steps if steps > 0 and wall > 0 and math.isfinite(wall) else None
+    rates = [(wall - wall_before) / (steps - steps_before)
+             for (steps_before, wall_before), (steps, wall) in itertools.pairwise([(0.0, 0.0), *points])
+             if steps > steps_before and wall > wall_before and math.isfinite(wall)]
+    return statistics.median(rates) if rates else None
 
 
 def estimate(jobs: Sequence[Job], slots: int, probe: Callable[[Job], float] | None = None) -> Estimate:
