@@ -136,8 +136,10 @@ class RetainedPublisher:
     def _probe_tail(self) -> None:
         if not self.retained or time.monotonic() - self._active_at < TAIL_PROBE_S:
             return
-        if self._unheard_from is not None or self.publisher.get_subscription_count() == 0:
-            return  # what no reader heard is sent when one matches (_on_matched)
+        if not self._acks_seen or self._unheard_from is not None:
+            return  # no logger yet (a reader that only listens gets no copies); or _on_matched sends it
+        if self.publisher.get_subscription_count() == 0:
+            return
         self._active_at = time.monotonic()
         self.probes += 1
         self.publisher.publish(self.retained[-1][1])
