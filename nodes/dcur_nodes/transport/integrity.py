@@ -28,10 +28,10 @@ RECHECK_S = 0.5
 NAME_WAIT_S = 2.0
 """How long to wait for the graph to name a new publisher (its node's announcement may lag)."""
 LIST_WAIT_S = 10.0
-"""How long to wait for the graph to list any publisher of a topic whose first message has arrived:
-under load the ROS graph can lag the transport's matching by seconds (a simulator under a full
-suite run on 2 cores got the logger's first acknowledgement more than NAME_WAIT_S before its
-graph listed the logger's publisher, and failed)."""
+"""How long to wait while the graph lists no publisher of a topic whose message has arrived, or
+leaves one unnamed: under load the ROS graph can lag the transport by seconds (in a full suite
+run on 2 cores a simulator got the logger's first acknowledgement more than NAME_WAIT_S before
+its graph listed the logger's publisher, and took it for an intruder)."""
 SERVER_SETTLE_S = 1.0
 """How long a node's first service check watches for a second server being discovered."""
 _UNKNOWN = ("_NODE_NAME_UNKNOWN_", "_NODE_NAMESPACE_UNKNOWN_")
@@ -124,14 +124,18 @@ class StreamGuard:
                 for info in self.node.get_publishers_info_by_topic(self.topic)]
 
     def _settled(self, count: int) -> list[Endpoint]:
-        """Return the graph's publishers once it lists `count` of them, all named (or after NAME_WAIT_S;
-        LIST_WAIT_S while it lists none)."""
+        """Return the graph's publishers once it lists `count` of them, all named.
+
+        Or after NAME_WAIT_S while fewer are listed, all named; LIST_WAIT_S while none is, or one is
+        unnamed.
+        """
         start = time.monotonic()
         while True:
             endpoints = self._endpoints()
-            if len(endpoints) >= count and all(e.known for e in endpoints):
+            named = bool(endpoints) and all(e.known for e in endpoints)
+            if len(endpoints) >= count and named:
                 return endpoints
-            if time.monotonic() - start > (NAME_WAIT_S if endpoints else LIST_WAIT_S):
+            if time.monotonic() - start > (NAME_WAIT_S if named else LIST_WAIT_S):
                 return endpoints
             time.sleep(0.05)
 
