@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
 
 from dcur_ros.launch.estimate import Job, Shape, estimate, format_duration, measured_rate, schedule
+from dcur_ros.results.runlog import epoch_increments
 
 TEACHER = Shape("teach", "td3", "Hopper-v5", 1)
 COHORT = Shape("learn", "td3", "Hopper-v5", 5)
@@ -57,6 +59,14 @@ def test_the_measured_rate_is_the_median_epochs_so_a_pause_does_not_count(tmp_pa
     assert measured_rate(paused) == pytest.approx(0.01)  # the whole run's average: 0.065
     slower = write_progress(tmp_path / "slower.csv", [(4000, 40.0), (8000, 120.0), (12000, 200.0)])
     assert measured_rate(slower) == pytest.approx(0.02)
+
+
+def test_an_untimed_row_folds_its_epoch_into_the_next_timed_one() -> None:
+    rows = [{"wall_time": 10.0, "gradient_steps": 100}, {"wall_time": None, "gradient_steps": 200},
+            {"wall_time": 40.0, "gradient_steps": 300}, {"wall_time": 50.0}]
+    increments = epoch_increments(rows)
+    assert increments[:2] == [(10.0, 100.0), (30.0, 200.0)]
+    assert increments[2][0] == 10.0 and math.isnan(increments[2][1])
 
 
 def test_unreadable_progress_counts_as_unmeasured(tmp_path: Path) -> None:

@@ -20,9 +20,6 @@ schedule is the estimate.
 
 from __future__ import annotations
 
-import csv
-import itertools
-import math
 import statistics
 import time
 from collections.abc import Callable, Sequence
@@ -30,6 +27,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
+
+from dcur_ros.errors import DcurError
+from dcur_ros.results.runlog import epoch_increments, read_progress
 
 PROBE_UPDATES = 30
 PROBE_ENV_STEPS = 200
@@ -103,14 +103,10 @@ def measured_rate(progress: Path | None) -> float | None:
     if progress is None or not progress.is_file():
         return None
     try:
-        with progress.open(newline="") as handle:
-            rows = list(csv.DictReader(handle))
-        points = [(float(row["gradient_steps"]), float(row["wall_time"])) for row in rows]
-    except (OSError, KeyError, ValueError, TypeError):
+        rows = read_progress(progress)
+    except DcurError:
         return None
-    rates = [(wall - wall_before) / (steps - steps_before)
-             for (steps_before, wall_before), (steps, wall) in itertools.pairwise([(0.0, 0.0), *points])
-             if steps > steps_before and wall > wall_before and math.isfinite(wall)]
+    rates = [seconds / steps for seconds, steps in epoch_increments(rows) if seconds > 0 and steps > 0]
     return statistics.median(rates) if rates else None
 
 

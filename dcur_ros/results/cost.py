@@ -9,7 +9,6 @@ time, and did all the members' gradient steps in it.
 
 from __future__ import annotations
 
-import itertools
 import math
 import statistics
 from collections.abc import Sequence
@@ -17,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dcur_ros.results.run_dirs import RunData, Runs
+from dcur_ros.results.runlog import epoch_increments
 
 
 @dataclass(frozen=True)
@@ -50,9 +50,8 @@ def _last(run: RunData, column: str) -> float | None:
 
 
 def _median_epoch_time(run: RunData) -> float:
-    times = [row.get("wall_time") for row in run.progress]
-    finite = [0.0, *(t for t in times if isinstance(t, int | float) and math.isfinite(t))]
-    return statistics.median(b - a for a, b in itertools.pairwise(finite)) if len(finite) > 1 else math.nan
+    seconds = [wall for wall, _ in epoch_increments(run.progress)]
+    return statistics.median(seconds) if seconds else math.nan
 
 
 def _cost(name: str, role: str, runs: Sequence[RunData], members: int) -> ProcessCost | None:

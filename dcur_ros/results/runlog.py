@@ -9,7 +9,9 @@ from __future__ import annotations
 import csv
 import dataclasses
 import importlib.metadata
+import itertools
 import json
+import math
 import platform
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -228,6 +230,21 @@ def read_config(path: Path) -> dict[str, Any]:
         raise DcurError(f"{path} not found") from None
     except json.JSONDecodeError as exc:
         raise DcurError(f"{path} is not valid JSON: {exc}") from None
+
+
+def epoch_increments(rows: Sequence[Mapping[str, Any]]) -> list[tuple[float, float]]:
+    """(seconds, gradient steps) each epoch added, from progress rows' running totals.
+
+    The first epoch counts from zero. Rows without a finite ``wall_time`` are passed over,
+    so their epochs fold into the next timed one; a row without ``gradient_steps`` adds nan steps.
+    """
+    totals = [(0.0, 0.0)]
+    for row in rows:
+        wall, steps = row.get("wall_time"), row.get("gradient_steps")
+        if isinstance(wall, int | float) and math.isfinite(wall):
+            totals.append((float(wall), float(steps) if isinstance(steps, int | float) else math.nan))
+    return [(wall - wall_before, steps - steps_before)
+            for (wall_before, steps_before), (wall, steps) in itertools.pairwise(totals)]
 
 
 def drop_wall_time(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
