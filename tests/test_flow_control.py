@@ -150,6 +150,41 @@ def test_a_gap_is_seen_at_once_and_repaired_from_the_producers_window(processes,
     assert logger.returncode == 0
 
 
+def test_a_lost_tail_is_probed_and_then_repaired(processes, tmp_path):
+    """The transport lost a stream's last messages, so no later one shows a gap, and the producer saw
+    no rematch: once acknowledgements stall, its tail probe shows the logger the gap, and the logger
+    asks for the rest."""
+    from dcur_interfaces.msg import Transition as TransitionMsg
+    from dcur_nodes.transport.flow import RetainedPublisher
+
+    bag = tmp_path / "bag"
+    logger = start_logger(processes, bag)
+    with ros_client("tail_losing_producer") as (node, executor):
+        transitions = RetainedPublisher(node, TransitionMsg, "transitions", "transitions")
+        wait_for(lambda: transitions.get_subscription_count() >= 1, 60, "the logger to subscribe")
+        time.sleep(0.5)  # the logger's resend publisher must match ours too
+        for index in range(6):
+            msg = TransitionMsg(index=index, episode=index // 2, step=index % 2, observation=[0.0, 1.0],
+                                action=[0.5], next_observation=[1.0, 2.0], reward=1.0,
+                                truncated=index % 2 == 1)
+            if index >= 4:
+                transitions.retained.append((index, msg))  # kept for re-sending, but lost on the way
+            else:
+                transitions.publish(index, msg)
+
+        def acknowledged() -> bool:
+            executor.spin_once(timeout_sec=0.05)
+            return transitions.acknowledged == 6
+        wait_for(acknowledged, 30, "the logger to acknowledge the whole stream")
+        assert transitions.probes >= 1 and transitions.resent >= 2
+    assert processes.stop("logger", signal.SIGINT) == 0
+    log = processes.log("logger")
+    assert "transition index gap: expected 4, got 5; asking the producer to send again from 4" in log, log
+    assert list(load_transitions(bag).episode) == [0, 0, 1, 1, 2, 2]
+    assert verify_bag(bag).ok
+    assert logger.returncode == 0
+
+
 def test_what_was_published_before_the_logger_matched_is_sent_again_when_it_does(processes, tmp_path):
     """A stream's last messages, published while no reader was there, leave no gap for the logger to
     see (as the teacher's first evaluation did when discovery was slow): the producer sends them again

@@ -9,9 +9,12 @@ from __future__ import annotations
 import re
 import sys
 import uuid
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from dcur_nodes.transport import integrity
+from dcur_nodes.transport.integrity import IntruderError, StreamGuard
 
 from dcur_ros.bag.reader import load_transitions
 from tests.helpers.proctools import start_logger
@@ -321,3 +324,64 @@ def test_warn_mode_student_drops_a_forged_batch_and_equals_in_process(processes,
     assert f"intruder on {namespace}/player/batches: node {namespace}/forger" in log, log
     assert "the intruder is gone" in log, log
     assert without_wall_time(read_progress(ros_out)) == without_wall_time(read_progress(local_out))
+
+
+class GraphStandIn:
+    """What a StreamGuard asks of its node's ROS graph, as a test sets it: publishers by topic."""
+
+    def __init__(self, namespace: str = "/run") -> None:
+        self.namespace = namespace
+        self.publishers: dict[str, list[tuple[str, str, list[int]]]] = {}
+
+    def resolve_topic_name(self, topic: str) -> str:
+        return f"{self.namespace}/{topic}"
+
+    def get_namespace(self) -> str:
+        return self.namespace
+
+    def get_publishers_info_by_topic(self, topic: str) -> list[SimpleNamespace]:
+        return [SimpleNamespace(node_name=node, node_namespace=namespace, endpoint_gid=gid)
+                for node, namespace, gid in self.publishers.get(topic, [])]
+
+    def get_node_names_and_namespaces(self) -> list[tuple[str, str]]:
+        return [(node, namespace) for entries in self.publishers.values() for node, namespace, _ in entries]
+
+    def get_logger(self) -> SimpleNamespace:
+        return SimpleNamespace(info=lambda text: None, warning=lambda text: None)
+
+
+def gid(process: int, entity: int) -> list[int]:
+    """A 16-byte GID: a 12-byte participant prefix for `process`, then the entity id."""
+    return [1, 15, process, *[0] * 9, 0, 0, entity, 3]
+
+
+def guard_on(graph: GraphStandIn, topic: str) -> StreamGuard:
+    guard = StreamGuard(graph, topic, "logger", policy="fail")
+    guard.attach(SimpleNamespace(get_publisher_count=lambda: len(graph.publishers.get(f"/run/{topic}", []))))
+    return guard
+
+
+UNNAMED = ("_NODE_NAME_UNKNOWN_", "_NODE_NAMESPACE_UNKNOWN_")
+
+
+def test_an_unnamed_publisher_of_a_bound_producers_process_is_that_producer(monkeypatch):
+    """After a lease expiry the graph can list a logger's endpoints before it names their node: its resend
+    publisher is known by its process, which the acknowledgement stream was bound to while named."""
+    monkeypatch.setattr(integrity, "LIST_WAIT_S", 0.2)
+    graph = GraphStandIn()
+    graph.publishers["/run/logger/recorded"] = [("logger", "/run", gid(7, 1))]
+    assert guard_on(graph, "logger/recorded").admit()
+    graph.publishers["/run/logger/resend/transitions"] = [(*UNNAMED, gid(7, 2))]
+    resend = guard_on(graph, "logger/resend/transitions")
+    assert resend.admit()
+    assert (resend.bound.node, resend.bound.namespace) == ("logger", "/run")
+
+
+def test_an_unnamed_publisher_of_another_process_is_still_an_intruder(monkeypatch):
+    monkeypatch.setattr(integrity, "LIST_WAIT_S", 0.2)
+    graph = GraphStandIn()
+    graph.publishers["/run/logger/recorded"] = [("logger", "/run", gid(7, 1))]
+    assert guard_on(graph, "logger/recorded").admit()
+    graph.publishers["/run/logger/resend/transitions"] = [(*UNNAMED, gid(8, 2))]
+    with pytest.raises(IntruderError, match="an unnamed node"):
+        guard_on(graph, "logger/resend/transitions").admit()

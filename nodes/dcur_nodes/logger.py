@@ -232,10 +232,8 @@ class LoggerNode(Node):
     def _gap(self, state: Stream, got: int) -> None:
         """Handle a message beyond the next expected one: ask the producer to re-send, or fail."""
         what = f"{_WHAT[state.name]} gap: expected {state.expected}, got {got}"
-        if self.resend_pubs[state.name].get_subscription_count() == 0:
-            self.error = f"{state.bag_topic}: {what} (no producer listens on {RESEND_TOPICS[state.name]} "
-            self.error += "to repair it)"
-            return
+        # Asked even while no producer listens yet: after a rematch, the stream's reader may match
+        # before this resend publisher does. A gap still open after repair_timeout fails the logger.
         now = time.monotonic()
         if state.gap_since is None:
             state.gap_since = now
@@ -255,8 +253,10 @@ class LoggerNode(Node):
             if state.gap_since is None or self.error is not None:
                 continue
             if now - state.gap_since > self.repair_timeout:
+                unheard = self.resend_pubs[state.name].get_subscription_count() == 0
                 self.error = (f"{state.bag_topic}: {_WHAT[state.name]} gap: expected {state.expected}, "
-                              f"got {state.gap_got}; not repaired within {self.repair_timeout:g} s")
+                              f"got {state.gap_got}; not repaired within {self.repair_timeout:g} s"
+                              + (f" (no producer listens on {RESEND_TOPICS[state.name]})" if unheard else ""))
             elif now - state.last_nack >= NACK_REPEAT_S:
                 self.resend_pubs[state.name].publish(UInt64(data=state.expected))
                 state.last_nack = now

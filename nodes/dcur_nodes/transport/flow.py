@@ -7,6 +7,8 @@ The producer side of the protocol in docs/reliability.md, "Flow control":
   (`logger/resend/<stream>`), when the publisher matches a reader anew, or when it matches a
   reader after publishing to none (a volatile writer delivers nothing to a reader not yet
   discovered, and the last messages of a stream leave no gap behind them to be asked for).
+  When acknowledgements stall with messages kept, it sends the newest again (a tail probe):
+  a logger that lost the stream's tail sees the gap it leaves and asks for the rest.
 * `LoggerWindow` holds the driver (the teacher) back: no step while W transitions or W
   episodes are unacknowledged; `wait_until` waits for a position (a checkpoint, the end).
 
@@ -39,6 +41,11 @@ DEFAULT_WINDOW = 1024
 """Transitions (and episodes) a producer may be ahead of the logger's acknowledgement."""
 DEFAULT_CAPACITY = 8192
 """Messages a producer keeps for re-sending at most (oldest first out when full)."""
+TAIL_PROBE_S = 2.0
+"""Messages kept, and neither an acknowledgement nor a publish for this long: the newest is sent
+again. A reader can lose a stream's tail without either side seeing a gap or a rematch: when only
+the stopped side expires the other's lease, its reader matches anew on its side alone, and a
+volatile reader takes nothing published before. One message per probe keeps the DDS history small."""
 
 
 def expected_after(stream: str, acknowledged: int) -> int:
@@ -63,6 +70,9 @@ class RetainedPublisher:
         self._unheard_from: int | None = None
         """The first message published before any reader was matched (None: none unsent)."""
         self._reader_seen = False
+        self.probes = 0
+        self._active_at = time.monotonic()
+        """When the stream last moved: a publish, a resend or an acknowledgement of more."""
         self.publisher = node.create_publisher(
             msg_type, topic, LOSSLESS_QOS,
             event_callbacks=PublisherEventCallbacks(matched=self._on_matched))
@@ -71,6 +81,7 @@ class RetainedPublisher:
                              policy=intruders)
         guarded_subscription(node, UInt64, RESEND_TOPICS[stream], self._on_resend, LOSSLESS_QOS, "logger",
                              policy=intruders)
+        node.create_timer(TAIL_PROBE_S / 4, self._probe_tail)
 
     def publish(self, number: int, msg: Any) -> None:
         """Publish `msg` (sequence number `number`) and keep it until acknowledged."""
@@ -90,12 +101,15 @@ class RetainedPublisher:
             elif self._unheard_from is None:
                 self._unheard_from = int(number)
         self.publisher.publish(msg)
+        self._active_at = time.monotonic()
 
     def get_subscription_count(self) -> int:
         return self.publisher.get_subscription_count()
 
     def _on_ack(self, msg: UInt64) -> None:
         self._acks_seen = True
+        if int(msg.data) > self.acknowledged:
+            self._active_at = time.monotonic()
         self.acknowledged = max(self.acknowledged, int(msg.data))
         first = expected_after(self.stream, self.acknowledged)
         while self.retained and self.retained[0][0] < first:
@@ -119,6 +133,17 @@ class RetainedPublisher:
             if self._acks_seen and self.retained:
                 self.resend_from(expected_after(self.stream, self.acknowledged), "a reader matched anew")
 
+    def _probe_tail(self) -> None:
+        if not self.retained or time.monotonic() - self._active_at < TAIL_PROBE_S:
+            return
+        if not self._acks_seen or self._unheard_from is not None:
+            return  # no logger yet (a reader that only listens gets no copies); or _on_matched sends it
+        if self.publisher.get_subscription_count() == 0:
+            return
+        self._active_at = time.monotonic()
+        self.probes += 1
+        self.publisher.publish(self.retained[-1][1])
+
     def resend_from(self, number: int, why: str) -> None:
         """Publish again every kept message from sequence number `number` on, in order."""
         pending = [(n, m) for n, m in self.retained if n >= number]
@@ -133,6 +158,7 @@ class RetainedPublisher:
         for _, msg in pending:
             self.publisher.publish(msg)
         self.resent += len(pending)
+        self._active_at = time.monotonic()
 
 
 class LoggerWindow:

@@ -35,7 +35,11 @@ its graph listed the logger's publisher, and took it for an intruder)."""
 SERVER_SETTLE_S = 1.0
 """How long a node's first service check watches for a second server being discovered."""
 _UNKNOWN = ("_NODE_NAME_UNKNOWN_", "_NODE_NAMESPACE_UNKNOWN_")
+PARTICIPANT_BYTES = 12
+"""A GID's first bytes, its DDS GUID prefix: the participant, one per process in rclpy."""
 _settled_nodes: weakref.WeakSet = weakref.WeakSet()
+_bound_producers: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+"""Per reading node, {participant: the producer one of its guards is bound to}."""
 
 
 class IntruderError(DcurError):
@@ -62,6 +66,11 @@ class Endpoint:
 
 def gid_text(gid: Any) -> str:
     return ".".join(f"{int(b):02x}" for b in gid)
+
+
+def participant_of(gid: str) -> str:
+    """Return the participant part of a `gid_text`: the same for every endpoint of one process."""
+    return ".".join(gid.split(".")[:PARTICIPANT_BYTES])
 
 
 def intruder_policy(node: Node) -> str:
@@ -120,8 +129,21 @@ class StreamGuard:
         return self._clean
 
     def _endpoints(self) -> list[Endpoint]:
-        return [Endpoint(info.node_name, info.node_namespace, gid_text(info.endpoint_gid))
-                for info in self.node.get_publishers_info_by_topic(self.topic)]
+        """Return the topic's publishers, naming an unnamed one after its process's bound producer.
+
+        After a lease expiry the graph can list a process's endpoints again before it names their
+        nodes, for longer than LIST_WAIT_S under load; a producer's process is the one this node's
+        guards bound while the graph named it.
+        """
+        producers = _bound_producers.get(self.node, {})
+        endpoints = []
+        for info in self.node.get_publishers_info_by_topic(self.topic):
+            endpoint = Endpoint(info.node_name, info.node_namespace, gid_text(info.endpoint_gid))
+            producer = producers.get(participant_of(endpoint.gid))
+            if not endpoint.known and producer is not None:
+                endpoint = Endpoint(producer.node, producer.namespace, endpoint.gid)
+            endpoints.append(endpoint)
+        return endpoints
 
     def _settled(self, count: int) -> list[Endpoint]:
         """Return the graph's publishers once it lists `count` of them, all named.
@@ -150,6 +172,7 @@ class StreamGuard:
             if self.bound is None:
                 return False
             self.node.get_logger().info(f"{self.topic}: bound to its producer, {self.bound}")
+            _bound_producers.setdefault(self.node, {})[participant_of(self.bound.gid)] = self.bound
         others = [e for e in endpoints if e.gid != self.bound.gid]
         if not others and count > 1:
             others = [Endpoint(*_UNKNOWN, f"unknown; {count} publishers matched, the graph lists "
