@@ -94,10 +94,8 @@ class StudentNode(Node):
                      namespace=self.get_namespace(), overwrite=True,
                      tensorboard=bool(self.values["tensorboard"]), checkpoint_every=0)
             for curriculum, seed, out in zip(curricula, seeds, outs, strict=True))
-        return LearnCohort(members=members, out=self.out, ros=True, namespace=self.get_namespace(),
-                           device=str(self.values["device"]), overwrite=True,
-                           checkpoint_every=int(self.values["checkpoint_every"]),
-                           resume=self.resume)
+        return LearnCohort(**run_arguments(STUDENT, LearnCohort, self.values), members=members, ros=True,
+                           namespace=self.get_namespace())
 
 
 def main(args: list[str] | None = None) -> int:
