@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import re
 import sys
+import time
 import uuid
 from types import SimpleNamespace
 
@@ -385,3 +386,25 @@ def test_an_unnamed_publisher_of_another_process_is_still_an_intruder(monkeypatc
     graph.publishers["/run/logger/resend/transitions"] = [(*UNNAMED, gid(8, 2))]
     with pytest.raises(IntruderError, match="an unnamed node"):
         guard_on(graph, "logger/resend/transitions").admit()
+
+
+def test_an_unnamed_intruder_is_waited_for_once_not_at_every_message(monkeypatch):
+    """In warn mode every message is checked while an intruder is there: one the graph never names is
+    waited for (LIST_WAIT_S) when it appears, and then known by its GID."""
+    monkeypatch.setattr(integrity, "LIST_WAIT_S", 0.2)
+    graph = GraphStandIn()
+    graph.publishers["/run/logger/recorded"] = [("logger", "/run", gid(7, 1))]
+    guard = StreamGuard(graph, "logger/recorded", "logger", policy="warn")
+    guard.attach(SimpleNamespace(get_publisher_count=lambda: len(graph.publishers["/run/logger/recorded"])))
+    assert guard.admit()
+    graph.publishers["/run/logger/recorded"].append((*UNNAMED, gid(8, 1)))
+    sleeps = []
+    sleep = time.sleep
+    monkeypatch.setattr(integrity.time, "sleep", lambda seconds: sleeps.append(seconds) or sleep(seconds))
+    assert not guard.admit()
+    waited = len(sleeps)
+    assert waited > 0
+    assert not guard.admit() and not guard.admit()
+    assert len(sleeps) == waited
+    graph.publishers["/run/logger/recorded"].pop()
+    assert guard.admit()

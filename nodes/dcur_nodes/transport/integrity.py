@@ -149,17 +149,20 @@ class StreamGuard:
         """Return the graph's publishers once it lists `count` of them, all named.
 
         Or after NAME_WAIT_S while fewer are listed, all named; LIST_WAIT_S while none is, or one is
-        unnamed.
+        unnamed. A publisher already judged (the bound one, a known intruder) needs no name.
         """
         start = time.monotonic()
         while True:
             endpoints = self._endpoints()
-            named = bool(endpoints) and all(e.known for e in endpoints)
+            named = bool(endpoints) and all(e.known or self._judged(e) for e in endpoints)
             if len(endpoints) >= count and named:
                 return endpoints
             if time.monotonic() - start > (NAME_WAIT_S if named else LIST_WAIT_S):
                 return endpoints
             time.sleep(0.05)
+
+    def _judged(self, endpoint: Endpoint) -> bool:
+        return endpoint.gid in self.intruders or (self.bound is not None and endpoint.gid == self.bound.gid)
 
     def _check(self, count: int) -> bool:
         endpoints = self._endpoints()
