@@ -288,9 +288,29 @@ def test_unfinished_runs_stop_the_report_unless_skipped(tmp_path: Path) -> None:
     fake_runs.student(tmp_path / "running", teacher / "bag", [5.0], seed=91, epochs=3)
     with pytest.raises(DcurError, match=r"1 runs are not finished: running \(1 of 3 epochs\)"):
         report.load_report(tmp_path)
-    built = report.load_report(tmp_path, skip_incomplete=True)
+    built = report.load_report(tmp_path, unfinished="skip")
     assert built.tables[0].rows[0].cells[0][0].n == 1
     assert "Left out, not finished: running" in built.markdown()
+
+
+def test_a_sweep_in_progress_is_reported_at_the_epochs_every_student_has_finished(tmp_path: Path,
+                                                                                 capsys) -> None:
+    teacher = fake_runs.teacher(tmp_path / "t")
+    fake_runs.student(tmp_path / "ahead", teacher / "bag", [1.0, 2.0, 3.0, 4.0], epochs=6)
+    fake_runs.student(tmp_path / "behind", teacher / "bag", [10.0, 20.0], seed=91, epochs=6)
+    built = report.load_report(tmp_path, unfinished="cut")
+    m1, m2 = built.tables[0].rows[0].cells[0]
+    assert (m1.n, m1.mean, m2.mean) == (2, pytest.approx((1.5 + 15.0) / 2), pytest.approx((1.5 + 15.0) / 2))
+    assert built.runs.cut_at == 2 and not built.runs.incomplete
+    assert "In progress: every student's first 2 of 6 epochs" in built.markdown()
+    cut = built.runs.students[0]
+    assert [row["epoch"] for row in cut.progress] == [1, 2] and set(cut.test_epochs) == {1, 2}
+    out = str(tmp_path / "r")
+    assert cli.main(["report", str(tmp_path), "--out", out, "--in-progress", "--no-figures"]) == 0
+    assert "first 2 of 6 epochs" in (tmp_path / "r" / "table.md").read_text()
+    with pytest.raises(SystemExit) as refused:
+        cli.main(["report", str(tmp_path), "--out", out, "--in-progress", "--skip-incomplete"])
+    assert refused.value.code == 2 and "not allowed with argument" in capsys.readouterr().err
 
 
 def test_cross_algorithm_tables(tmp_path: Path) -> None:
@@ -385,7 +405,7 @@ def test_a_run_without_epochs_yet_is_unfinished(tmp_path: Path) -> None:
     fake_runs.student(tmp_path / "started", teacher / "bag", [], seed=91, epochs=2)
     with pytest.raises(DcurError, match=r"started \(0 of 2 epochs\)"):
         report.load_report(tmp_path)
-    assert report.load_report(tmp_path, skip_incomplete=True).tables[0].rows[0].cells[0][0].n == 1
+    assert report.load_report(tmp_path, unfinished="skip").tables[0].rows[0].cells[0][0].n == 1
     legacy = tmp_path / "legacy"
     RunLog(legacy, {"curriculum": "all"}).close()
     with pytest.raises(DcurError, match="no test episodes recorded"):

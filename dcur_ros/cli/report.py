@@ -65,8 +65,14 @@ def add_report_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
                         help="centred moving-average window of the curves, in epochs (default: 20)")
     parser.add_argument("--decimals", type=int, default=1)
     parser.add_argument("--title", default=None)
-    parser.add_argument("--skip-incomplete", action="store_true",
-                        help="leave out runs with fewer epochs than their config asks for (default: stop)")
+    unfinished = parser.add_mutually_exclusive_group()
+    unfinished.add_argument("--skip-incomplete", dest="unfinished", action="store_const", const="skip",
+                            default="stop",
+                            help="leave out runs with fewer epochs than their config asks for "
+                                 "(default: stop)")
+    unfinished.add_argument("--in-progress", dest="unfinished", action="store_const", const="cut",
+                            help="report unfinished runs as they stand: every student cut to the epochs all "
+                                 "students have finished, said in every table (a long sweep's state)")
     parser.add_argument("--no-figures", action="store_true", help="write the tables only")
     parser.set_defaults(func=cmd_report)
     return parser
@@ -101,7 +107,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     report = build_report(list(args.runs), out, teachers=args.teacher, group_by=_fields(args.group_by),
                           ignore=_fields(args.ignore), conventions=args.conventions, smooth=args.smooth,
                           title=args.title, decimals=args.decimals, figures_too=not args.no_figures,
-                          skip_incomplete=args.skip_incomplete, where=args.where)
+                          unfinished=args.unfinished, where=args.where)
     print(report.markdown(args.decimals, args.title))
     print(f"wrote {len(report.files)} files to {out}: " + ", ".join(p.name for p in report.files))
     return 0

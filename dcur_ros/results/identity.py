@@ -10,6 +10,7 @@ none of which changes its results) and the seed. `select` keeps the runs that `-
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from collections.abc import Iterable, Mapping, Sequence
@@ -149,4 +150,4 @@ def select(runs: Runs, where: Sequence[str]) -> Runs:
     if not chosen:
         raise DcurError(f"no student run matches --where {' '.join(where)}")
     used = {id(run.teacher) for run in chosen if run.teacher is not None}
-    return Runs(chosen, [t for t in runs.teachers if id(t) in used], runs.root, runs.incomplete)
+    return dataclasses.replace(runs, students=chosen, teachers=[t for t in runs.teachers if id(t) in used])

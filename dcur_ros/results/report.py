@@ -80,6 +80,7 @@ class Report:
             if comparison is not None:
                 name = f" ({table.title})" if table.title else ""
                 parts += [f"## Against the paper's Table I{name}, conventions {self.conventions.name}\n",
+                          *([f"{note}\n"] if (note := self.runs.in_progress_note()) else []),
                           paper_table.to_markdown(comparison, decimals)]
         if not parts:
             return None
@@ -89,7 +90,7 @@ class Report:
 
 def load_report(sources: Path | Sequence[Path], teachers: Sequence[Path] = (), group_by: Sequence[str] = (),
                 ignore: Sequence[str] = (), conventions: str | metrics.Conventions = "paper",
-                skip_incomplete: bool = False, where: Sequence[str] = ()) -> Report:
+                unfinished: str = "stop", where: Sequence[str] = ()) -> Report:
     """The tables of the runs in `sources` (run directories or directories of runs), nothing written.
 
     `where` keeps the students matching every "FIELD=VALUE[|VALUE]" (say
@@ -98,7 +99,7 @@ def load_report(sources: Path | Sequence[Path], teachers: Sequence[Path] = (), g
     names the field and suggests a `group_by`).
     """
     chosen = metrics.conventions(conventions)
-    runs = select(collect_runs(sources, teachers, skip_incomplete), where)
+    runs = select(collect_runs(sources, teachers, unfinished), where)
     tables = [build_table(p, chosen) for p in plan(runs, group_by, ignore)]
     return Report(tables, runs, chosen)
 
@@ -169,9 +170,9 @@ def write_report_files(report: Report, out: Path, smooth: int = 20, title: str |
 def build_report(sources: Path | Sequence[Path], out: Path, *, teachers: Sequence[Path] = (),
                  group_by: Sequence[str] = (), ignore: Sequence[str] = (),
                  conventions: str | metrics.Conventions = "paper", smooth: int = 20, title: str | None = None,
-                 decimals: int = 1, figures_too: bool = True, skip_incomplete: bool = False,
+                 decimals: int = 1, figures_too: bool = True, unfinished: str = "stop",
                  where: Sequence[str] = ()) -> Report:
     """`load_report` then `write_report_files`: the whole report of `sources` in `out`."""
-    report = load_report(sources, teachers, group_by, ignore, conventions, skip_incomplete, where)
+    report = load_report(sources, teachers, group_by, ignore, conventions, unfinished, where)
     write_report_files(report, out, smooth, title, decimals, figures_too)
     return report

@@ -103,6 +103,12 @@ class RunData:
         expected = self.expected_epochs
         return expected is None or self.epochs_done >= expected
 
+    def cut(self, epochs: int) -> None:
+        """Keep epochs 1..`epochs` only: progress rows and test episodes."""
+        self.progress = [row for row in self.progress if row["epoch"] <= epochs]
+        kept = self.test_epochs <= epochs
+        self.test_epochs, self.test_returns = self.test_epochs[kept], self.test_returns[kept]
+
     def epoch_curve(self) -> tuple[np.ndarray, np.ndarray]:
         """(epochs, mean test return per epoch)."""
         epochs, inverse = np.unique(self.test_epochs, return_inverse=True)
@@ -176,6 +182,20 @@ class Runs:
     """The common directory of the sources, for short names in messages."""
     incomplete: list[RunData] = field(default_factory=list)
     """Runs left out because they have fewer epochs than their config asks for."""
+    cut_at: int | None = None
+    """Unfinished runs reported as they stand: every student cut to its first `cut_at` epochs."""
+
+    def in_progress_note(self) -> str | None:
+        """What a report of runs cut short says of them (None when none was cut)."""
+        if self.cut_at is None:
+            return None
+        expected = sorted({r.expected_epochs for r in self.students if r.expected_epochs is not None})
+        of = f" of {'/'.join(map(str, expected))}" if expected else ""
+        teachers = [f"{self.name(t)} at {t.epochs_done} of {t.expected_epochs}"
+                    for t in self.teachers if not t.complete]
+        return (f"In progress: every student's first {self.cut_at}{of} epochs, the fewest any has finished; "
+                "M1 and M2 are of those epochs, not of finished runs"
+                + (f"; unfinished teachers as they stand: {', '.join(teachers)}" if teachers else "") + ".")
 
     def name(self, run: RunData) -> str:
         return display_path(run.path, self.root)
@@ -200,16 +220,25 @@ def _common_root(paths: Sequence[Path]) -> Path | None:
         return None
 
 
+UNFINISHED = ("stop", "skip", "cut")
+"""What a report does with runs that have fewer epochs than their config asks for: stop with an error,
+skip them, or cut every student to the epochs all have finished (a long sweep's state)."""
+
+
 def collect_runs(sources: Path | Sequence[Path], teachers: Sequence[Path] = (),
-                 skip_incomplete: bool = False) -> Runs:
+                 unfinished: str = "stop") -> Runs:
     """Load every run in `sources` and link each student to its teacher.
 
     Each source is a run directory (a teacher if its command is 'teach', else a
     student) or a directory searched for run directories. `teachers` are more teacher
     runs (`--teacher`); a student that records no bag takes the one given there.
     Runs with fewer epochs than their config's train.epochs stop the report with a
-    DcurError, unless `skip_incomplete` (then they are listed in `Runs.incomplete`).
+    DcurError (`unfinished` "stop"), are left out and listed in `Runs.incomplete` ("skip"), or
+    are reported as they stand ("cut": every student cut to the fewest epochs any student has
+    finished, `Runs.cut_at`, so that the rows compare the same stage of training).
     """
+    if unfinished not in UNFINISHED:
+        raise DcurError(f"unfinished runs: {' or '.join(UNFINISHED)}, got {unfinished!r}")
     sources = [Path(sources)] if isinstance(sources, str | Path) else [Path(s) for s in sources]
     if not sources:
         raise DcurError("no run directories given")
@@ -244,13 +273,21 @@ def collect_runs(sources: Path | Sequence[Path], teachers: Sequence[Path] = (),
     for student in students:
         student.teacher = _find_teacher(student, all_teachers, explicit_teachers, runs)
     incomplete = [r for r in [*students, *all_teachers] if not r.complete]
-    if incomplete:
-        if not skip_incomplete:
+    if incomplete and unfinished == "cut":
+        runs.cut_at = min(s.epochs_done for s in students)
+        if runs.cut_at == 0:
+            raise DcurError(f"{runs.name(min(students, key=lambda s: s.epochs_done))} has not finished "
+                            "an epoch yet")
+        for student in students:
+            student.cut(runs.cut_at)
+    elif incomplete:
+        if unfinished == "stop":
             shown = ", ".join(f"{runs.name(r)} ({r.epochs_done} of {r.expected_epochs} epochs)"
                               for r in incomplete[:3])
             more = f" and {len(incomplete) - 3} more" if len(incomplete) > 3 else ""
             raise DcurError(f"{len(incomplete)} runs are not finished: {shown}{more}; "
-                            "pass --skip-incomplete to leave them out")
+                            "pass --skip-incomplete to leave them out, or --in-progress to report them "
+                            "as they stand")
         runs.incomplete = incomplete
         runs.students = [r for r in students if r.complete]
         runs.teachers = [t for t in all_teachers if t.complete]

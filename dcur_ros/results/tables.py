@@ -210,6 +210,9 @@ def _notes(plan: TablePlan, table: Table) -> list[str]:
         setting.append(str(common[ENV]))
     if setting:
         notes.append("Setting: " + ", ".join(setting) + ".")
+    in_progress = plan.runs.in_progress_note()
+    if in_progress:
+        notes.append(in_progress)
     seeds = sorted({s.n for row in table.rows for cell in row.cells if cell is not None for s in cell})
     notes.append(f"Each entry: mean ± standard error over seeds ({'/'.join(map(str, seeds))} per entry); "
                  f"{table.conventions.description} (conventions: {table.conventions.name}).")
