@@ -7,7 +7,16 @@ import uuid
 import pytest
 
 from dcur_ros.cli.node import node_ros_arguments
-from dcur_ros.launch.nodes import BOOL, NODES, STUDENT, TEACHER, run_arguments, run_parameters
+from dcur_ros.errors import DcurError
+from dcur_ros.launch.nodes import (
+    BOOL,
+    NODES,
+    STUDENT,
+    TEACHER,
+    cohort_member_entry,
+    run_arguments,
+    run_parameters,
+)
 from dcur_ros.run import LearnCohort, LearnRun, TeachRun
 from tests.helpers.project import run_dcur
 from tests.helpers.rosclient import call, ros_client, wait_for
@@ -53,13 +62,18 @@ def test_the_run_fields_a_node_is_given_are_the_ones_it_rebuilds(tmp_path):
     bag = tmp_path / "t" / "bag"
     learn = LearnRun.create(bag=bag, curriculum="scale:c=1.1", out=tmp_path / "s", epochs=2, seed=90,
                             online_percent=2.5, env_id="Pendulum-v1", checkpoint_every=0,
-                            evaluation="concurrent")
+                            evaluation="concurrent").replace(extra={"sweep": {"experiment": "x"}})
     values = run_parameters(STUDENT, learn)
     assert (values["curriculum"], values["online"], values["bag"]) == \
         ("scale:c=1.1", 2.5, str(bag.resolve()))
     back = LearnRun(**run_arguments(STUDENT, LearnRun, values), config=learn.config, ros=True,
                     namespace=learn.namespace)
     assert back == learn and back.curriculum == learn.curriculum and back.online_percent == 2.5
+    assert back.extra == learn.extra  # not compared by ==: a sweep's labels, in config.json either way
+    assert cohort_member_entry(learn) == {"seed": 90, "curriculum": "scale:c=1.1", "out": values["out"],
+                                          "labels": values["labels"]}
+    with pytest.raises(DcurError, match="parameter labels must be a JSON object"):
+        run_arguments(STUDENT, LearnRun, {**values, "labels": "[1]"})
     cohort = LearnCohort.create(bag=bag, curricula=["all"], seeds=[90, 91], out=tmp_path / "c", epochs=2,
                                 device="auto", checkpoint_every=3)
     assert run_parameters(STUDENT, cohort) == {"out": str((tmp_path / "c").resolve()), "overwrite": False,

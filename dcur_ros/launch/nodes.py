@@ -17,6 +17,7 @@ without a value.
 from __future__ import annotations
 
 import dataclasses
+import json
 import sys
 import typing
 from collections.abc import Iterable, Mapping, Sequence
@@ -75,7 +76,14 @@ class NodeKind:
         return params
 
 
-_FIELD_TYPES = {str: STRING, Path: STRING, Curriculum: STRING, bool: BOOL, int: INTEGER, float: DOUBLE}
+_FIELD_TYPES = {str: STRING, Path: STRING, Curriculum: STRING, bool: BOOL, int: INTEGER, float: DOUBLE,
+                dict: STRING}
+"""A run field's type as a ROS parameter's; a dict field travels as a JSON object's text."""
+
+
+def _field_type(run_class: type, field_name: str) -> type:
+    hint = typing.get_type_hints(run_class)[field_name]
+    return typing.get_origin(hint) or hint
 
 
 def run_field(run_class: type, field_name: str, description: str, flag: str = "",
@@ -85,7 +93,7 @@ def run_field(run_class: type, field_name: str, description: str, flag: str = ""
     Its type and default are the field's (a required field's default is empty: the node says so).
     """
     item = next(f for f in dataclasses.fields(run_class) if f.name == field_name)
-    kind = _FIELD_TYPES[typing.get_type_hints(run_class)[field_name]]
+    kind = _FIELD_TYPES[_field_type(run_class, field_name)]
     default = item.default if item.default is not dataclasses.MISSING else ""
     return NodeParameter(name or field_name, kind, default, description, flag, field_name)
 
@@ -95,6 +103,16 @@ def _carried(kind: NodeKind, run_class: type) -> list[NodeParameter]:
     return [p for p in kind.parameters if p.field in names]
 
 
+COHORT_MEMBER_PARAMETERS = ("curriculum", "out", "labels")
+"""What a cohort's member has of its own, besides its seed: the rest are the student node's parameters."""
+
+
+def cohort_member_entry(member: LearnRun) -> dict[str, Any]:
+    """Member `member`'s entry in the student node's `cohort` parameter."""
+    values = run_parameters(STUDENT, member)
+    return {"seed": member.seed, **{name: values[name] for name in COHORT_MEMBER_PARAMETERS}}
+
+
 def run_parameters(kind: NodeKind, run: TeachRun | LearnRun | LearnCohort) -> dict[str, Any]:
     """{parameter: value} of every field of `run` that `kind`'s parameters carry (paths resolved,
     a curriculum as its spec): the launcher's half of `run_arguments`."""
@@ -102,19 +120,36 @@ def run_parameters(kind: NodeKind, run: TeachRun | LearnRun | LearnCohort) -> di
     for param in _carried(kind, type(run)):
         value = getattr(run, param.field)
         values[param.name] = (str(value.resolve()) if isinstance(value, Path)
-                              else value.spec if isinstance(value, Curriculum) else value)
+                              else value.spec if isinstance(value, Curriculum)
+                              else json.dumps(value, sort_keys=True) if isinstance(value, dict) else value)
     return values
 
 
 def run_arguments(kind: NodeKind, run_class: type, values: Mapping[str, Any]) -> dict[str, Any]:
     """{field: value} of `run_class` that `kind`'s parameter `values` carry, typed as the fields are:
     the node's half of `run_parameters`."""
-    hints = typing.get_type_hints(run_class)
     arguments = {}
     for param in _carried(kind, run_class):
-        hint, value = hints[param.field], values[param.name]
-        arguments[param.field] = Curriculum.parse(str(value)) if hint is Curriculum else hint(value)
+        hint, value = _field_type(run_class, param.field), values[param.name]
+        if hint is Curriculum:
+            arguments[param.field] = Curriculum.parse(str(value))
+        elif hint is dict:
+            arguments[param.field] = _json_object(param.name, value)
+        else:
+            arguments[param.field] = hint(value)
     return arguments
+
+
+def _json_object(name: str, text: Any) -> dict[str, Any]:
+    if not str(text or "").strip():
+        return {}
+    try:
+        value = json.loads(str(text))
+    except ValueError:
+        value = None
+    if not isinstance(value, dict):
+        raise DcurError(f"parameter {name} must be a JSON object, got {text!r}")
+    return value
 
 
 INTRUDERS = NodeParameter(
@@ -231,14 +266,17 @@ STUDENT = NodeKind("student", "the student loop, fed by the player; X% online st
               "after the last (0: never)"),
     run_field(LearnRun, "resume", "continue from the last checkpoint in out (the simulator must be "
               "restored from it too)"),
+    run_field(LearnRun, "extra", "labels recorded at the top level of config.json, as a JSON object "
+              '(a sweep\'s: {"sweep": {...}}; empty: none)', name="labels"),
     EVALUATION,
     EVALUATOR,
     run_field(LearnCohort, "device", "where the networks live: cpu, cuda or auto (cuda when a GPU is "
                   "visible)"),
     NodeParameter("cohort", STRING, "", "a cohort in this one node: a JSON list of its members, "
-                  '[{"curriculum": "all", "seed": 90, "out": "runs/c/all_s90"}, ...] (empty: one student; '
-                  "then out is the cohort's directory, curriculum the members' joined by ';', and member i "
-                  "tests and steps online on the simulator in namespace m<i> below this node's)"),
+                  '[{"curriculum": "all", "seed": 90, "out": "runs/c/all_s90"}, ...], each may add its '
+                  "labels (empty: one student; then out is the cohort's directory, curriculum the members' "
+                  "joined by ';', the other parameters are every member's, and member i tests and steps "
+                  "online on the simulator in namespace m<i> below this node's)"),
     INTRUDERS,
 ), hyperparameters=True)
 

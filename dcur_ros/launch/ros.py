@@ -27,6 +27,7 @@ from dcur_ros.launch.launch_file import write_launch_file
 from dcur_ros.launch.nodes import (
     STUDENT,
     TEACHER,
+    cohort_member_entry,
     hyperparameter_values,
     node_command,
     run_parameters,
@@ -282,8 +283,7 @@ def cohort_nodes(cohort: LearnCohort, env_id: str, restore: list[Path] | None = 
         # The members' shared fields, then the cohort's own (its directory, checkpoints and device).
         "student": {"algo": first.algo, **run_parameters(STUDENT, first), **run_parameters(STUDENT, cohort),
                     "curriculum": curricula, "overwrite": True, "resume": restore is not None,
-                    "cohort": json.dumps([{"curriculum": m.curriculum.spec, "seed": m.seed,
-                                           "out": str(m.out.resolve())} for m in cohort.members]),
+                    "cohort": json.dumps([cohort_member_entry(m) for m in cohort.members]),
                     **hyperparameter_values(first.config)},
     }
     params_file = write_parameters_file(cohort.out / PARAMETERS_FILE, params)

@@ -17,6 +17,7 @@ import dataclasses
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import rclpy
 from rclpy.node import Node
@@ -30,7 +31,7 @@ from dcur_ros.envstate import restore_simulator
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation.episodes import EpochRecord
 from dcur_ros.launch.cohort import execute_cohort
-from dcur_ros.launch.nodes import STUDENT, run_arguments
+from dcur_ros.launch.nodes import COHORT_MEMBER_PARAMETERS, STUDENT, run_arguments
 from dcur_ros.launch.training import execute_learn
 from dcur_ros.results.student_checkpoint import load_student_checkpoint
 from dcur_ros.run import LEARN_ALGOS, LearnCohort, LearnRun
@@ -65,36 +66,38 @@ class StudentNode(Node):
         if self.env_id and env_id != self.env_id:
             raise DcurError(f"the simulator has {env_id}, the student's parameter env_id is {self.env_id}")
 
-    def run_for(self, env_id: str, bag: str) -> LearnRun:
-        """Return the run these parameters describe, on `env_id`, from the player's `bag`."""
-        carried = run_arguments(STUDENT, LearnRun, self.values)
-        return LearnRun(**{**carried, "bag": Path(str(self.values["bag"]) or bag), "env_id": env_id},
-                        config=self.config, ros=True, namespace=self.get_namespace())
+    def run_for(self, env_id: str, bag: str, member: dict[str, Any] | None = None) -> LearnRun:
+        """Return the run these parameters describe, on `env_id`, from the player's `bag`.
+
+        A cohort's `member` (an entry of `cohort`) has its own seed, curriculum, out and labels.
+        """
+        values = {**self.values, **(member or {})}
+        config = self.config
+        if member is not None:
+            seeded = dataclasses.replace(config.train, seed=int(member["seed"]))
+            config = dataclasses.replace(config, train=seeded)
+            values["resume"] = False  # the cohort resumes its members
+        carried = run_arguments(STUDENT, LearnRun, values)
+        return LearnRun(**{**carried, "bag": Path(str(values["bag"]) or bag or "."), "env_id": env_id},
+                        config=config, ros=True, namespace=self.get_namespace())
 
     def cohort_for(self, env_id: str, bag: str) -> LearnCohort:
         """Return the cohort these parameters describe (member i: the i-th entry of `cohort`)."""
         try:
             entries = json.loads(str(self.values["cohort"]))
-            curricula = [str(e["curriculum"]) for e in entries]
-            seeds = [int(e["seed"]) for e in entries]
-            outs = [str(e["out"]) for e in entries]
+            members = [{"seed": int(e["seed"]), "curriculum": str(e["curriculum"]), "out": str(e["out"]),
+                        **{k: e[k] for k in COHORT_MEMBER_PARAMETERS if k in e}} for e in entries]
         except (ValueError, TypeError, KeyError):
             raise DcurError("parameter cohort must be a JSON list of members, each with curriculum, seed "
                             f"and out; got {self.values['cohort']!r}") from None
-        if not entries:
+        if not members:
             raise DcurError("parameter cohort names no members")
+        curricula = [m["curriculum"] for m in members]
         if set(parse_curricula(";".join(curricula))) != set(self.curricula):
             raise DcurError(f"curriculum {self.curriculum_text!r} is not the union of the cohort's "
                             f"curricula {curricula}")
-        members = tuple(
-            LearnRun(bag=Path(str(self.values["bag"]) or bag or "."), curriculum=curriculum,
-                     config=dataclasses.replace(self.config, train=dataclasses.replace(self.config.train,
-                                                                                       seed=int(seed))),
-                     out=Path(out), online_percent=self.online, env_id=env_id, ros=True,
-                     namespace=self.get_namespace(), overwrite=True,
-                     tensorboard=bool(self.values["tensorboard"]), checkpoint_every=0)
-            for curriculum, seed, out in zip(curricula, seeds, outs, strict=True))
-        return LearnCohort(**run_arguments(STUDENT, LearnCohort, self.values), members=members, ros=True,
+        return LearnCohort(**run_arguments(STUDENT, LearnCohort, self.values),
+                           members=tuple(self.run_for(env_id, bag, m) for m in members), ros=True,
                            namespace=self.get_namespace())
 
 
