@@ -146,13 +146,26 @@ class Simulator:
         self.env.close()
 
 
+def episode_limit(spec: EnvSpec, max_ep_len: int) -> int | None:
+    """`max_ep_len` where it cuts the environment's episodes shorter than its own time limit, else None.
+
+    The shorter cap becomes the environment's own time limit, so the bag marks it as truncation.
+    An environment registered without a limit has 1000 (`env_spec_of`), in-process and over ROS alike.
+    """
+    return max_ep_len if max_ep_len < spec.max_episode_steps else None
+
+
+def make_simulator(env_id: str, seed: int, max_ep_len: int) -> Simulator:
+    """`Simulator(env_id, seed)` with its `episode_limit`."""
+    env = Simulator(env_id, seed)
+    limit = episode_limit(env.spec, max_ep_len)
+    if limit is None:
+        return env
+    env.close()
+    return Simulator(env_id, seed, max_episode_steps=limit)
+
+
 def make_envs(env_id: str, seed: int, max_ep_len: int) -> tuple[Simulator, Simulator]:
     """Training env (seed) and test env (seed + EVAL_SEED_OFFSET), capped at max_ep_len steps."""
-    env = Simulator(env_id, seed)
-    limit = None
-    if max_ep_len < env.spec.max_episode_steps:
-        # A shorter cap becomes the env's own time limit, so the bag marks it as truncation.
-        env.close()
-        limit = max_ep_len
-        env = Simulator(env_id, seed, max_episode_steps=limit)
-    return env, Simulator(env_id, seed + EVAL_SEED_OFFSET, max_episode_steps=limit)
+    return (make_simulator(env_id, seed, max_ep_len),
+            make_simulator(env_id, seed + EVAL_SEED_OFFSET, max_ep_len))

@@ -94,3 +94,23 @@ def test_act_takes_a_segment_and_refuses_bad_ones(processes):
         assert not reply.success and "has none" in reply.error
         assert call(node, executor, step, StepEnv.Request(action=[0.5])).transition.index == 31
     assert processes.processes[0][1].poll() is None, "the simulator must stay up"
+
+
+def test_an_environment_without_a_time_limit_is_capped_alike_in_process_and_over_ros():
+    """A max_ep_len under the environment's limit (1000 where none is registered) becomes its time limit,
+    for the in-process environments and for the simulator node's max_episode_steps parameter alike."""
+    import gymnasium
+
+    from dcur_ros.launch.ros import max_episode_steps
+    from dcur_ros.sim import make_envs
+
+    env_id = "dcur-test/UnlimitedPendulum-v0"
+    if env_id not in gymnasium.registry:
+        gymnasium.register(env_id, entry_point="gymnasium.envs.classic_control.pendulum:PendulumEnv",
+                           max_episode_steps=None)
+    for max_ep_len, cap in ((500, 500), (1000, 0), (2000, 0)):
+        env, test_env = make_envs(env_id, 0, max_ep_len)
+        assert env.spec.max_episode_steps == test_env.spec.max_episode_steps == (cap or 1000)
+        env.close()
+        test_env.close()
+        assert max_episode_steps(env_id, max_ep_len) == cap, max_ep_len

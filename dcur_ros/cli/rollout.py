@@ -25,7 +25,7 @@ from dcur_ros.appendix.rollout import NoiseSpec, RolloutSummary, rollout
 from dcur_ros.bag.writer import BagWriter
 from dcur_ros.errors import DcurError
 from dcur_ros.run import BAG_SUBDIR
-from dcur_ros.sim import Simulator
+from dcur_ros.sim import make_simulator
 
 SUMMARY_FILE = "rollout.json"
 """The rollout summary inside --out, next to the bag."""
@@ -75,16 +75,6 @@ def _check_out(out: Path, teacher: Path, overwrite: bool) -> None:
         raise DcurError(f"--out {out} is the teacher's run directory; its bag would be replaced")
 
 
-def _make_env(env_id: str, seed: int, max_ep_len: int) -> Simulator:
-    """`Simulator(env_id, seed)`, capped at max_ep_len steps like `dcur teach`'s envs."""
-    env = Simulator(env_id, seed)
-    if max_ep_len < env.spec.max_episode_steps:
-        # The shorter cap becomes the env's own time limit, so the bag marks it as truncation.
-        env.close()
-        env = Simulator(env_id, seed, max_episode_steps=max_ep_len)
-    return env
-
-
 def _max_ep_len(run_config: dict[str, Any], default: int) -> int:
     train = run_config.get("train")
     value = train.get("max_ep_len") if isinstance(train, dict) else None
@@ -114,7 +104,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     torch.manual_seed(args.seed)
     use_run_numerics(1)
     rng = np.random.default_rng(args.seed)
-    env = _make_env(spec.env_id, args.seed, max_ep_len)
+    env = make_simulator(spec.env_id, args.seed, max_ep_len)
     provenance = {
         "dcur.env_id": env.spec.env_id,
         "dcur.observation_dim": env.spec.observation_dim,

@@ -45,7 +45,7 @@ from dcur_ros.provenance import teacher_provenance
 from dcur_ros.results.resume import covers_all_epochs, prepare_bag, write_restore_file
 from dcur_ros.results.student_checkpoint import write_member_restore_files
 from dcur_ros.run import LearnCohort, LearnRun, TeachRun
-from dcur_ros.sim import make_env
+from dcur_ros.sim import env_spec_of, episode_limit, make_env
 
 PARAMETERS_FILE = Path("ros") / "params.yaml"
 """Inside a run directory: the parameters of every node of the run."""
@@ -109,10 +109,9 @@ def max_episode_steps(env_id: str, max_ep_len: int) -> int:
     """The simulator's max_episode_steps parameter: max_ep_len when it cuts episodes shorter, else 0."""
     env = make_env(env_id)
     try:
-        limit = env.spec.max_episode_steps if env.spec and env.spec.max_episode_steps else max_ep_len
+        return episode_limit(env_spec_of(env, env_id), max_ep_len) or 0
     finally:
         env.close()
-    return max_ep_len if max_ep_len < limit else 0
 
 
 def _require_namespace(run: TeachRun | LearnRun) -> str:
