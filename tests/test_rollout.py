@@ -346,6 +346,7 @@ def test_teach_rollout_learn(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     bag = load_teacher_bag(data / "bag")
     prov = bag.provenance
     assert prov["dcur.env_id"] == "Pendulum-v1" and prov["dcur.seed"] == 4 and prov["dcur.algo"] == "td3"
+    assert prov["dcur.max_episode_steps"] == 200  # as a teacher's bag records it (a Minari export reads it)
     assert prov["dcur.data_source"] == "rollout" and prov["dcur.noise"] == noise
     assert prov["dcur.teacher_run"] == str(teacher) and prov["dcur.producer"] == "in-process"
     assert prov["dcur.hyperparameters"]["train"]["steps_per_epoch"] == 300

@@ -24,6 +24,7 @@ from typing import Any
 from dcur_ros.appendix.rollout import NoiseSpec, RolloutSummary, rollout
 from dcur_ros.bag.writer import BagWriter
 from dcur_ros.errors import DcurError
+from dcur_ros.provenance import spec_provenance
 from dcur_ros.run import BAG_SUBDIR
 from dcur_ros.sim import make_simulator
 
@@ -106,12 +107,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(args.seed)
     env = make_simulator(spec.env_id, args.seed, max_ep_len)
     provenance = {
-        "dcur.env_id": env.spec.env_id,
-        "dcur.observation_dim": env.spec.observation_dim,
-        "dcur.action_dim": env.spec.action_dim,
-        "dcur.action_low": list(env.spec.action_low),
-        "dcur.action_high": list(env.spec.action_high),
-        "dcur.seed": args.seed,
+        **spec_provenance(env.spec, args.seed),
         "dcur.algo": str(run_config.get("algo_name", getattr(agent, "algo", "unknown"))),
         "dcur.hyperparameters": json.dumps(run_config, sort_keys=True),
         "dcur.producer": "in-process",
