@@ -375,6 +375,13 @@ class LearnRun(_RunCommon):
                    online_percent=online_percent, env_id=env_id or "", ros=ros,
                    namespace=namespace or (derived_namespace(out) if ros else ""), **bookkeeping_fields)
 
+    def env_id_of_data(self, provenance: Mapping[str, Any]) -> str:
+        """The environment the student runs in: its own `env_id`, else the one its bag's provenance names."""
+        env_id = self.env_id or str(provenance.get("dcur.env_id") or "")
+        if not env_id:
+            raise DcurError(f"bag {self.bag} has no dcur.env_id in its provenance; pass --env")
+        return env_id
+
 
 def resolve_bag_path(path: Path) -> Path:
     """The bag directory: `path` itself, or `path/bag` for a teach run's directory."""

@@ -94,9 +94,7 @@ def cohort_in_process(cohort: LearnCohort, show_progress: bool = True) -> None:
     complete = covers_all_epochs(loaded, train.epochs)
     bag = None if complete else load_teacher_bag(first.bag)
     provenance = bag_provenance(first.bag) if bag is None else bag.provenance
-    env_id = first.env_id or str(provenance.get("dcur.env_id") or "")
-    if not env_id:
-        raise DcurError(f"bag {first.bag} has no dcur.env_id in its provenance")
+    env_id = first.env_id_of_data(provenance)
     if complete:
         save_missing_policies(cohort, loaded, env_id)
         return

@@ -21,7 +21,6 @@ from dcur_ros.bag.writer import BagWriter
 from dcur_ros.buffers import TeacherData
 from dcur_ros.curriculum import CurriculumSchedule
 from dcur_ros.envstate import restore_simulator
-from dcur_ros.errors import DcurError
 from dcur_ros.evaluation.episodes import EpochRecord
 from dcur_ros.launch.resuming import start_run
 from dcur_ros.launch.training import execute_learn, execute_teach
@@ -95,9 +94,7 @@ def learn_in_process(run: LearnRun, show_progress: bool = True) -> None:
         return
     run, loaded = begun
     bag = load_teacher_bag(run.bag)
-    env_id = run.env_id or str(bag.provenance.get("dcur.env_id") or "")
-    if not env_id:
-        raise DcurError(f"bag {run.bag} has no dcur.env_id in its provenance")
+    env_id = run.env_id_of_data(bag.provenance)
     train = run.config.train
     env, test_env = make_envs(env_id, train.seed, train.max_ep_len)
     try:

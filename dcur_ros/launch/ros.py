@@ -241,9 +241,7 @@ def learn_over_ros(run: LearnRun, print_nodes: bool = False, write_launch: Path 
         return 0
     loaded = start.loaded
     info = open_bag(run.bag)
-    env_id = run.env_id or str(info.provenance.get("dcur.env_id") or "")
-    if not env_id:
-        raise DcurError(f"bag {run.bag} has no dcur.env_id in its provenance; pass --env")
+    env_id = run.env_id_of_data(info.provenance)
     run.out.mkdir(parents=True, exist_ok=True)
     nodes = learn_nodes(run, env_id, None if loaded is None else write_restore_file(run.out, loaded))
     if planning:
@@ -313,9 +311,7 @@ def cohort_over_ros(cohort: LearnCohort, print_nodes: bool = False, write_launch
         prepare_cohort_dirs(cohort, overwrite=cohort.resume)
     first = cohort.members[0]
     info = open_bag(first.bag)
-    env_id = first.env_id or str(info.provenance.get("dcur.env_id") or "")
-    if not env_id:
-        raise DcurError(f"bag {first.bag} has no dcur.env_id in its provenance; pass --env")
+    env_id = first.env_id_of_data(info.provenance)
     if covers_all_epochs(loaded, first.config.train.epochs):
         save_missing_policies(cohort, loaded, env_id)
         return 0
