@@ -63,9 +63,15 @@ def _check_checkpoint_every(every: int) -> None:
         raise DcurError(f"checkpoint_every is a whole number of epochs >= 0 (0: never), got {every!r}")
 
 
-def _check_intruders(policy: str, ros: bool) -> None:
+def check_intruder_policy(policy: str, what: str = "intruders") -> str:
+    """Return `policy` if it is one of INTRUDER_POLICIES; DcurError naming `what` otherwise."""
     if policy not in INTRUDER_POLICIES:
-        raise DcurError(f"intruders is {' or '.join(INTRUDER_POLICIES)}, got {policy!r}")
+        raise DcurError(f"{what} is {' or '.join(INTRUDER_POLICIES)}, got {policy!r}")
+    return policy
+
+
+def _check_intruders(policy: str, ros: bool) -> None:
+    check_intruder_policy(policy)
     if policy != "fail" and not ros:
         raise DcurError(f"--intruders {policy} applies over ROS (an in-process run reads no ROS streams)")
 

@@ -96,3 +96,14 @@ def test_boolean_parameters_reach_the_node_both_ways(processes, ros_env):
             client = node.create_client(DescribeEnv, f"{base}/{case}/sim/describe")
             wait_for(lambda c=client: c.wait_for_service(timeout_sec=0.1), 60, f"simulator {case}")
             assert call(node, executor, client, DescribeEnv.Request()).clip_actions is expected, case
+
+
+def test_an_unknown_intruder_policy_stops_a_node_with_one_line(ros_env):
+    import subprocess
+    import sys
+
+    argv = [sys.executable, "-m", "dcur_nodes.simulator", "--ros-args", "-p", "intruders:=maybe"]
+    result = subprocess.run(argv, env=ros_env, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert "parameter intruders of node simulator is fail or warn, got 'maybe'" in result.stderr
+    assert "Traceback" not in result.stderr

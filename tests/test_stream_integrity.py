@@ -301,6 +301,8 @@ def test_the_intruders_flag_reaches_every_node_and_is_refused_in_process(tmp_pat
                      timeout=60)
     assert local.returncode == 2 and "--intruders warn applies over ROS" in local.stderr, local.stderr
     assert "Traceback" not in local.stderr and not (tmp_path / "local").exists()
+
+
 def test_warn_mode_student_drops_a_forged_batch_and_equals_in_process(processes, tmp_path, ros_env):
     """`dcur learn --intruders warn`: a forged batch is dropped and named, the student's data sent again."""
     from dcur_ros.results.runlog import read_progress

@@ -24,6 +24,7 @@ from dcur_ros.errors import DcurError, one_line
 from dcur_ros.launch.environment import apply_localhost_defaults
 from dcur_ros.launch.nodes import NodeKind, NodeParameter, config_from_parameters, hyperparameter_parameters
 from dcur_ros.messages import fill_episode, fill_evaluation, transition_from_message
+from dcur_ros.run import check_intruder_policy
 from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition
 
 LOSSLESS_QOS = QoSProfile(
@@ -136,9 +137,8 @@ def declare_parameters(node: Node, params: Sequence[NodeParameter]) -> dict[str,
                             f"{one_line(exc)}") from None
         value = node.get_parameter_or(param.name).value  # an unset optional (declared without a value): None
         values[param.name] = list(value) if param.type.endswith("_array") and value is not None else value
-    if values.get("intruders", "fail") not in ("fail", "warn"):  # checked before any stream is read
-        raise DcurError(f"parameter intruders of node {node.get_name()} is fail or warn, got "
-                        f"{values['intruders']!r}")
+    if "intruders" in values:  # checked before any stream is read
+        check_intruder_policy(values["intruders"], f"parameter intruders of node {node.get_name()}")
     return values
 
 

@@ -21,7 +21,7 @@ from typing import Any
 from rclpy.node import Node
 
 from dcur_ros.errors import DcurError
-from dcur_ros.run import INTRUDER_POLICIES
+from dcur_ros.run import check_intruder_policy
 
 RECHECK_S = 0.5
 """Even with one matched writer, the graph is looked at again after this long (a swap of writers)."""
@@ -76,9 +76,7 @@ def participant_of(gid: str) -> str:
 def intruder_policy(node: Node) -> str:
     """Return the node's `intruders` parameter (fail when it has none, as a test's own node)."""
     policy = str(node.get_parameter("intruders").value) if node.has_parameter("intruders") else "fail"
-    if policy not in INTRUDER_POLICIES:
-        raise DcurError(f"parameter intruders is {' or '.join(INTRUDER_POLICIES)}, got {policy!r}")
-    return policy
+    return check_intruder_policy(policy, "parameter intruders")
 
 
 class StreamGuard:
