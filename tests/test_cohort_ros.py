@@ -8,7 +8,10 @@ equal the members' single runs (tests/test_cohort.py).
 
 from __future__ import annotations
 
+import json
+
 import pytest
+import yaml
 
 from dcur_ros.results.runlog import read_config, read_progress
 from dcur_ros.results.student_checkpoint import checkpoint_epoch
@@ -79,6 +82,10 @@ def test_print_nodes_of_a_cohort(teacher_dir, tmp_path):
     assert [line.split()[2] for line in lines] == ["dcur_nodes.player", "dcur_nodes.simulator",
                                                    "dcur_nodes.simulator", "dcur_nodes.student"]
     assert "__ns:=/lab/c/m0" in lines[1] and "__ns:=/lab/c/m1" in lines[2] and "__ns:=/lab/c" in lines[3]
-    params = (out / "ros" / "params.yaml").read_text()
-    assert "curriculum: all" in params and "cohort: '[{\"curriculum\": \"all\", \"seed\": 90" in params
+    params = yaml.safe_load((out / "ros" / "params.yaml").read_text())
+    student = params["/**/student"]["ros__parameters"]
+    assert student["curriculum"] == "all"
+    members = json.loads(student["cohort"])
+    assert [(m["curriculum"], m["seed"], m["out"], m["labels"]) for m in members] == \
+        [("all", seed, str((out / f"all_s{seed}").resolve()), "{}") for seed in (90, 91)]
     assert "seed: 91" in (out / "ros" / "simulator_m1.yaml").read_text()
