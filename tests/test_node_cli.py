@@ -72,6 +72,7 @@ def test_the_run_fields_a_node_is_given_are_the_ones_it_rebuilds(tmp_path):
     assert back.extra == learn.extra  # not compared by ==: a sweep's labels, in config.json either way
     assert cohort_member_entry(learn) == {"seed": 90, "curriculum": "scale:c=1.1", "out": values["out"],
                                           "labels": values["labels"]}
+    assert run_arguments(STUDENT, LearnRun, {**values, "labels": {"a": 1}})["extra"] == {"a": 1}
     with pytest.raises(DcurError, match="parameter labels must be a JSON object"):
         run_arguments(STUDENT, LearnRun, {**values, "labels": "[1]"})
     cohort = LearnCohort.create(bag=bag, curricula=["all"], seeds=[90, 91], out=tmp_path / "c", epochs=2,

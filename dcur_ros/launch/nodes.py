@@ -141,6 +141,8 @@ def run_arguments(kind: NodeKind, run_class: type, values: Mapping[str, Any]) ->
 
 
 def _json_object(name: str, text: Any) -> dict[str, Any]:
+    if isinstance(text, dict):  # a cohort entry's, already parsed
+        return text
     if not str(text or "").strip():
         return {}
     try:
