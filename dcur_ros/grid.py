@@ -9,6 +9,7 @@ from __future__ import annotations
 import re
 from collections.abc import Sequence
 
+from dcur_ros.cohort.schedule import SEPARATOR
 from dcur_ros.curriculum import Curriculum
 from dcur_ros.errors import DcurError
 
@@ -54,7 +55,7 @@ def split_curricula(text: str) -> tuple[str, ...]:
     before it, as f=0 in add:p=800K,f=0); ';' always separates.
     """
     specs: list[str] = []
-    for group in str(text).split(";"):
+    for group in str(text).split(SEPARATOR):
         current: list[str] = []
         for piece in (p.strip() for p in group.split(",")):
             if current and "=" in piece and ":" not in piece:

@@ -45,3 +45,8 @@ def derived_namespace(out: Path) -> str:
     if name[0].isdigit():
         name = f"run_{name}"
     return f"{NAMESPACE_ROOT}/{name}_{secrets.token_hex(3)}"
+
+
+def member_namespace(index: int) -> str:
+    """Where member `index` of a cohort has its simulator: this name below the cohort's namespace."""
+    return f"m{index}"

@@ -40,7 +40,7 @@ from dcur_ros.launch.resuming import (
     save_missing_policies,
     write_cohort_file,
 )
-from dcur_ros.launch.training import bag_provenance, train_members
+from dcur_ros.launch.training import bag_provenance, student_document, train_members
 from dcur_ros.learn import OnMemberEpoch, check_teacher_data
 from dcur_ros.results.resume import covers_all_epochs
 from dcur_ros.run import LearnCohort
@@ -67,10 +67,9 @@ def execute_cohort(cohort: LearnCohort, data: Any, online_envs: Sequence[EnvPort
         agent.load_state_dict(resume.agent_state)
     if teacher_provenance is None:
         teacher_provenance = bag_provenance(first.bag)
-    documents = [{**member.to_dict(), "env_id": spec.env_id, "producer": member.producer,
-                  "teacher_size": data.teacher.n, "teacher_provenance": dict(teacher_provenance),
-                  "cohort": {"out": str(cohort.out), "members": len(members), "index": index,
-                             "device": str(device)}}
+    documents = [student_document(member, spec.env_id, data, teacher_provenance,
+                                  {"out": str(cohort.out), "members": len(members), "index": index,
+                                   "device": str(device)})
                  for index, member in enumerate(members)]
     # Member directories were prepared with the cohort's (see cohort_in_process / the launcher);
     # resuming, each member's CSVs keep their rows up to the checkpoint's epoch.

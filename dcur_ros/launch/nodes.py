@@ -27,7 +27,7 @@ from typing import Any
 
 import yaml
 
-from dcur_ros.config import RunConfig, config_fields, config_from_values, config_values
+from dcur_ros.config import RunConfig, TrainConfig, config_fields, config_from_values, config_values
 from dcur_ros.curriculum import Curriculum
 from dcur_ros.errors import DcurError
 from dcur_ros.run import LearnCohort, LearnRun, TeachRun
@@ -239,9 +239,10 @@ PLAYER = NodeKind("player", "replays a teacher bag to a student through a curric
     NodeParameter("bag", STRING, "", "teacher bag directory (required)"),
     NodeParameter("curriculum", STRING, "all", "data curriculum: add:f=50K, add:p=800K,f=0, scale:c=1.1 "
                   "or all; a cohort's curricula joined by ';' are released by their union"),
-    NodeParameter("start_step", INTEGER, 1000, "student clock at the first refresh step (update_after)"),
-    NodeParameter("refresh_every", INTEGER, 50, "the window is refreshed every this many student steps "
-                  "(update_every)"),
+    NodeParameter("start_step", INTEGER, TrainConfig.update_after,
+                  "student clock at the first refresh step (update_after)"),
+    NodeParameter("refresh_every", INTEGER, TrainConfig.update_every,
+                  "the window is refreshed every this many student steps (update_every)"),
     NodeParameter("chunk_size", INTEGER, 20_000, "transitions per TransitionBatch message"),
     NodeParameter("window", INTEGER, 100_000, "transitions released beyond what the student has "
                   "acknowledged (student/received), at most; at least chunk_size"),

@@ -41,6 +41,7 @@ from dcur_ros.launch.resuming import (
     write_cohort_file,
 )
 from dcur_ros.launch.supervisor import NodeSpec, Supervisor
+from dcur_ros.namespaces import member_namespace
 from dcur_ros.provenance import teacher_provenance
 from dcur_ros.results.resume import covers_all_epochs, prepare_bag, write_restore_file
 from dcur_ros.results.student_checkpoint import write_member_restore_files
@@ -290,7 +291,7 @@ def cohort_nodes(cohort: LearnCohort, env_id: str, restore: list[Path] | None = 
         sim_file = write_parameters_file(cohort.out / PARAMETERS_FILE.parent / f"simulator_m{i}.yaml", {
             "simulator": {"env_id": env_id, "seed": member.seed, "max_episode_steps": limit,
                           "restore": "" if restore is None else str(restore[i].resolve())}})
-        nodes.append(_node("simulator", f"{namespace.rstrip('/')}/m{i}", sim_file, cohort,
+        nodes.append(_node("simulator", f"{namespace.rstrip('/')}/{member_namespace(i)}", sim_file, cohort,
                            label=f"simulator_m{i}"))
     return [*nodes, _node("student", namespace, params_file, cohort, main=True)]
 

@@ -115,8 +115,7 @@ def execute_learn(run: LearnRun, data: StudentData, online_env: EnvPort | None, 
     agent = _agent(run, spec, resume)
     if teacher_provenance is None:
         teacher_provenance = bag_provenance(run.bag)
-    document = {**run.to_dict(), "env_id": spec.env_id, "producer": run.producer,
-                "teacher_size": data.teacher.n, "teacher_provenance": dict(teacher_provenance)}
+    document = student_document(run, spec.env_id, data, teacher_provenance)
     # The run as config.json records it (its environment named), which is what a resumed run is built from.
     recorded = run if run.env_id else run.replace(env_id=spec.env_id)
     member_epoch = None if on_epoch is None else (lambda _m, record, result: on_epoch(record, result))
@@ -126,6 +125,16 @@ def execute_learn(run: LearnRun, data: StudentData, online_env: EnvPort | None, 
                             overwrite=run.overwrite if overwrite is None else overwrite, resume=resume,
                             on_epoch=member_epoch, evaluation=run.evaluation)
     return records[0]
+
+
+def student_document(member: LearnRun, env_id: str, data: StudentData | CohortData,
+                     teacher_provenance: Mapping[str, Any],
+                     cohort: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """What a student's config.json records: its run, the environment, how it ran, the teacher data's
+    size and provenance, and the `cohort` it trained in, if any (`run.LOG_ENTRIES`)."""
+    document = {**member.to_dict(), "env_id": env_id, "producer": member.producer,
+                "teacher_size": data.teacher.n, "teacher_provenance": dict(teacher_provenance)}
+    return document if cohort is None else {**document, "cohort": dict(cohort)}
 
 
 def train_members(members: Sequence[LearnRun], documents: Sequence[Mapping[str, Any]], agent: Agent,

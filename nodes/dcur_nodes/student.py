@@ -26,13 +26,14 @@ from dcur_nodes.common import StopFlag, declare_run_parameters, require, run_nod
 from dcur_nodes.transport.clients import SimulatorClient, make_test_env, services_evaluate_inline
 from dcur_nodes.transport.feed import PlayerFeed
 from dcur_ros.cohort.data import GatedCohortData
-from dcur_ros.cohort.schedule import parse_curricula
+from dcur_ros.cohort.schedule import parse_curricula, unique_curricula
 from dcur_ros.envstate import restore_simulator
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation.episodes import EpochRecord
 from dcur_ros.launch.cohort import execute_cohort
 from dcur_ros.launch.nodes import COHORT_MEMBER_PARAMETERS, STUDENT, run_arguments
 from dcur_ros.launch.training import execute_learn
+from dcur_ros.namespaces import member_namespace
 from dcur_ros.results.student_checkpoint import load_student_checkpoint
 from dcur_ros.run import LEARN_ALGOS, LearnCohort, LearnRun
 
@@ -93,7 +94,7 @@ class StudentNode(Node):
         if not members:
             raise DcurError("parameter cohort names no members")
         curricula = [m["curriculum"] for m in members]
-        if set(parse_curricula(";".join(curricula))) != set(self.curricula):
+        if set(unique_curricula(curricula)) != set(self.curricula):
             raise DcurError(f"curriculum {self.curriculum_text!r} is not the union of the cohort's "
                             f"curricula {curricula}")
         return LearnCohort(**run_arguments(STUDENT, LearnCohort, self.values),
@@ -113,7 +114,7 @@ def _learn(stop: StopFlag) -> int:
         node = StudentNode()
         described = node.validate()  # before any ROS traffic
         # Each member's simulators: under m<i> in a cohort, in the node's own namespace for one student.
-        prefixes = [f"m{i}" for i in range(len(described))] if node.is_cohort else [""]
+        prefixes = [member_namespace(i) for i in range(len(described))] if node.is_cohort else [""]
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
         evaluator = str(node.values["evaluator"])
