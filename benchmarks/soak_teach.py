@@ -47,7 +47,7 @@ def rss_mib(pid: int) -> float | None:
 
 def main() -> int:
     from dcur_ros.bag import open_bag, verify_bag
-    from dcur_ros.bag.recover import chunk_compression
+    from dcur_ros.bag.reader import chunk_compression
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=1_000_000)

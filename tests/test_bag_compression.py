@@ -27,7 +27,8 @@ from dcur_ros.bag import (
     recover_bag,
     verify_bag,
 )
-from dcur_ros.bag.recover import chunk_compression, truncate_bag
+from dcur_ros.bag.reader import chunk_compression
+from dcur_ros.bag.recover import truncate_bag
 from dcur_ros.cli import bag as bag_cli
 from dcur_ros.errors import BagError, DcurError
 from dcur_ros.transitions import EvaluationResult

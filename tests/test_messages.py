@@ -303,3 +303,16 @@ def test_transition_from_message_copies_float64() -> None:
     fill_transition(msg, Transition(1, 0, 1, obs, np.ones(2, np.float32), 1.0, obs, False, False))
     assert msg.observation.dtype == np.float64 and msg.action.dtype == np.float64
 
+
+
+def test_the_sequence_number_of_each_stream_is_its_messages_first_field() -> None:
+    episode = EpisodeResult(episode=3, episode_return=1.0, length=10, first_index=30, end_index=40,
+                            terminated=True, truncated=False, wall_time=1.0)
+    evaluation = EvaluationResult(epoch=9, env_steps=1, gradient_steps=1, episode_returns=(1.0,),
+                                  episode_lengths=(1,), wall_time=1.0)
+    big = random_transition(index=2**40 + 5)
+    assert messages.sequence_number(messages.TRANSITION_TYPE, encode_transition(big)) == 2**40 + 5
+    assert messages.sequence_number(messages.EPISODE_TYPE, encode_episode(episode)) == 3
+    assert messages.sequence_number(messages.EVALUATION_TYPE, messages.encode_evaluation(evaluation)) == 9
+    with pytest.raises(BagError, match="not little-endian CDR"):
+        messages.sequence_number(messages.EPISODE_TYPE, b"\x01\x00\x00\x00" + bytes(8))

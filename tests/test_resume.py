@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from dcur_ros.bag import load_teacher_bag, open_bag, verify_bag
-from dcur_ros.bag.recover import chunk_compression
+from dcur_ros.bag.reader import chunk_compression
 from dcur_ros.results.resume import checkpoint_path, save_atomically
 from dcur_ros.results.runlog import read_progress, read_test_returns
 from tests.helpers.csvtools import without_wall_time

@@ -23,13 +23,21 @@ from rosbags.rosbag2 import Reader
 
 from dcur_ros.bag.schema import EPISODES_TOPIC, EVALUATIONS_TOPIC, TRANSITIONS_TOPIC, decode_provenance
 from dcur_ros.errors import BagError, ContinuityError, one_line
-from dcur_ros.messages import decode_episode, decode_evaluation, decode_transitions_with_index
+from dcur_ros.messages import (
+    TRANSITION_TYPE,
+    decode_episode,
+    decode_evaluation,
+    decode_transitions_with_index,
+    sequence_number,
+)
 from dcur_ros.transitions import EpisodeResult, EvaluationResult, TransitionArrays
 
 T = TypeVar("T")
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
 _OP_FOOTER, _OP_DATA_END = 0x02, 0x0F
+CHUNK_COMPRESSION_AT = 28
+"""Where a Chunk record's compression name starts: after its start and end times, size and CRC."""
 
 
 @dataclass(frozen=True)
@@ -260,7 +268,7 @@ def scan_mcap(file: Path, topics: Iterable[str] | None = None) -> dict[str, RawT
                     dest.data.append(data[body + 22 : nxt])
             elif op == _OP_CHUNK:
                 _, _, usize, _ = unpack("<QQQI", data, body)
-                compression, p = _string(data, body + 28)
+                compression, p = _string(data, body + CHUNK_COMPRESSION_AT)
                 (csize,) = unpack("<Q", data, p)
                 inner = _decompress(data[p + 8 : p + 8 + csize], compression, usize, where)
                 records(inner, 0, f"{where} (chunk at byte {pos})")
@@ -284,6 +292,27 @@ def scan_mcap(file: Path, topics: Iterable[str] | None = None) -> dict[str, RawT
     except struct.error as exc:
         raise BagError(f"{file} is corrupt: {one_line(exc)}") from None
     return out
+
+
+def chunk_compression(file: Path) -> str:
+    """The compression of the first chunk of an MCAP file ("none" when uncompressed or none found)."""
+    try:
+        with file.open("rb") as stream:
+            if stream.read(8) != MCAP_MAGIC:
+                return "none"
+            while True:
+                head = stream.read(9)
+                if len(head) < 9:
+                    return "none"
+                op, length = struct.unpack("<BQ", head)
+                if op != _OP_CHUNK:
+                    stream.seek(length, 1)
+                    continue
+                body = stream.read(min(length, 4096))
+                name, _ = _string(body, CHUNK_COMPRESSION_AT)
+                return name or "none"
+    except (OSError, struct.error, UnicodeDecodeError):
+        return "none"
 
 
 def _scan_bag(files: list[Path], topics: Iterable[str] | None = None) -> dict[str, RawTopic]:
@@ -315,7 +344,8 @@ def open_bag(path: Path | str) -> BagInfo:
     if topics.get(TRANSITIONS_TOPIC, TopicInfo("", 0)).count:
         raw = _scan_bag(files, [TRANSITIONS_TOPIC]).get(TRANSITIONS_TOPIC)
         if raw and raw.data:
-            idx = np.fromiter((struct.unpack_from("<Q", d, 4)[0] for d in raw.data), np.uint64, len(raw.data))
+            indices = (sequence_number(TRANSITION_TYPE, d) for d in raw.data)
+            idx = np.fromiter(indices, np.uint64, len(raw.data))
             first, last = int(idx.min()), int(idx.max())
     return BagInfo(
         path=path,

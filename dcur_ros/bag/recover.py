@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import re
 import shutil
-import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,7 +37,13 @@ from pathlib import Path
 from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
-from dcur_ros.bag.reader import MCAP_MAGIC, _scan_bag, open_bag, read_custom_data, storage_files
+from dcur_ros.bag.reader import (
+    _scan_bag,
+    chunk_compression,
+    open_bag,
+    read_custom_data,
+    storage_files,
+)
 from dcur_ros.bag.schema import (
     EPISODES_TOPIC,
     EVALUATIONS_TOPIC,
@@ -76,28 +81,6 @@ class _Salvage:
     stop_reason: str = ""
     other_topics: set[str] = field(default_factory=set)
     compression: str = "none"
-
-
-def chunk_compression(file: Path) -> str:
-    """The compression of the first chunk of an MCAP file ("none" when uncompressed or none found)."""
-    try:
-        with file.open("rb") as stream:
-            if stream.read(8) != MCAP_MAGIC:
-                return "none"
-            while True:
-                head = stream.read(9)
-                if len(head) < 9:
-                    return "none"
-                op, length = struct.unpack("<BQ", head)
-                if op != 0x06:
-                    stream.seek(length, 1)
-                    continue
-                body = stream.read(min(length, 4096))
-                (size,) = struct.unpack_from("<I", body, 28)
-                name = body[32 : 32 + size].decode("utf8", errors="replace")
-                return name or "none"
-    except (OSError, struct.error):
-        return "none"
 
 
 def salvage_mcap(file: Path) -> _Salvage:

@@ -63,6 +63,7 @@ from dcur_ros.messages import (
     encode_evaluation,
     encode_transition,
     get_typestore,
+    is_little_endian_cdr,
     peek_transition,
 )
 from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition
@@ -396,7 +397,7 @@ class BagWriter:
             self._write(topic, data, timestamp_ns)
             self.next_index += 1
         else:
-            if len(data) < 4 or data[:2] != b"\x00\x01":
+            if not is_little_endian_cdr(data):
                 raise DcurError(f"raw {topic} message is not little-endian CDR")
             self._write(topic, data, timestamp_ns)
             if topic == EVALUATIONS_TOPIC:

@@ -59,6 +59,19 @@ CDR_LE_HEADER = b"\x00\x01\x00\x00"
 _HEADER_LEN = len(CDR_LE_HEADER)
 
 
+def is_little_endian_cdr(data: bytes | memoryview) -> bool:
+    """Whether `data` starts with the little-endian plain CDR encapsulation header."""
+    return len(data) >= _HEADER_LEN and bytes(data[:2]) == CDR_LE_HEADER[:2]
+
+
+def sequence_number(msgtype: str, data: bytes | memoryview) -> int:
+    """The first field of a raw Transition (its uint64 index), Episode or Evaluation (a uint32:
+    episode number, epoch) CDR message. Raises BagError when the bytes are not little-endian CDR."""
+    if len(data) < _HEADER_LEN + 8 or not is_little_endian_cdr(data):
+        raise BagError(f"raw {msgtype} message is not little-endian CDR")
+    return struct.unpack_from("<Q" if msgtype == TRANSITION_TYPE else "<I", data, _HEADER_LEN)[0]
+
+
 # --------------------------------------------------------------------------- generic
 
 

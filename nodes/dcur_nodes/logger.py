@@ -15,7 +15,6 @@ it continues a closed bag in a new storage file (a resumed run). Parameters: see
 from __future__ import annotations
 
 import json
-import struct
 import sys
 import time
 from dataclasses import dataclass
@@ -43,11 +42,11 @@ from dcur_nodes.common import (
 from dcur_nodes.transport.flow import ACK_TOPICS, RESEND_TOPICS, expected_after
 from dcur_nodes.transport.integrity import guarded_subscription, require_one_server
 from dcur_ros import __version__
-from dcur_ros.bag.schema import EPISODES_TOPIC, EVALUATIONS_TOPIC, TRANSITIONS_TOPIC
+from dcur_ros.bag.schema import EPISODES_TOPIC, EVALUATIONS_TOPIC, TOPIC_TYPES, TRANSITIONS_TOPIC
 from dcur_ros.bag.writer import BagWriter
 from dcur_ros.errors import DcurError
 from dcur_ros.launch.nodes import LOGGER
-from dcur_ros.messages import peek_transition, transition_dtype, transition_payload_size
+from dcur_ros.messages import peek_transition, sequence_number, transition_dtype, transition_payload_size
 from dcur_ros.messages.checks import InvalidTransition, TransitionCheck
 from dcur_ros.provenance import spec_provenance
 from dcur_ros.transitions import EnvSpec
@@ -67,15 +66,6 @@ STREAMS = {
 PRODUCERS = {"transitions": "simulator", "episodes": "simulator", "evaluations": "teacher"}
 """The node each stream is expected from (in the logger's namespace); see dcur_nodes.transport.integrity."""
 _WHAT = {"transitions": "transition index", "episodes": "episode number", "evaluations": "evaluation epoch"}
-
-
-def sequence_number(stream: str, data: bytes | memoryview) -> int:
-    """Return a raw CDR message's sequence number: transition index, episode number or epoch."""
-    if len(data) < 12 or bytes(data[:2]) != b"\x00\x01":
-        raise DcurError(f"raw {stream} message is not little-endian CDR")
-    if stream == "transitions":
-        return struct.unpack_from("<Q", data, 4)[0]
-    return struct.unpack_from("<I", data, 4)[0]
 
 
 @dataclass
@@ -194,7 +184,7 @@ class LoggerNode(Node):
                 return
             self.received += 1
             try:
-                number = sequence_number(stream, data)
+                number = sequence_number(TOPIC_TYPES[state.bag_topic], data)
                 if number < state.expected:
                     state.duplicates += 1
                     return
