@@ -42,7 +42,14 @@ from dcur_ros.messages import (
     transition_from_message,
 )
 from dcur_ros.messages import reference as cdr_reference
-from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition, TransitionArrays, random_arrays
+from dcur_ros.transitions import (
+    EnvSpec,
+    EpisodeResult,
+    EvaluationResult,
+    Transition,
+    TransitionArrays,
+    random_arrays,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 SHAPES = [(0, 11, 3), (1, 11, 3), (5, 3, 1), (7, 2, 2), (64, 17, 6), (20_000, 11, 3)]
@@ -316,3 +323,13 @@ def test_the_sequence_number_of_each_stream_is_its_messages_first_field() -> Non
     assert messages.sequence_number(messages.EVALUATION_TYPE, messages.encode_evaluation(evaluation)) == 9
     with pytest.raises(BagError, match="not little-endian CDR"):
         messages.sequence_number(messages.EPISODE_TYPE, b"\x01\x00\x00\x00" + bytes(8))
+
+
+def test_an_environment_spec_round_trips_through_the_describe_response() -> None:
+    from dcur_interfaces.srv import DescribeEnv
+
+    spec = EnvSpec(env_id="Hopper-v5", observation_dim=11, action_dim=3, action_low=(-1.0, -1.0, -0.5),
+                   action_high=(1.0, 1.0, 0.5), max_episode_steps=1000)
+    response = messages.fill_env_spec(DescribeEnv.Response(), spec)
+    assert messages.env_spec_from_message(deserialize_message(serialize_message(response),
+                                                              DescribeEnv.Response)) == spec

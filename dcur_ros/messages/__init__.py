@@ -31,9 +31,11 @@ from dcur_ros.messages.cdr import (
 )
 from dcur_ros.messages.convert import (
     batch_from_message,
+    env_spec_from_message,
     episode_from_message,
     evaluation_from_message,
     fill_batch,
+    fill_env_spec,
     fill_episode,
     fill_evaluation,
     fill_transition,
@@ -76,9 +78,11 @@ __all__ = [
     "encode_episode",
     "encode_evaluation",
     "encode_transition",
+    "env_spec_from_message",
     "episode_from_message",
     "evaluation_from_message",
     "fill_batch",
+    "fill_env_spec",
     "fill_episode",
     "fill_evaluation",
     "fill_transition",

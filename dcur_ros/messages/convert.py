@@ -19,7 +19,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from dcur_ros.errors import ContinuityError
-from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition, TransitionArrays
+from dcur_ros.transitions import EnvSpec, EpisodeResult, EvaluationResult, Transition, TransitionArrays
 
 M = TypeVar("M")
 
@@ -191,3 +191,18 @@ def evaluation_from_message(msg: Any) -> EvaluationResult:
         episode_lengths=tuple(int(x) for x in msg.episode_lengths),
         wall_time=float(msg.wall_time),
     )
+
+
+def fill_env_spec(msg: M, spec: EnvSpec) -> M:
+    """Set the environment fields of a `DescribeEnv` response `msg` from `spec`; returns `msg`."""
+    return _fill(msg, {"env_id": spec.env_id, "observation_dim": spec.observation_dim,
+                       "action_dim": spec.action_dim, "action_low": list(spec.action_low),
+                       "action_high": list(spec.action_high), "max_episode_steps": spec.max_episode_steps})
+
+
+def env_spec_from_message(msg: Any) -> EnvSpec:
+    """The environment a `DescribeEnv` response describes."""
+    return EnvSpec(env_id=str(msg.env_id), observation_dim=int(msg.observation_dim),
+                   action_dim=int(msg.action_dim), action_low=tuple(float(x) for x in msg.action_low),
+                   action_high=tuple(float(x) for x in msg.action_high),
+                   max_episode_steps=int(msg.max_episode_steps))

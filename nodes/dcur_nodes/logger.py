@@ -46,10 +46,15 @@ from dcur_ros.bag.schema import EPISODES_TOPIC, EVALUATIONS_TOPIC, TOPIC_TYPES, 
 from dcur_ros.bag.writer import BagWriter
 from dcur_ros.errors import DcurError
 from dcur_ros.launch.nodes import LOGGER
-from dcur_ros.messages import peek_transition, sequence_number, transition_dtype, transition_payload_size
+from dcur_ros.messages import (
+    env_spec_from_message,
+    peek_transition,
+    sequence_number,
+    transition_dtype,
+    transition_payload_size,
+)
 from dcur_ros.messages.checks import InvalidTransition, TransitionCheck
 from dcur_ros.provenance import spec_provenance
-from dcur_ros.transitions import EnvSpec
 
 EXIT_CONTINUITY = 3
 DRAIN_QUIET_S = 0.3
@@ -136,12 +141,7 @@ class LoggerNode(Node):
                 rclpy.spin_once(self, timeout_sec=0.05)
             if future.done() and future.result() is not None:
                 answer = future.result()
-                spec = EnvSpec(env_id=answer.env_id, observation_dim=int(answer.observation_dim),
-                               action_dim=int(answer.action_dim),
-                               action_low=tuple(float(x) for x in answer.action_low),
-                               action_high=tuple(float(x) for x in answer.action_high),
-                               max_episode_steps=int(answer.max_episode_steps))
-                for key, value in spec_provenance(spec, int(answer.seed)).items():
+                for key, value in spec_provenance(env_spec_from_message(answer), int(answer.seed)).items():
                     provenance.setdefault(key, value)
         self.destroy_client(client)
         obs_dim, act_dim = _dim(provenance, "dcur.observation_dim"), _dim(provenance, "dcur.action_dim")

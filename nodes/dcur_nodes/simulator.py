@@ -35,7 +35,7 @@ from dcur_nodes.transport.waitset import serve_services
 from dcur_ros.acting import Segment, SegmentServer
 from dcur_ros.errors import DcurError, InvalidAction
 from dcur_ros.launch.nodes import SIMULATOR
-from dcur_ros.messages import fill_batch, fill_transition
+from dcur_ros.messages import fill_batch, fill_env_spec, fill_transition
 from dcur_ros.sim import EVAL_SEED_OFFSET, Simulator
 from dcur_ros.transitions import EpisodeResult, Transition, TransitionArrays
 
@@ -173,13 +173,7 @@ class SimulatorNode(Node):
         return self._step(self.eval_env, request, response, publish=False)
 
     def _describe(self, _request, response: DescribeEnv.Response):
-        spec = self.train_env.spec
-        response.env_id = spec.env_id
-        response.observation_dim = spec.observation_dim
-        response.action_dim = spec.action_dim
-        response.action_low = list(spec.action_low)
-        response.action_high = list(spec.action_high)
-        response.max_episode_steps = spec.max_episode_steps
+        fill_env_spec(response, self.train_env.spec)
         response.seed = self.seed
         response.clip_actions = self.train_env.clip_actions
         response.transition_subscribers = self.transitions_pub.get_subscription_count()

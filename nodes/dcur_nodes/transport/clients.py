@@ -39,7 +39,7 @@ from dcur_ros.acting import (
     torch_stream,
 )
 from dcur_ros.errors import DcurError, InvalidAction, NodeDied
-from dcur_ros.messages import batch_from_message
+from dcur_ros.messages import batch_from_message, env_spec_from_message
 from dcur_ros.transitions import EnvSpec, Transition
 
 SERVICE_WAIT_S = 60.0
@@ -128,15 +128,7 @@ class SimulatorClient:
         return self._call(self._describe, DescribeEnv.Request())
 
     def describe_spec(self) -> EnvSpec:
-        answer = self.describe()
-        return EnvSpec(
-            env_id=answer.env_id,
-            observation_dim=int(answer.observation_dim),
-            action_dim=int(answer.action_dim),
-            action_low=tuple(float(x) for x in answer.action_low),
-            action_high=tuple(float(x) for x in answer.action_high),
-            max_episode_steps=int(answer.max_episode_steps),
-        )
+        return env_spec_from_message(self.describe())
 
     def reset(self) -> np.ndarray:
         answer = self._call(self._reset, ResetEnv.Request(seed=-1))
