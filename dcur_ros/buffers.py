@@ -148,8 +148,7 @@ class TeacherData(_Storage):
     @classmethod
     def from_arrays(cls, arrays: TransitionArrays) -> TeacherData:
         """The whole teacher data from one run of transitions that starts at index 0."""
-        if arrays.first_index != 0:
-            raise ContinuityError(f"teacher data must start at index 0, got {arrays.first_index}")
+        arrays.check_from_zero("teacher data")
         data = cls(len(arrays), arrays.observation_dim, arrays.action_dim)
         data.append(arrays)
         return data

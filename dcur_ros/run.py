@@ -509,6 +509,9 @@ class LearnCohort:
                                 f"{getattr(first, name)!r} and {getattr(m, name)!r}")
             if m.resume:
                 raise DcurError("the members of a cohort resume with it (LearnCohort.resume), not alone")
+            if m.evaluation != "inline":
+                raise DcurError(f"a cohort tests its members inline; evaluation {m.evaluation!r} applies to "
+                                "single runs")
         outs = [str(m.out.resolve()) for m in members]
         if len(set(outs)) != len(outs):
             raise DcurError("the members of a cohort need run directories of their own")

@@ -14,6 +14,8 @@ from typing import Protocol
 
 import numpy as np
 
+from dcur_ros.errors import ContinuityError
+
 
 @dataclass(frozen=True)
 class EnvSpec:
@@ -145,6 +147,12 @@ class TransitionArrays:
     @property
     def action_dim(self) -> int:
         return int(self.actions.shape[1])
+
+    def check_from_zero(self, where: str) -> TransitionArrays:
+        """Return these arrays if they start at index 0, as teacher data must; ContinuityError if not."""
+        if self.first_index != 0:
+            raise ContinuityError(f"{where} starts at index {self.first_index}, not 0")
+        return self
 
     def take(self, rows: np.ndarray, first_index: int) -> TransitionArrays:
         """These rows, in this order, renumbered from `first_index`."""

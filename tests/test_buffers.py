@@ -67,7 +67,7 @@ def test_teacher_gap_duplicate_dims_overflow() -> None:
     with pytest.raises(ContinuityError, match="overflow"):
         data.append(make_arrays(10, 21))
     assert data.size == 10  # failed appends change nothing
-    with pytest.raises(ContinuityError, match="start at index 0"):
+    with pytest.raises(ContinuityError, match="teacher data starts at index 3, not 0"):
         TeacherData.from_arrays(make_arrays(3, 5))
 
 

@@ -247,6 +247,7 @@ def test_cohort_description(bag: Path, tmp_path: Path) -> None:
          "hyperparameter"),
         (dict(members=(first, first)), "directories of their own"),
         (dict(members=(first,), device="gpu"), "device"),
+        (dict(members=(first.replace(evaluation="concurrent"),)), "tests its members inline"),
     ]:
         with pytest.raises(DcurError, match=message):
             LearnCohort(out=tmp_path / "c", ros=False, **bad)

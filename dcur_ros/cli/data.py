@@ -135,9 +135,7 @@ def reorder_bag(source: Path | str, out: Path | str, by: str, overwrite: bool = 
         raise DcurError(f"--out {out} would overwrite the source bag {source_path}")
     check_out_dir(out, overwrite)
     bag = load_teacher_bag(source_path)
-    if bag.arrays.first_index != 0:
-        raise DcurError(f"bag {source_path} starts at index {bag.arrays.first_index}, not 0")
-    arrays = reorder(bag.arrays, by)
+    arrays = reorder(bag.arrays.check_from_zero(f"bag {source_path}"), by)
     provenance: dict[str, object] = dict(bag.provenance)
     provenance["dcur.reordered_by"] = by
     provenance["dcur.source_bag"] = str(source_path.resolve())

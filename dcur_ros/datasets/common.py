@@ -60,9 +60,7 @@ class SourceBag:
 def load_source_bag(source: Path | str) -> SourceBag:
     """The bag at `source` (a bag directory or a `dcur teach` run directory), checked whole."""
     path = resolve_bag_path(Path(source))
-    arrays = load_transitions(path)
-    if arrays.first_index != 0:
-        raise DcurError(f"bag {path} starts at index {arrays.first_index}, not 0")
+    arrays = load_transitions(path).check_from_zero(f"bag {path}")
     return SourceBag(path=path, arrays=arrays, custom_data=read_custom_data(path))
 
 

@@ -38,7 +38,7 @@ from dcur_nodes.common import (
 )
 from dcur_nodes.transport.integrity import guarded_subscription
 from dcur_ros.cohort.schedule import curricula_spec, parse_curricula, union_schedule
-from dcur_ros.errors import BagError, ContinuityError, DcurError
+from dcur_ros.errors import DcurError
 from dcur_ros.launch.nodes import PLAYER
 from dcur_ros.messages import encode_batch
 
@@ -96,11 +96,7 @@ class PlayerNode(Node):
         from dcur_ros.bag import load_teacher_bag  # pulls in rosbags; only the player needs it
 
         bag = load_teacher_bag(bag_path)
-        self.arrays = bag.arrays
-        if len(self.arrays) == 0:
-            raise BagError(f"bag {bag_path} has no transitions")
-        if self.arrays.first_index != 0:
-            raise ContinuityError(f"bag {bag_path} starts at index {self.arrays.first_index}, not 0")
+        self.arrays = bag.arrays.check_from_zero(f"bag {bag_path}")
         self.n = len(self.arrays)
         self.schedule = union_schedule(curricula, self.n, start_step, refresh_every)
         self.spec = curricula_spec(curricula)
