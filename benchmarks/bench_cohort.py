@@ -1,7 +1,7 @@
 """Student cohorts against single runs: aggregate gradient updates per second, on one thread.
 
 For each cohort size M (default 1, 5, 10, 20) this times M single students (agents of one
-member) trained one after another, each doing what `dcur_ros.learn.run_student` does per
+member) trained one after another, each doing what a single run (a cohort of one) does per
 gradient step (its curriculum window, a minibatch from `MixedSampler`, `agent.update`),
 against one cohort of the same M members doing the same steps together (`CohortSampler`,
 one `update` of the agent of M members). Same teacher data (Hopper-sized random

@@ -1,7 +1,7 @@
 """The students: learn from the teacher's logged data under a data curriculum.
 
-One loop, `run_students`, trains the M >= 1 members of one agent; a single student
-(`run_student`) is a cohort of one. The student clock t runs from `update_after` to
+One loop, `run_students`, trains the M >= 1 members of one agent; a single student is a
+cohort of one. The student clock t runs from `update_after` to
 epochs * steps_per_epoch with one gradient update per t (DCUR appendix: so a student does
 as many updates as the online teacher did; the first epoch has steps_per_epoch -
 update_after of them). At each t member m's minibatch is drawn uniformly from its
@@ -41,7 +41,7 @@ from dcur_ros.algos.numerics import use_run_numerics
 from dcur_ros.buffers import ReplayBuffer, TeacherData
 from dcur_ros.cohort.data import CohortData, CohortSampler
 from dcur_ros.config import TrainConfig
-from dcur_ros.curriculum import CurriculumSchedule, online_interval
+from dcur_ros.curriculum import online_interval
 from dcur_ros.envstate import CountingEnv, EnvState
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation.episodes import (
@@ -52,7 +52,7 @@ from dcur_ros.evaluation.episodes import (
     mean_or_nan,
 )
 from dcur_ros.evaluation.scheduler import Evaluated, Evaluator, student_evaluation_mode
-from dcur_ros.teach import OnEpoch, check_spec
+from dcur_ros.teach import check_spec
 from dcur_ros.transitions import EnvPort, EnvSpec, EvaluationResult
 
 if TYPE_CHECKING:
@@ -70,31 +70,6 @@ class StudentData(Protocol):
     teacher: TeacherData
 
     def window(self, t: int) -> tuple[int, int]: ...
-
-
-class OneMemberData:
-    """A single student's `StudentData` as the data of a cohort of one."""
-
-    def __init__(self, data: StudentData) -> None:
-        self.data = data
-
-    @property
-    def teacher(self) -> TeacherData:
-        return self.data.teacher
-
-    def windows(self, t: int) -> list[tuple[int, int]]:
-        return [self.data.window(t)]
-
-
-class InProcessStudentData:
-    """All teacher data is loaded up front; windows come straight from the schedule."""
-
-    def __init__(self, teacher_data: TeacherData, schedule: CurriculumSchedule) -> None:
-        self.teacher = teacher_data
-        self.schedule = schedule
-
-    def window(self, t: int) -> tuple[int, int]:
-        return self.schedule.window_at(t)
 
 
 def check_teacher_data(teacher: TeacherData, spec: EnvSpec) -> None:
@@ -341,35 +316,6 @@ class _TestEnvs:
 
     def state(self) -> list[EnvState]:
         return [env.state() for env in self.envs]
-
-
-def run_student(
-    agent: Agent,
-    train_cfg: TrainConfig,
-    data: StudentData,
-    online_env: EnvPort | None,
-    online_percent: float,
-    test_env: EnvPort,
-    on_epoch: OnEpoch | None = None,
-    checkpoint: CohortCheckpoint | None = None,
-    checkpoint_every: int = 1,
-    resume: CohortState | None = None,
-    evaluation: str = "inline",
-) -> list[EpochRecord]:
-    """`run_students` for an agent of one member: a single student is a cohort of one.
-
-    `data.window(t)` is its curriculum window; `checkpoint` and `resume` take the loop's
-    state as a cohort's (`CohortState`, of one member).
-    """
-    if agent.members != 1:
-        raise DcurError(f"run_student trains an agent of one member, not {agent.members}; see run_students")
-    online = bool(online_percent)
-    member_epoch = None if on_epoch is None else (lambda _m, record, result: on_epoch(record, result))
-    online_envs = [online_env] if online and online_env is not None else None
-    records = run_students(agent, [train_cfg], OneMemberData(data), online_envs,
-                           online_percent, [test_env], member_epoch, checkpoint, checkpoint_every, resume,
-                           evaluation)
-    return records[0]
 
 
 def _continue_from(resume: CohortState, students: list[ReplayBuffer | None], rngs: list[np.random.Generator],

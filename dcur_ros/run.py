@@ -509,7 +509,7 @@ class LearnCohort:
                                 f"{getattr(first, name)!r} and {getattr(m, name)!r}")
             if m.resume:
                 raise DcurError("the members of a cohort resume with it (LearnCohort.resume), not alone")
-            if m.evaluation != "inline":
+            if m.evaluation != "inline" and not self.single:
                 raise DcurError(f"a cohort tests its members inline; evaluation {m.evaluation!r} applies to "
                                 "single runs")
         outs = [str(m.out.resolve()) for m in members]
@@ -538,6 +538,22 @@ class LearnCohort:
             for curriculum in parsed for seed in seeds)
         return cls(members=members, out=out, ros=ros, namespace=namespace, device=device, overwrite=overwrite,
                    checkpoint_every=checkpoint_every, intruders=intruders)
+
+    @classmethod
+    def of_run(cls, run: LearnRun) -> LearnCohort:
+        """A single student as the cohort of one it trains as: its own directory, namespace and checkpoint."""
+        return cls(members=(run.replace(resume=False),), out=run.out, ros=run.ros, namespace=run.namespace,
+                   overwrite=run.overwrite, checkpoint_every=run.checkpoint_every, resume=run.resume,
+                   intruders=run.intruders)
+
+    @property
+    def single(self) -> bool:
+        """A single run (`of_run`): one member, in the cohort's own directory.
+
+        It writes what a single run writes: no cohort.json, no "cohort" in config.json, its
+        simulator in the run's own namespace.
+        """
+        return len(self.members) == 1 and self.members[0].out.resolve() == self.out.resolve()
 
     @property
     def algo(self) -> str:
@@ -586,3 +602,8 @@ def _run_class(document: Mapping[str, Any]) -> type[TeachRun] | type[LearnRun] |
 def run_from_dict(document: Mapping[str, Any]) -> Run | LearnCohort:
     """A TeachRun, LearnRun or LearnCohort from its `to_dict` form (say, a run file of a sweep)."""
     return _run_class(document).from_dict(document)
+
+
+def as_cohort(run: LearnRun | LearnCohort) -> LearnCohort:
+    """The cohort `run` trains as: a single student is a cohort of one (`LearnCohort.of_run`)."""
+    return run if isinstance(run, LearnCohort) else LearnCohort.of_run(run)

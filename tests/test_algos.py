@@ -337,22 +337,24 @@ def _tiny_train() -> TrainConfig:
 
 def test_student_rejects_teacher_data_with_wrong_dims() -> None:
     from dcur_ros.buffers import TeacherData
+    from dcur_ros.cohort.data import InProcessCohortData
     from dcur_ros.curriculum import Curriculum, CurriculumSchedule
-    from dcur_ros.learn import InProcessStudentData, run_student
+    from dcur_ros.learn import run_students
     from dcur_ros.sim import Simulator
 
     env = Simulator("Pendulum-v1", 0)
     agent = make_agent("td3", env.spec, SMALL["td3"], [0])
     schedule = CurriculumSchedule(Curriculum.parse("all"), n=10, start_step=10, refresh_every=50)
-    wrong = InProcessStudentData(TeacherData(10, 4, 1), schedule)
+
+    def data(teacher: TeacherData) -> InProcessCohortData:
+        return InProcessCohortData(teacher, [schedule])
+
     with pytest.raises(DcurError, match="obs_dim=4"):
-        run_student(agent, _tiny_train(), wrong, None, 0.0, env)
-    empty = InProcessStudentData(TeacherData(0, 3, 1), schedule)
+        run_students(agent, [_tiny_train()], data(TeacherData(10, 4, 1)), None, 0.0, [env])
     with pytest.raises(DcurError, match="empty"):
-        run_student(agent, _tiny_train(), empty, None, 0.0, env)
+        run_students(agent, [_tiny_train()], data(TeacherData(0, 3, 1)), None, 0.0, [env])
     with pytest.raises(DcurError, match="online percentage"):
-        run_student(agent, _tiny_train(), InProcessStudentData(TeacherData(10, 3, 1), schedule), env, 150.0,
-                    env)
+        run_students(agent, [_tiny_train()], data(TeacherData(10, 3, 1)), [env], 150.0, [env])
 
 
 def test_cli_refuses_existing_out_without_overwrite(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

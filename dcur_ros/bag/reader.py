@@ -141,6 +141,11 @@ def read_custom_data(path: Path) -> dict[str, str]:
     return {str(k): str(v) for k, v in custom.items()}
 
 
+def read_provenance(path: Path | str) -> dict[str, object]:
+    """The teacher data's provenance from the bag's metadata.yaml, no storage file opened."""
+    return decode_provenance(read_custom_data(check_bag_dir(path)))
+
+
 def storage_files(path: Path) -> list[Path]:
     """The storage files that metadata.yaml lists."""
     names = read_metadata(path).get("relative_file_paths") or []
@@ -331,7 +336,7 @@ def _scan_bag(files: list[Path], topics: Iterable[str] | None = None) -> dict[st
 def open_bag(path: Path | str) -> BagInfo:
     """Validate a bag and describe it (topics, counts, time span, provenance, index range)."""
     path = check_bag_dir(path)
-    provenance = decode_provenance(read_custom_data(path))
+    provenance = read_provenance(path)
     reader, files = _open_reader(path)
     try:
         topics = {name: TopicInfo(t.msgtype or "", int(t.msgcount)) for name, t in reader.topics.items()}
@@ -401,7 +406,7 @@ def check_dims(arrays: TransitionArrays, provenance: dict[str, object], where: s
 
 def _load(path: Path | str) -> tuple[Path, dict[str, object], dict[str, RawTopic]]:
     path = check_bag_dir(path)
-    provenance = decode_provenance(read_custom_data(path))
+    provenance = read_provenance(path)
     reader, files = _open_reader(path)
     reader.close()
     return path, provenance, _scan_bag(files)
@@ -432,7 +437,7 @@ def _decode_sorted(raw: RawTopic | None, decode: Callable[[bytes | memoryview], 
 def load_transitions(path: Path | str) -> TransitionArrays:
     """Every transition of a bag as arrays (row i is index i); checks continuity and dims."""
     path = check_bag_dir(path)
-    provenance = decode_provenance(read_custom_data(path))
+    provenance = read_provenance(path)
     reader, files = _open_reader(path)
     reader.close()
     return _transitions(path, provenance, _scan_bag(files, [TRANSITIONS_TOPIC]))

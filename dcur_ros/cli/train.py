@@ -250,10 +250,6 @@ def cmd_teach(args: argparse.Namespace) -> int:
 
 def cmd_learn(args: argparse.Namespace) -> int:
     run = build_learn_run(args)
-    if _planning_only(args, run.ros) and isinstance(run, LearnCohort):
-        from dcur_ros.launch.ros import cohort_over_ros  # only when used, as in cmd_teach
-
-        return cohort_over_ros(run, print_nodes=args.print_nodes, write_launch=args.write_launch)
     if _planning_only(args, run.ros):
         from dcur_ros.launch.ros import learn_over_ros  # only when used, as in cmd_teach
 

@@ -10,44 +10,62 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from dcur_ros.atomic_file import write_json
+from dcur_ros.bag.reader import read_provenance
 from dcur_ros.results.resume import Loaded, covers_all_epochs, load_teacher_checkpoint, prepare_bag
 from dcur_ros.results.runlog import read_config
 from dcur_ros.results.student_checkpoint import COHORT_FILE, clear_checkpoint, load_student_checkpoint
 from dcur_ros.run import LearnCohort, LearnRun, TeachRun, prepare_out_dir
+from dcur_ros.transitions import EnvSpec
 
 
-def resume_checkpoint(run: TeachRun | LearnRun) -> Loaded | None:
-    """The checkpoint a run with `resume` continues from (None: none yet, start again)."""
+def resume_checkpoint(run: TeachRun) -> Loaded | None:
+    """The checkpoint a teacher with `resume` continues from (None: none yet, start again)."""
     if not run.resume:
         return None
-    # A single student's checkpoint is a cohort of one's.
-    loaded = load_teacher_checkpoint(run.out) if isinstance(run, TeachRun) \
-        else load_student_checkpoint(run.out, [run])
+    loaded = load_teacher_checkpoint(run.out)
     announce_resume(f"dcur {run.command}", "run", run.out, loaded, run.config.train.epochs)
     return loaded
 
 
 @dataclass(frozen=True)
 class Start:
-    """Where a single run starts (`start_run`)."""
+    """Where a teacher or a cohort starts (`start_run`, `start_cohort`)."""
 
     loaded: Loaded | None
     """The checkpoint it continues from; None: from its first epoch."""
     done: bool
-    """The checkpoint covers every epoch and the run's last steps are redone: nothing is left to run."""
+    """The checkpoint covers every epoch and the last steps are redone: nothing is left to run."""
 
 
-def start_run(run: TeachRun | LearnRun, planning: bool = False) -> Start:
-    """Load the checkpoint `run` resumes from, or check that its directory may be written.
+def start_run(run: TeachRun, planning: bool = False) -> Start:
+    """Load the checkpoint the teacher `run` resumes from, or check that its directory may be written.
 
     With `planning` (its nodes only described, none started) no checkpoint is read.
     """
     loaded = None if planning else resume_checkpoint(run)
-    if is_complete(run, loaded):
+    if covers_all_epochs(loaded, run.config.train.epochs):
         finish_complete_run(run, loaded)
         return Start(loaded, done=True)
     if loaded is None:
         prepare_out_dir(run.out, run.overwrite or run.resume)
+    return Start(loaded, done=False)
+
+
+def start_cohort(cohort: LearnCohort, planning: bool = False) -> Start:
+    """Load the checkpoint `cohort` (a single student: a cohort of one) resumes from, or check and
+    prepare its directories.
+
+    With `planning` (its nodes only described, none started) no checkpoint is read and no
+    directory is touched.
+    """
+    if planning:
+        return Start(None, done=False)
+    loaded = resume_cohort_checkpoint(cohort)
+    if covers_all_epochs(loaded, cohort.members[0].config.train.epochs):
+        save_missing_policies(cohort, loaded)
+        return Start(loaded, done=True)
+    if loaded is None:
+        prepare_cohort_dirs(cohort, overwrite=cohort.resume)
     return Start(loaded, done=False)
 
 
@@ -56,7 +74,8 @@ def resume_cohort_checkpoint(cohort: LearnCohort) -> Loaded | None:
     if not cohort.resume:
         return None
     loaded = load_student_checkpoint(cohort.out, cohort.members)
-    announce_resume("dcur learn", "cohort", cohort.out, loaded, cohort.members[0].config.train.epochs)
+    announce_resume("dcur learn", "run" if cohort.single else "cohort", cohort.out, loaded,
+                    cohort.members[0].config.train.epochs)
     return loaded
 
 
@@ -74,6 +93,9 @@ def prepare_cohort_dirs(cohort: LearnCohort, overwrite: bool = False) -> None:
 
 
 def write_cohort_file(cohort: LearnCohort) -> None:
+    """COHORT/cohort.json, what a sweep resumes an interrupted cohort from (a single run has none)."""
+    if cohort.single:
+        return
     cohort.out.mkdir(parents=True, exist_ok=True)
     write_json(cohort.out / COHORT_FILE, cohort.to_dict(), indent=2)
 
@@ -88,14 +110,8 @@ def announce_resume(command: str, what: str, out: object, loaded: Loaded | None,
         print(f"{command}: resuming {out} after epoch {loaded.epoch}", flush=True)
 
 
-def is_complete(run: TeachRun | LearnRun, loaded: Loaded | None) -> bool:
-    """Whether the checkpoint is the run's last epoch (a resume has nothing left to do but
-    `finish_complete_run`)."""
-    return covers_all_epochs(loaded, run.config.train.epochs)
-
-
-def finish_complete_run(run: TeachRun | LearnRun, loaded: Loaded) -> None:
-    """Redo what follows a run's last checkpoint: a teacher's bag closed, and policy.pt written.
+def finish_complete_run(run: TeachRun, loaded: Loaded) -> None:
+    """Redo what follows a teacher's last checkpoint: its bag closed, and policy.pt written.
 
     The bag is recovered and cut back to the checkpoint (a closed bag that ends there is
     left as it is). policy.pt, when missing, comes from the checkpoint's agent: the last
@@ -104,25 +120,19 @@ def finish_complete_run(run: TeachRun | LearnRun, loaded: Loaded) -> None:
     # torch and gymnasium, only for a complete run (module docstring).
     from dcur_ros.algos import make_agent
     from dcur_ros.results.policy_file import POLICY_FILE, save_policy
-    from dcur_ros.sim import make_envs
 
-    if isinstance(run, TeachRun):
-        prepare_bag(run.bag_path, loaded)
+    prepare_bag(run.bag_path, loaded)
     policy = run.out / POLICY_FILE
     if policy.exists():
         return
-    env_id = run.env_id or str(read_config(run.out).get("env_id") or "")
-    env, test_env = make_envs(env_id, run.seed, run.config.train.max_ep_len)  # the spec trained on
-    spec = env.spec
-    env.close()
-    test_env.close()
+    spec = _trained_spec(run.env_id or str(read_config(run.out).get("env_id") or ""), run)
     agent = make_agent(run.algo, spec, run.config.algo, [run.seed])
     agent.load_state_dict(loaded.agent_state)
     save_policy(policy, agent, 0, run.config, spec)
     print(f"dcur {run.command}: wrote {policy} from the last checkpoint", flush=True)
 
 
-def save_missing_policies(cohort: LearnCohort, loaded: Loaded, env_id: str) -> None:
+def save_missing_policies(cohort: LearnCohort, loaded: Loaded) -> None:
     """A cohort whose last epoch is checkpointed: write the members' policy.pt if a kill prevented it.
 
     The final checkpoint is written just before the policies, so it holds exactly the agents
@@ -131,15 +141,25 @@ def save_missing_policies(cohort: LearnCohort, loaded: Loaded, env_id: str) -> N
     # torch and gymnasium, only for a complete cohort (module docstring).
     from dcur_ros.algos import make_agent
     from dcur_ros.results.policy_file import POLICY_FILE, save_member_policies
-    from dcur_ros.sim import make_envs
 
     if all((member.out / POLICY_FILE).exists() for member in cohort.members):
         return
     first = cohort.members[0]
-    env, test_env = make_envs(env_id, first.seed, first.config.train.max_ep_len)  # the spec trained on
-    spec = test_env.spec
-    env.close()
-    test_env.close()
+    env_id = first.env_id or str(read_config(first.out).get("env_id") or "") \
+        or first.env_id_of_data(read_provenance(first.bag))
+    spec = _trained_spec(env_id, first)
     agent = make_agent(first.algo, spec, first.config.algo, cohort.seeds)
     agent.load_state_dict(loaded.agent_state)
     save_member_policies(cohort.members, agent, spec)
+    print(f"dcur learn: wrote the policy.pt of {cohort.out} from the last checkpoint", flush=True)
+
+
+def _trained_spec(env_id: str, run: TeachRun | LearnRun) -> EnvSpec:
+    """The spec `run` trained on: its environment as it made it."""
+    from dcur_ros.sim import make_simulator
+
+    env = make_simulator(env_id, run.seed, run.config.train.max_ep_len)
+    try:
+        return env.spec
+    finally:
+        env.close()

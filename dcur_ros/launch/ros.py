@@ -1,10 +1,11 @@
 """Runs over ROS: every node its own process, in the run's own namespace.
 
-`teach_nodes(run)` and `learn_nodes(run)` say which nodes a run starts and with which
+`teach_nodes(run)` and `learn_nodes(cohort)` say which nodes a run starts and with which
 parameters: they write the run's parameters file (OUT/ros/params.yaml) and give each
 node's command line, `python -m dcur_nodes.NAME --ros-args -r __ns:=NS --params-file
 FILE`. `teach_over_ros` and `learn_over_ros` start them under the `Supervisor`, show
-progress from the run's progress.csv and end with a summary. Nothing here imports rclpy.
+progress from the run's progress.csv and end with a summary. Students run as a cohort; a
+single student is a cohort of one. Nothing here imports rclpy.
 
 A run with `resume` continues from OUT/checkpoint: the launcher cuts the bag back to
 the checkpoint (recovering it first if the logger died), writes the environments'
@@ -20,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from dcur_ros.bag.reader import open_bag
+from dcur_ros.bag.reader import open_bag, read_provenance
 from dcur_ros.cohort.schedule import curricula_spec
 from dcur_ros.errors import DcurError, NodeDied
 from dcur_ros.launch.launch_file import write_launch_file
@@ -33,19 +34,13 @@ from dcur_ros.launch.nodes import (
     run_parameters,
     write_parameters_file,
 )
-from dcur_ros.launch.resuming import (
-    prepare_cohort_dirs,
-    resume_cohort_checkpoint,
-    save_missing_policies,
-    start_run,
-    write_cohort_file,
-)
+from dcur_ros.launch.resuming import start_cohort, start_run, write_cohort_file
 from dcur_ros.launch.supervisor import NodeSpec, Supervisor
 from dcur_ros.namespaces import member_namespace
 from dcur_ros.provenance import teacher_provenance
-from dcur_ros.results.resume import covers_all_epochs, prepare_bag, write_restore_file
+from dcur_ros.results.resume import prepare_bag, write_restore_file
 from dcur_ros.results.student_checkpoint import write_member_restore_files
-from dcur_ros.run import LearnCohort, LearnRun, TeachRun
+from dcur_ros.run import LearnCohort, LearnRun, TeachRun, as_cohort
 from dcur_ros.sim import env_spec_of, episode_limit, make_env
 
 PARAMETERS_FILE = Path("ros") / "params.yaml"
@@ -115,7 +110,7 @@ def max_episode_steps(env_id: str, max_ep_len: int) -> int:
         env.close()
 
 
-def _require_namespace(run: TeachRun | LearnRun) -> str:
+def _require_namespace(run: TeachRun | LearnCohort) -> str:
     if not run.ros or not run.namespace:
         raise DcurError("a run over ROS needs a namespace; build it with TeachRun.create / LearnRun.create")
     return run.namespace
@@ -144,27 +139,6 @@ def teach_nodes(run: TeachRun, restore: Path | None = None) -> list[NodeSpec]:
     }
     params_file = write_parameters_file(run.out / PARAMETERS_FILE, params)
     return [_node(name, namespace, params_file, run, main=name == "teacher") for name in params]
-
-
-def learn_nodes(run: LearnRun, env_id: str, restore: Path | None = None) -> list[NodeSpec]:
-    """Player, the student's own simulator and the student; parameters to OUT/ros/params.yaml.
-
-    `restore` (a resumed run): the checkpoint's environment states for the simulator;
-    the student then continues its checkpoint.
-    """
-    namespace = _require_namespace(run)
-    train = run.config.train
-    params = {
-        "player": {"bag": str(run.bag.resolve()), "curriculum": run.curriculum.spec,
-                   "start_step": train.update_after, "refresh_every": train.update_every},
-        "simulator": {"env_id": env_id, "seed": run.seed,
-                      "max_episode_steps": max_episode_steps(env_id, train.max_ep_len),
-                      "restore": "" if restore is None else str(restore.resolve())},
-        "student": {"algo": run.algo, **run_parameters(STUDENT, run), "overwrite": True,
-                    "resume": restore is not None, **hyperparameter_values(run.config)},
-    }
-    params_file = write_parameters_file(run.out / PARAMETERS_FILE, params)
-    return [_node(name, namespace, params_file, run, main=name == "student") for name in params]
 
 
 def _node(name: str, namespace: str, params_file: Path, run: TeachRun | LearnRun | LearnCohort,
@@ -234,105 +208,100 @@ def _print_teach_summary(run: TeachRun, watcher: ProgressWatcher) -> None:
     print(f"run: {run.out} (progress.csv, test_returns.csv, config.json)")
 
 
-def learn_over_ros(run: LearnRun, print_nodes: bool = False, write_launch: Path | None = None) -> int:
-    """Player, student and the student's own simulator as separate processes."""
-    planning = print_nodes or write_launch is not None
-    start = start_run(run, planning)
-    if start.done:
-        return 0
-    loaded = start.loaded
-    info = open_bag(run.bag)
-    env_id = run.env_id_of_data(info.provenance)
-    run.out.mkdir(parents=True, exist_ok=True)
-    nodes = learn_nodes(run, env_id, None if loaded is None else write_restore_file(run.out, loaded))
-    if planning:
-        return show_planned_nodes(nodes, print_nodes, write_launch)
-    logs = run.out / LOGS_DIR
-    print(f"dcur learn: namespace {run.namespace}; run directory {run.out}", flush=True)
-    watcher = ProgressWatcher(run.out / "progress.csv", run.config.train.epochs,
-                              f"learn {run.algo} {run.curriculum.spec} (ROS)")
-    if not supervise(Supervisor(nodes), watcher, "learn",
-                     f"progress so far in {run.out / 'progress.csv'} (logs in {logs})"):
-        return 130
-    row = watcher.last_row
-    print(f"student done in {time.monotonic() - watcher.start:.0f} s: {row.get('epoch', '?')} epochs, "
-          f"final test return {float(row.get('test_return_mean', 'nan')):.1f}, "
-          f"window [{row.get('window_low')}, {row.get('window_high')})")
-    print(f"run: {run.out} (progress.csv, test_returns.csv, config.json)")
-    return 0
+def learn_nodes(run: LearnRun | LearnCohort, env_id: str,
+                restore: list[Path] | None = None) -> list[NodeSpec]:
+    """One player, a simulator per member and one student node for all of them.
 
-
-def cohort_nodes(cohort: LearnCohort, env_id: str, restore: list[Path] | None = None) -> list[NodeSpec]:
-    """One player, one simulator per member (namespace NS/m<i>) and one student node for all of them.
-
-    The player plays the members' curricula joined by ';' and releases by their union; the
-    student's `cohort` parameter names each member's curriculum, seed and run directory.
-    Parameters go to OUT/ros/params.yaml (player, student) and OUT/ros/simulator_m<i>.yaml.
-    `restore` (a resumed cohort): member i's environment states for its simulator,
-    `restore[i]`; the student node then continues the cohort's checkpoint.
+    A single student (a cohort of one) has its simulator in its own namespace; member i of
+    a cohort has its own in NS/m<i>. The player plays the members' curricula joined by ';'
+    and releases by their union; the student's `cohort` parameter names each member's
+    curriculum, seed and run directory (a single student's are its own parameters).
+    Parameters go to OUT/ros/params.yaml (and a cohort's simulators' to
+    OUT/ros/simulator_m<i>.yaml). `restore` (a resumed cohort): member i's environment
+    states for its simulator, `restore[i]`; the student node then continues the checkpoint.
     """
+    cohort = as_cohort(run)
     namespace = _require_namespace(cohort)
     first = cohort.members[0]
     train = first.config.train
     curricula = curricula_spec(cohort.curricula)
+    limit = max_episode_steps(env_id, train.max_ep_len)
+    simulators = [{"env_id": env_id, "seed": member.seed, "max_episode_steps": limit,
+                   "restore": "" if restore is None else str(restore[i].resolve())}
+                  for i, member in enumerate(cohort.members)]
+    student = {"algo": first.algo, **run_parameters(STUDENT, first)}
+    if not cohort.single:
+        # The members' shared fields, then the cohort's own (its directory, checkpoints and device).
+        student.update(run_parameters(STUDENT, cohort), curriculum=curricula,
+                       cohort=json.dumps([cohort_member_entry(m) for m in cohort.members]))
     params = {
         "player": {"bag": str(first.bag.resolve()), "curriculum": curricula,
                    "start_step": train.update_after, "refresh_every": train.update_every},
-        # The members' shared fields, then the cohort's own (its directory, checkpoints and device).
-        "student": {"algo": first.algo, **run_parameters(STUDENT, first), **run_parameters(STUDENT, cohort),
-                    "curriculum": curricula, "overwrite": True, "resume": restore is not None,
-                    "cohort": json.dumps([cohort_member_entry(m) for m in cohort.members]),
+        **({"simulator": simulators[0]} if cohort.single else {}),
+        "student": {**student, "overwrite": True, "resume": restore is not None,
                     **hyperparameter_values(first.config)},
     }
     params_file = write_parameters_file(cohort.out / PARAMETERS_FILE, params)
-    limit = max_episode_steps(env_id, train.max_ep_len)
     nodes = [_node("player", namespace, params_file, cohort)]
-    for i, member in enumerate(cohort.members):
-        sim_file = write_parameters_file(cohort.out / PARAMETERS_FILE.parent / f"simulator_m{i}.yaml", {
-            "simulator": {"env_id": env_id, "seed": member.seed, "max_episode_steps": limit,
-                          "restore": "" if restore is None else str(restore[i].resolve())}})
-        nodes.append(_node("simulator", f"{namespace.rstrip('/')}/{member_namespace(i)}", sim_file, cohort,
-                           label=f"simulator_m{i}"))
+    if cohort.single:
+        nodes.append(_node("simulator", namespace, params_file, cohort))
+    else:
+        for i, simulator in enumerate(simulators):
+            sim_file = write_parameters_file(cohort.out / PARAMETERS_FILE.parent / f"simulator_m{i}.yaml",
+                                             {"simulator": simulator})
+            member_ns = f"{namespace.rstrip('/')}/{member_namespace(i)}"
+            nodes.append(_node("simulator", member_ns, sim_file, cohort, label=f"simulator_m{i}"))
     return [*nodes, _node("student", namespace, params_file, cohort, main=True)]
 
 
-def cohort_over_ros(cohort: LearnCohort, print_nodes: bool = False, write_launch: Path | None = None) -> int:
-    """A cohort over ROS: its player, its members' simulators and one student node, as processes.
+def learn_over_ros(run: LearnRun | LearnCohort, print_nodes: bool = False,
+                   write_launch: Path | None = None) -> int:
+    """A student or a cohort over ROS: its player, its members' simulators and one student node, as processes.
 
-    The student node checkpoints the cohort every `cohort.checkpoint_every` epochs to
-    OUT/checkpoint, as in-process. A cohort with `resume` continues from there: member i's
-    simulator restores OUT/checkpoint/restore_m<i>.json (its environments' states), the
-    student node loads the checkpoint (and restores its members' local test environments),
-    and each member's CSVs keep their rows up to the checkpoint's epoch. Without a
-    checkpoint the cohort starts again from the beginning.
+    The student node checkpoints every `checkpoint_every` epochs to OUT/checkpoint, as
+    in-process. With `resume` it continues from there: member i's simulator restores
+    OUT/checkpoint/restore_m<i>.json (its environments' states), the student node loads the
+    checkpoint (and restores its members' local test environments), and each member's CSVs
+    keep their rows up to the checkpoint's epoch. Without a checkpoint it starts again from
+    the beginning.
     """
+    cohort = as_cohort(run)
     planning = print_nodes or write_launch is not None
-    loaded = None if planning else resume_cohort_checkpoint(cohort)
-    if loaded is None and not planning:
-        prepare_cohort_dirs(cohort, overwrite=cohort.resume)
-    first = cohort.members[0]
-    info = open_bag(first.bag)
-    env_id = first.env_id_of_data(info.provenance)
-    if covers_all_epochs(loaded, first.config.train.epochs):
-        save_missing_policies(cohort, loaded, env_id)
+    start = start_cohort(cohort, planning)
+    if start.done:
         return 0
+    loaded = start.loaded
+    first = cohort.members[0]
+    env_id = first.env_id_of_data(read_provenance(first.bag))
     cohort.out.mkdir(parents=True, exist_ok=True)
     restore = None if loaded is None else write_member_restore_files(cohort.out, loaded)
-    nodes = cohort_nodes(cohort, env_id, restore)
+    nodes = learn_nodes(cohort, env_id, restore)
     if planning:
         return show_planned_nodes(nodes, print_nodes, write_launch)
     write_cohort_file(cohort)
     logs = cohort.out / LOGS_DIR
     count = len(cohort.members)
-    print(f"dcur learn: cohort of {count}; namespace {cohort.namespace}; directory {cohort.out}", flush=True)
+    if cohort.single:
+        what, desc = "", f"learn {first.algo} {first.curriculum.spec} (ROS)"
+        where = f"progress so far in {first.out / 'progress.csv'} (logs in {logs})"
+    else:
+        what, desc = f"cohort of {count}; ", f"learn {first.algo} cohort of {count} (ROS)"
+        where = f"progress so far in each member's progress.csv under {cohort.out} (logs in {logs})"
+    print(f"dcur learn: {what}namespace {cohort.namespace}; {'run ' if cohort.single else ''}directory "
+          f"{cohort.out}", flush=True)
     # Members finish each epoch together; the last one's log is written last.
-    watcher = ProgressWatcher(cohort.members[-1].out / "progress.csv", first.config.train.epochs,
-                              f"learn {first.algo} cohort of {count} (ROS)")
-    if not supervise(Supervisor(nodes), watcher, "learn", f"progress so far in each member's progress.csv "
-                     f"under {cohort.out} (logs in {logs})"):
+    watcher = ProgressWatcher(cohort.members[-1].out / "progress.csv", first.config.train.epochs, desc)
+    if not supervise(Supervisor(nodes), watcher, "learn", where):
         return 130
-    print(f"cohort done in {time.monotonic() - watcher.start:.0f} s: {count} members, "
-          f"{watcher.last_row.get('epoch', '?')} epochs each")
+    row = watcher.last_row
+    elapsed = time.monotonic() - watcher.start
+    if cohort.single:
+        print(f"student done in {elapsed:.0f} s: {row.get('epoch', '?')} epochs, "
+              f"final test return {float(row.get('test_return_mean', 'nan')):.1f}, "
+              f"window [{row.get('window_low')}, {row.get('window_high')})")
+        print(f"run: {first.out} (progress.csv, test_returns.csv, config.json)")
+        return 0
+    print(f"cohort done in {elapsed:.0f} s: {count} members, {row.get('epoch', '?')} epochs each")
     for member in cohort.members:
         print(f"run: {member.out} ({member.curriculum.spec}, seed {member.seed})")
     return 0

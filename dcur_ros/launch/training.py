@@ -5,14 +5,14 @@ progress.csv, test_returns.csv) and, unless the run has `tensorboard` off, its T
 scalars (OUT/tensorboard/), run the loop of `dcur_ros.teach` or `dcur_ros.learn` against
 whatever environments and teacher data they are handed (gymnasium in this process, or the
 simulator and player nodes over ROS), and save the final policy. Because both paths call
-these, the same run with the same seed writes the same files. A student is a cohort of
-one: `execute_learn` and the cohort's `execute_cohort` both train through `train_members`.
+these, the same run with the same seed writes the same files. Students train as a cohort
+(`LearnCohort`); a single student is a cohort of one (`LearnCohort.of_run`).
 
-Both checkpoint the loop every `run.checkpoint_every` epochs to OUT/checkpoint (a teacher's:
-`dcur_ros.results.resume`; a student's, a cohort of one's: `dcur_ros.results.student_checkpoint`);
-handed a loaded checkpoint (`resume`), they load the agent,
-keep the CSV rows up to its epoch and continue the loop from it. The environments (and
-a teacher's bag) must already have been brought to the checkpoint by the launcher.
+Both checkpoint the loop every `checkpoint_every` epochs to OUT/checkpoint (a teacher's:
+`dcur_ros.results.resume`; a cohort's: `dcur_ros.results.student_checkpoint`); handed a
+loaded checkpoint (`resume`), they load the agent, keep the CSV rows up to its epoch and
+continue the loop from it. The environments (and a teacher's bag) must already have been
+brought to the checkpoint by the launcher.
 """
 
 from __future__ import annotations
@@ -20,24 +20,23 @@ from __future__ import annotations
 import contextlib
 import functools
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from pathlib import Path
 from typing import Any
 
-from dcur_ros.algos import Agent, make_agent
-from dcur_ros.bag.reader import check_bag_dir, read_custom_data
-from dcur_ros.bag.schema import decode_provenance
+from dcur_ros.algos import make_agent
+from dcur_ros.algos.agent import resolve_device
+from dcur_ros.bag.reader import read_provenance
 from dcur_ros.cohort.data import CohortData
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation.episodes import EpochRecord
-from dcur_ros.learn import OneMemberData, OnMemberEpoch, StudentData, run_students
+from dcur_ros.learn import OnMemberEpoch, run_students
 from dcur_ros.results.policy_file import POLICY_FILE, save_member_policies, save_policy
 from dcur_ros.results.resume import Loaded, TeacherCheckpointer, reopen_runlog
 from dcur_ros.results.runlog import RunLog
 from dcur_ros.results.student_checkpoint import StudentCheckpointer
 from dcur_ros.results.tensorboard import open_tensorboard
-from dcur_ros.run import LearnRun, TeachRun
+from dcur_ros.run import LearnCohort, LearnRun, TeachRun
 from dcur_ros.teach import run_teacher
-from dcur_ros.transitions import EnvPort, EnvSpec, EvaluationResult, TransitionSink
+from dcur_ros.transitions import EnvPort, EvaluationResult, TransitionSink
 
 OnEpoch = Callable[[EpochRecord, EvaluationResult], None]
 
@@ -68,14 +67,6 @@ def epoch_logger(run: TeachRun | LearnRun, document: Mapping[str, Any], overwrit
         yield log_epoch
 
 
-def _agent(run: TeachRun | LearnRun, spec: EnvSpec, resume: Loaded | None) -> Agent:
-    """The run's agent, seeded as the run says, with the checkpoint's state when resuming."""
-    agent = make_agent(run.algo, spec, run.config.algo, [run.seed])
-    if resume is not None:
-        agent.load_state_dict(resume.agent_state)
-    return agent
-
-
 def execute_teach(run: TeachRun, env: EnvPort, test_env: EnvPort, sink: TransitionSink | None,
                   on_epoch: OnEpoch | None = None, overwrite: bool | None = None,
                   resume: Loaded | None = None,
@@ -88,7 +79,9 @@ def execute_teach(run: TeachRun, env: EnvPort, test_env: EnvPort, sink: Transiti
     spec = env.spec
     if spec.env_id != run.env_id:
         raise DcurError(f"the run is for {run.env_id}, but the environment is {spec.env_id}")
-    agent = _agent(run, spec, resume)
+    agent = make_agent(run.algo, spec, run.config.algo, [run.seed])
+    if resume is not None:
+        agent.load_state_dict(resume.agent_state)
     document = {**run.to_dict(), "producer": run.producer}
     overwrite = run.overwrite if overwrite is None else overwrite
     with epoch_logger(run, document, overwrite, resume, on_epoch) as log_epoch:
@@ -103,31 +96,58 @@ def execute_teach(run: TeachRun, env: EnvPort, test_env: EnvPort, sink: Transiti
     return records
 
 
-def execute_learn(run: LearnRun, data: StudentData, online_env: EnvPort | None, test_env: EnvPort,
-                  teacher_provenance: Mapping[str, Any] | None = None, on_epoch: OnEpoch | None = None,
-                  overwrite: bool | None = None, resume: Loaded | None = None) -> list[EpochRecord]:
-    """Train the student of `run` from `data`, testing in `test_env`: `train_members` for a cohort of one.
+def execute_learn(cohort: LearnCohort, data: CohortData, online_envs: Sequence[EnvPort] | None,
+                  test_envs: Sequence[EnvPort], teacher_provenance: Mapping[str, Any] | None = None,
+                  on_epoch: OnMemberEpoch | None = None,
+                  resume: Loaded | None = None) -> list[list[EpochRecord]]:
+    """Train every member of `cohort` (a single student: a cohort of one) from `data`; save each policy.
 
-    `resume` is a loaded student checkpoint (`dcur_ros.results.student_checkpoint.load_student_checkpoint`,
-    a cohort of one's) to continue from.
+    Member m tests in `test_envs[m]` (and steps online in `online_envs[m]`). Its run log and
+    TensorBoard scalars go to its own directory, as its single run's would, with one more
+    key in config.json when it trains in a cohort, "cohort", naming it. The loop checkpoints
+    to COHORT/checkpoint every `cohort.checkpoint_every` epochs (0: never). `resume` is a
+    loaded checkpoint (`load_student_checkpoint`) to continue from, the environments already
+    brought to its state: each member's CSVs keep their rows up to its epoch. The directories
+    were prepared by the launcher (`dcur_ros.launch.resuming.start_cohort`).
     """
-    spec = test_env.spec
-    agent = _agent(run, spec, resume)
+    members = cohort.members
+    if len(test_envs) != len(members):
+        raise DcurError(f"a cohort of {len(members)} needs as many test environments, got {len(test_envs)}")
+    spec = test_envs[0].spec
+    device = resolve_device(cohort.device)
+    first = members[0]
+    agent = make_agent(first.algo, spec, first.config.algo, cohort.seeds, device)
+    if resume is not None:
+        agent.load_state_dict(resume.agent_state)
     if teacher_provenance is None:
-        teacher_provenance = bag_provenance(run.bag)
-    document = student_document(run, spec.env_id, data, teacher_provenance)
-    # The run as config.json records it (its environment named), which is what a resumed run is built from.
-    recorded = run if run.env_id else run.replace(env_id=spec.env_id)
-    member_epoch = None if on_epoch is None else (lambda _m, record, result: on_epoch(record, result))
-    records = train_members([recorded], [document], agent, OneMemberData(data),
-                            None if online_env is None else [online_env], [test_env],
-                            checkpoint_dir=run.out, checkpoint_every=run.checkpoint_every,
-                            overwrite=run.overwrite if overwrite is None else overwrite, resume=resume,
-                            on_epoch=member_epoch, evaluation=run.evaluation)
-    return records[0]
+        teacher_provenance = read_provenance(first.bag)
+    documents = [student_document(member, spec.env_id, data, teacher_provenance,
+                                  None if cohort.single else {"out": str(cohort.out), "members": len(members),
+                                                              "index": index, "device": str(device)})
+                 for index, member in enumerate(members)]
+    with contextlib.ExitStack() as stack:
+        passed_on = [None if on_epoch is None else functools.partial(on_epoch, m)
+                     for m in range(len(members))]
+        writers = [stack.enter_context(epoch_logger(member, document, True, resume, passed_on[m]))
+                   for m, (member, document) in enumerate(zip(members, documents, strict=True))]
+        # Once the run logs have checked their directories: a single run's OUT/checkpoint would make
+        # its OUT non-empty.
+        checkpointer = StudentCheckpointer(cohort.out, members, agent, resume) \
+            if cohort.checkpoint_every else None
+
+        def log_epoch(m: int, record: EpochRecord, result: EvaluationResult) -> None:
+            writers[m](record, result)
+
+        records = run_students(agent, [member.config.train for member in members], data,
+                               online_envs if first.online_percent else None, first.online_percent, test_envs,
+                               on_epoch=log_epoch, checkpoint=checkpointer,
+                               checkpoint_every=cohort.checkpoint_every,
+                               resume=None if resume is None else resume.loop, evaluation=first.evaluation)
+    save_member_policies(members, agent, spec)
+    return records
 
 
-def student_document(member: LearnRun, env_id: str, data: StudentData | CohortData,
+def student_document(member: LearnRun, env_id: str, data: CohortData,
                      teacher_provenance: Mapping[str, Any],
                      cohort: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """What a student's config.json records: its run, the environment, how it ran, the teacher data's
@@ -135,41 +155,3 @@ def student_document(member: LearnRun, env_id: str, data: StudentData | CohortDa
     document = {**member.to_dict(), "env_id": env_id, "producer": member.producer,
                 "teacher_size": data.teacher.n, "teacher_provenance": dict(teacher_provenance)}
     return document if cohort is None else {**document, "cohort": dict(cohort)}
-
-
-def train_members(members: Sequence[LearnRun], documents: Sequence[Mapping[str, Any]], agent: Agent,
-                  data: CohortData, online_envs: Sequence[EnvPort] | None, test_envs: Sequence[EnvPort],
-                  checkpoint_dir: Path, checkpoint_every: int, overwrite: bool, resume: Loaded | None,
-                  on_epoch: OnMemberEpoch | None, evaluation: str = "inline") -> list[list[EpochRecord]]:
-    """Train member m of `agent` as `members[m]` from `data`, with its run files; save each policy.
-
-    Member m's run log and TensorBoard scalars go to `members[m].out`, config.json starting
-    from `documents[m]`; the loop checkpoints to CHECKPOINT_DIR/checkpoint every
-    `checkpoint_every` epochs (0: never), and each member's final policy goes to its policy.pt.
-    """
-    first = members[0]
-    spec = test_envs[0].spec
-    with contextlib.ExitStack() as stack:
-        passed_on = [None if on_epoch is None else functools.partial(on_epoch, m)
-                     for m in range(len(members))]
-        writers = [stack.enter_context(epoch_logger(member, document, overwrite, resume, passed_on[m]))
-                   for m, (member, document) in enumerate(zip(members, documents, strict=True))]
-        # Once the run logs have checked their directories: a single run's OUT/checkpoint would make
-        # its OUT non-empty.
-        checkpointer = StudentCheckpointer(checkpoint_dir, members, agent, resume) \
-            if checkpoint_every else None
-
-        def log_epoch(m: int, record: EpochRecord, result: EvaluationResult) -> None:
-            writers[m](record, result)
-
-        records = run_students(agent, [member.config.train for member in members], data,
-                               online_envs if first.online_percent else None, first.online_percent, test_envs,
-                               on_epoch=log_epoch, checkpoint=checkpointer, checkpoint_every=checkpoint_every,
-                               resume=None if resume is None else resume.loop, evaluation=evaluation)
-    save_member_policies(members, agent, spec)
-    return records
-
-
-def bag_provenance(bag: Path) -> dict[str, Any]:
-    """The teacher data's provenance from the bag's metadata (over ROS a student never opens the bag)."""
-    return decode_provenance(read_custom_data(check_bag_dir(bag)))

@@ -257,20 +257,13 @@ def read_buffer_file(file: Path, dims: list[int] | None, rows: int) -> ReplayBuf
 
 
 def write_restore_file(out: Path, loaded: Loaded) -> Path:
-    """OUT/checkpoint/restore.json: a single run's environment states, for its simulator node to restore.
-
-    A teacher's training and test environments; a single student's (a cohort of one) online
-    environment (None offline) and test environment.
-    """
-    loop = loaded.loop
-    if loaded.kind == TEACHER:
-        train, test = loop.train_env, loop.test_env
-    elif len(loop.test_envs) == 1:
-        train, test = None if loop.online_envs is None else loop.online_envs[0], loop.test_envs[0]
-    else:
-        raise DcurError(f"{loaded.path} is a cohort's checkpoint: its members' simulators restore from "
+    """OUT/checkpoint/restore.json: a teacher's training and test environment states, for its simulator
+    node to restore (students': `dcur_ros.results.student_checkpoint.write_member_restore_files`)."""
+    if loaded.kind != TEACHER:
+        raise DcurError(f"{loaded.path} is a students' checkpoint: their simulators restore from "
                         "restore_m<i>.json files")
-    return write_env_states(Path(out) / CHECKPOINT_DIR / RESTORE_FILE, loaded.epoch, train, test)
+    path = Path(out) / CHECKPOINT_DIR / RESTORE_FILE
+    return write_env_states(path, loaded.epoch, loaded.loop.train_env, loaded.loop.test_env)
 
 
 def write_env_states(path: Path, epoch: int, train: EnvState | None, test: EnvState) -> Path:

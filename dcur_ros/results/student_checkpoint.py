@@ -27,9 +27,9 @@ written by other students (other members, other settings) or in an older format.
 header, its tensors left on disk), so that an interrupted cohort is continued only by that
 very cohort and any other starts clean.
 
-Over ROS the student node writes and loads the very same checkpoint. A single student's
-simulator node is restored from restore.json (`dcur_ros.results.resume.write_restore_file`),
-member i's of a cohort from `restore_m<i>.json` (`write_member_restore_files`).
+Over ROS the student node writes and loads the very same checkpoint. Member i's simulator
+node (a single student's: member 0's) is restored from `restore_m<i>.json`
+(`write_member_restore_files`).
 """
 
 from __future__ import annotations

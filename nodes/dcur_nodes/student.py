@@ -4,11 +4,11 @@ Teacher data comes from the curriculum-gated player (`dcur_nodes.transport.feed.
 online steps (`online` > 0) go to the student's own simulator (`sim/...` in the node's
 namespace), and test episodes run on a local copy of its test environment (`evaluator:
 local`) or on its `sim/eval/*` services. It rebuilds the `LearnRun` from its parameters and
-writes the same run files as `dcur learn --in-process`. With the `cohort` parameter (its
-members as JSON) one node hosts a whole `LearnCohort`: member i steps on its own simulator
-under `m<i>/`, samples its own window of the player's union, and the node checkpoints the
-cohort as in-process does (`dcur_ros.results.student_checkpoint`). Parameters: see
-`dcur node student --help`.
+writes the same run files as `dcur learn --in-process`: it trains as a cohort of one. With
+the `cohort` parameter (its members as JSON) one node hosts a whole `LearnCohort`: member i
+steps on its own simulator under `m<i>/`, samples its own window of the player's union, and
+the node checkpoints the cohort as in-process does (`dcur_ros.results.student_checkpoint`).
+Parameters: see `dcur node student --help`.
 """
 
 from __future__ import annotations
@@ -30,7 +30,6 @@ from dcur_ros.cohort.schedule import parse_curricula, unique_curricula
 from dcur_ros.envstate import restore_simulator
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation.episodes import EpochRecord
-from dcur_ros.launch.cohort import execute_cohort
 from dcur_ros.launch.nodes import COHORT_MEMBER_PARAMETERS, STUDENT, run_arguments
 from dcur_ros.launch.training import execute_learn
 from dcur_ros.namespaces import member_namespace
@@ -55,12 +54,12 @@ class StudentNode(Node):
         self.env_id = str(self.values["env_id"])
         self.resume = bool(self.values["resume"])
 
-    def validate(self) -> list[LearnRun]:
-        """Return the members these parameters describe, having checked the online percentage and the rest."""
+    def validate(self) -> LearnCohort:
+        """Return the cohort these parameters describe, having checked the online percentage and the rest."""
         if self.is_cohort:
-            return list(self.cohort_for(self.env_id, "").members)
-        return [LearnRun(bag=Path("."), curriculum=self.curriculum, config=self.config, out=self.out,
-                         online_percent=self.online)]
+            return self.cohort_for(self.env_id, "")
+        return LearnCohort.of_run(LearnRun(bag=Path("."), curriculum=self.curriculum, config=self.config,
+                                           out=self.out, online_percent=self.online))
 
     def check_env(self, env_id: str) -> None:
         """Refuse a simulator with another environment than the env_id parameter (when given)."""
@@ -108,13 +107,13 @@ def main(args: list[str] | None = None) -> int:
 
 
 def _learn(stop: StopFlag) -> int:
-    """One student, or a cohort's members (member i on the simulator in namespace m<i>)."""
+    """A cohort's members (member i on the simulator in namespace m<i>), or one student: a cohort of one."""
     node = None
     try:
         node = StudentNode()
         described = node.validate()  # before any ROS traffic
         # Each member's simulators: under m<i> in a cohort, in the node's own namespace for one student.
-        prefixes = [member_namespace(i) for i in range(len(described))] if node.is_cohort else [""]
+        prefixes = [""] if described.single else [member_namespace(i) for i in range(len(described.members))]
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
         evaluator = str(node.values["evaluator"])
@@ -130,13 +129,13 @@ def _learn(stop: StopFlag) -> int:
         if node.is_cohort:
             # The env_id as the launcher gave it (maybe empty: the bag's), as the checkpoint records it.
             cohort = node.cohort_for(node.env_id, feed.bag)
-            members, out = list(cohort.members), cohort.out
         else:
             run = services_evaluate_inline(node.run_for(spec.env_id, feed.bag), test_envs)
-            members, out = [run], run.out
-        # A resumed student continues OUT/checkpoint, a cohort's COHORT/checkpoint; the simulators were
-        # restored from it, a local test environment is restored here.
-        loaded = load_student_checkpoint(out, members) if node.resume else None
+            cohort = LearnCohort.of_run(run)
+        members = cohort.members
+        # A resumed cohort continues COHORT/checkpoint (a single student's OUT/checkpoint); the simulators
+        # were restored from it, a local test environment is restored here.
+        loaded = load_student_checkpoint(cohort.out, members) if node.resume else None
         if loaded is not None:
             for m, test_env in enumerate(test_envs):
                 if not isinstance(test_env, SimulatorClient):
@@ -144,18 +143,14 @@ def _learn(stop: StopFlag) -> int:
 
         def log_epoch(m: int, record: EpochRecord) -> None:
             member = members[m]
-            who = f"member {m} ({member.curriculum.spec}, seed {member.seed}) " if node.is_cohort else ""
+            who = "" if cohort.single else f"member {m} ({member.curriculum.spec}, seed {member.seed}) "
             node.get_logger().info(f"{who}epoch {record.epoch}: window [{record.window_low}, "
                                    f"{record.window_high}), test return {record.test_return_mean:.1f}")
 
         stop.defer()
-        if node.is_cohort:
-            data = GatedCohortData(feed, cohort.curricula, train.update_after, train.update_every)
-            execute_cohort(cohort, data, online_envs, test_envs, resume=loaded,
-                           on_epoch=lambda m, record, _evaluation: log_epoch(m, record))
-        else:
-            execute_learn(run, feed, online_envs[0] if online_envs else None, test_envs[0], resume=loaded,
-                          on_epoch=lambda record, _evaluation: log_epoch(0, record))
+        data = GatedCohortData(feed, cohort.curricula, train.update_after, train.update_every)
+        execute_learn(cohort, data, online_envs, test_envs, resume=loaded,
+                      on_epoch=lambda m, record, _evaluation: log_epoch(m, record))
         node.get_logger().info(feed.waited())
         return 0
     finally:
