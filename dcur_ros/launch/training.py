@@ -98,8 +98,8 @@ def execute_teach(run: TeachRun, env: EnvPort, test_env: EnvPort, sink: Transiti
 
 def execute_learn(cohort: LearnCohort, data: CohortData, online_envs: Sequence[EnvPort] | None,
                   test_envs: Sequence[EnvPort], teacher_provenance: Mapping[str, Any] | None = None,
-                  on_epoch: OnMemberEpoch | None = None,
-                  resume: Loaded | None = None) -> list[list[EpochRecord]]:
+                  on_epoch: OnMemberEpoch | None = None, resume: Loaded | None = None,
+                  overwrite: bool = True) -> list[list[EpochRecord]]:
     """Train every member of `cohort` (a single student: a cohort of one) from `data`; save each policy.
 
     Member m tests in `test_envs[m]` (and steps online in `online_envs[m]`). Its run log and
@@ -107,8 +107,10 @@ def execute_learn(cohort: LearnCohort, data: CohortData, online_envs: Sequence[E
     key in config.json when it trains in a cohort, "cohort", naming it. The loop checkpoints
     to COHORT/checkpoint every `cohort.checkpoint_every` epochs (0: never). `resume` is a
     loaded checkpoint (`load_student_checkpoint`) to continue from, the environments already
-    brought to its state: each member's CSVs keep their rows up to its epoch. The directories
-    were prepared by the launcher (`dcur_ros.launch.resuming.start_cohort`).
+    brought to its state: each member's CSVs keep their rows up to its epoch. A launcher that
+    has prepared the directories (`dcur_ros.launch.resuming.start_cohort`) lets the run logs
+    write over them (`overwrite`); a node started on its own refuses a member directory with
+    files unless its `overwrite` parameter says otherwise.
     """
     members = cohort.members
     if len(test_envs) != len(members):
@@ -128,7 +130,7 @@ def execute_learn(cohort: LearnCohort, data: CohortData, online_envs: Sequence[E
     with contextlib.ExitStack() as stack:
         passed_on = [None if on_epoch is None else functools.partial(on_epoch, m)
                      for m in range(len(members))]
-        writers = [stack.enter_context(epoch_logger(member, document, True, resume, passed_on[m]))
+        writers = [stack.enter_context(epoch_logger(member, document, overwrite, resume, passed_on[m]))
                    for m, (member, document) in enumerate(zip(members, documents, strict=True))]
         # Once the run logs have checked their directories: a single run's OUT/checkpoint would make
         # its OUT non-empty.

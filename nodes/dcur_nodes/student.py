@@ -150,7 +150,8 @@ def _learn(stop: StopFlag) -> int:
         stop.defer()
         data = GatedCohortData(feed, cohort.curricula, train.update_after, train.update_every)
         execute_learn(cohort, data, online_envs, test_envs, resume=loaded,
-                      on_epoch=lambda m, record, _evaluation: log_epoch(m, record))
+                      on_epoch=lambda m, record, _evaluation: log_epoch(m, record),
+                      overwrite=bool(node.values["overwrite"]))
         node.get_logger().info(feed.waited())
         return 0
     finally:
