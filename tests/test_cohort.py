@@ -254,8 +254,9 @@ def test_cohort_description(bag: Path, tmp_path: Path) -> None:
 
 
 def test_a_single_run_is_a_cohort_of_one_in_its_own_directory(bag: Path, tmp_path: Path) -> None:
-    run = LearnRun.create(bag=bag, curriculum="all", out=tmp_path / "s", epochs=2, seed=3, overrides=STUDENT,
-                          ros=True, evaluation="concurrent", checkpoint_every=2, resume=True, intruders="warn")
+    run = LearnRun.create(bag=bag, curriculum="all", out=tmp_path / "s", epochs=2, seed=3,
+                          overrides=STUDENT, ros=True, evaluation="concurrent", checkpoint_every=2,
+                          resume=True, intruders="warn")
     single = LearnCohort.of_run(run)
     assert single.single and single.out == run.out and single.namespace == run.namespace
     assert (single.resume, single.checkpoint_every, single.intruders) == (True, 2, "warn")
@@ -263,7 +264,8 @@ def test_a_single_run_is_a_cohort_of_one_in_its_own_directory(bag: Path, tmp_pat
     assert single.members == (run,) and single.members[0].evaluation == "concurrent"
     assert not single.members[0].resume
     # One member in a directory of its own under the cohort's is a cohort, tested inline.
-    member = run.replace(out=tmp_path / "s" / "m", evaluation="inline", resume=False, intruders="fail")
+    member = run.replace(out=tmp_path / "s" / "m", evaluation="inline", resume=False,
+                         intruders="fail")
     assert not LearnCohort(members=(member,), out=tmp_path / "s", ros=False).single
     with pytest.raises(DcurError, match="tests its members inline"):
         LearnCohort(members=(member.replace(evaluation="concurrent"),), out=tmp_path / "s", ros=False)

@@ -17,7 +17,7 @@ import yaml
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
 from dcur_ros.bag import BagWriter
-from dcur_ros.results.runlog import read_progress
+from dcur_ros.results.runlog import read_config, read_progress
 from tests.helpers.csvtools import without_wall_time
 from tests.helpers.proctools import child_running, children_of, wait_gone
 from tests.helpers.project import ROOT, run_dcur
@@ -142,8 +142,9 @@ def test_a_student_testing_on_the_simulators_services_equals_in_process(teacher_
     from dcur_ros.run import LearnRun
 
     overrides = ["update_after=300", "hidden_sizes=32,32", "num_test_episodes=2"]
+    labels = {"sweep": {"experiment": "tiny", "block": "online"}}  # a sweep's, which the node must keep
     run = LearnRun.create(bag=teacher_dir, curriculum="scale:c=1.0", out=tmp_path / "ros", epochs=2, seed=91,
-                          steps_per_epoch=1000, overrides=overrides, online_percent=5, ros=True)
+                          steps_per_epoch=1000, overrides=overrides, online_percent=5, ros=True, extra=labels)
     nodes = learn_nodes(run, "InvertedPendulum-v5")
     params_file = run.out / "ros" / "params.yaml"
     params = yaml.safe_load(params_file.read_text())
@@ -158,3 +159,4 @@ def test_a_student_testing_on_the_simulators_services_equals_in_process(teacher_
     assert local.returncode == 0, local.stdout + local.stderr
     rows = read_progress(tmp_path / "ros")
     assert len(rows) == 2 and without_wall_time(rows) == without_wall_time(read_progress(tmp_path / "local"))
+    assert read_config(tmp_path / "ros")["sweep"] == labels["sweep"]

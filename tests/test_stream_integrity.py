@@ -410,3 +410,36 @@ def test_an_unnamed_intruder_is_waited_for_once_not_at_every_message(monkeypatch
     assert len(sleeps) == waited
     graph.publishers["/run/logger/recorded"].pop()
     assert guard.admit()
+
+
+def test_a_message_before_the_graph_lists_any_publisher_is_dropped_until_it_does(monkeypatch):
+    """Under load the transport can deliver before the graph lists the publisher, for over LIST_WAIT_S: the
+    messages are dropped, the graph looked at again once a message without waiting, and the stream
+    repaired (on_clean) once its producer is listed."""
+    monkeypatch.setattr(integrity, "NAME_WAIT_S", 0.2)
+    graph = GraphStandIn()
+    repaired = []
+    guard = StreamGuard(graph, "logger/recorded", "logger", policy="fail",
+                        on_clean=lambda: repaired.append(1))
+    guard.attach(SimpleNamespace(get_publisher_count=lambda: 1))  # matched, but not listed yet
+    assert not guard.admit()
+    sleeps = []
+    sleep = time.sleep
+    monkeypatch.setattr(integrity.time, "sleep", lambda seconds: sleeps.append(seconds) or sleep(seconds))
+    assert not guard.admit() and not guard.admit()
+    assert not sleeps, "while the graph lags, a message is judged without waiting"
+    assert guard.bound is None and not repaired
+    graph.publishers["/run/logger/recorded"] = [("logger", "/run", gid(7, 1))]
+    assert guard.admit()
+    assert (guard.bound.node, guard.bound.namespace) == ("logger", "/run") and repaired == [1]
+
+
+def test_a_publisher_the_graph_never_lists_is_an_intruder_after_the_grace(monkeypatch):
+    monkeypatch.setattr(integrity, "NAME_WAIT_S", 0.01)
+    monkeypatch.setattr(integrity, "UNLISTED_GRACE_S", 0.05)
+    guard = StreamGuard(GraphStandIn(), "logger/recorded", "logger", policy="fail")
+    guard.attach(SimpleNamespace(get_publisher_count=lambda: 1))
+    assert not guard.admit()
+    time.sleep(0.1)
+    with pytest.raises(IntruderError, match="does not list"):
+        guard.admit()

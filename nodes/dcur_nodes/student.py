@@ -107,7 +107,7 @@ def main(args: list[str] | None = None) -> int:
 
 
 def _learn(stop: StopFlag) -> int:
-    """A cohort's members (member i on the simulator in namespace m<i>), or one student: a cohort of one."""
+    """Train a cohort's members (member i on the simulator in namespace m<i>), or one student."""
     node = None
     try:
         node = StudentNode()

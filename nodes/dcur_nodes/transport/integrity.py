@@ -28,10 +28,14 @@ RECHECK_S = 0.5
 NAME_WAIT_S = 2.0
 """How long to wait for the graph to name a new publisher (its node's announcement may lag)."""
 LIST_WAIT_S = 10.0
-"""How long to wait while the graph lists no publisher of a topic whose message has arrived, or
-leaves one unnamed: under load the ROS graph can lag the transport by seconds (in a full suite
-run on 2 cores a simulator got the logger's first acknowledgement more than NAME_WAIT_S before
-its graph listed the logger's publisher, and took it for an intruder)."""
+"""How long to wait while the graph leaves a publisher of a topic unnamed: under load the ROS graph
+can lag the transport by seconds. (While it lists none at all, see UNLISTED_GRACE_S.)"""
+UNLISTED_GRACE_S = 60.0
+"""How long a stream's messages are dropped while the ROS graph lists no publisher of its topic at
+all, before that is an intruder: the graph can lag the transport for longer than LIST_WAIT_S (in a
+full suite run on 2 cores, a simulator got the logger's acknowledgements before its graph listed
+any publisher). Nothing is used meanwhile, and the executor is not held: the graph is looked at
+again at each message."""
 SERVER_SETTLE_S = 1.0
 """How long a node's first service check watches for a second server being discovered."""
 _UNKNOWN = ("_NODE_NAME_UNKNOWN_", "_NODE_NAMESPACE_UNKNOWN_")
@@ -102,6 +106,8 @@ class StreamGuard:
         self._subscription: Any = None
         self._checked_at = 0.0
         self._clean = False
+        self._unlisted_since: float | None = None
+        """When a message first came while the graph listed no publisher (None: not now)."""
 
     def attach(self, subscription: Any) -> Any:
         self._subscription = subscription
@@ -114,12 +120,18 @@ class StreamGuard:
         if count <= 1 and self._clean and now - self._checked_at < RECHECK_S:
             return True
         self._checked_at = now
-        was_dropping = bool(self.intruders)
+        was_dropping = bool(self.intruders) or self._unlisted_since is not None
         self._clean = self._check(count)
         if self._clean and was_dropping:
-            self.node.get_logger().warning(f"{self.topic}: the intruder is gone; {self.dropped} message(s) "
-                                           "were dropped while it was there")
+            if self.intruders:
+                self.node.get_logger().warning(f"{self.topic}: the intruder is gone; {self.dropped} "
+                                               "message(s) were dropped while it was there")
+            else:
+                self.node.get_logger().warning(f"{self.topic}: the ROS graph lists its producer now; "
+                                               f"{self.dropped} message(s) were dropped before")
             self.intruders.clear()
+            self._unlisted_since = None
+            self.dropped = 0
             if self.on_clean is not None:
                 self.on_clean()
         if not self._clean:
@@ -146,8 +158,9 @@ class StreamGuard:
     def _settled(self, count: int) -> list[Endpoint]:
         """Return the graph's publishers once it lists `count` of them, all named.
 
-        Or after NAME_WAIT_S while fewer are listed, all named; LIST_WAIT_S while none is, or one is
-        unnamed. A publisher already judged (the bound one, a known intruder) needs no name.
+        Or after NAME_WAIT_S while fewer are listed, all named, or none is (at once while the guard
+        already waits for the graph to list one); LIST_WAIT_S while one is unnamed. A publisher
+        already judged (the bound one, a known intruder) needs no name.
         """
         start = time.monotonic()
         while True:
@@ -155,7 +168,9 @@ class StreamGuard:
             named = bool(endpoints) and all(e.known or self._judged(e) for e in endpoints)
             if len(endpoints) >= count and named:
                 return endpoints
-            if time.monotonic() - start > (NAME_WAIT_S if named else LIST_WAIT_S):
+            if not endpoints and self._unlisted_since is not None:
+                return endpoints  # still waiting for the graph (UNLISTED_GRACE_S): looked at once a message
+            if time.monotonic() - start > (NAME_WAIT_S if named or not endpoints else LIST_WAIT_S):
                 return endpoints
             time.sleep(0.05)
 
@@ -206,8 +221,7 @@ class StreamGuard:
         elif not expected and len(local) == 1 and (self.producer, own) not in self._nodes():
             chosen = local[0]
         elif not endpoints:
-            self._report(f"{self.topic}: a message came from a publisher the ROS graph does not list")
-            return None
+            return self._unlisted()
         else:
             self._intruders(endpoints, why=f"the stream's producer is the one {self.producer} node in {own}")
             return None
@@ -216,6 +230,19 @@ class StreamGuard:
             self.bound = chosen  # so that the report names it
             self._intruders(others)
         return chosen
+
+    def _unlisted(self) -> None:
+        """Drop a message while the graph lists no publisher; after UNLISTED_GRACE_S it is an intruder."""
+        now = time.monotonic()
+        if self._unlisted_since is None:
+            self._unlisted_since = now
+            self.node.get_logger().warning(f"{self.topic}: a message came before the ROS graph listed any "
+                                           "publisher; dropping the stream's messages until it does")
+        elif now - self._unlisted_since > UNLISTED_GRACE_S:
+            self._report(f"{self.topic}: messages came for {UNLISTED_GRACE_S:.0f} s from a publisher the ROS "
+                         "graph does not list")
+            self._unlisted_since = now  # warn mode: said again after as long, not at every message
+        return None
 
     def _nodes(self) -> list[tuple[str, str]]:
         return self.node.get_node_names_and_namespaces()
