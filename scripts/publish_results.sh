@@ -3,14 +3,23 @@
 # config.json, progress.csv, test_returns.csv and status.json of every run, in the sweep's
 # own layout (teachers/..., students/...), so that `dcur report DEST` rebuilds its tables.
 # Never bags, policies, checkpoints or logs.
+# With UNDER (say students/table1_rest), only the runs below SWEEP_OUT/UNDER.
 #   scripts/publish_results.sh ~/dcur-runs/hopper-paper-scale docs/results/hopper-paper-scale/runs
 set -euo pipefail
-if [[ $# -ne 2 || ! -d "$1" ]]; then
-  echo "usage: $0 SWEEP_OUT DEST (SWEEP_OUT must be a directory)" >&2
+if [[ $# -lt 2 || $# -gt 3 || ! -d "$1" ]]; then
+  echo "usage: $0 SWEEP_OUT DEST [UNDER] (SWEEP_OUT must be a directory)" >&2
   exit 2
 fi
 src="$(cd "$1" && pwd)"
 dest="$2"
+roots=("$src/teachers" "$src/students")
+if [[ $# -eq 3 ]]; then
+  if [[ ! -d "$src/$3" ]]; then
+    echo "$0: no directory $src/$3" >&2
+    exit 2
+  fi
+  roots=("$src/$3")
+fi
 count=0
 while IFS= read -r -d '' config; do
   run_dir="$(dirname "$config")"
@@ -20,5 +29,5 @@ while IFS= read -r -d '' config; do
     if [[ -f "$run_dir/$name" ]]; then cp "$run_dir/$name" "$dest/$relative/$name"; fi
   done
   count=$((count + 1))
-done < <(find "$src/teachers" "$src/students" -name config.json -not -path '*/checkpoint*' -print0 2>/dev/null)
+done < <(find "${roots[@]}" -name config.json -not -path '*/checkpoint*' -print0 2>/dev/null)
 echo "published the small files of $count run(s) to $dest"
