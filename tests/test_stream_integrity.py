@@ -443,3 +443,16 @@ def test_a_publisher_the_graph_never_lists_is_an_intruder_after_the_grace(monkey
     time.sleep(0.1)
     with pytest.raises(IntruderError, match="does not list"):
         guard.admit()
+
+
+def test_a_stream_that_follows_another_is_dropped_too_before_the_graph_lists_it(monkeypatch):
+    monkeypatch.setattr(integrity, "NAME_WAIT_S", 0.05)
+    graph = GraphStandIn()
+    graph.publishers["/run/logger/recorded"] = [("logger", "/run", gid(7, 1))]
+    first = guard_on(graph, "logger/recorded")
+    assert first.admit()
+    resend = StreamGuard(graph, "logger/resend/transitions", "logger", policy="fail", follows=first)
+    resend.attach(SimpleNamespace(get_publisher_count=lambda: 1))
+    assert not resend.admit()  # not an intruder naming nobody
+    graph.publishers["/run/logger/resend/transitions"] = [("logger", "/run", gid(7, 2))]
+    assert resend.admit() and resend.bound.gid == integrity.gid_text(gid(7, 2))

@@ -204,6 +204,8 @@ class StreamGuard:
         The expected node in this namespace, if it publishes there; else the one publisher in this
         namespace (a stand-in: a robot's driver, a test's node), unless the expected node is up.
         """
+        if not endpoints:
+            return self._unlisted()
         own = self.node.get_namespace()
         local = [e for e in endpoints if e.namespace == own]
         expected = [e for e in local if e.node == self.producer]
@@ -220,8 +222,6 @@ class StreamGuard:
             chosen = expected[0]
         elif not expected and len(local) == 1 and (self.producer, own) not in self._nodes():
             chosen = local[0]
-        elif not endpoints:
-            return self._unlisted()
         else:
             self._intruders(endpoints, why=f"the stream's producer is the one {self.producer} node in {own}")
             return None
