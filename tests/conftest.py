@@ -45,11 +45,31 @@ def ros_env(domain_id: int, monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
     return env
 
 
+LOG_TAIL_CHARS = 6000
+"""How much of each process's log a failed test prints: enough to see why, from a CI run's output."""
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> Iterator[None]:
+    report = yield
+    if report.when == "call":
+        item.stash[_call_failed] = report.failed
+    return report
+
+
+_call_failed = pytest.StashKey[bool]()
+
+
 @pytest.fixture
-def processes(ros_env: dict[str, str], tmp_path: Path) -> Iterator[ProcessGroup]:
+def processes(ros_env: dict[str, str], tmp_path: Path,
+              request: pytest.FixtureRequest) -> Iterator[ProcessGroup]:
+    """Processes a test starts; a failed test prints the end of each one's log."""
     group = ProcessGroup(ros_env, tmp_path)
     yield group
     group.stop_all()
+    if request.node.stash.get(_call_failed, False):
+        for name, text in group.logs():
+            print(f"----- {name}.log (last {LOG_TAIL_CHARS} characters) -----\n{text[-LOG_TAIL_CHARS:]}")
 
 
 SLOW_FIRST = ("test_ray", "test_student_checkpoint", "test_learning_pendulum", "test_resume",

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -153,3 +154,31 @@ def test_capability_check_rejects_a_too_new_rclpy(monkeypatch):
     monkeypatch.setenv(waitset.ENV_VAR, "yes")
     with pytest.raises(ValueError, match=waitset.ENV_VAR):
         waitset.fast_path_status(Context())
+
+
+def test_run_ready_callbacks_empties_what_is_ready_where_spin_once_takes_one(ros_env):
+    """The simulator's serving loop runs the rest of its node between requests: everything ready, so that
+    acknowledgements and resend requests on several topics never queue behind a fast client."""
+    from dcur_nodes.common import LOSSLESS_QOS
+    from dcur_nodes.transport.waitset import run_ready_callbacks
+    from std_msgs.msg import UInt64
+
+    from tests.helpers.rosclient import ros_client
+
+    with ros_client("drained") as (node, executor):
+        got: dict[str, list[int]] = {"a": [], "b": [], "c": []}
+        publishers = []
+        for topic, values in got.items():
+            node.create_subscription(UInt64, f"drain/{topic}", lambda m, values=values: values.append(m.data),
+                                     LOSSLESS_QOS)
+            publishers.append(node.create_publisher(UInt64, f"drain/{topic}", LOSSLESS_QOS))
+        wait_for(lambda: all(p.get_subscription_count() == 1 for p in publishers), 30, "the readers to match")
+        for number in range(5):
+            for publisher in publishers:
+                publisher.publish(UInt64(data=number))
+        time.sleep(0.5)  # all fifteen in the readers' histories
+        executor.spin_once(timeout_sec=0)
+        assert sum(len(values) for values in got.values()) == 1
+        assert run_ready_callbacks(executor) == 14
+        assert got == {topic: list(range(5)) for topic in got}
+        assert run_ready_callbacks(executor) == 0

@@ -78,6 +78,10 @@ class ProcessGroup:
                 return path.read_text(errors="replace")
         raise KeyError(name)
 
+    def logs(self) -> list[tuple[str, str]]:
+        """Return (name, log text) of every process started, in the order they started."""
+        return [(name, path.read_text(errors="replace")) for name, _, path in self.processes]
+
     def stop(self, name: str, sig: int = signal.SIGINT, timeout: float = 20.0) -> int:
         for other, process, _ in self.processes:
             if other == name:

@@ -23,6 +23,7 @@ from collections.abc import Callable
 
 import rclpy
 import rclpy.client
+import rclpy.executors
 import rclpy.service
 import rclpy.utilities
 from rclpy.node import Node
@@ -44,7 +45,12 @@ IDLE_WAIT_NS = 100_000_000
 """How long `serve_services` waits for a request before it checks the stop flag and spins
 the executor."""
 SPIN_EVERY = 500
-"""`serve_services` also lets the executor run once every this many requests."""
+"""`serve_services` also runs the rest of the node's callbacks every this many requests ..."""
+SPIN_EVERY_S = 0.02
+"""... and at least this often while requests keep coming (acknowledgements, resend requests and
+timers must not wait behind a client that steps as fast as it can)."""
+DRAIN_LIMIT = 1000
+"""The most callbacks one `run_ready_callbacks` runs before requests are served again."""
 
 _SIGNATURES = {
     # (object, method): number of parameters, self included, in pybind11's signature line;
@@ -277,6 +283,34 @@ class ResponseWaiter:
                 raise self._give_up(client, timeout_s, name)
 
 
+def run_ready_callbacks(executor: rclpy.executors.Executor, limit: int = DRAIN_LIMIT) -> int:
+    """Run every callback that is ready now (at most `limit`), without waiting; return how many ran.
+
+    One `executor.spin_once(timeout_sec=0)` runs one callback, and one wait of the executor
+    makes each ready entity run once (one message of each subscription). A node that spins once
+    per slice of other work falls behind whenever more is ready; this waits again, without a
+    timeout, until a wait finds nothing ready.
+    """
+    ran = 0
+    while ran < limit:
+        ran_in_this_wait = 0
+        while ran < limit:
+            try:
+                handler, _entity, _node = executor.wait_for_ready_callbacks(timeout_sec=0)
+            except rclpy.executors.TimeoutException:  # this wait's ready entities have all run
+                break
+            except (rclpy.executors.ShutdownException, rclpy.executors.ConditionReachedException):
+                return ran
+            handler()
+            if handler.exception() is not None:
+                raise handler.exception()
+            ran += 1
+            ran_in_this_wait += 1
+        if ran_in_this_wait == 0:
+            break
+    return ran
+
+
 def serve_services(node: Node, executor: rclpy.executors.Executor, stop,
                    after_response: Callable[[], None] = lambda: None) -> None:
     """Answer `node`'s service requests, as the executor would, until `stop` is set.
@@ -301,6 +335,7 @@ def _serve_fast(node: Node, executor, stop, after_response: Callable[[], None]) 
     services: tuple = ()
     wait_set = None
     served = 0
+    spun_at = time.monotonic()
     while not stop:
         current = tuple(node.services)
         if wait_set is None or current != services:
@@ -322,7 +357,8 @@ def _serve_fast(node: Node, executor, stop, after_response: Callable[[], None]) 
             service.send_response(service.callback(request, service.srv_type.Response()), header)
             after_response()
         served += len(taken)
-        if not taken or served >= SPIN_EVERY:
-            served = 0
-            executor.spin_once(timeout_sec=0)
+        now = time.monotonic()
+        if not taken or served >= SPIN_EVERY or now - spun_at >= SPIN_EVERY_S:
+            served, spun_at = 0, now
+            run_ready_callbacks(executor)
             after_response()
