@@ -97,8 +97,11 @@ def test_the_feed_looks_no_further_ahead_than_the_students_last_step(processes, 
 
 
 def test_a_second_student_is_refused(processes, teacher_bag):
+    """The student refuses a player that has released data to another. (The player, in warn mode here,
+    would otherwise stop on the second student's publishers as intruders, in a race with that refusal:
+    tests/test_stream_integrity.py checks that rule.)"""
     bag, _ = teacher_bag
-    start_player(processes, bag, "all")
+    start_player(processes, bag, "all", "player", "--intruders", "warn")
     with ros_client("student_first") as (node, executor):
         assert make_feed(node, executor).window(START) == (0, N)
     with ros_client("student_second") as (node, executor), pytest.raises(DcurError, match="already released"):

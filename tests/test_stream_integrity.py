@@ -330,11 +330,13 @@ def test_warn_mode_student_drops_a_forged_batch_and_equals_in_process(processes,
 
 
 class GraphStandIn:
-    """What a StreamGuard asks of its node's ROS graph, as a test sets it: publishers by topic."""
+    """What a StreamGuard asks of its node: the ROS graph's publishers by topic, as a test sets them, and
+    timers, which the test fires itself."""
 
     def __init__(self, namespace: str = "/run") -> None:
         self.namespace = namespace
         self.publishers: dict[str, list[tuple[str, str, list[int]]]] = {}
+        self.timers: list[TimerStandIn] = []
 
     def resolve_topic_name(self, topic: str) -> str:
         return f"{self.namespace}/{topic}"
@@ -352,107 +354,163 @@ class GraphStandIn:
     def get_logger(self) -> SimpleNamespace:
         return SimpleNamespace(info=lambda text: None, warning=lambda text: None)
 
+    def create_timer(self, period: float, callback) -> TimerStandIn:
+        self.timers.append(TimerStandIn(callback))
+        return self.timers[-1]
+
+    def fire_timers(self) -> None:
+        for timer in self.timers:
+            if not timer.canceled:
+                timer.callback()
+
+
+class TimerStandIn:
+    def __init__(self, callback) -> None:
+        self.callback = callback
+        self.canceled = False
+
+    def cancel(self) -> None:
+        self.canceled = True
+
+    def reset(self) -> None:
+        self.canceled = False
+
+    def is_canceled(self) -> bool:
+        return self.canceled
+
 
 def gid(process: int, entity: int) -> list[int]:
     """A 16-byte GID: a 12-byte participant prefix for `process`, then the entity id."""
     return [1, 15, process, *[0] * 9, 0, 0, entity, 3]
 
 
-def guard_on(graph: GraphStandIn, topic: str) -> StreamGuard:
-    guard = StreamGuard(graph, topic, "logger", policy="fail")
-    guard.attach(SimpleNamespace(get_publisher_count=lambda: len(graph.publishers.get(f"/run/{topic}", []))))
-    return guard
+def guard_on(graph: GraphStandIn, topic: str, policy: str = "fail", matched: int | None = None,
+             **options) -> tuple[StreamGuard, list]:
+    """A guard on `topic` whose reader matches the publishers the graph lists (or `matched` of them), and
+    the messages it delivers."""
+    delivered: list = []
+    guard = StreamGuard(graph, topic, "logger", delivered.append, policy=policy, **options)
+    listed = f"/run/{topic}"
+    guard.attach(SimpleNamespace(get_publisher_count=lambda: len(graph.publishers.get(listed, []))
+                                 if matched is None else matched))
+    return guard, delivered
 
 
 UNNAMED = ("_NODE_NAME_UNKNOWN_", "_NODE_NAMESPACE_UNKNOWN_")
+real_sleep = time.sleep
 
 
-def test_an_unnamed_publisher_of_a_bound_producers_process_is_that_producer(monkeypatch):
+@pytest.fixture
+def no_sleeping(monkeypatch):
+    """A guard never sleeps in a callback: it holds the message and looks again from a timer."""
+    def refuse(seconds):
+        raise AssertionError(f"the guard slept {seconds} s in a callback")
+    monkeypatch.setattr(integrity.time, "sleep", refuse)
+
+
+def test_an_unnamed_publisher_of_a_bound_producers_process_is_that_producer(no_sleeping):
     """After a lease expiry the graph can list a logger's endpoints before it names their node: its resend
     publisher is known by its process, which the acknowledgement stream was bound to while named."""
-    monkeypatch.setattr(integrity, "LIST_WAIT_S", 0.2)
     graph = GraphStandIn()
     graph.publishers["/run/logger/recorded"] = [("logger", "/run", gid(7, 1))]
-    assert guard_on(graph, "logger/recorded").admit()
+    assert guard_on(graph, "logger/recorded")[0].judge() == integrity.USE
     graph.publishers["/run/logger/resend/transitions"] = [(*UNNAMED, gid(7, 2))]
-    resend = guard_on(graph, "logger/resend/transitions")
-    assert resend.admit()
+    resend, _ = guard_on(graph, "logger/resend/transitions")
+    assert resend.judge() == integrity.USE
     assert (resend.bound.node, resend.bound.namespace) == ("logger", "/run")
 
 
-def test_an_unnamed_publisher_of_another_process_is_still_an_intruder(monkeypatch):
+def test_an_unnamed_publisher_of_another_process_is_held_for_and_then_an_intruder(monkeypatch, no_sleeping):
     monkeypatch.setattr(integrity, "LIST_WAIT_S", 0.2)
     graph = GraphStandIn()
     graph.publishers["/run/logger/recorded"] = [("logger", "/run", gid(7, 1))]
-    assert guard_on(graph, "logger/recorded").admit()
+    assert guard_on(graph, "logger/recorded")[0].judge() == integrity.USE
     graph.publishers["/run/logger/resend/transitions"] = [(*UNNAMED, gid(8, 2))]
-    with pytest.raises(IntruderError, match="an unnamed node"):
-        guard_on(graph, "logger/resend/transitions").admit()
+    errors: list = []
+    resend, delivered = guard_on(graph, "logger/resend/transitions", on_error=errors.append)
+    resend.receive(1)
+    assert resend.held and not delivered and not errors
+    real_sleep(0.25)
+    graph.fire_timers()
+    assert len(errors) == 1 and "an unnamed node" in str(errors[0]) and isinstance(errors[0], IntruderError)
+    assert not resend.held and not delivered, "what was held is dropped, never used"
 
 
-def test_an_unnamed_intruder_is_waited_for_once_not_at_every_message(monkeypatch):
-    """In warn mode every message is checked while an intruder is there: one the graph never names is
-    waited for (LIST_WAIT_S) when it appears, and then known by its GID."""
+def test_an_unnamed_intruder_holds_the_stream_then_drops_it_until_it_is_gone(monkeypatch, no_sleeping):
+    """Warn mode: what comes while an unnamed second publisher is matched is held, not used; once the wait
+    for its name is over it is an intruder, known by its GID, and what was held is dropped; when it is gone
+    the stream is used again and asked for what was dropped (on_clean)."""
     monkeypatch.setattr(integrity, "LIST_WAIT_S", 0.2)
     graph = GraphStandIn()
     graph.publishers["/run/logger/recorded"] = [("logger", "/run", gid(7, 1))]
-    guard = StreamGuard(graph, "logger/recorded", "logger", policy="warn")
-    guard.attach(SimpleNamespace(get_publisher_count=lambda: len(graph.publishers["/run/logger/recorded"])))
-    assert guard.admit()
+    repaired: list = []
+    guard, delivered = guard_on(graph, "logger/recorded", policy="warn", on_clean=lambda: repaired.append(1))
+    guard.receive(0)
     graph.publishers["/run/logger/recorded"].append((*UNNAMED, gid(8, 1)))
-    sleeps = []
-    sleep = time.sleep
-    monkeypatch.setattr(integrity.time, "sleep", lambda seconds: sleeps.append(seconds) or sleep(seconds))
-    assert not guard.admit()
-    waited = len(sleeps)
-    assert waited > 0
-    assert not guard.admit() and not guard.admit()
-    assert len(sleeps) == waited
+    guard.receive(1)
+    guard.receive(2)
+    assert delivered == [0] and list(guard.held) == [1, 2]
+    real_sleep(0.25)
+    graph.fire_timers()
+    assert guard.intruders and not guard.held and delivered == [0]
+    guard.receive(3)
+    assert delivered == [0] and guard.dropped == 3
     graph.publishers["/run/logger/recorded"].pop()
-    assert guard.admit()
+    guard.receive(4)
+    assert delivered == [0, 4] and repaired == [1] and not guard.intruders
 
 
-def test_a_message_before_the_graph_lists_any_publisher_is_dropped_until_it_does(monkeypatch):
+def test_a_message_before_the_graph_lists_any_publisher_is_held_and_used_once_it_does(no_sleeping):
     """Under load the transport can deliver before the graph lists the publisher, for over LIST_WAIT_S: the
-    messages are dropped, the graph looked at again once a message without waiting, and the stream
-    repaired (on_clean) once its producer is listed."""
-    monkeypatch.setattr(integrity, "NAME_WAIT_S", 0.2)
+    messages are held, in order, and used once the producer is listed, from the guard's timer, without a
+    further message; nothing was lost, so nothing is asked for again."""
     graph = GraphStandIn()
-    repaired = []
-    guard = StreamGuard(graph, "logger/recorded", "logger", policy="fail",
-                        on_clean=lambda: repaired.append(1))
-    guard.attach(SimpleNamespace(get_publisher_count=lambda: 1))  # matched, but not listed yet
-    assert not guard.admit()
-    sleeps = []
-    sleep = time.sleep
-    monkeypatch.setattr(integrity.time, "sleep", lambda seconds: sleeps.append(seconds) or sleep(seconds))
-    assert not guard.admit() and not guard.admit()
-    assert not sleeps, "while the graph lags, a message is judged without waiting"
-    assert guard.bound is None and not repaired
+    repaired: list = []
+    guard, delivered = guard_on(graph, "logger/recorded", matched=1, on_clean=lambda: repaired.append(1))
+    for number in range(3):
+        guard.receive(number)
+    graph.fire_timers()
+    assert list(guard.held) == [0, 1, 2] and not delivered and guard.bound is None
     graph.publishers["/run/logger/recorded"] = [("logger", "/run", gid(7, 1))]
-    assert guard.admit()
-    assert (guard.bound.node, guard.bound.namespace) == ("logger", "/run") and repaired == [1]
+    graph.fire_timers()
+    assert delivered == [0, 1, 2] and not guard.held and not repaired
+    assert (guard.bound.node, guard.bound.namespace) == ("logger", "/run")
+    guard.receive(3)
+    assert delivered == [0, 1, 2, 3]
 
 
-def test_a_publisher_the_graph_never_lists_is_an_intruder_after_the_grace(monkeypatch):
-    monkeypatch.setattr(integrity, "NAME_WAIT_S", 0.01)
+def test_more_held_than_the_limit_drops_the_oldest_and_asks_again(monkeypatch, no_sleeping):
+    monkeypatch.setattr(integrity, "HOLD_LIMIT", 2)
+    graph = GraphStandIn()
+    repaired: list = []
+    guard, delivered = guard_on(graph, "logger/recorded", matched=1, on_clean=lambda: repaired.append(1))
+    for number in range(5):
+        guard.receive(number)
+    graph.publishers["/run/logger/recorded"] = [("logger", "/run", gid(7, 1))]
+    guard.receive(5)
+    assert delivered == [3, 4, 5] and repaired == [1]
+
+
+def test_a_publisher_the_graph_never_lists_is_an_intruder_after_the_grace(monkeypatch, no_sleeping):
     monkeypatch.setattr(integrity, "UNLISTED_GRACE_S", 0.05)
-    guard = StreamGuard(GraphStandIn(), "logger/recorded", "logger", policy="fail")
-    guard.attach(SimpleNamespace(get_publisher_count=lambda: 1))
-    assert not guard.admit()
-    time.sleep(0.1)
+    guard, delivered = guard_on(GraphStandIn(), "logger/recorded", matched=1)
+    guard.receive(0)
+    real_sleep(0.1)
     with pytest.raises(IntruderError, match="does not list"):
-        guard.admit()
+        guard.receive(1)
+    assert not delivered and not guard.held
 
 
-def test_a_stream_that_follows_another_is_dropped_too_before_the_graph_lists_it(monkeypatch):
-    monkeypatch.setattr(integrity, "NAME_WAIT_S", 0.05)
+def test_a_stream_that_follows_another_is_held_until_that_one_is_bound(no_sleeping):
     graph = GraphStandIn()
     graph.publishers["/run/logger/recorded"] = [("logger", "/run", gid(7, 1))]
-    first = guard_on(graph, "logger/recorded")
-    assert first.admit()
-    resend = StreamGuard(graph, "logger/resend/transitions", "logger", policy="fail", follows=first)
-    resend.attach(SimpleNamespace(get_publisher_count=lambda: 1))
-    assert not resend.admit()  # not an intruder naming nobody
     graph.publishers["/run/logger/resend/transitions"] = [("logger", "/run", gid(7, 2))]
-    assert resend.admit() and resend.bound.gid == integrity.gid_text(gid(7, 2))
+    first, _ = guard_on(graph, "logger/recorded")
+    resend, delivered = guard_on(graph, "logger/resend/transitions", follows=first)
+    resend.receive(0)
+    resend.receive(1)
+    graph.fire_timers()
+    assert list(resend.held) == [0, 1] and not delivered
+    assert first.judge() == integrity.USE
+    graph.fire_timers()
+    assert delivered == [0, 1] and resend.bound.gid == integrity.gid_text(gid(7, 2))

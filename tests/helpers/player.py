@@ -28,9 +28,10 @@ def write_bag(path: Path, arrays: TransitionArrays) -> Path:
     return path
 
 
-def start_player(processes, bag: Path, curriculum: str, name: str = "player"):
+def start_player(processes, bag: Path, curriculum: str, name: str = "player", *options: str):
     return processes.dcur(name, "node", "player", "--bag", str(bag), "--curriculum", curriculum,
-                          "--start-step", str(START), "--refresh-every", str(EVERY), "--chunk-size", "700")
+                          "--start-step", str(START), "--refresh-every", str(EVERY), "--chunk-size", "700",
+                          *options)
 
 
 def make_feed(node, executor, **kwargs) -> PlayerFeed:

@@ -50,7 +50,9 @@ RESYNC_AFTER_STALL_S = 10.0
 RESYNC_LOSS_WAIT_S = 3.0
 """How long to wait for DDS to notice that the service is gone (it may never be, after a short stall)."""
 RESYNC_SETTLE_S = 1.0
-"""After rediscovery, the server must also have matched this client's response reader again."""
+"""After the first answer again, a little longer for the server to match the other response readers."""
+RESYNC_PROBE_S = 2.0
+"""After a long stall, how long one `describe` waits for its answer before it is asked again."""
 
 
 class SimulatorClient:
@@ -104,7 +106,25 @@ class SimulatorClient:
         if not client.wait_for_service(timeout_sec=SERVICE_WAIT_S):
             raise NodeDied(f"{self.name}: service {client.srv_name} not found again in "
                            f"{SERVICE_WAIT_S:.0f} s")
+        self._answered_again()
         time.sleep(RESYNC_SETTLE_S)
+
+    def _answered_again(self) -> None:
+        """Ask `describe` (which changes nothing) until it is answered, before a call that changes state.
+
+        The client sees the service again before the server has matched this client's response
+        readers: a response sent meanwhile is lost (rmw_fastrtps waits 100 ms for the reader, then
+        drops it), and a lost answer to `step` cannot be asked for again without stepping twice.
+        """
+        deadline = time.monotonic() + SERVICE_WAIT_S
+        while True:
+            future = self._describe.call_async(DescribeEnv.Request())
+            try:
+                self._waiter.wait(self._describe, future, self.stop, RESYNC_PROBE_S, self.name)
+                return
+            except NodeDied:
+                if time.monotonic() > deadline:
+                    raise
 
     def _call(self, client, request):
         self._resync(client)

@@ -6,7 +6,8 @@ graph, to the publisher in the node's namespace (the expected node's when severa
 there), and a message is used only while the reader is matched with that one writer and no
 other publisher is on the topic. Another publisher is an intruder: `intruders: fail` (the
 default) raises `IntruderError` naming it, `intruders: warn` drops the stream's messages
-while it is there and then asks for a resend (`on_clean`). It does not authenticate anyone;
+while it is there and then asks for a resend (`on_clean`). A message that comes before the
+graph says who sent it is held until it does. It does not authenticate anyone;
 the rules and their limits: docs/reliability.md, "One producer per stream".
 """
 
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import time
 import weakref
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -31,11 +33,13 @@ LIST_WAIT_S = 10.0
 """How long to wait while the graph leaves a publisher of a topic unnamed: under load the ROS graph
 can lag the transport by seconds. (While it lists none at all, see UNLISTED_GRACE_S.)"""
 UNLISTED_GRACE_S = 60.0
-"""How long a stream's messages are dropped while the ROS graph lists no publisher of its topic at
-all, before that is an intruder: the graph can lag the transport for longer than LIST_WAIT_S (in a
-full suite run on 2 cores, a simulator got the logger's acknowledgements before its graph listed
-any publisher). Nothing is used meanwhile, and the executor is not held: the graph is looked at
-again at each message."""
+"""How long a stream's messages are held while the ROS graph lists no publisher of its topic at all,
+before that is an intruder: the graph can lag the transport for longer than LIST_WAIT_S."""
+RETRY_S = 0.05
+"""How often a guard that holds messages looks at the graph again."""
+HOLD_LIMIT = 10_000
+"""The most messages a guard holds while it waits for the graph; older ones are dropped (and, on a
+stream with resends, asked for again)."""
 SERVER_SETTLE_S = 1.0
 """How long a node's first service check watches for a second server being discovered."""
 _UNKNOWN = ("_NODE_NAME_UNKNOWN_", "_NODE_NAMESPACE_UNKNOWN_")
@@ -44,6 +48,9 @@ PARTICIPANT_BYTES = 12
 _settled_nodes: weakref.WeakSet = weakref.WeakSet()
 _bound_producers: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 """Per reading node, {participant: the producer one of its guards is bound to}."""
+
+USE, HOLD, DROP = "use", "hold", "drop"
+"""A guard's verdicts on a message: use it now; keep it until the graph says who sent it; drop it."""
 
 
 class IntruderError(DcurError):
@@ -86,57 +93,129 @@ def intruder_policy(node: Node) -> str:
 class StreamGuard:
     """Decides, per message of one subscription, whether it comes from the stream's one producer.
 
-    `attach(subscription)` once the subscription exists; then `admit()` in its callback:
-    True to use the message, False to drop it (warn mode), IntruderError (fail mode).
+    `attach(subscription)` once the subscription exists; then `receive(msg)` in its callback.
+    A message the guard can judge at once is used (`deliver(msg)`) or dropped (warn mode; fail
+    mode raises IntruderError, to `on_error` if given). One that comes while the ROS graph does
+    not yet say who publishes is held, and a timer looks at the graph again every RETRY_S: once
+    it does, the held messages are delivered in order, or dropped. The node's executor is never
+    held up. `judge()` is the verdict alone.
     """
 
-    def __init__(self, node: Node, topic: str, producer: str, policy: str | None = None,
-                 on_clean: Callable[[], None] | None = None, follows: StreamGuard | None = None) -> None:
+    def __init__(self, node: Node, topic: str, producer: str, deliver: Callable[[Any], None] | None = None,
+                 *, policy: str | None = None, on_clean: Callable[[], None] | None = None,
+                 on_error: Callable[[IntruderError], None] | None = None,
+                 follows: StreamGuard | None = None) -> None:
         self.node = node
         self.follows = follows
         """Another stream of the same producer that binds first: this one is bound only after it, and only
-        to a publisher of the same node; messages before that are dropped (they could not be used yet)."""
+        to a publisher of the same node; messages before that are held."""
         self.topic = node.resolve_topic_name(topic)
         self.producer = producer
         self.policy = intruder_policy(node) if policy is None else policy
+        self.deliver = deliver
         self.on_clean = on_clean
+        """Called once the stream is clean again after messages were dropped (to ask for them again)."""
+        self.on_error = on_error
         self.bound: Endpoint | None = None
         self.intruders: dict[str, Endpoint] = {}
         self.dropped = 0
+        self.held: deque[Any] = deque()
         self._subscription: Any = None
         self._checked_at = 0.0
         self._clean = False
-        self._unlisted_since: float | None = None
-        """When a message first came while the graph listed no publisher (None: not now)."""
+        self._wait: tuple[Any, float] | None = None
+        """(the graph's state, since when) while waiting for the graph to name or list publishers."""
+        self._retry_timer: Any = None
+        self._held_since = 0.0
 
     def attach(self, subscription: Any) -> Any:
         self._subscription = subscription
         return subscription
 
-    def admit(self) -> bool:
-        """Whether the message just taken may be used (see the class doc)."""
+    def receive(self, msg: Any) -> None:
+        """Use, hold or drop one message of the stream (see the class doc)."""
+        verdict = self._judge_or_fail()
+        if verdict == USE:
+            self._release()
+            self._deliver(msg)
+        elif verdict == HOLD:
+            self._hold(msg)
+        else:
+            self._drop_held()
+            if verdict == DROP:
+                self.dropped += 1
+
+    def judge(self) -> str:
+        """Return USE, HOLD or DROP for a message taken now; fail mode raises IntruderError."""
         count = self._subscription.get_publisher_count() if self._subscription is not None else 1
         now = time.monotonic()
         if count <= 1 and self._clean and now - self._checked_at < RECHECK_S:
-            return True
+            return USE
         self._checked_at = now
-        was_dropping = bool(self.intruders) or self._unlisted_since is not None
-        self._clean = self._check(count)
-        if self._clean and was_dropping:
-            if self.intruders:
-                self.node.get_logger().warning(f"{self.topic}: the intruder is gone; {self.dropped} "
-                                               "message(s) were dropped while it was there")
-            else:
-                self.node.get_logger().warning(f"{self.topic}: the ROS graph lists its producer now; "
-                                               f"{self.dropped} message(s) were dropped before")
+        verdict = self._check(count, now)
+        self._clean = verdict == USE
+        if self._clean and (self.intruders or self.dropped):
+            why = "the intruder is gone" if self.intruders else "the ROS graph lists its producer now"
+            self.node.get_logger().warning(f"{self.topic}: {why}; {self.dropped} message(s) were dropped "
+                                           "before")
             self.intruders.clear()
-            self._unlisted_since = None
             self.dropped = 0
             if self.on_clean is not None:
                 self.on_clean()
-        if not self._clean:
+        return verdict
+
+    def _judge_or_fail(self) -> str | None:
+        try:
+            return self.judge()
+        except IntruderError as exc:
+            self._drop_held()
             self.dropped += 1
-        return self._clean
+            if self.on_error is None:
+                raise
+            self.on_error(exc)
+            return None
+
+    def _deliver(self, msg: Any) -> None:
+        if self.deliver is not None:
+            self.deliver(msg)
+
+    def _hold(self, msg: Any) -> None:
+        if not self.held:
+            self._held_since = time.monotonic()
+        self.held.append(msg)
+        if len(self.held) > HOLD_LIMIT:
+            self.held.popleft()
+            self.dropped += 1
+        if self._retry_timer is None:
+            self._retry_timer = self.node.create_timer(RETRY_S, self._retry)
+        elif self._retry_timer.is_canceled():
+            self._retry_timer.reset()
+
+    def _retry(self) -> None:
+        if not self.held:
+            self._retry_timer.cancel()
+            return
+        verdict = self._judge_or_fail()
+        if verdict == USE:
+            self._release()
+        elif verdict != HOLD:
+            self._drop_held()
+
+    def _release(self) -> None:
+        held_s = time.monotonic() - self._held_since
+        if self.held and held_s > NAME_WAIT_S:
+            self.node.get_logger().info(f"{self.topic}: {len(self.held)} message(s) held for {held_s:.1f} s, "
+                                        "until the ROS graph listed their publisher, are used now")
+        while self.held:
+            self._deliver(self.held.popleft())
+        if self._retry_timer is not None:
+            self._retry_timer.cancel()
+
+    def _drop_held(self) -> None:
+        self.dropped += len(self.held)
+        self.held.clear()
+        if self._retry_timer is not None:
+            self._retry_timer.cancel()
 
     def _endpoints(self) -> list[Endpoint]:
         """Return the topic's publishers, naming an unnamed one after its process's bound producer.
@@ -155,38 +234,46 @@ class StreamGuard:
             endpoints.append(endpoint)
         return endpoints
 
-    def _settled(self, count: int) -> list[Endpoint]:
-        """Return the graph's publishers once it lists `count` of them, all named.
+    def _waiting(self, endpoints: list[Endpoint], count: int, now: float) -> bool:
+        """Whether to wait for the graph to list `count` publishers, all named (a judged one needs no name).
 
-        Or after NAME_WAIT_S while fewer are listed, all named, or none is (at once while the guard
-        already waits for the graph to list one); LIST_WAIT_S while one is unnamed. A publisher
-        already judged (the bound one, a known intruder) needs no name.
+        It is waited for at most NAME_WAIT_S while fewer are listed, all named; LIST_WAIT_S while
+        one is unnamed; UNLISTED_GRACE_S while none is and the stream is not bound yet. Each new
+        state of the graph starts its own wait.
         """
-        start = time.monotonic()
-        while True:
-            endpoints = self._endpoints()
-            named = bool(endpoints) and all(e.known or self._judged(e) for e in endpoints)
-            if len(endpoints) >= count and named:
-                return endpoints
-            if not endpoints and self._unlisted_since is not None:
-                return endpoints  # still waiting for the graph (UNLISTED_GRACE_S): looked at once a message
-            if time.monotonic() - start > (NAME_WAIT_S if named or not endpoints else LIST_WAIT_S):
-                return endpoints
-            time.sleep(0.05)
+        named = all(e.known or self._judged(e) for e in endpoints)
+        if endpoints and len(endpoints) >= count and named:
+            self._wait = None
+            return False
+        if not endpoints and self.bound is None:
+            limit = UNLISTED_GRACE_S
+        else:
+            limit = NAME_WAIT_S if named else LIST_WAIT_S
+        state = (count, tuple(e.gid for e in endpoints))
+        if self._wait is None or self._wait[0] != state:
+            self._wait = (state, now)
+        return now - self._wait[1] < limit
 
     def _judged(self, endpoint: Endpoint) -> bool:
         return endpoint.gid in self.intruders or (self.bound is not None and endpoint.gid == self.bound.gid)
 
-    def _check(self, count: int) -> bool:
+    def _check(self, count: int, now: float) -> str:
         endpoints = self._endpoints()
         only_bound = self.bound is not None and all(e.gid == self.bound.gid for e in endpoints)
         if only_bound and count <= len(endpoints):
-            return True  # the usual case, answered without waiting for the graph to name anyone
-        endpoints = self._settled(max(count, 1))
+            return USE  # the usual case, answered without waiting for the graph to name anyone
+        if self._waiting(endpoints, max(count, 1), now):
+            return DROP if self.intruders else HOLD
         if self.bound is None:
-            self.bound = self._choose(endpoints)
-            if self.bound is None:
-                return False
+            if not endpoints:
+                self._wait = None  # warn mode: said again after as long, not at every message
+                self._report(f"{self.topic}: messages came for {UNLISTED_GRACE_S:.0f} s from a publisher the "
+                             "ROS graph does not list")
+                return DROP
+            chosen = self._choose(endpoints)
+            if chosen is None:
+                return DROP if self.intruders else HOLD
+            self.bound = chosen
             self.node.get_logger().info(f"{self.topic}: bound to its producer, {self.bound}")
             _bound_producers.setdefault(self.node, {})[participant_of(self.bound.gid)] = self.bound
         others = [e for e in endpoints if e.gid != self.bound.gid]
@@ -194,18 +281,16 @@ class StreamGuard:
             others = [Endpoint(*_UNKNOWN, f"unknown; {count} publishers matched, the graph lists "
                                f"{len(endpoints)}")]
         if not others:
-            return True
+            return USE
         self._intruders(others)
-        return False
+        return DROP
 
     def _choose(self, endpoints: list[Endpoint]) -> Endpoint | None:
-        """Pick the producer among the topic's first publishers (None: none may be bound).
+        """Pick the producer among the topic's first publishers (None: none may be bound yet).
 
         The expected node in this namespace, if it publishes there; else the one publisher in this
         namespace (a stand-in: a robot's driver, a test's node), unless the expected node is up.
         """
-        if not endpoints:
-            return self._unlisted()
         own = self.node.get_namespace()
         local = [e for e in endpoints if e.namespace == own]
         expected = [e for e in local if e.node == self.producer]
@@ -231,19 +316,6 @@ class StreamGuard:
             self._intruders(others)
         return chosen
 
-    def _unlisted(self) -> None:
-        """Drop a message while the graph lists no publisher; after UNLISTED_GRACE_S it is an intruder."""
-        now = time.monotonic()
-        if self._unlisted_since is None:
-            self._unlisted_since = now
-            self.node.get_logger().warning(f"{self.topic}: a message came before the ROS graph listed any "
-                                           "publisher; dropping the stream's messages until it does")
-        elif now - self._unlisted_since > UNLISTED_GRACE_S:
-            self._report(f"{self.topic}: messages came for {UNLISTED_GRACE_S:.0f} s from a publisher the ROS "
-                         "graph does not list")
-            self._unlisted_since = now  # warn mode: said again after as long, not at every message
-        return None
-
     def _nodes(self) -> list[tuple[str, str]]:
         return self.node.get_node_names_and_namespaces()
 
@@ -263,23 +335,6 @@ class StreamGuard:
         self.node.get_logger().warning(f"{text}; dropping the stream's messages while it is there")
 
 
-def guarded_callback(guard: StreamGuard, callback: Callable[..., None],
-                     on_error: Callable[[IntruderError], None] | None = None) -> Callable[..., None]:
-    """`callback(msg)` for the messages `guard` admits; IntruderError goes to `on_error` if given."""
-    def receive(msg: Any) -> None:
-        try:
-            admitted = guard.admit()
-        except IntruderError as exc:
-            if on_error is None:
-                raise
-            on_error(exc)
-            return
-        if admitted:
-            callback(msg)
-
-    return receive
-
-
 def guarded_subscription(node: Node, msg_type: Any, topic: str, callback: Callable[..., None], qos: Any,
                          producer: str, *, on_error: Callable[[IntruderError], None] | None = None,
                          on_clean: Callable[[], None] | None = None, policy: str | None = None,
@@ -289,9 +344,9 @@ def guarded_subscription(node: Node, msg_type: Any, topic: str, callback: Callab
     Without `on_error`, an intruder (fail mode) raises IntruderError out of the executor's
     spin: the node fails with its one-line error.
     """
-    guard = StreamGuard(node, topic, producer, policy=policy, on_clean=on_clean, follows=follows)
-    subscription = node.create_subscription(msg_type, topic, guarded_callback(guard, callback, on_error), qos,
-                                            **kwargs)
+    guard = StreamGuard(node, topic, producer, callback, policy=policy, on_clean=on_clean, on_error=on_error,
+                        follows=follows)
+    subscription = node.create_subscription(msg_type, topic, guard.receive, qos, **kwargs)
     guard.attach(subscription)
     return subscription, guard
 
