@@ -102,6 +102,8 @@ def test_a_killed_ray_worker_is_retried_and_every_run_finishes_once(tmp_path, ro
                 workers = [w for w in _processes_naming("dcur_ros.launch.worker") if "cohorts" in w[2]
                            and str(out) in w[2]]
                 if workers:
+                    # Run at the sweep's niceness, not Ray's 15 for its workers (starved under load).
+                    assert os.getpriority(os.PRIO_PROCESS, workers[0][0]) == os.nice(0)
                     killed = workers[0][1]  # the Ray worker that runs the task
                     parent = Path(f"/proc/{killed}/cmdline").read_bytes().decode(errors="replace")
                     assert parent.startswith("ray::"), parent

@@ -21,7 +21,9 @@ session of its own and waits for it:
 - each run over ROS keeps its own namespace, so runs on one host never meet.
 
 `ray.init` is called here only when no Ray is running in this process; without an
-address it starts a local instance on the loopback interface with the dashboard off.
+address it starts a local instance on the loopback interface with the dashboard off, whose
+workers run at the sweep's own niceness (Ray's default is 15). A cluster given by address
+keeps the niceness it was started with (`RAY_worker_niceness`).
 """
 
 from __future__ import annotations
@@ -78,7 +80,11 @@ class RayEngine(Engine):
             if address:
                 init["address"] = address
             else:
-                init.update(num_cpus=num_cpus or os.cpu_count() or 1, _node_ip_address="127.0.0.1")
+                # Ray runs its workers at niceness 15, under the driver: the runs are the work here,
+                # and at 15 anything else on the machine starved them (9 times slower beside 3 busy
+                # processes on 2 cores). They run at the sweep's own niceness, as the local engine's.
+                init.update(num_cpus=num_cpus or os.cpu_count() or 1, _node_ip_address="127.0.0.1",
+                            _system_config={"worker_niceness": os.nice(0)})
             try:
                 ray.init(**init)
             except Exception as exc:  # ray raises ConnectionError, RuntimeError, ValueError, ...
