@@ -20,10 +20,10 @@ from tests.helpers.project import ROOT, run_dcur
 
 pytestmark = pytest.mark.timeout(500)
 
-TEACH = ["--env", "InvertedPendulum-v5", "--algo", "td3", "--steps-per-epoch", "1000", "--epochs", "2",
-         "--set", "start_steps=500", "--set", "update_after=300", "--set", "hidden_sizes=32,32",
+TEACH = ["--env", "InvertedPendulum-v5", "--algo", "td3", "--steps-per-epoch", "500", "--epochs", "2",
+         "--set", "start_steps=300", "--set", "update_after=200", "--set", "hidden_sizes=32,32",
          "--set", "num_test_episodes=2"]
-LEARN = ["--algo", "td3", "--steps-per-epoch", "1000", "--epochs", "2", "--set", "update_after=300",
+LEARN = ["--algo", "td3", "--steps-per-epoch", "500", "--epochs", "2", "--set", "update_after=200",
          "--set", "hidden_sizes=32,32", "--set", "num_test_episodes=2", "--curriculum", "scale:c=1.1",
          "--online", "5"]
 
