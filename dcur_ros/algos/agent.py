@@ -188,6 +188,35 @@ class MemberAgent:
         """One gradient step of every member on its rows of `batch` ((M, B, ...) tensors)."""
         raise NotImplementedError
 
+    def fit_critics(self, critic: torch.nn.Module, optimizer: torch.optim.Optimizer, obs: torch.Tensor,
+                    act: torch.Tensor, backup: torch.Tensor) -> None:
+        """Step the twin critics once toward the Bellman backup y (M, B), every member at once.
+
+        Member m's loss is the sum over its two critics of the mean squared Bellman error,
+
+            L_m = sum_{i=1,2} mean_b (Q_i(s_b, a_b) - y_b)^2,
+
+        SpinningUp's `loss_q = loss_q1 + loss_q2`. The members' losses are summed for one
+        backward pass: their parameters are disjoint, so each member gets its own gradient.
+        """
+        q = critic(obs, act)  # (M, 2, B): each member's Q1 and Q2
+        loss_q = (q - backup[:, None, :]).square().mean(dim=2).sum(dim=1)
+        optimizer.zero_grad(set_to_none=True)
+        loss_q.sum().backward()
+        optimizer.step()
+        self.stats.add_q(loss_q, q)
+
+    def step_actors(self, optimizer: torch.optim.Optimizer, loss_pi: torch.Tensor) -> None:
+        """Step every member's actor once on its loss (M,); the gradient goes to the actors only.
+
+        `inputs=self.actor_params` keeps the critics' parameters, which the loss also goes
+        through, free of gradients that their next step would otherwise have to clear.
+        """
+        optimizer.zero_grad(set_to_none=True)
+        loss_pi.sum().backward(inputs=self.actor_params)
+        optimizer.step()
+        self.stats.add_pi(loss_pi)
+
     def _streams(self) -> dict[str, list[torch.Generator]]:
         """The members' torch generators, by role."""
         return {"generators": self.generators}

@@ -180,22 +180,13 @@ class BCQ(MemberAgent):
             q_targ = q_targ.reshape(members, n, cfg.n_sampled_actions).amax(dim=2)
             backup = rew + (1 - done) * cfg.gamma * q_targ
 
-        q = self.critic(obs, act)
-        loss_q = (q - backup[:, None, :]).square().mean(dim=2).sum(dim=1)
-        self.critic_optimizer.zero_grad(set_to_none=True)
-        loss_q.sum().backward()
-        self.critic_optimizer.step()
+        self.fit_critics(self.critic, self.critic_optimizer, obs, act, backup)
 
         with torch.no_grad():
             sampled = self.vae.decode(obs, self.latents(n))
-        loss_pi = -self.critic.q1(obs, self.actor(obs, sampled)).mean(dim=1)
-        self.actor_optimizer.zero_grad(set_to_none=True)
-        loss_pi.sum().backward(inputs=self.actor_params)
-        self.actor_optimizer.step()
+        self.step_actors(self.actor_optimizer, -self.critic.q1(obs, self.actor(obs, sampled)).mean(dim=1))
 
         self.polyak.update(1.0 - cfg.tau)
-        self.stats.add_q(loss_q, q)
-        self.stats.add_pi(loss_pi)
 
     def _streams(self) -> dict[str, list[torch.Generator]]:
         return {"generators": self.generators, "act_generators": self.act_generators}

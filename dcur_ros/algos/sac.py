@@ -120,18 +120,11 @@ class SAC(MemberAgent):
             q_pi_targ = self.critic_targ(obs2, a2).amin(dim=1)
             backup = rew + cfg.gamma * (1 - done) * (q_pi_targ - alpha * logp_a2)
 
-        q = self.critic(obs, act)  # (M, 2, B)
-        loss_q = (q - backup[:, None, :]).square().mean(dim=2).sum(dim=1)
-        self.q_optimizer.zero_grad(set_to_none=True)
-        loss_q.sum().backward()
-        self.q_optimizer.step()
+        self.fit_critics(self.critic, self.q_optimizer, obs, act, backup)
 
         pi, logp_pi = self.actor(obs, self.randn(noise_shape))
         q_pi = self.critic(obs, pi).amin(dim=1)
-        loss_pi = (alpha * logp_pi - q_pi).mean(dim=1)
-        self.pi_optimizer.zero_grad(set_to_none=True)
-        loss_pi.sum().backward(inputs=self.actor_params)
-        self.pi_optimizer.step()
+        self.step_actors(self.pi_optimizer, (alpha * logp_pi - q_pi).mean(dim=1))
 
         if self.alpha_optimizer is not None:
             logp = logp_pi.detach()
@@ -143,8 +136,6 @@ class SAC(MemberAgent):
             self.alpha = torch.stack([la.detach() for la in self.log_alphas]).exp()[:, None]
 
         self.polyak.update(cfg.polyak)
-        self.stats.add_q(loss_q, q)
-        self.stats.add_pi(loss_pi)
 
     def _extra_state(self) -> dict[str, Any]:
         if self.alpha_optimizer is None:

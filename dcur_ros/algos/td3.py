@@ -96,17 +96,8 @@ class TD3(MemberAgent):
             q_pi_targ = self.critic_targ(obs2, a2).amin(dim=1)
             backup = rew + cfg.gamma * (1 - done) * q_pi_targ
 
-        q = self.critic(obs, act)  # (M, 2, B): each member's Q1 and Q2
-        loss_q = (q - backup[:, None, :]).square().mean(dim=2).sum(dim=1)
-        self.q_optimizer.zero_grad(set_to_none=True)
-        loss_q.sum().backward()
-        self.q_optimizer.step()
-        self.stats.add_q(loss_q, q)
+        self.fit_critics(self.critic, self.q_optimizer, obs, act, backup)
 
         if step % cfg.policy_delay == 0:
-            loss_pi = -self.critic.q1(obs, self.actor(obs)).mean(dim=1)
-            self.pi_optimizer.zero_grad(set_to_none=True)
-            loss_pi.sum().backward(inputs=self.actor_params)
-            self.pi_optimizer.step()
+            self.step_actors(self.pi_optimizer, -self.critic.q1(obs, self.actor(obs)).mean(dim=1))
             self.polyak.update(cfg.polyak)
-            self.stats.add_pi(loss_pi)
