@@ -54,8 +54,8 @@ def test_ros_cohort_equals_in_process(teacher_dir, tmp_path, ros_env):
         assert config["producer"] == "ros" and config["cohort"]["members"] == 4
         local_config = read_config(tmp_path / "local" / name)
         differ = {key for key in {*config, *local_config} if config.get(key) != local_config.get(key)}
-        # How it ran and where; and overwrite: the launcher checks the directories, its nodes write over them.
-        assert differ == {"producer", "ros", "namespace", "out", "cohort", "overwrite"}, differ
+        # How it ran and where.
+        assert differ == {"producer", "ros", "namespace", "out", "cohort"}, differ
     # Each member sampled its own window: C_add with p drops old indices, C_scale does not.
     assert read_progress(tmp_path / "ros" / MEMBERS[1])[-1]["window_low"] > 0
     assert read_progress(tmp_path / "ros" / MEMBERS[0])[-1]["window_low"] == 0

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from dcur_ros.bag.reader import load_transitions, read_evaluations
-from dcur_ros.results.runlog import read_progress
+from dcur_ros.results.runlog import read_config, read_progress
 from tests.helpers.csvtools import without_wall_time
 from tests.helpers.proctools import child_running, children_of, wait_gone
 from tests.helpers.project import ROOT, run_dcur
@@ -52,6 +52,9 @@ def test_ros_teacher_equals_in_process(tmp_path, ros_env, algo, stepping):
     ros_evals, local_evals = read_evaluations(ros_out / "bag"), read_evaluations(local_out / "bag")
     assert [e.episode_returns for e in ros_evals] == [e.episode_returns for e in local_evals]
     assert len(ros_evals) == 2
+    config, local_config = read_config(ros_out), read_config(local_out)
+    differ = {key for key in {*config, *local_config} if config.get(key) != local_config.get(key)}
+    assert differ == {"producer", "ros", "namespace", "out", "bag"}, differ  # how it ran and where
 
 
 def _start_teach(out, env) -> subprocess.Popen:

@@ -200,6 +200,10 @@ EVALUATION = run_field(
     "concurrent (on a thread beside the next epoch's training; same results) or auto (concurrent when "
     "this process may use 2 cores)")
 """The teacher's and the student's `evaluation` parameter (`dcur_ros.evaluation.scheduler`)."""
+PREPARED = NodeParameter(
+    "prepared", BOOL, False, "the launcher has prepared the run directory: write the run files into it "
+    "(overwrite then only records what was asked)")
+"""The teacher's and the student's `prepared` parameter, set by `dcur teach` and `dcur learn`."""
 EVALUATOR = NodeParameter(
     "evaluator", STRING, "local", "where the test episodes run: local (a copy of the simulator's test "
     "environment in this process, built from sim/describe) or simulator (sim/eval/* round trips, e.g. for a "
@@ -212,6 +216,7 @@ TEACHER = NodeKind("teacher", "the TD3/SAC online loop, stepping the simulator; 
     run_field(TeachRun, "out", "run directory for config.json, progress.csv, test_returns.csv and "
                   "policy.pt (required)"),
     run_field(TeachRun, "overwrite", "replace the run files in an existing run directory"),
+    PREPARED,
     NodeParameter("wait_for_logger", BOOL, False, "start once a logger subscribes to the transitions and "
                   "finish once it has recorded all of them; never step more than logger_window ahead of it"),
     NodeParameter("logger_window", INTEGER, 1024, "transitions (or episodes) the teacher may be ahead of "
@@ -261,6 +266,7 @@ STUDENT = NodeKind("student", "the student loop, fed by the player; X% online st
     run_field(LearnRun, "out", "run directory for config.json, progress.csv, test_returns.csv and "
               "policy.pt (required)"),
     run_field(LearnRun, "overwrite", "replace the run files in an existing run directory"),
+    PREPARED,
     run_field(LearnRun, "bag", "the bag the player plays, recorded in config.json "
                   "(empty: the one the player announces)"),
     run_field(LearnRun, "tensorboard", "also write the progress.csv columns as TensorBoard scalars to "

@@ -133,7 +133,7 @@ def teach_nodes(run: TeachRun, restore: Path | None = None) -> list[NodeSpec]:
                    "append": restore is not None, "compression": run.compression,
                    "max_bag_size": run.max_bag_size},
         # The launcher has prepared the run directory, so the teacher writes its files into it.
-        "teacher": {"algo": run.algo, **run_parameters(TEACHER, run), "overwrite": True,
+        "teacher": {"algo": run.algo, **run_parameters(TEACHER, run), "prepared": True,
                     "resume": restore is not None, "wait_for_logger": True, "segments": not run.step_by_step,
                     **hyperparameter_values(run.config)},
     }
@@ -238,7 +238,7 @@ def learn_nodes(run: LearnRun | LearnCohort, env_id: str,
         "player": {"bag": str(first.bag.resolve()), "curriculum": curricula,
                    "start_step": train.update_after, "refresh_every": train.update_every},
         **({"simulator": simulators[0]} if cohort.single else {}),
-        "student": {**student, "overwrite": True, "resume": restore is not None,
+        "student": {**student, "prepared": True, "resume": restore is not None,
                     **hyperparameter_values(first.config)},
     }
     params_file = write_parameters_file(cohort.out / PARAMETERS_FILE, params)

@@ -151,7 +151,7 @@ def _learn(stop: StopFlag) -> int:
         data = GatedCohortData(feed, cohort.curricula, train.update_after, train.update_every)
         execute_learn(cohort, data, online_envs, test_envs, resume=loaded,
                       on_epoch=lambda m, record, _evaluation: log_epoch(m, record),
-                      overwrite=bool(node.values["overwrite"]))
+                      overwrite=bool(node.values["overwrite"] or node.values["prepared"]))
         node.get_logger().info(feed.waited())
         return 0
     finally:

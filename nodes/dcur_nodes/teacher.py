@@ -132,7 +132,8 @@ def _teach(stop: StopFlag) -> int:
 
         stop.defer()
         execute_teach(run, env, test_env, sink=EvaluationPublisher(node), on_epoch=on_epoch, resume=loaded,
-                      before_checkpoint=before_checkpoint)
+                      before_checkpoint=before_checkpoint,
+                      overwrite=run.overwrite or bool(node.values["prepared"]))
         if window is not None:
             train = run.config.train
             window.wait_until(train.epochs * train.steps_per_epoch, window.sent["episodes"], train.epochs,
