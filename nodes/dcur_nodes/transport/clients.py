@@ -52,7 +52,8 @@ RESYNC_LOSS_WAIT_S = 3.0
 RESYNC_SETTLE_S = 1.0
 """After the first answer again, a little longer for the server to match the other response readers."""
 RESYNC_PROBE_S = 2.0
-"""After a long stall, how long one `describe` waits for its answer before it is asked again."""
+"""At start and after a long stall, how long one `describe` waits for its answer before it is asked
+again."""
 
 
 class SimulatorClient:
@@ -85,7 +86,7 @@ class SimulatorClient:
                 raise NodeDied(f"{self.name}: service {client.srv_name} not found in {SERVICE_WAIT_S:.0f} s")
         for client in (self._describe, self._reset, self._step):
             require_one_server(node, client.srv_name, self.name)
-        self.spec = self.describe_spec()
+        self.spec = env_spec_from_message(self._answered_again())
 
     def _resync(self, client) -> None:
         """After a long stall of this process, wait until `client`'s service was lost and found again."""
@@ -109,22 +110,27 @@ class SimulatorClient:
         self._answered_again()
         time.sleep(RESYNC_SETTLE_S)
 
-    def _answered_again(self) -> None:
-        """Ask `describe` (which changes nothing) until it is answered, before a call that changes state.
+    def _answered_again(self) -> DescribeEnv.Response:
+        """Ask `describe` (which changes nothing) until it is answered; return the answer.
 
-        The client sees the service again before the server has matched this client's response
-        readers: a response sent meanwhile is lost (rmw_fastrtps waits 100 ms for the reader, then
-        drops it), and a lost answer to `step` cannot be asked for again without stepping twice.
+        The first call of a client, and its first after a long stall, can reach the server before
+        the server has matched this client's response readers: rmw_fastrtps waits 100 ms for the
+        reader, then drops the response. Asked before a call that changes state, as a lost answer
+        to `step` cannot be asked for again without stepping twice.
         """
         deadline = time.monotonic() + SERVICE_WAIT_S
         while True:
             future = self._describe.call_async(DescribeEnv.Request())
             try:
                 self._waiter.wait(self._describe, future, self.stop, RESYNC_PROBE_S, self.name)
-                return
             except NodeDied:
                 if time.monotonic() > deadline:
                     raise
+                continue
+            self._last_call = time.monotonic()
+            if future.result() is None:
+                raise NodeDied(f"{self.name}: {self._describe.srv_name} failed: {future.exception()}")
+            return future.result()
 
     def _call(self, client, request):
         self._resync(client)
