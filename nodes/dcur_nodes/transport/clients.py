@@ -40,7 +40,7 @@ from dcur_ros.acting import (
 )
 from dcur_ros.errors import DcurError, InvalidAction, NodeDied
 from dcur_ros.messages import batch_from_message, env_spec_from_message
-from dcur_ros.transitions import EnvSpec, Transition
+from dcur_ros.transitions import Transition
 
 SERVICE_WAIT_S = 60.0
 ACT_GRACE_S = 3.0
@@ -152,9 +152,6 @@ class SimulatorClient:
 
     def describe(self) -> DescribeEnv.Response:
         return self._call(self._describe, DescribeEnv.Request())
-
-    def describe_spec(self) -> EnvSpec:
-        return env_spec_from_message(self.describe())
 
     def reset(self) -> np.ndarray:
         answer = self._call(self._reset, ResetEnv.Request(seed=-1))
