@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import os
 import shutil
@@ -320,6 +321,29 @@ def test_verify_reports_inconsistent_episodes(tmp_path: Path) -> None:
     assert not report.ok
     assert any("episode_return" in p for p in report.problems), report.problems
     assert report.counts[TRANSITIONS_TOPIC] == 30
+
+
+def test_verify_audits_the_teacher_data_a_student_learns_from(tmp_path: Path) -> None:
+    transitions, _ = make_history(30)
+    good = tmp_path / "good"
+    with BagWriter(good, {**PROVENANCE, "dcur.max_episode_steps": 10}) as writer:
+        for t in transitions:
+            writer.write_transition(t)
+    assert verify_bag(good).ok, verify_bag(good).problems
+
+    moved = transitions[3].next_observation + 1.0
+    transitions[3] = dataclasses.replace(transitions[3], next_observation=moved)
+    transitions[5] = dataclasses.replace(transitions[5], action=np.array([1.5, 0.0, 0.0]))
+    transitions[14] = dataclasses.replace(transitions[14], truncated=True)
+    transitions[29] = dataclasses.replace(transitions[29], terminated=False, truncated=False)
+    with BagWriter(tmp_path / "bad", {**PROVENANCE, "dcur.max_episode_steps": 10}) as writer:
+        for t in transitions:
+            writer.write_transition(t)
+    problems = verify_bag(tmp_path / "bad").problems
+    assert any("observation[i+1]" in p and "(first: 3)" in p for p in problems), problems
+    assert any("1 actions outside the action bounds (first at: 5)" in p for p in problems), problems
+    assert any("truncated before the time limit" in p and "first at: 14" in p for p in problems), problems
+    assert any("without ending their episode (first at: 29)" in p for p in problems), problems
 
 
 WRITER_SCRIPT = textwrap.dedent(

@@ -3,6 +3,7 @@ on a results page's committed per-run files gives the tables that page publishes
 
 from __future__ import annotations
 
+import json
 import subprocess
 from pathlib import Path
 
@@ -40,6 +41,9 @@ def test_publishing_copies_the_small_files_of_every_run_or_of_those_under_a_fold
         for name in (*small, "policy.pt", "checkpoint/config.json", "bag/metadata.yaml"):
             (sweep / run / name).parent.mkdir(parents=True, exist_ok=True)
             (sweep / run / name).write_text(run)
+        config = {"bag": str(sweep / "teachers/t/bag"), "out": str(sweep / run),
+                  "cohort": {"out": str(sweep)}, "note": f"{sweep}x stays"}
+        (sweep / run / "config.json").write_text(json.dumps(config))
 
     def publish(dest: Path, *under: str) -> subprocess.CompletedProcess:
         return subprocess.run(["bash", str(script), str(sweep), str(dest), *under], capture_output=True,
@@ -50,6 +54,9 @@ def test_publishing_copies_the_small_files_of_every_run_or_of_those_under_a_fold
                     if p.is_file())
     assert copied == sorted(f"{run}/{name}" for run in ("students/a/s1", "students/b/s2", "teachers/t")
                             for name in small)
+    published = json.loads((tmp_path / "all" / "students/a/s1/config.json").read_text())
+    assert published == {"bag": "teachers/t/bag", "out": "students/a/s1", "cohort": {"out": "."},
+                         "note": f"{sweep}x stays"}, "paths under the sweep are published relative to it"
     assert publish(tmp_path / "some", "students/b").returncode == 0
     assert sorted(p.name for p in (tmp_path / "some" / "students" / "b" / "s2").iterdir()) == sorted(small)
     assert not (tmp_path / "some" / "teachers").exists()

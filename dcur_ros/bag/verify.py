@@ -103,6 +103,9 @@ def verify_bag(path: Path | str) -> VerifyReport:
     _decode_all(report, raw.get(EVALUATIONS_TOPIC), decode_evaluation)
     if arrays is not None:
         _check_episodes(report, episodes, arrays)
+        _check_chain(report, arrays)
+        _check_action_bounds(report, arrays, provenance)
+        _check_time_limits(report, arrays, provenance)
     return report
 
 
@@ -197,3 +200,48 @@ def _check_episodes(report: VerifyReport, episodes: list[EpisodeResult], arrays:
         total = float(np.sum(arrays.rewards[span]))
         if not math.isclose(total, ep.episode_return, rel_tol=1e-6, abs_tol=1e-6):
             report.add(f"{name}: episode_return {ep.episode_return} != sum of rewards {total}")
+
+
+def _first_rows(mask: np.ndarray, limit: int = 3) -> str:
+    rows = np.flatnonzero(mask)
+    shown = ", ".join(str(int(i)) for i in rows[:limit])
+    return shown + (f" and {len(rows) - limit} more" if len(rows) > limit else "")
+
+
+def _check_chain(report: VerifyReport, arrays: TransitionArrays) -> None:
+    """Within an episode, each transition starts where the one before it ended: obs2[i] == obs[i+1]."""
+    same_episode = arrays.episode[1:] == arrays.episode[:-1]
+    broken = same_episode & np.any(arrays.next_observations[:-1] != arrays.observations[1:], axis=1)
+    if broken.any():
+        report.add(f"next_observation[i] != observation[i+1] inside an episode at {int(broken.sum())} "
+                   f"indices i (first: {_first_rows(broken)})")
+
+
+def _check_action_bounds(
+    report: VerifyReport, arrays: TransitionArrays, provenance: dict[str, object]
+) -> None:
+    low, high = provenance.get("dcur.action_low"), provenance.get("dcur.action_high")
+    if not isinstance(low, tuple) or not isinstance(high, tuple) or len(low) != arrays.action_dim:
+        return
+    outside = np.any((arrays.actions < np.asarray(low)) | (arrays.actions > np.asarray(high)), axis=1)
+    if outside.any():
+        report.add(f"{int(outside.sum())} actions outside the action bounds "
+                   f"(first at: {_first_rows(outside)})")
+
+
+def _check_time_limits(
+    report: VerifyReport, arrays: TransitionArrays, provenance: dict[str, object]
+) -> None:
+    """A time limit truncates an episode and is never a termination (the critic bootstraps through it)."""
+    max_steps = provenance.get("dcur.max_episode_steps")
+    if not isinstance(max_steps, int) or max_steps <= 0:
+        return
+    at_limit = arrays.step == max_steps - 1
+    early = arrays.truncated & ~at_limit
+    if early.any():
+        report.add(f"{int(early.sum())} transitions truncated before the time limit of {max_steps} steps "
+                   f"(first at: {_first_rows(early)})")
+    unmarked = at_limit & ~arrays.truncated & ~arrays.terminated
+    if unmarked.any():
+        report.add(f"{int(unmarked.sum())} transitions reach the time limit of {max_steps} steps "
+                   f"without ending their episode (first at: {_first_rows(unmarked)})")
