@@ -50,6 +50,8 @@ class Simulator:
     its random stream, as SpinningUp does. Every `step` returns a `Transition`
     whose index increases by one, across episodes, without gaps. A wrong action
     raises `InvalidAction` and leaves the environment untouched.
+
+    `over` wraps an environment made elsewhere (a robot on ROS topics, say) in the same way.
     """
 
     def __init__(
@@ -58,9 +60,11 @@ class Simulator:
         seed: int,
         max_episode_steps: int | None = None,
         clip_actions: bool = False,
+        env: gym.Env | None = None,
+        spec: EnvSpec | None = None,
     ) -> None:
-        self.env = make_env(env_id, max_episode_steps)
-        self.spec = env_spec_of(self.env, env_id)
+        self.env = make_env(env_id, max_episode_steps) if env is None else env
+        self.spec = env_spec_of(self.env, env_id) if spec is None else spec
         self.seed = seed
         self.clip_actions = clip_actions
         self._low = np.asarray(self.spec.action_low, dtype=np.float64)
@@ -73,6 +77,11 @@ class Simulator:
         self.episode_step = 0
         self.episode_return = 0.0
         self.episode_first_index = 0
+
+    @classmethod
+    def over(cls, env: gym.Env, spec: EnvSpec, seed: int, clip_actions: bool = False) -> Simulator:
+        """A Simulator of `env`, whose spaces and time limit `spec` gives (`env` enforces the limit)."""
+        return cls(spec.env_id, seed, clip_actions=clip_actions, env=env, spec=spec)
 
     def reset(self, seed: int | None = None) -> np.ndarray:
         if seed is None and not self._seeded:

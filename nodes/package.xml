@@ -15,6 +15,8 @@
   <!-- Not declared here because it has no rosdep key: dcur_ros (pip install from the repo root). -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>dcur_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 
