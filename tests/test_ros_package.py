@@ -78,7 +78,8 @@ def test_package_xml_is_a_valid_ament_python_package(package):
     assert package.name == "dcur_nodes"
     assert package.package_format == 3
     assert package.get_build_type() == "ament_python"
-    assert {d.name for d in package.exec_depends} == {"rclpy", "std_msgs", "dcur_interfaces", "python3-numpy"}
+    assert {d.name for d in package.exec_depends} == {"rclpy", "std_msgs", "std_srvs", "sensor_msgs",
+                                                      "dcur_interfaces", "python3-numpy"}
     assert {d.name for d in package.test_depends} == {"ament_flake8", "ament_pep257", "python3-pytest"}
     # dcur_ros has no rosdep key; the package says it is installed with pip instead.
     assert "pip" in package.description and "dcur_ros" in package.description
@@ -125,7 +126,7 @@ def test_setup_py_is_ament_python_style(setup_kwargs):
 
 def test_layout_is_that_of_ros2_examples():
     """Nodes in nodes/dcur_nodes/, transport helpers in their own subpackage, linters in nodes/test/."""
-    assert {p.stem for p in PACKAGE_DIR.glob("*.py")} == NODES | {"__init__", "common"}
+    assert {p.stem for p in PACKAGE_DIR.glob("*.py")} == NODES | {"__init__", "common", "robot_env"}
     assert {p.stem for p in (PACKAGE_DIR / "transport").glob("*.py")} == TRANSPORT | {"__init__"}
     assert {p.name for p in NODES_DIR.glob("*.py")} == {"setup.py"}
     assert {p.name for p in (NODES_DIR / "test").glob("test_*.py")} == {"test_flake8.py", "test_pep257.py"}
