@@ -198,6 +198,25 @@ _KEY_TYPES: dict[str, tuple[str, Callable[[object], Any]]] = {
 }
 
 
+def full_name(namespace: str, name: str) -> str:
+    """`name` resolved in `namespace` (an absolute name stays as it is)."""
+    return name if name.startswith("/") else f"{namespace.rstrip('/')}/{name}"
+
+
+def joint_observation(names: list[str], positions: list[float], velocities: list[float],
+                      joints: tuple[str, ...]) -> np.ndarray | None:
+    """The observation a JointState gives: positions, then velocities, of `joints` in that order.
+
+    None when the message lacks one of the joints or its velocity (a JointState of other joints).
+    """
+    index = {name: i for i, name in enumerate(names)}
+    try:
+        rows = [index[name] for name in joints]
+        return np.asarray([positions[i] for i in rows] + [velocities[i] for i in rows], dtype=np.float64)
+    except (KeyError, IndexError):
+        return None
+
+
 def load_robot_spec(path: Path | str) -> RobotSpec:
     """Read and check a robot spec (TOML); every problem is one RobotSpecError line."""
     path = Path(path)

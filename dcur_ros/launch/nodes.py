@@ -308,6 +308,10 @@ POLICY = NodeKind("policy", "runs an exported policy (ONNX or TorchScript) or a 
                   "best_effort (as many sensor drivers publish)"),
     NodeParameter("depth", INTEGER, 10, "QoS history depth (keep last) of both topics"),
     NodeParameter("threads", INTEGER, 1, "intra-op threads of onnxruntime or torch"),
+    NodeParameter("robot", STRING, "", "a robot spec (TOML, dcur_ros.robot) whose topics the policy runs on: "
+                  "its observation (sensor_msgs/JointState or std_msgs/Float64MultiArray) and action topics "
+                  "in its namespace, and its action bounds; it replaces observation_topic, action_topic and "
+                  "message_type"),
 ))
 NODES: dict[str, NodeKind] = {kind.name: kind
                               for kind in (SIMULATOR, LOGGER, TEACHER, PLAYER, STUDENT, POLICY)}

@@ -31,7 +31,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64, Float64MultiArray
 from std_srvs.srv import Empty, Trigger
 
-from dcur_ros.robot import RobotSpec, RobotSpecError, RobotTimeout, call_reward
+from dcur_ros.robot import RobotSpec, RobotSpecError, RobotTimeout, call_reward, joint_observation
 
 STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
@@ -110,15 +110,10 @@ class RobotEnv(gymnasium.Env):
         self._observations.add((None, np.asarray(msg.data, dtype=np.float64)))
 
     def _on_joint_state(self, msg: JointState) -> None:
-        index = {name: i for i, name in enumerate(msg.name)}
-        try:
-            rows = [index[name] for name in self.robot.joints]
-            positions = [msg.position[i] for i in rows]
-            velocities = [msg.velocity[i] for i in rows]
-        except (KeyError, IndexError):
-            return  # a JointState of other joints (or without velocities) is not this robot's
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        self._observations.add((stamp, np.asarray(positions + velocities, dtype=np.float64)))
+        observation = joint_observation(msg.name, msg.position, msg.velocity, self.robot.joints)
+        if observation is not None:
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            self._observations.add((stamp, observation))
 
     def _wait(self, ready: Callable[[], bool], what: str) -> None:
         deadline = time.monotonic() + self.robot.timeout
