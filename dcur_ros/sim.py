@@ -7,6 +7,7 @@ directly. Both therefore produce the same transitions for the same seed.
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -19,11 +20,11 @@ EVAL_SEED_OFFSET = 10_000
 separate `test_env`; evaluation then never disturbs the training episodes."""
 
 
-def make_env(env_id: str, max_episode_steps: int | None = None) -> gym.Env:
-    """`gymnasium.make` with a one-line error for an unknown id."""
+def make_env(env_id: str, max_episode_steps: int | None = None, **options: Any) -> gym.Env:
+    """`gymnasium.make` with a one-line error for an unknown id; `options` are the env's own (render_mode)."""
     try:
         kwargs = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
-        return gym.make(env_id, **kwargs)
+        return gym.make(env_id, **kwargs, **options)
     except gym.error.Error as exc:
         raise DcurError(f"cannot make environment {env_id!r}: {exc}") from None
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Sets up what is missing for dcur-ros, and nothing more on a second run:
 #   1. a virtual environment in .venv (Python 3.11)
-#   2. the pinned wheels (ROS 2 Jazzy from PyPI, torch CPU, gymnasium, rosbags, onnxruntime, ...)
+#   2. the pinned wheels (ROS 2 Jazzy from PyPI, torch CPU, gymnasium, rosbags, onnxruntime, imageio, ...)
 #   3. the interface package msg_defs/dcur_interfaces, built into the venv prefix.
 # Steps 2 and 3 are cached by a hash of their inputs, so a re-run skips them.
 set -euo pipefail
@@ -23,9 +23,9 @@ PY="$VENV/bin/python"
 deps_hash="$(hash_of "$ROOT/pyproject.toml")"
 deps_stamp="$VENV/.dcur-deps-$deps_hash"
 if [[ ! -f "$deps_stamp" ]]; then
-  log "installing wheels (ROS 2 Jazzy, torch CPU, gymnasium, rosbags, mcap, onnxruntime)"
+  log "installing wheels (ROS 2 Jazzy, torch CPU, gymnasium, rosbags, mcap, onnxruntime, imageio)"
   "$PY" -m pip install --quiet --disable-pip-version-check --upgrade pip
-  "$PY" -m pip install --quiet --disable-pip-version-check -e "$ROOT[interfaces,dev,ray,deploy]"
+  "$PY" -m pip install --quiet --disable-pip-version-check -e "$ROOT[interfaces,dev,ray,deploy,video]"
   rm -f "$VENV"/.dcur-deps-*
   touch "$deps_stamp"
 else

@@ -83,7 +83,7 @@ def test_no_import_cycles_between_library_modules():
 
 
 def test_the_library_is_grouped_by_layer():
-    for package in ("cli", "launch", "results", "appendix", "algos", "bag", "deploy"):
+    for package in ("cli", "launch", "results", "appendix", "algos", "bag", "deploy", "render"):
         assert (LIBRARY / package / "__init__.py").exists(), package
     top_level = {path.stem for path in LIBRARY.glob("*.py")}
     assert not {name for name in top_level if name.startswith("cli")}, "CLI modules live in dcur_ros/cli/"

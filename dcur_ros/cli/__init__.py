@@ -1,4 +1,4 @@
-"""The `dcur` command: nodes, bags, teachers, students, reports, the demo and policy export."""
+"""The `dcur` command: nodes, bags, teachers, students, reports, the demo, policy export and videos."""
 
 from __future__ import annotations
 
@@ -32,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("dcur_ros.cli.sweep", "add_sweep_parser"),
         ("dcur_ros.cli.demo", "add_demo_parser"),
         ("dcur_ros.cli.export", "add_export_parser"),
+        ("dcur_ros.cli.render", "add_render_parser"),
     ):
         try:
             module = importlib.import_module(module_name)
