@@ -40,6 +40,9 @@ ENV = "Reacher-v5"
 STEPS = 20
 """Every episode's length (the runs' max_ep_len; Reacher-v5 has no termination)."""
 SEEDS = (0, 1)
+TINY = ["--epochs", "1", "--steps-per-epoch", "300", "--set", "start_steps=100", "--set", "update_after=100",
+        "--set", "hidden_sizes=16,16", "--set", "num_test_episodes=1", "--set", f"max_ep_len={STEPS}",
+        "--no-tensorboard"]
 
 
 @pytest.fixture(scope="module")
@@ -49,9 +52,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     for seed in SEEDS:
         out = root / f"teacher_s{seed}"
         argv = ["teach", "--in-process", "--env", ENV, "--algo", "td3", "--seed", str(seed),
-                "--out", str(out), "--epochs", "1", "--steps-per-epoch", "300", "--set", "start_steps=100", "--set",
-                "update_after=100", "--set", "hidden_sizes=16,16", "--set", "num_test_episodes=1", "--set",
-                f"max_ep_len={STEPS}", "--no-tensorboard"]
+                "--out", str(out), *TINY]
         assert dcur(argv) == 0
         made.append(out)
     return made
