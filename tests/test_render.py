@@ -234,3 +234,30 @@ def test_without_the_video_extra_mp4_says_what_to_install(monkeypatch, tmp_path)
     with pytest.raises(DcurError, match=r"pip install 'dcur-ros\[video\]'"), \
             open_writer(tmp_path / "x.mp4", "mp4", 25):
         pass
+
+
+def test_report_video_writes_one_per_row_and_says_which_runs_have_no_policy(runs, tmp_path, capsys,
+                                                                            headless_env):
+    students = tmp_path / "students"
+    argv = ["learn", "--in-process", "--bag", str(runs[0]), "--curriculum", "all,scale:c=1.1",
+            "--seeds", "1-2", "--out", str(students), "--epochs", "1", "--steps-per-epoch", "200", "--set",
+            "update_after=100", "--set", "hidden_sizes=16,16", "--set", "num_test_episodes=1", "--set",
+            f"max_ep_len={STEPS}", "--no-tensorboard"]
+    assert dcur(argv) == 0
+    members = sorted(p.name for p in students.iterdir() if (p / "policy.pt").is_file())
+    assert members == ["all_s1", "all_s2", "scale_c1.1_s1", "scale_c1.1_s2"]
+    (students / "all_s2" / "policy.pt").unlink()
+    for member in ("scale_c1.1_s1", "scale_c1.1_s2"):
+        (students / member / "policy.pt").unlink()
+    capsys.readouterr()
+    out = tmp_path / "report"
+    assert dcur(["report", str(students), "--teacher", str(runs[0]), "--out", str(out), "--no-figures",
+                 "--video", "gif"]) == 0
+    printed = capsys.readouterr().out
+    assert "left out, no policy.pt: all_s2" in printed
+    assert "no video for C_scale(t; c=1.10): no policy.pt in scale_c1.1_s1, scale_c1.1_s2" in printed
+    videos = sorted(p.name for p in (out / "videos").iterdir())
+    assert videos == ["C_add_t_f=N.gif", "teacher.gif"]
+    for name in videos:
+        frames, _ = _gif_frames(out / "videos" / name)
+        assert frames[0].shape == (DEFAULT_SIZE, DEFAULT_SIZE, 3)  # one tile: the one run with a policy

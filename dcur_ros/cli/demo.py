@@ -6,6 +6,8 @@
    student's own simulator as processes), once per curriculum and seed.
 3. The M1/M2 table (mean ± SE over seeds, the paper's bolding) is printed and
    written with a PNG of the learning curves, the teacher's curve for reference.
+4. policies.gif shows the teacher and one student of each curriculum acting
+   (their deterministic policies, side by side from the same start state).
 """
 
 from __future__ import annotations
@@ -17,10 +19,11 @@ from pathlib import Path
 
 from dcur_ros.cli.report import write_report
 from dcur_ros.errors import DcurError
-from dcur_ros.experiment import Experiment
+from dcur_ros.experiment import Experiment, PlannedRun
 from dcur_ros.launch.sweep import LocalEngine, summarize
 
 DEFAULT_CURRICULA = ("all", "scale:c=1.0", "scale:c=1.1")
+POLICIES_GIF = "policies.gif"
 DEMO_SETTINGS = (
     "start_steps=2000",
     "update_after=1000",
@@ -92,7 +95,20 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print()
     print(table)
     print()
+    print(f"[demo] video: {policies_video(teacher.out, students, args.out)}", flush=True)
     print(f"[demo] done in {time.monotonic() - start:.0f} s")
     print(f"[demo] teacher bag: {teacher.bag_path}")
     print(f"[demo] table: {args.out / 'table.md'}; curves: {args.out / 'learning_curves.png'}")
     return 0
+
+
+def policies_video(teacher: Path, students: list[PlannedRun], out: Path) -> str:
+    """OUT/policies.gif: the teacher and one student (the first seed) of each curriculum, side by side from
+    the same start state; the line that says what was written, or why not (the demo goes on without it)."""
+    from dcur_ros.render.video import render_or_reason  # loaded when used: `dcur --help` stays fast
+
+    first_of: dict[str, Path] = {}
+    for planned in students:
+        first_of.setdefault(planned.run.curriculum.label, planned.run.out)
+    return render_or_reason([teacher, *first_of.values()], out / POLICIES_GIF,
+                            labels=["teacher", *first_of])

@@ -74,6 +74,10 @@ def add_report_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
                             help="report unfinished runs as they stand: every student cut to the epochs all "
                                  "students have finished, said in every table (a long sweep's state)")
     parser.add_argument("--no-figures", action="store_true", help="write the tables only")
+    parser.add_argument("--video", nargs="?", const="mp4", default=None, choices=("mp4", "gif"),
+                        help="also write OUT/videos/ROW.mp4 (or .gif) per table row: each seed's policy "
+                             "side by side from the same start state (`dcur render`; runs without policy.pt "
+                             "are left out, and said)")
     parser.set_defaults(func=cmd_report)
     return parser
 
@@ -110,4 +114,9 @@ def cmd_report(args: argparse.Namespace) -> int:
                           unfinished=args.unfinished, where=args.where)
     print(report.markdown(args.decimals, args.title))
     print(f"wrote {len(report.files)} files to {out}: " + ", ".join(p.name for p in report.files))
+    if args.video:
+        from dcur_ros.render.rows import row_videos
+
+        for line in row_videos(report, out, args.video):
+            print(line, flush=True)
     return 0
