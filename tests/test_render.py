@@ -132,6 +132,8 @@ def test_two_runs_are_tiled_side_by_side_each_as_it_renders_alone(runs, tmp_path
     for both, one in zip(tiled, alone, strict=True):
         assert np.array_equal(both[:, :DEFAULT_SIZE], one)
     assert any(not np.array_equal(f[:, :DEFAULT_SIZE], f[:, DEFAULT_SIZE:]) for f in tiled)
+    below_labels = tiled[0][DEFAULT_SIZE // 3:]
+    assert np.array_equal(below_labels[:, :DEFAULT_SIZE], below_labels[:, DEFAULT_SIZE:])
 
 
 def test_an_onnx_export_renders_the_frames_of_its_run(runs, tmp_path, headless_env):
@@ -261,3 +263,24 @@ def test_report_video_writes_one_per_row_and_says_which_runs_have_no_policy(runs
     for name in videos:
         frames, _ = _gif_frames(out / "videos" / name)
         assert frames[0].shape == (DEFAULT_SIZE, DEFAULT_SIZE, 3)  # one tile: the one run with a policy
+
+
+def test_demo_shows_the_teacher_and_a_student_of_each_curriculum_from_one_start_state(tmp_path, capsys,
+                                                                                      headless_env):
+    out = tmp_path / "demo"
+    argv = ["demo", "--in-process", "--teacher-epochs", "1", "--student-epochs", "1", "--steps-per-epoch",
+            "300", "--seeds", "90", "91", "--curricula", "all", "scale:c=1.1", "--set", "start_steps=100",
+            "--set", "update_after=100", "--set", "hidden_sizes=16,16", "--jobs", "1", "--out", str(out)]
+    assert dcur(argv) == 0
+    printed = capsys.readouterr().out
+    assert f"[demo] video: wrote {out / 'policies.gif'}" in printed
+    for label in ("returns: teacher ", "; C_add(t; f=N) ", "; C_scale(t; c=1.10) "):
+        assert label in printed
+    frames, delays = _gif_frames(out / "policies.gif")
+    # The teacher and one student of each curriculum (of the two seeds, the first).
+    assert {frame.shape for frame in frames} == {(DEFAULT_SIZE, 3 * DEFAULT_SIZE, 3)}
+    assert sum(delays) == 20 * (50 + 1)  # Reacher-v5's 50 steps at its 50 fps
+    # The same start state: below the labels, the three tiles of the first frame are one picture.
+    tiles = np.split(frames[0][DEFAULT_SIZE // 3:], 3, axis=1)
+    for other in tiles[1:]:
+        assert np.array_equal(tiles[0], other)

@@ -1,11 +1,12 @@
 """Which OpenGL MuJoCo renders with, headless: EGL, then OSMesa, never a window.
 
-MuJoCo (`import mujoco`) reads `MUJOCO_GL` once, when it is first imported, and PyOpenGL reads
-`PYOPENGL_PLATFORM` once, when it is first imported. So the backend is chosen before either is
-imported in the rendering process: each candidate is tried in a short child process, which
-imports mujoco with that `MUJOCO_GL`, opens an offscreen context and renders an empty scene;
-the first that works is written into `os.environ`. A `MUJOCO_GL` the user set is tried alone
-and never replaced. Nothing here imports mujoco.
+gymnasium reads `MUJOCO_GL` when an environment first renders (unset, it tries glfw first: a
+window), and `mujoco.egl` or `mujoco.osmesa`, once imported, bind PyOpenGL to their platform for
+the life of the process; a backend that fails may leave a process half-initialised. So each
+candidate is tried in a short child process, which imports mujoco with that `MUJOCO_GL`, opens
+an offscreen context and renders one frame; the first that works is written into `os.environ`
+before this process renders anything. A `MUJOCO_GL` the user set is tried alone and kept.
+Nothing here imports mujoco.
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ def choose_backend(environ: MutableMapping[str, str] | None = None) -> str:
     """The MUJOCO_GL to render with, set in `environ` (default `os.environ`); a one-line DcurError if none.
 
     The user's MUJOCO_GL, if set, is checked and kept; otherwise EGL, then OSMesa. Call it before
-    mujoco or PyOpenGL is imported in this process (`check_unimported` says why).
+    this process renders (`check_unimported`: what must not be loaded yet).
     """
     environ = os.environ if environ is None else environ
     chosen = environ.get("MUJOCO_GL", "").strip()
@@ -84,15 +85,13 @@ def choose_backend(environ: MutableMapping[str, str] | None = None) -> str:
 
 
 def check_unimported(backend: str) -> None:
-    """A DcurError if this process already loaded PyOpenGL for another platform than `backend`.
+    """A DcurError if this process already rendered with the other headless backend.
 
-    mujoco itself may be imported already (it then holds a context class it does not use here:
-    gymnasium's renderer picks its context from MUJOCO_GL when it opens one), but PyOpenGL binds
-    its platform at import, and a second platform cannot be loaded beside it.
+    mujoco itself may be imported already: gymnasium's renderer picks its context from
+    MUJOCO_GL when it opens one. But mujoco.egl and mujoco.osmesa each bind PyOpenGL to their
+    platform when imported, and one process cannot hold both.
     """
-    if "OpenGL" not in sys.modules or backend not in HEADLESS:
-        return
-    platform = os.environ.get("PYOPENGL_PLATFORM", "")
-    if platform != backend:
-        raise DcurError(f"this process loaded PyOpenGL for {platform or 'its default platform'!r} before "
-                        f"rendering with MUJOCO_GL={backend}; run `dcur render` in a process of its own")
+    others = [name for name in HEADLESS if name != backend and f"mujoco.{name}" in sys.modules]
+    if backend in HEADLESS and others:
+        raise DcurError(f"this process already rendered with MUJOCO_GL={others[0]}; it cannot render with "
+                        f"MUJOCO_GL={backend} too: run `dcur render` in a process of its own")
