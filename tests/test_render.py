@@ -136,12 +136,13 @@ def test_two_runs_are_tiled_side_by_side_each_as_it_renders_alone(runs, tmp_path
     assert np.array_equal(below_labels[:, :DEFAULT_SIZE], below_labels[:, DEFAULT_SIZE:])
 
 
-def test_an_onnx_export_renders_the_frames_of_its_run(runs, tmp_path, headless_env):
-    onnx_file = tmp_path / "policy.onnx"
-    assert dcur(["export", str(runs[0]), "--format", "onnx", "--out", str(onnx_file)]) == 0
+@pytest.mark.parametrize("fmt, suffix, backend", [("onnx", "onnx", "onnx"), ("torchscript", "pt", "torch")])
+def test_an_export_renders_the_frames_of_its_run(runs, tmp_path, headless_env, fmt, suffix, backend):
+    exported_file = tmp_path / f"exported.{suffix}"
+    assert dcur(["export", str(runs[0]), "--format", fmt, "--out", str(exported_file)]) == 0
     headless.choose_backend()
-    run, exported = open_source(runs[0]), open_source(onnx_file)
-    assert (run.controller.policy.backend, exported.controller.policy.backend) == ("torch", "onnx")
+    run, exported = open_source(runs[0]), open_source(exported_file)
+    assert (run.controller.policy.backend, exported.controller.policy.backend) == ("torch", backend)
     assert (exported.env_id, exported.max_steps) == (ENV, STEPS)  # from the file's own metadata
     seed = SEEDS[0] + EVAL_SEED_OFFSET
     assert play(exported, seed).episode_return == pytest.approx(_test_return(runs[0]), abs=1e-4)
@@ -149,7 +150,7 @@ def test_an_onnx_export_renders_the_frames_of_its_run(runs, tmp_path, headless_e
         ours = list(episode_frames(run, envs[0], seed))
         theirs = list(episode_frames(exported, envs[1], seed))
     assert len(ours) == len(theirs) == STEPS + 1
-    # onnxruntime acts within 1e-5 of torch: the same picture, to a pixel's rounding at most.
+    # An export acts within 1e-5 of the run's torch module: the same picture, to a pixel's rounding at most.
     for a, b in zip(ours, theirs, strict=True):
         assert np.abs(a.astype(int) - b).max() <= 1
         assert np.mean(a != b) < 1e-3

@@ -195,9 +195,18 @@ def episode_frames(source: Source, env: Any, seed: int, width: int = DEFAULT_SIZ
     for t, (_, _, done) in enumerate(_episode(source, env, seed)):
         if t % every == 0 or done:
             _make_current(env)
-            yield _sized(env.render(), width, height)
+            yield _sized(_render(source, env), width, height)
         else:
             yield None
+
+
+def _render(source: Source, env: Any) -> Any:
+    import gymnasium as gym
+
+    try:
+        return env.render()
+    except gym.error.Error as exc:  # a renderer the environment needs is missing (pygame, say)
+        raise DcurError(f"{source.name}: {source.env_id} cannot render ({one_line(exc)})") from None
 
 
 def _sized(frame: Any, width: int, height: int) -> np.ndarray:
