@@ -54,6 +54,10 @@ def probe(backend: str, environ: MutableMapping[str, str] | None = None) -> str 
     return lines[-1] if lines else f"exit status {child.returncode}"
 
 
+_verified: set[str] = set()
+"""Backends a probe found working for this process's environment: a report's many videos probe once."""
+
+
 def _hint(backend: str) -> str:
     return INSTALL_HINTS.get(backend, f"a MUJOCO_GL that mujoco knows (egl, osmesa or glfw), not {backend!r}")
 
@@ -64,12 +68,17 @@ def choose_backend(environ: MutableMapping[str, str] | None = None) -> str:
     The user's MUJOCO_GL, if set, is checked and kept; otherwise EGL, then OSMesa. Call it before
     this process renders (`check_unimported`: what must not be loaded yet).
     """
+    this_process = environ is None or environ is os.environ
     environ = os.environ if environ is None else environ
     chosen = environ.get("MUJOCO_GL", "").strip()
+    if this_process and chosen in _verified:
+        return chosen
     if chosen:
         failure = probe(chosen, environ)
         if failure is not None:
             raise DcurError(f"MUJOCO_GL={chosen} cannot render here ({failure}); install {_hint(chosen)}")
+        if this_process:
+            _verified.add(chosen)
         return chosen
     failures = []
     for backend in HEADLESS:
@@ -78,6 +87,8 @@ def choose_backend(environ: MutableMapping[str, str] | None = None) -> str:
             environ["MUJOCO_GL"] = backend
             if environ.get("PYOPENGL_PLATFORM", backend) != backend:
                 environ.pop("PYOPENGL_PLATFORM")
+            if this_process:
+                _verified.add(backend)
             return backend
         failures.append(f"{backend}: {failure}")
     raise DcurError(f"no headless OpenGL for MuJoCo ({'; '.join(failures)}); install "
