@@ -214,6 +214,7 @@ def test_the_chosen_backend_is_set_for_this_process_and_a_users_is_kept(headless
     (["--out", "{tmp}/x.avi"], "write a .mp4 or a .gif file"),
     (["--out", "{tmp}/x.gif", "--every", "0"], "--every must be at least 1"),
     (["--out", "{tmp}/x.gif", "--episodes", "0"], "--episodes must be at least 1"),
+    (["--out", "{tmp}/x.gif", "--fps", "0"], "--fps must be positive"),
     (["--out", "{tmp}/x.mp4", "--width", "101"], "must be even"),
     (["--out", "{tmp}/x.gif", "--label", "a", "--label", "b"], "2 labels for 1 runs"),
     (["--out", "{tmp}/no/such/x.gif"], "does not exist"),

@@ -227,6 +227,10 @@ def _label(source: Source, episode: Episode, index: int, episodes: int) -> list[
     return [source.name, line]
 
 
+_END = object()
+"""What `next` gives for a source whose episode has no frames left."""
+
+
 def tiled_frames(sources: Sequence[Source], envs: Sequence[Any], seed: int,
                  episodes: dict[str, list[Episode]], index: int, width: int, height: int,
                  every: int) -> Iterator[np.ndarray]:
@@ -251,9 +255,6 @@ def tiled_frames(sources: Sequence[Source], envs: Sequence[Any], seed: int,
                                  axis=1)
 
 
-_END = object()
-
-
 def frame_count(lengths: Sequence[int], every: int) -> int:
     """Frames of a video whose episodes' longest lengths are `lengths`: sum of ceil((L + 1) / every)."""
     return sum(math.ceil((length + 1) / every) for length in lengths)
@@ -261,8 +262,6 @@ def frame_count(lengths: Sequence[int], every: int) -> int:
 
 def _fps(sources: Sequence[Source], every: int, fmt: str, fps: float | None) -> float:
     if fps is not None:
-        if fps <= 0:
-            raise DcurError(f"--fps must be positive, got {fps}")
         return float(fps)
     env = _make(sources[0], DEFAULT_SIZE, DEFAULT_SIZE, rendered=False)
     real_time = float(env.metadata.get("render_fps") or 30) / every
@@ -271,7 +270,7 @@ def _fps(sources: Sequence[Source], every: int, fmt: str, fps: float | None) -> 
 
 
 def check_request(out: Path, sources: int, labels: Sequence[str] | None, episodes: int, every: int,
-                  width: int, height: int) -> str:
+                  width: int, height: int, fps: float | None = None) -> str:
     """The video format of `out`, after checking the request; a one-line DcurError for bad input."""
     fmt = video_format(out)
     if sources < 1:
@@ -282,6 +281,8 @@ def check_request(out: Path, sources: int, labels: Sequence[str] | None, episode
         raise DcurError(f"--episodes must be at least 1, got {episodes}")
     if every < 1:
         raise DcurError(f"--every must be at least 1, got {every}")
+    if fps is not None and not fps > 0:
+        raise DcurError(f"--fps must be positive, got {fps}")
     if width < 16 or height < 16 or width % 2 or height % 2:
         raise DcurError(f"frame size {width}x{height}: width and height must be even and at least 16 "
                         "(H.264 stores colour at half resolution)")
@@ -298,7 +299,7 @@ def render_video(paths: Sequence[str | Path], out: str | Path, *, labels: Sequen
                  max_steps: int | None = None) -> RenderResult:
     """Render `episodes` deterministic episodes of each policy in `paths` side by side into `out`."""
     out = Path(out)
-    fmt = check_request(out, len(paths), labels, episodes, every, width, height)
+    fmt = check_request(out, len(paths), labels, episodes, every, width, height, fps)
     for path in paths:
         find_policy_file(path)
     backend = headless.choose_backend()
