@@ -147,3 +147,41 @@ def test_a_silent_robot_is_a_one_line_error_naming_what_went_silent(processes, t
     done = _rollout(processes, tmp_path, spec, np.zeros((3, 2)))
     assert done.returncode == 1 and "Traceback" not in done.stderr
     assert "robot reacher: no reset service /robot1/reset after 2 s" in done.stderr.strip().splitlines()[-1]
+
+
+def test_a_policy_runs_on_the_robot_it_names_and_acts_as_in_its_own_test_episode(processes, tmp_path: Path
+                                                                                  ) -> None:
+    from std_msgs.msg import Float64
+    from std_srvs.srv import Trigger
+
+    from dcur_ros.cli import main as dcur
+    from dcur_ros.results.runlog import read_test_returns
+    from dcur_ros.sim import EVAL_SEED_OFFSET
+    from tests.helpers.rosclient import call, ros_client, spin_for, wait_for
+
+    run = tmp_path / "reacher_td3"
+    assert dcur(["teach", "--in-process", "--env", "Reacher-v5", "--algo", "td3", "--seed", "0",
+                 "--out", str(run), "--epochs", "1", "--steps-per-epoch", "300", "--no-tensorboard",
+                 *(f"--set={s}" for s in ("update_after=100", "start_steps=100", "num_test_episodes=1",
+                                           "hidden_sizes=16,16"))]) == 0
+    processes.start("robot", [sys.executable, str(STAND_IN), "--env", "Reacher-v5",
+                              "--seed", str(EVAL_SEED_OFFSET), "--ros-args", "-r", "__ns:=/robot1"])
+    processes.dcur("policy", "node", "policy", "--policy", str(run), "--robot", str(_spec(tmp_path, REACHER)))
+    rewards: list[float] = []
+    with ros_client("deploy_test") as (node, executor):
+        node.create_subscription(Float64, "/robot1/reward", lambda m: rewards.append(m.data), 100)
+        wait_for(lambda: node.count_publishers("/robot1/action") > 0
+                 and node.count_subscribers("/robot1/observation") > 0, 60, "the policy node's topics")
+        spin_for(executor, 1.0)
+        answer = call(node, executor, node.create_client(Trigger, "/robot1/reset"), Trigger.Request())
+        assert answer.success
+
+        def episode_over() -> bool:
+            executor.spin_once(timeout_sec=0.05)
+            return len(rewards) >= 50
+
+        wait_for(episode_over, 60, "50 steps of the stand-in")
+        spin_for(executor, 0.5)
+    _, returns, lengths = read_test_returns(run)
+    assert len(rewards) == 50 == lengths[0], "the stand-in stops at its time limit"
+    assert sum(rewards) == returns[0], "the policy acts on the robot as in the run's own test episode"
