@@ -18,20 +18,23 @@ half-open form gives exactly ``t + f`` eligible tuples for p = infinity, and C_s
 with c = 1 gives the ``t`` tuples the teacher had collected before its step t
 ("concurrent"), which is the reading that makes C_add(t; f=0) equal C_scale(t; c=1),
 as the paper states.
+
+Each kind is one small class registered under its spec name in `CURRICULA`: its
+parameters (a frozen dataclass), `from_values` (its parser), `spec`, `label` and
+`bounds` (its window). A new curriculum is one more such class with `@register`.
 """
 
 from __future__ import annotations
 
 import math
 import re
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from fractions import Fraction
+from typing import ClassVar, TypeVar
 
 from dcur_ros.errors import CurriculumError, DcurError
 
-KINDS = ("add", "scale", "all")
-_KEYS = {"add": ("p", "f"), "scale": ("c",), "all": ()}
 _SUFFIX = {"": 1, "k": 1_000, "m": 1_000_000}
 _NUMBER = re.compile(r"^([+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)([kKmM]?)$")
 
@@ -53,118 +56,56 @@ def _format_count(value: int) -> str:
     return str(value)
 
 
-@dataclass(frozen=True)
-class Curriculum:
-    """A data curriculum C(t): `kind` is 'add', 'scale' or 'all'.
+def _counts(spec: str, values: Mapping[str, Fraction]) -> dict[str, int]:
+    """The parsed values as whole counts >= 0; CurriculumError naming the first that is not."""
+    counts: dict[str, int] = {}
+    for key, value in values.items():
+        if value < 0:
+            raise CurriculumError(f"curriculum {spec!r} needs {key} >= 0, got {key}={float(value):g}")
+        if value.denominator != 1:
+            raise CurriculumError(f"curriculum {spec!r}: {key}={float(value):g} is not a whole count")
+        counts[key] = int(value)
+    return counts
 
-    For 'add', `f` is required and `p` is None for "from index 0" (p = infinity).
-    For 'scale', `c` > 0 is required. Use `Curriculum.parse` to build one from a spec.
+
+class Curriculum:
+    """A data curriculum C(t): the window [low, high) of teacher indices at student time t.
+
+    A subclass is one kind of curriculum: `kind` is its spec name, `keys` its parameter
+    names, `section` the group of table rows and figure panels it belongs to (None: the
+    "other" rows). Use `Curriculum.parse` to build one from a spec string.
     """
 
-    kind: str
-    p: int | None = None
-    f: int | None = None
-    c: float | None = None
-    # c as the exact decimal the user wrote, so floor(c * t) has no float error
-    # (0.29 * 100 is 28.999... in floating point).
-    _c_exact: Fraction | None = field(default=None, init=False, repr=False, compare=False, hash=False)
-
-    def __post_init__(self) -> None:
-        if self.kind not in KINDS:
-            raise CurriculumError(f"unknown curriculum kind {self.kind!r} (expected add, scale or all)")
-        if self.kind == "add":
-            if self.f is None:
-                raise CurriculumError("curriculum 'add' needs f (e.g. add:f=50K)")
-            if self.f < 0:
-                raise CurriculumError(f"curriculum 'add' needs f >= 0, got f={self.f}")
-            if self.p is not None and self.p < 0:
-                raise CurriculumError(f"curriculum 'add' needs p >= 0, got p={self.p}")
-            if self.c is not None:
-                raise CurriculumError("curriculum 'add' takes p and f, not c")
-        elif self.kind == "scale":
-            if self.c is None:
-                raise CurriculumError("curriculum 'scale' needs c (e.g. scale:c=1.1)")
-            if not math.isfinite(self.c) or self.c <= 0:
-                raise CurriculumError(f"curriculum 'scale' needs c > 0, got c={self.c}")
-            if self.p is not None or self.f is not None:
-                raise CurriculumError("curriculum 'scale' takes c, not p or f")
-            object.__setattr__(self, "_c_exact", Fraction(repr(float(self.c))))
-        elif self.p is not None or self.f is not None or self.c is not None:
-            raise CurriculumError("curriculum 'all' takes no parameters")
+    kind: ClassVar[str]
+    keys: ClassVar[tuple[str, ...]] = ()
+    section: ClassVar[str | None] = None
 
     @classmethod
-    def parse(cls, spec: str) -> Curriculum:
-        """Parse ``add:f=50K``, ``add:p=800K,f=0``, ``scale:c=1.1`` or ``all``."""
-        if not isinstance(spec, str) or not spec.strip():
-            raise CurriculumError("empty curriculum string (expected e.g. add:f=50K, scale:c=1.1, all)")
-        text = spec.strip()
-        kind, sep, rest = text.partition(":")
-        kind = kind.strip().lower()
-        if kind not in KINDS:
-            raise CurriculumError(
-                f"unknown curriculum kind {kind!r} in {spec!r} (expected add, scale or all)"
-            )
-        values: dict[str, Fraction] = {}
-        if sep and not rest.strip() and kind != "all":
-            raise CurriculumError(f"curriculum {spec!r} has no parameters after ':'")
-        for item in rest.split(",") if rest.strip() else []:
-            key, eq, value = item.partition("=")
-            key = key.strip().lower()
-            if not eq or not key:
-                raise CurriculumError(f"curriculum parameter {item.strip()!r} in {spec!r} is not key=value")
-            if key not in _KEYS[kind]:
-                allowed = ", ".join(_KEYS[kind]) or "none"
-                raise CurriculumError(
-                    f"unknown key {key!r} for curriculum {kind!r} in {spec!r} (allowed: {allowed})"
-                )
-            if key in values:
-                raise CurriculumError(f"duplicate key {key!r} in curriculum {spec!r}")
-            values[key] = _parse_number(key, value)
-
-        if kind == "all":
-            return cls("all")
-        if kind == "scale":
-            if "c" not in values:
-                raise CurriculumError(f"curriculum {spec!r} needs c (e.g. scale:c=1.1)")
-            c = values["c"]
-            if c <= 0:
-                raise CurriculumError(f"curriculum {spec!r} needs c > 0, got c={float(c):g}")
-            return cls("scale", c=float(c))
-        counts: dict[str, int] = {}
-        for key, value in values.items():
-            if value < 0:
-                raise CurriculumError(f"curriculum {spec!r} needs {key} >= 0, got {key}={float(value):g}")
-            if value.denominator != 1:
-                raise CurriculumError(f"curriculum {spec!r}: {key}={float(value):g} is not a whole count")
-            counts[key] = int(value)
-        if "f" not in counts:
-            raise CurriculumError(f"curriculum {spec!r} is missing f (e.g. add:f=50K or add:p=800K,f=0)")
-        return cls("add", p=counts.get("p"), f=counts["f"])
+    def from_values(cls, spec: str, values: Mapping[str, Fraction]) -> Curriculum:
+        """The curriculum of `spec` from its parsed `values` (keys among `keys`, each at most once)."""
+        raise NotImplementedError
 
     @property
     def spec(self) -> str:
         """The canonical spec string; `Curriculum.parse(c.spec) == c`."""
-        if self.kind == "all":
-            return "all"
-        if self.kind == "scale":
-            return f"scale:c={float(self.c)!r}"
-        f = _format_count(int(self.f))
-        return f"add:f={f}" if self.p is None else f"add:p={_format_count(self.p)},f={f}"
-
-    def __str__(self) -> str:
-        return self.spec
+        raise NotImplementedError
 
     @property
     def label(self) -> str:
         """A human label in the paper's notation, for tables and plot legends."""
-        if self.kind == "all":
-            return "C_add(t; f=N)"
-        if self.kind == "scale":
-            c = float(self.c)
-            text = f"{c:.2f}" if round(c, 2) == c else f"{c:g}"
-            return f"C_scale(t; c={text})"
-        f = _format_count(int(self.f))
-        return f"C_add(t; f={f})" if self.p is None else f"C_add(t; p={_format_count(self.p)}, f={f})"
+        raise NotImplementedError
+
+    @property
+    def order(self) -> tuple[int, int, float]:
+        """Where the curriculum's row goes in a table: ascending, compared across kinds."""
+        return (2, 0, 0.0)
+
+    def bounds(self, t: int, n: int) -> tuple[int, int]:
+        """[low, high) at time t >= 0 for N = n >= 0; `window` checks t and n first."""
+        raise NotImplementedError
+
+    def __str__(self) -> str:
+        return self.spec
 
     def window(self, t: int, n: int) -> tuple[int, int]:
         """The eligible teacher indices [low, high) at student time t for N = n tuples.
@@ -176,13 +117,175 @@ class Curriculum:
         t, n = int(t), int(n)
         if t < 0 or n < 0:
             raise CurriculumError(f"curriculum window needs t >= 0 and n >= 0, got t={t}, n={n}")
-        if self.kind == "all":
-            return 0, n
-        if self.kind == "scale":
-            return 0, min(n, math.floor(self._c_exact * t))
+        return self.bounds(t, n)
+
+    @staticmethod
+    def parse(spec: str) -> Curriculum:
+        """Parse ``add:f=50K``, ``add:p=800K,f=0``, ``scale:c=1.1``, ``all`` or a registered kind."""
+        if not isinstance(spec, str) or not spec.strip():
+            raise CurriculumError("empty curriculum string (expected e.g. add:f=50K, scale:c=1.1, all)")
+        text = spec.strip()
+        kind, sep, rest = text.partition(":")
+        kind = kind.strip().lower()
+        cls = CURRICULA.get(kind)
+        if cls is None:
+            raise CurriculumError(f"unknown curriculum kind {kind!r} in {spec!r} (expected {_kinds()})")
+        values: dict[str, Fraction] = {}
+        if sep and not rest.strip() and cls.keys:
+            raise CurriculumError(f"curriculum {spec!r} has no parameters after ':'")
+        for item in rest.split(",") if rest.strip() else []:
+            key, eq, value = item.partition("=")
+            key = key.strip().lower()
+            if not eq or not key:
+                raise CurriculumError(f"curriculum parameter {item.strip()!r} in {spec!r} is not key=value")
+            if key not in cls.keys:
+                allowed = ", ".join(cls.keys) or "none"
+                raise CurriculumError(
+                    f"unknown key {key!r} for curriculum {kind!r} in {spec!r} (allowed: {allowed})"
+                )
+            if key in values:
+                raise CurriculumError(f"duplicate key {key!r} in curriculum {spec!r}")
+            values[key] = _parse_number(key, value)
+        return cls.from_values(spec, values)
+
+
+CURRICULA: dict[str, type[Curriculum]] = {}
+"""Spec name -> curriculum class: what `Curriculum.parse` knows."""
+
+C = TypeVar("C", bound=type[Curriculum])
+
+
+def register(cls: C) -> C:
+    """Make `cls` known to `Curriculum.parse` under `cls.kind`; DcurError if the name is taken."""
+    if cls.kind in CURRICULA and CURRICULA[cls.kind] is not cls:
+        raise CurriculumError(f"curriculum kind {cls.kind!r} is already registered")
+    CURRICULA[cls.kind] = cls
+    return cls
+
+
+def _kinds() -> str:
+    names = list(CURRICULA)
+    return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} or {names[-1]}"
+
+
+@register
+@dataclass(frozen=True)
+class Additive(Curriculum):
+    """C_add(t; p, f) = [max(0, t - p), min(N, t + f)): the teacher's data up to f steps ahead of
+    the student, and (for finite p) no more than p steps behind it. p None is p = infinity."""
+
+    kind: ClassVar[str] = "add"
+    keys: ClassVar[tuple[str, ...]] = ("p", "f")
+    section: ClassVar[str | None] = "Additive curricula"
+
+    f: int
+    p: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.f < 0:
+            raise CurriculumError(f"curriculum 'add' needs f >= 0, got f={self.f}")
+        if self.p is not None and self.p < 0:
+            raise CurriculumError(f"curriculum 'add' needs p >= 0, got p={self.p}")
+
+    @classmethod
+    def from_values(cls, spec: str, values: Mapping[str, Fraction]) -> Additive:
+        counts = _counts(spec, values)
+        if "f" not in counts:
+            raise CurriculumError(f"curriculum {spec!r} is missing f (e.g. add:f=50K or add:p=800K,f=0)")
+        return cls(f=counts["f"], p=counts.get("p"))
+
+    @property
+    def spec(self) -> str:
+        f = _format_count(int(self.f))
+        return f"add:f={f}" if self.p is None else f"add:p={_format_count(self.p)},f={f}"
+
+    @property
+    def label(self) -> str:
+        f = _format_count(int(self.f))
+        return f"C_add(t; f={f})" if self.p is None else f"C_add(t; p={_format_count(self.p)}, f={f})"
+
+    @property
+    def order(self) -> tuple[int, int, float]:
+        return (0, int(self.p is not None), float(self.f))
+
+    def bounds(self, t: int, n: int) -> tuple[int, int]:
         high = min(n, t + int(self.f))
         low = 0 if self.p is None else max(0, t - self.p)
         return min(low, high), high
+
+
+@register
+@dataclass(frozen=True)
+class Scale(Curriculum):
+    """C_scale(t; c) = [0, min(N, floor(c t))): the first c t tuples of the teacher, c > 0."""
+
+    kind: ClassVar[str] = "scale"
+    keys: ClassVar[tuple[str, ...]] = ("c",)
+    section: ClassVar[str | None] = "Scale curricula"
+
+    c: float
+    # c as the exact decimal the user wrote, so floor(c * t) has no float error
+    # (0.29 * 100 is 28.999... in floating point).
+    _c_exact: Fraction = field(default=Fraction(0), init=False, repr=False, compare=False, hash=False)
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.c) or self.c <= 0:
+            raise CurriculumError(f"curriculum 'scale' needs c > 0, got c={self.c}")
+        object.__setattr__(self, "_c_exact", Fraction(repr(float(self.c))))
+
+    @classmethod
+    def from_values(cls, spec: str, values: Mapping[str, Fraction]) -> Scale:
+        if "c" not in values:
+            raise CurriculumError(f"curriculum {spec!r} needs c (e.g. scale:c=1.1)")
+        c = values["c"]
+        if c <= 0:
+            raise CurriculumError(f"curriculum {spec!r} needs c > 0, got c={float(c):g}")
+        return cls(c=float(c))
+
+    @property
+    def spec(self) -> str:
+        return f"scale:c={float(self.c)!r}"
+
+    @property
+    def label(self) -> str:
+        c = float(self.c)
+        text = f"{c:.2f}" if round(c, 2) == c else f"{c:g}"
+        return f"C_scale(t; c={text})"
+
+    @property
+    def order(self) -> tuple[int, int, float]:
+        return (1, 0, float(self.c))
+
+    def bounds(self, t: int, n: int) -> tuple[int, int]:
+        return 0, min(n, math.floor(self._c_exact * t))
+
+
+@register
+@dataclass(frozen=True)
+class Whole(Curriculum):
+    """All of the teacher's data at all times, [0, N): C_add(t; f=N), last of the additive rows."""
+
+    kind: ClassVar[str] = "all"
+    section: ClassVar[str | None] = "Additive curricula"
+
+    @classmethod
+    def from_values(cls, spec: str, values: Mapping[str, Fraction]) -> Whole:
+        return cls()
+
+    @property
+    def spec(self) -> str:
+        return "all"
+
+    @property
+    def label(self) -> str:
+        return "C_add(t; f=N)"
+
+    @property
+    def order(self) -> tuple[int, int, float]:
+        return (0, 0, math.inf)
+
+    def bounds(self, t: int, n: int) -> tuple[int, int]:
+        return 0, n
 
 
 @dataclass(frozen=True)

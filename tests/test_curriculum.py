@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from dcur_ros.curriculum import Curriculum, CurriculumSchedule
+from dcur_ros.curriculum import Additive, Curriculum, CurriculumSchedule, Scale
 from dcur_ros.errors import CurriculumError, DcurError
 
 
@@ -40,7 +40,7 @@ def scale_window(t: int, n: int, c: float) -> tuple[int, int]:
 )
 def test_parse(spec: str, kind: str, p: int | None, f: int | None, c: float | None) -> None:
     cur = Curriculum.parse(spec)
-    assert (cur.kind, cur.p, cur.f, cur.c) == (kind, p, f, c)
+    assert (cur.kind, *(getattr(cur, key, None) for key in ("p", "f", "c"))) == (kind, p, f, c)
     assert Curriculum.parse(cur.spec) == cur
     assert Curriculum.parse(str(cur)) == cur
 
@@ -97,19 +97,18 @@ def test_parse_errors(spec: str, needle: str) -> None:
 
 def test_direct_construction_is_validated() -> None:
     with pytest.raises(CurriculumError):
-        Curriculum("add")
+        Additive(f=-1)
     with pytest.raises(CurriculumError):
-        Curriculum("scale", c=0.0)
-    with pytest.raises(CurriculumError):
-        Curriculum("bogus")
-    assert Curriculum("scale", c=1.1) == Curriculum.parse("scale:c=1.1")
+        Scale(c=0.0)
+    assert Scale(c=1.1) == Curriculum.parse("scale:c=1.1")
+    assert Additive(f=50_000, p=800_000) == Curriculum.parse("add:p=800K,f=50K")
 
 
 @pytest.mark.parametrize("n", [0, 1, 7, 100, 1_000_000])
 @pytest.mark.parametrize("p", [None, 0, 3, 80])
 @pytest.mark.parametrize("f", [0, 1, 50, 2_000_000])
 def test_add_window_formula(n: int, p: int | None, f: int) -> None:
-    cur = Curriculum("add", p=p, f=f)
+    cur = Additive(f=f, p=p)
     for t in [0, 1, 2, 5, 50, 99, 100, 101, 999_999, 1_000_000, 3_000_000]:
         low, high = cur.window(t, n)
         assert (low, high) == add_window(t, n, p, f)
@@ -130,7 +129,7 @@ def test_add_window_examples() -> None:
 @pytest.mark.parametrize("c", [0.25, 0.29, 0.5, 0.75, 1.0, 1.1, 1.25, 3.0])
 @pytest.mark.parametrize("n", [0, 1, 10, 1_000_000])
 def test_scale_window_formula(c: float, n: int) -> None:
-    cur = Curriculum("scale", c=c)
+    cur = Scale(c=c)
     for t in [0, 1, 2, 3, 10, 100, 1000, 909_090, 909_091, 1_000_000, 5_000_000]:
         assert cur.window(t, n) == scale_window(t, n, c)
 

@@ -113,7 +113,8 @@ def _plot_teacher(ax, teacher: RunData | None, column: str, window: int) -> bool
 
 
 def _panels(plan: TablePlan, group: ColumnGroup) -> list[tuple[str, list[tuple[str, Cell]]]]:
-    """Additive and scale curricula side by side (as in the paper) when both occur; in the
+    """One panel per curriculum section side by side (additive and scale, as in the paper) when
+    more than one occurs; in the
     online layout, one panel per curriculum with a curve per online %."""
     if plan.block_field is not None:
         by_curriculum: dict[str | None, list[tuple[str, Cell]]] = {}
@@ -125,10 +126,11 @@ def _panels(plan: TablePlan, group: ColumnGroup) -> list[tuple[str, list[tuple[s
                 titles[cell.curriculum] = cell.label
         return [(titles[key], cells) for key, cells in by_curriculum.items()]
     cells = [(cell.label, cell) for block in plan.block_values for cell in group.blocks.get(block, [])]
-    additive = [c for c in cells if c[1].kind in ("add", "all")]
-    scale = [c for c in cells if c[1].kind == "scale"]
-    if additive and scale and len(additive) + len(scale) == len(cells):
-        return [("Additive curricula", additive), ("Scale curricula", scale)]
+    by_section: dict[str | None, list[tuple[str, Cell]]] = {}
+    for entry in cells:
+        by_section.setdefault(entry[1].section, []).append(entry)
+    if len(by_section) > 1 and None not in by_section:
+        return [(str(section), entries) for section, entries in by_section.items()]
     return [("", cells)]
 
 

@@ -10,7 +10,6 @@ table per distinct value (`teacher_algo`, `algo_name`: the cross-algorithm table
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,7 +46,8 @@ class Cell:
 
     curriculum: str | None
     label: str
-    kind: str | None
+    section: str | None
+    """The curriculum's `section`: the rows and figure panels it is grouped with."""
     runs: list[RunData]
 
 
@@ -84,11 +84,11 @@ class TablePlan:
         return sorted(values, key=sort_key)
 
     def row_keys(self, block: Any) -> list[tuple[str | None, str, str | None]]:
-        """(curriculum, label, kind) of the table's rows in `block`, in the paper's order."""
+        """(curriculum, label, section) of the table's rows in `block`, in the paper's order."""
         seen: dict[Any, tuple[str | None, str, str | None]] = {}
         for column in self.columns:
             for cell in column.blocks.get(block, []):
-                seen.setdefault(cell.curriculum, (cell.curriculum, cell.label, cell.kind))
+                seen.setdefault(cell.curriculum, (cell.curriculum, cell.label, cell.section))
         return sorted(seen.values(), key=lambda key: _curriculum_order(key[0]))
 
 
@@ -101,18 +101,15 @@ def sort_key(value: Any) -> tuple[int, Any]:
 
 
 def _curriculum_order(spec: str | None) -> tuple:
-    """Additive curricula by (p set, f), 'all' last among them, then scale by c, then others."""
+    """Each curriculum's `order` (additive by (p set, f), 'all' last among them, then scale by c),
+    then specs that do not parse."""
     try:
         curriculum = Curriculum.parse(spec) if spec else None
     except CurriculumError:
         curriculum = None
     if curriculum is None:
         return (3, 0, 0.0, str(spec))
-    if curriculum.kind == "add":
-        return (0, int(curriculum.p is not None), float(curriculum.f), "")
-    if curriculum.kind == "all":
-        return (0, 0, math.inf, "")
-    return (1, 0, float(curriculum.c), "")
+    return (*curriculum.order, "")
 
 
 TEACHER_DATA_FIELDS = frozenset({ENV, BAG, "teacher_size"})
@@ -284,7 +281,7 @@ def _table_plan(runs: Runs, students: list[RunData], fields: list[dict[str, Any]
 def _cell(runs: list[RunData]) -> Cell:
     first = runs[0]
     spec = first.curriculum.spec if first.curriculum is not None else first.curriculum_spec
-    return Cell(spec, first.label, first.kind, sorted(runs, key=lambda r: (r.seed is None, r.seed)))
+    return Cell(spec, first.label, first.section, sorted(runs, key=lambda r: (r.seed is None, r.seed)))
 
 
 def _plain(value: Any) -> str:

@@ -85,9 +85,10 @@ class RunData:
         return self.curriculum_spec or self.path.name
 
     @property
-    def kind(self) -> str | None:
+    def section(self) -> str | None:
+        """The curriculum's table section ("Additive curricula", ...), None if it does not parse."""
         curriculum = self.curriculum
-        return None if curriculum is None else curriculum.kind
+        return None if curriculum is None else curriculum.section
 
     @property
     def expected_epochs(self) -> int | None:

@@ -156,19 +156,19 @@ def build_table(plan: TablePlan, conventions: metrics.Conventions | str = metric
     sections: list[list[Row]] = []
     for block in plan.block_values:
         rows = []
-        for curriculum, _, kind in plan.row_keys(block):
+        for curriculum, _, section in plan.row_keys(block):
             cells = []
             for column in plan.columns:
                 match = [c for c in column.blocks.get(block, []) if c.curriculum == curriculum]
                 cells.append(match[0] if match else None)
-            rows.append((kind, _student_row(cells, block, online, conventions)))
+            rows.append((section, _student_row(cells, block, online, conventions)))
         if online:
             sections.append([row for _, row in rows])
         else:
-            additive = [row for kind, row in rows if kind in ("add", "all")]
-            scale = [row for kind, row in rows if kind == "scale"]
-            other = [row for kind, row in rows if kind not in ("add", "all", "scale")]
-            sections.extend(s for s in (additive, scale, other) if s)
+            by_section: dict[str | None, list[Row]] = {}
+            for section, row in rows:
+                by_section.setdefault(section, []).append(row)
+            sections.extend(by_section.values())
     if online:
         for section in sections:
             apply_bolding(section, len(plan.columns))
