@@ -39,7 +39,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from dcur_ros.config import ALGO_CONFIGS, TrainConfig, to_dict
+from dcur_ros.config import TEACH_ALGOS, TrainConfig, algorithm, to_dict
 from dcur_ros.errors import DcurError
 from dcur_ros.transitions import EnvPort, Transition
 
@@ -252,7 +252,7 @@ class SegmentServer:
         that acts does not wait for the imports."""
         from dcur_ros.algos import make_agent
 
-        for algo in ("td3", "sac"):
+        for algo in TEACH_ALGOS:
             make_agent(algo, spec, None, seeds=[0])
 
     def _agent(self, spec: Any, policy: str, actor: np.ndarray) -> Agent:
@@ -263,8 +263,8 @@ class SegmentServer:
             try:
                 described = json.loads(policy)
                 algo = described["algo"]
-                config = ALGO_CONFIGS[algo](**{key: tuple(value) if isinstance(value, list) else value
-                                               for key, value in described["config"].items()})
+                config = algorithm(algo).config(**{key: tuple(value) if isinstance(value, list) else value
+                                                   for key, value in described["config"].items()})
             except (ValueError, TypeError, KeyError) as exc:
                 raise DcurError(f"not a policy description: {exc}") from None
             agent = make_agent(algo, spec, config, seeds=[0])

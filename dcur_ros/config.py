@@ -10,6 +10,7 @@ from __future__ import annotations
 import ast
 import dataclasses
 import functools
+import importlib
 import inspect
 import itertools
 import math
@@ -260,21 +261,98 @@ class TrainConfig:
                             f"({total})")
 
 
-AlgoConfig = TD3Config | SACConfig | BCQConfig
+AlgoConfig = Any
+"""An algorithm's config: the frozen dataclass `Algorithm.config` names (TD3Config, ...)."""
 
-ALGO_CONFIGS: dict[str, type[TD3Config] | type[SACConfig] | type[BCQConfig]] = {
-    "td3": TD3Config,
-    "sac": SACConfig,
-    "bcq": BCQConfig,
-}
+
+@dataclass(frozen=True)
+class Algorithm:
+    """One learning algorithm as every layer knows it: its name, its hyperparameters, its agent.
+
+    `config` is a frozen dataclass of hyperparameters with defaults, field docstrings and a
+    `validate()` (TD3Config, say): `--set`, `dcur config show`, config.json and the nodes'
+    `<algo>.<field>` parameters all read it. `agent` is the agent class, a
+    `dcur_ros.algos.agent.MemberAgent` with its `update`, its `act` and its deterministic
+    `policy` for export, or "module:Class" to import it only when an agent is built, so that
+    a run description stays torch-free. `teaches`: it may also be a teacher (every algorithm
+    may be a student).
+    """
+
+    name: str
+    config: type
+    agent: str | type
+    summary: str
+    """One line for help texts: what it is and whose code it follows."""
+    teaches: bool = True
+
+    def agent_class(self) -> type:
+        if not isinstance(self.agent, str):
+            return self.agent
+        module, _, name = self.agent.partition(":")
+        return getattr(importlib.import_module(module), name)
+
+
+ALGORITHMS: dict[str, Algorithm] = {}
+"""Name -> algorithm: every algorithm `--algo` accepts. `register_algorithm` adds one."""
+
+
+def register_algorithm(entry: Algorithm) -> Algorithm:
+    """Make `entry` known to every layer under `entry.name`; DcurError if the name is taken."""
+    if ALGORITHMS.get(entry.name, entry) != entry:
+        raise DcurError(f"algorithm {entry.name!r} is already registered")
+    ALGORITHMS[entry.name] = entry
+    return entry
+
+
+def algorithm(name: str) -> Algorithm:
+    """The registered algorithm `name`; DcurError listing the known ones otherwise."""
+    try:
+        return ALGORITHMS[name]
+    except (KeyError, TypeError):
+        raise DcurError(f"unknown algorithm {name!r}; choose one of {sorted(ALGORITHMS)}") from None
+
+
+class AlgorithmNames(Sequence[str]):
+    """The names of the registered algorithms (teachers only if `teachers`), as registered now."""
+
+    def __init__(self, teachers: bool) -> None:
+        self.teachers = teachers
+
+    def _names(self) -> list[str]:
+        return [name for name, entry in ALGORITHMS.items() if entry.teaches or not self.teachers]
+
+    def __getitem__(self, index: Any) -> Any:
+        return self._names()[index]
+
+    def __len__(self) -> int:
+        return len(self._names())
+
+    def __repr__(self) -> str:
+        return repr(tuple(self._names()))
+
+    def __str__(self) -> str:
+        """"td3, sac or bcq", for help texts."""
+        names = self._names()
+        return " or ".join(filter(None, (", ".join(names[:-1]), names[-1]))) if names else ""
+
+
+TEACH_ALGOS = AlgorithmNames(teachers=True)
+"""The algorithms a teacher may use (td3, sac)."""
+LEARN_ALGOS = AlgorithmNames(teachers=False)
+"""The algorithms a student may use (td3, sac, bcq)."""
+
+register_algorithm(Algorithm("td3", TD3Config, "dcur_ros.algos.td3:TD3",
+                             "TD3 (Fujimoto et al. 2018), as SpinningUp's PyTorch td3"))
+register_algorithm(Algorithm("sac", SACConfig, "dcur_ros.algos.sac:SAC",
+                             "SAC (Haarnoja et al. 2018), as SpinningUp's PyTorch sac"))
+register_algorithm(Algorithm("bcq", BCQConfig, "dcur_ros.algos.bcq:BCQ",
+                             "continuous BCQ (Fujimoto et al. 2019), as github.com/sfujim/BCQ",
+                             teaches=False))
 
 
 def default_algo_config(algo: str) -> AlgoConfig:
-    """The default hyperparameters of `algo` ("td3", "sac" or "bcq")."""
-    try:
-        return ALGO_CONFIGS[algo]()
-    except KeyError:
-        raise DcurError(f"unknown algorithm {algo!r}; choose one of {sorted(ALGO_CONFIGS)}") from None
+    """The default hyperparameters of the registered algorithm `algo` ("td3", "sac", "bcq", ...)."""
+    return algorithm(algo).config()
 
 
 @dataclass(frozen=True)
@@ -329,11 +407,14 @@ def config_fields(algo: str) -> list[ConfigField]:
     return list(_config_fields(algo))
 
 
-@functools.cache
 def _config_fields(algo: str) -> tuple[ConfigField, ...]:
-    default_algo_config(algo)  # DcurError for an unknown algorithm
+    return _fields_of(algorithm(algo).config)
+
+
+@functools.cache
+def _fields_of(algo_config: type) -> tuple[ConfigField, ...]:
     fields = []
-    for section, cls in zip(_SECTIONS, (TrainConfig, ALGO_CONFIGS[algo]), strict=True):
+    for section, cls in zip(_SECTIONS, (TrainConfig, algo_config), strict=True):
         hints = typing.get_type_hints(cls)
         docs = _attribute_docs(cls)
         for f in dataclasses.fields(cls):
@@ -387,7 +468,7 @@ def config_from_values(algo: str, values: Mapping[str, Any], validate: bool = Tr
         field = fields[key]
         sections[key.partition(".")[0]][field.name] = _coerce_value(value, field.hint, key)
     cfg = RunConfig(algo_name=algo, train=TrainConfig(**sections["train"]),
-                    algo=ALGO_CONFIGS[algo](**sections["algo"]))
+                    algo=algorithm(algo).config(**sections["algo"]))
     if validate:
         cfg.validate()
     return cfg

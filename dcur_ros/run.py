@@ -20,7 +20,15 @@ from pathlib import Path
 from typing import Any, ClassVar, Self
 
 from dcur_ros.bag.writer import check_compression, check_max_bag_size
-from dcur_ros.config import RunConfig, TrainConfig, build_config, config_from_document, to_dict
+from dcur_ros.config import (
+    LEARN_ALGOS,
+    TEACH_ALGOS,
+    RunConfig,
+    TrainConfig,
+    build_config,
+    config_from_document,
+    to_dict,
+)
 from dcur_ros.curriculum import Curriculum, online_interval
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation.scheduler import check_evaluation_mode, student_evaluation_mode
@@ -37,8 +45,6 @@ from dcur_ros.roles import (
     is_shared,
 )
 
-TEACH_ALGOS = ("td3", "sac")
-LEARN_ALGOS = ("td3", "sac", "bcq")
 BAG_SUBDIR = "bag"
 """Where a teach run puts its bag inside its run directory."""
 COMMAND = "command"

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from dcur_ros.config import (
-    ALGO_CONFIGS,
+    ALGORITHMS,
     ConfigField,
     RunConfig,
     TrainConfig,
@@ -28,7 +28,7 @@ from dcur_ros.config import (
 )
 from dcur_ros.errors import DcurError
 
-ALGOS = sorted(ALGO_CONFIGS)
+ALGOS = sorted(ALGORITHMS)
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -41,12 +41,12 @@ def test_config_fields_cover_every_field_with_a_doc(algo: str) -> None:
     fields = config_fields(algo)
     assert all(isinstance(f, ConfigField) for f in fields)
     expected = [("train", f) for f in dataclasses.fields(TrainConfig)]
-    expected += [("algo", f) for f in dataclasses.fields(ALGO_CONFIGS[algo])]
+    expected += [("algo", f) for f in dataclasses.fields(ALGORITHMS[algo].config)]
     assert [f.key for f in fields] == [f"{section}.{f.name}" for section, f in expected]
     defaults = to_dict(default_run(algo))
     for field, (section, dc_field) in zip(fields, expected, strict=True):
         assert field.name == dc_field.name
-        owner = TrainConfig if section == "train" else ALGO_CONFIGS[algo]
+        owner = TrainConfig if section == "train" else ALGORITHMS[algo].config
         assert field.hint == typing.get_type_hints(owner)[field.name]
         assert field.default == getattr(owner(), field.name)
         default = list(field.default) if isinstance(field.default, tuple) else field.default

@@ -8,14 +8,20 @@ from fractions import Fraction
 from pathlib import Path
 from typing import ClassVar
 
+import numpy as np
 import pytest
 import torch
 
+from dcur_ros.algos.td3 import TD3
 from dcur_ros.cli import main
+from dcur_ros.config import ALGORITHMS, LEARN_ALGOS, TEACH_ALGOS, Algorithm, TD3Config, algorithm
 from dcur_ros.curriculum import CURRICULA, Curriculum, _counts
-from dcur_ros.errors import CurriculumError
+from dcur_ros.deploy.policy import load_policy, torch_actions
+from dcur_ros.errors import CurriculumError, DcurError
+from dcur_ros.results.policy_file import load_policy as load_saved_policy
 from dcur_ros.results.runlog import read_progress
-from tests.helpers.compare import same_run
+from tests.helpers.compare import same_run, same_state
+from tests.helpers.csvtools import without_wall_time
 
 torch.set_num_threads(1)
 
@@ -92,3 +98,67 @@ def test_a_registered_curriculum_trains_through_the_cli(lagging: type[Lagging], 
     highs = [(row["window_low"], row["window_high"]) for row in read_progress(tmp_path / "lag50")]
     assert highs == [(0, row["window_high"] - 50) for row in read_progress(tmp_path / "lag0")]
     assert highs[0][1] > 0
+
+
+@dataclass(frozen=True)
+class TwinDelayedConfig(TD3Config):
+    """TD3's hyperparameters, under another algorithm's name."""
+
+
+class TwinDelayed(TD3):
+    """TD3 registered as another algorithm: its update, its acting and its export are TD3's."""
+
+    algo = "twin"
+
+
+@pytest.fixture
+def twin(monkeypatch: pytest.MonkeyPatch) -> Algorithm:
+    entry = Algorithm("twin", TwinDelayedConfig, TwinDelayed, "a copy of TD3 under another name")
+    monkeypatch.setitem(ALGORITHMS, entry.name, entry)
+    return entry
+
+
+def _same_history(a: Path, b: Path) -> None:
+    """The same progress.csv (wall times aside), test returns and networks; the algorithm's name aside."""
+    assert without_wall_time(read_progress(a)) == without_wall_time(read_progress(b))
+    assert (a / "test_returns.csv").read_text() == (b / "test_returns.csv").read_text()
+    state_a, state_b = (load_saved_policy(run)[0].agent.state_dict() for run in (a, b))
+    assert (state_a.pop("algo"), state_b.pop("algo")) == ("twin", "td3")
+    same_state(state_a, state_b, "agent")
+
+
+def test_a_registered_algorithm_is_known_to_every_layer(twin: Algorithm) -> None:
+    assert "twin" in TEACH_ALGOS and "twin" in LEARN_ALGOS and str(LEARN_ALGOS).endswith("bcq or twin")
+    assert main(["config", "show", "--algo", "twin", "--brief"]) == 0
+    assert twin.agent_class() is TwinDelayed
+
+
+def test_an_unregistered_algorithm_is_one_line_error(capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit):
+        main(["learn", "--in-process", "--algo", "twin", "--bag", "b", "--curriculum", "all",
+              "--epochs", "1", "--seed", "0", "--out", "o"])
+    assert "invalid choice: 'twin'" in capsys.readouterr().err
+    with pytest.raises(DcurError, match="unknown algorithm 'twin'"):
+        algorithm("twin")
+
+
+def test_a_registered_algorithm_teaches_learns_and_exports_through_the_cli(
+        twin: Algorithm, bag: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    teach = ["teach", "--in-process", "--env", "Pendulum-v1", "--seed", "3", *TINY,
+             "--set", "start_steps=200"]
+    assert main([*teach, "--algo", "twin", "--out", str(tmp_path / "twin_teacher")]) == 0
+    # The module's `bag` fixture is this teacher as td3: a copy of TD3 computes what TD3 does.
+    _same_history(tmp_path / "twin_teacher", bag)
+    learn = ["learn", "--in-process", "--bag", str(bag), "--seed", "5", "--curriculum", "add:f=100", *TINY]
+    assert main([*learn, "--algo", "twin", "--out", str(tmp_path / "twin")]) == 0
+    assert main([*learn, "--algo", "td3", "--out", str(tmp_path / "td3")]) == 0
+    _same_history(tmp_path / "twin", tmp_path / "td3")
+
+    capsys.readouterr()
+    assert main(["export", str(tmp_path / "twin"), "--out", str(tmp_path / "twin.onnx")]) == 0
+    assert "(onnx: twin on Pendulum-v1" in capsys.readouterr().out
+    exported, reference = load_policy(tmp_path / "twin"), load_policy(tmp_path / "td3")
+    assert exported.algo == "twin" and exported.metadata["dcur.algo"] == "twin"
+    observations = np.random.default_rng(0).standard_normal((50, 3)).astype(np.float32)
+    assert np.array_equal(torch_actions(exported.module, observations),
+                          torch_actions(reference.module, observations))

@@ -1,9 +1,11 @@
 """The learning agents: TD3 and SAC (teachers and students) and BCQ (students), over M >= 1 members.
 
-`make_agent(algo, spec, config, seeds)` builds one agent whose member m starts from
-`seeds[m]`: a single run is an agent of one member, a cohort's students are the members
-of one agent (`dcur_ros.algos.agent`). Each algorithm is one file that reads top to
-bottom (`td3`, `sac`, `bcq`); `nets` holds the member-axis layers and optimizers.
+`make_agent(algo, spec, config, seeds)` builds one agent of the registered algorithm `algo`
+(`dcur_ros.config.ALGORITHMS`) whose member m starts from `seeds[m]`: a single run is an
+agent of one member, a cohort's students are the members of one agent
+(`dcur_ros.algos.agent`). Each algorithm is one file that reads top to bottom (`td3`, `sac`,
+`bcq`: its update, its acting and its deterministic policy for export); `nets` holds the
+member-axis layers and optimizers.
 """
 
 from __future__ import annotations
@@ -15,12 +17,9 @@ import torch
 
 from dcur_ros.algos.agent import MemberAgent, resolve_device
 from dcur_ros.algos.numerics import use_run_numerics
-from dcur_ros.config import ALGO_CONFIGS, AlgoConfig, default_algo_config
+from dcur_ros.config import AlgoConfig, algorithm
 from dcur_ros.errors import DcurError
 from dcur_ros.transitions import EnvSpec
-
-ALGOS = tuple(ALGO_CONFIGS)
-"""The algorithm names that `make_agent` accepts."""
 
 Agent = MemberAgent
 
@@ -31,14 +30,12 @@ def make_agent(algo: str, spec: EnvSpec, config: AlgoConfig | None, seeds: Seque
 
     `config` None means the defaults of `algo`; a config of another algorithm is an error.
     """
-    algo = algo.lower()
+    entry = algorithm(algo.lower())
+    expected = entry.config
     if config is None:
-        config = default_algo_config(algo)
-    expected = ALGO_CONFIGS.get(algo)
-    if expected is None:
-        raise DcurError(f"unknown algorithm {algo!r}; choose one of {list(ALGOS)}")
+        config = expected()
     if not isinstance(config, expected):
-        raise DcurError(f"{algo} needs a {expected.__name__}, got {type(config).__name__}")
+        raise DcurError(f"{entry.name} needs a {expected.__name__}, got {type(config).__name__}")
     if not seeds:
         raise DcurError("an agent needs at least one member (seed)")
     config.validate()
@@ -51,14 +48,4 @@ def make_agent(algo: str, spec: EnvSpec, config: AlgoConfig | None, seeds: Seque
             f"got [{list(spec.action_low)}, {list(spec.action_high)}]"
         )
     resolved = device if isinstance(device, torch.device) else resolve_device(device)
-    if algo == "td3":
-        from dcur_ros.algos.td3 import TD3
-
-        return TD3(spec, config, seeds, resolved)
-    if algo == "sac":
-        from dcur_ros.algos.sac import SAC
-
-        return SAC(spec, config, seeds, resolved)
-    from dcur_ros.algos.bcq import BCQ
-
-    return BCQ(spec, config, seeds, resolved)
+    return entry.agent_class()(spec, config, seeds, resolved)

@@ -188,6 +188,18 @@ class MemberAgent:
         """One gradient step of every member on its rows of `batch` ((M, B, ...) tensors)."""
         raise NotImplementedError
 
+    def policy(self, latent_seed: int = 0) -> torch.nn.Module:
+        """The deterministic policy of an agent of one member, for export (`dcur_ros.deploy.policy`).
+
+        A module from float32 observations [batch, obs_dim] to float32 actions [batch, act_dim];
+        `latent_seed` seeds whatever the policy fixes once (BCQ's latents).
+        """
+        raise DcurError(f"cannot export a {self.algo} policy: its agent defines no deterministic policy")
+
+    def describe_policy(self, latent_seed: int = 0) -> dict[str, Any]:
+        """An export's metadata about `policy(latent_seed)`: "dcur.computes", and what it fixed."""
+        return {"dcur.computes": f"the {self.algo} policy"}
+
     def fit_critics(self, critic: torch.nn.Module, optimizer: torch.optim.Optimizer, obs: torch.Tensor,
                     act: torch.Tensor, backup: torch.Tensor) -> None:
         """Step the twin critics once toward the Bellman backup y (M, B), every member at once.

@@ -21,6 +21,14 @@ call, so the policy is stochastic even at test time: `deterministic` changes not
 `state_dict` (Fujimoto draws them from the global torch RNG): the same seed gives the same
 actions, acting never moves the update stream, and a restored agent continues the stream.
 
+Its deterministic policy for export (`BCQPolicy`) is the same selection with fixed latents:
+n = `n_act_samples` draws z_1..z_n from `torch.Generator().manual_seed(latent_seed)`
+(`randn(n, latent_dim).clamp(-0.5, 0.5)`), held as a constant of the graph, so the exported
+policy is a function of the observation alone, the same in torch, TorchScript and onnxruntime.
+Each z_i is decoded to a_i = D(s, z_i), perturbed to a_i' = xi(s, a_i), and the a_i' with the
+highest Q1(s, a_i') is the action. (The run's own agent keeps drawing fresh latents, so its
+actions differ from the export's by the latents' draw, not by the computation.)
+
 The DCUR authors' BCQ student script departs from the paper in three ways that this
 agent does not copy (docs/experiments.md): it bootstrapped only at terminal transitions
 (`not_done = data['done']`), sampled the whole buffer instead of the curriculum's window,
@@ -119,6 +127,36 @@ class _MemberMSE(torch.autograd.Function):
         return norm * (recon - target) * grad.reshape(-1, *([1] * (recon.dim() - 1))), None
 
 
+class BCQPolicy(nn.Module):
+    """BCQ's action selection over fixed latents (the module docstring says exactly what)."""
+
+    def __init__(self, agent: BCQ, latents: torch.Tensor) -> None:
+        super().__init__()
+        self.vae = agent.vae
+        self.actor = agent.actor
+        self.critic = agent.critic
+        self.register_buffer("latents", latents)
+
+    def candidates(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The n perturbed candidates [batch, n, act_dim] of each observation and their Q1 [batch, n]."""
+        n, latent_dim = self.latents.shape
+        obs_dim = obs.shape[-1]
+        # Shapes come from -1 and broadcasting, not from the batch size, so that the traced graph
+        # takes any batch: every observation is paired with each of the n latents.
+        state = obs.unsqueeze(1).expand(-1, n, -1).reshape(-1, obs_dim)
+        z = (self.latents.unsqueeze(0) + torch.zeros_like(obs[:, :1]).unsqueeze(-1)).reshape(-1, latent_dim)
+        state, z = state.unsqueeze(0), z.unsqueeze(0)
+        candidates = self.actor(state, self.vae.decode(state, z))
+        q1 = self.critic.q1(state, candidates).reshape(-1, n)
+        return candidates.reshape(-1, n, candidates.shape[-1]), q1
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        candidates, q1 = self.candidates(obs)
+        # argmax takes the first of equal maxima, as Fujimoto's `q1.argmax(0)`.
+        index = q1.argmax(dim=1).reshape(-1, 1, 1).expand(-1, 1, candidates.shape[-1])
+        return torch.gather(candidates, 1, index).squeeze(1)
+
+
 class BCQ(MemberAgent):
     algo = "bcq"
     CHECKPOINTED = ("actor", "critic", "vae", "actor_targ", "critic_targ", "actor_optimizer",
@@ -190,3 +228,18 @@ class BCQ(MemberAgent):
 
     def _streams(self) -> dict[str, list[torch.Generator]]:
         return {"generators": self.generators, "act_generators": self.act_generators}
+
+    def export_latents(self, seed: int) -> torch.Tensor:
+        """The fixed latents of an export: n_act_samples draws of N(0, I) clipped to [-0.5, 0.5]."""
+        generator = torch.Generator().manual_seed(int(seed))
+        return torch.randn(self.config.n_act_samples, self.latent_dim, generator=generator).clamp(-0.5, 0.5)
+
+    def policy(self, latent_seed: int = 0) -> nn.Module:
+        return BCQPolicy(self, self.export_latents(latent_seed))
+
+    def describe_policy(self, latent_seed: int = 0) -> dict[str, Any]:
+        n = self.config.n_act_samples
+        computes = (f"BCQ select_action with {n} fixed latents z ~ N(0, I) clipped to [-0.5, 0.5], drawn "
+                    f"once with torch.Generator().manual_seed({latent_seed}): decode each, perturb each, "
+                    "return the candidate with the highest Q1")
+        return {"dcur.computes": computes, "dcur.bcq_latents": n, "dcur.bcq_latent_seed": int(latent_seed)}

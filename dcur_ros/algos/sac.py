@@ -73,6 +73,20 @@ class SquashedGaussianActor(nn.Module):
         return self.act_limit * torch.tanh(u), logp
 
 
+class SACPolicy(nn.Module):
+    """SAC's mean action, act_limit * tanh(mu(s)): the squashed Gaussian without its noise
+    (SpinningUp's `deterministic=True`), of an agent of one member."""
+
+    def __init__(self, agent: SAC) -> None:
+        super().__init__()
+        self.net = agent.actor.net
+        self.mu_layer = agent.actor.mu_layer
+        self.act_limit = float(agent.actor.act_limit)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.act_limit * torch.tanh(self.mu_layer(self.net(obs.unsqueeze(0)))).squeeze(0)
+
+
 class SAC(MemberAgent):
     algo = "sac"
     CHECKPOINTED = ("actor", "critic", "critic_targ", "pi_optimizer", "q_optimizer")
@@ -158,3 +172,9 @@ class SAC(MemberAgent):
                     self.alpha_optimizer.state[log_alpha] = {
                         k: v.clone() if k == "step" else v.clone().to(self.device) for k, v in adam.items()}
             self.alpha = state["alpha"].clone().to(self.device)
+
+    def policy(self, latent_seed: int = 0) -> nn.Module:
+        return SACPolicy(self)
+
+    def describe_policy(self, latent_seed: int = 0) -> dict[str, Any]:
+        return {"dcur.computes": "SAC mean action: act_limit * tanh(mu(observation)), no sampling"}

@@ -8,7 +8,8 @@ For each member, with actor mu, critics Q1, Q2 and their Polyak-averaged targets
     L_pi   = -mean_B Q1(s, mu(s))                 every `policy_delay` updates, then
     targ  <- polyak targ + (1 - polyak) online    (actor and critics)
 
-and acting explores with a = clip(mu(s) + N(0, act_noise^2), low, high).
+and acting explores with a = clip(mu(s) + N(0, act_noise^2), low, high). Its deterministic
+policy, what the test episodes act with and what `dcur export` writes, is mu(s) alone.
 
 The members' losses are summed before each backward pass: member m's gradient is that
 of its own loss, and Adam is element-wise, so one step is M independent TD3 steps
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -54,6 +56,17 @@ class DeterministicActor(nn.Module):
 
     def forward(self, obs: torch.Tensor, vector: bool = False) -> torch.Tensor:
         return self.act_limit * self.pi(obs, vector)
+
+
+class TD3Policy(nn.Module):
+    """TD3's deterministic actor, act_limit * tanh(MLP(s)), of an agent of one member."""
+
+    def __init__(self, agent: TD3) -> None:
+        super().__init__()
+        self.actor = agent.actor
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.actor(obs.unsqueeze(0)).squeeze(0)
 
 
 class TD3(MemberAgent):
@@ -101,3 +114,9 @@ class TD3(MemberAgent):
         if step % cfg.policy_delay == 0:
             self.step_actors(self.pi_optimizer, -self.critic.q1(obs, self.actor(obs)).mean(dim=1))
             self.polyak.update(cfg.polyak)
+
+    def policy(self, latent_seed: int = 0) -> nn.Module:
+        return TD3Policy(self)
+
+    def describe_policy(self, latent_seed: int = 0) -> dict[str, Any]:
+        return {"dcur.computes": "TD3 actor: act_limit * tanh(MLP(observation))"}

@@ -8,7 +8,7 @@ import shutil
 import textwrap
 from typing import Any
 
-from dcur_ros.config import config_fields
+from dcur_ros.config import LEARN_ALGOS, config_fields
 
 OVERRIDE_HELP = (
     "Override any of them on `dcur teach` / `dcur learn` with --set key=value (repeatable), "
@@ -30,7 +30,7 @@ def add_config_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
         description="Print every hyperparameter of the train loop (train.*) and of the algorithm "
                     "(algo.*): key, default and its description. " + OVERRIDE_HELP,
     )
-    show.add_argument("--algo", choices=("td3", "sac", "bcq"), default="td3",
+    show.add_argument("--algo", choices=LEARN_ALGOS, default="td3",
                       help="the algorithm whose algo.* settings to list (default td3)")
     show.add_argument("--format", choices=("text", "markdown"), default="text", dest="fmt",
                       help="text (default): an aligned table, descriptions wrapped to the terminal; "

@@ -4,21 +4,10 @@
 (`dcur_ros.results.policy_file.load_policy`, so a change of the policy.pt format flows through)
 and wraps the networks that act (an agent of one member: its networks take a leading member
 axis of 1). Every module maps float32 observations [batch, obs_dim] to float32 actions
-[batch, act_dim]:
-
-- TD3: the actor, act_limit * tanh(MLP(s)): what the run's test episodes act with.
-- SAC: the mean action, act_limit * tanh(mu(s)) (the squashed Gaussian's noise-free action,
-  SAC's `deterministic=True`).
-- BCQ: Fujimoto's `select_action` with fixed latents. For each observation s, the n =
-  `n_act_samples` latents z_1..z_n are decoded to a_i = decoder(s, z_i), perturbed to
-  a_i' = clip(a_i + phi * act_limit * xi(s, a_i), -act_limit, act_limit), and the a_i' with the
-  highest Q1(s, a_i') is the action. The paper draws fresh z ~ N(0, I) clipped to [-0.5, 0.5] at
-  every call; the export draws them once, from `torch.Generator().manual_seed(latent_seed)`
-  (`randn(n, latent_dim).clamp(-0.5, 0.5)`), and holds them as a constant of the graph, so the
-  exported policy is a function of the observation alone, the same in torch, TorchScript and
-  onnxruntime. (The run's own BCQ agent keeps drawing fresh latents, so its actions differ from
-  the export's by the latents' draw, not by the computation.) The latents' count and seed are in
-  the metadata.
+[batch, act_dim]. Each algorithm's agent says what its deterministic policy is (`policy`, `describe_policy`
+in `dcur_ros.algos`): TD3's actor, SAC's mean action, BCQ's action selection over latents
+drawn once from `latent_seed` and held in the graph, so every export is a function of the
+observation alone, the same in torch, TorchScript and onnxruntime.
 
 No module clips to the action bounds beyond what its network does (tanh, BCQ's clamp); the
 runner clips (`dcur_ros.deploy.runtime`).
@@ -61,88 +50,11 @@ CHECK_OBSERVATIONS = 1000
 CHECK_TOLERANCE = 1e-5
 
 
-class TD3Policy(nn.Module):
-    """TD3's deterministic actor."""
-
-    def __init__(self, agent: Any) -> None:
-        super().__init__()
-        self.actor = agent.actor
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.actor(obs.unsqueeze(0)).squeeze(0)
-
-
-class SACPolicy(nn.Module):
-    """SAC's mean action: act_limit * tanh(mu(s)), without the Gaussian's noise."""
-
-    def __init__(self, agent: Any) -> None:
-        super().__init__()
-        self.net = agent.actor.net
-        self.mu_layer = agent.actor.mu_layer
-        self.act_limit = float(agent.actor.act_limit)
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.act_limit * torch.tanh(self.mu_layer(self.net(obs.unsqueeze(0)))).squeeze(0)
-
-
-class BCQPolicy(nn.Module):
-    """BCQ's action selection over fixed latents (the module docstring says exactly what)."""
-
-    def __init__(self, agent: Any, latents: torch.Tensor) -> None:
-        super().__init__()
-        self.vae = agent.vae
-        self.actor = agent.actor
-        self.critic = agent.critic
-        self.register_buffer("latents", latents)
-
-    def candidates(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The n perturbed candidates [batch, n, act_dim] of each observation and their Q1 [batch, n]."""
-        n, latent_dim = self.latents.shape
-        obs_dim = obs.shape[-1]
-        # Shapes come from -1 and broadcasting, not from the batch size, so that the traced graph
-        # takes any batch: every observation is paired with each of the n latents.
-        state = obs.unsqueeze(1).expand(-1, n, -1).reshape(-1, obs_dim)
-        z = (self.latents.unsqueeze(0) + torch.zeros_like(obs[:, :1]).unsqueeze(-1)).reshape(-1, latent_dim)
-        state, z = state.unsqueeze(0), z.unsqueeze(0)
-        candidates = self.actor(state, self.vae.decode(state, z))
-        q1 = self.critic.q1(state, candidates).reshape(-1, n)
-        return candidates.reshape(-1, n, candidates.shape[-1]), q1
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        candidates, q1 = self.candidates(obs)
-        # argmax takes the first of equal maxima, as Fujimoto's `q1.argmax(0)`.
-        index = q1.argmax(dim=1).reshape(-1, 1, 1).expand(-1, 1, candidates.shape[-1])
-        return torch.gather(candidates, 1, index).squeeze(1)
-
-
-def bcq_latents(agent: Any, seed: int) -> torch.Tensor:
-    """The fixed latents of a BCQ export: n_act_samples draws of N(0, I) clipped to [-0.5, 0.5]."""
-    generator = torch.Generator().manual_seed(int(seed))
-    return torch.randn(agent.config.n_act_samples, agent.latent_dim, generator=generator).clamp(-0.5, 0.5)
-
-
 def deterministic_policy(agent: Any, latent_seed: int = 0) -> nn.Module:
     """The module that computes `agent`'s deterministic policy (eval mode, no gradients)."""
-    if agent.algo == "td3":
-        module: nn.Module = TD3Policy(agent)
-    elif agent.algo == "sac":
-        module = SACPolicy(agent)
-    elif agent.algo == "bcq":
-        module = BCQPolicy(agent, bcq_latents(agent, latent_seed))
-    else:
-        raise DcurError(f"cannot export a {agent.algo} policy; dcur exports td3, sac and bcq")
+    module = agent.policy(latent_seed)
     module.eval()
     return freeze(module)
-
-
-def _computes(agent: Any, latent_seed: int) -> str:
-    if agent.algo == "td3":
-        return "TD3 actor: act_limit * tanh(MLP(observation))"
-    if agent.algo == "sac":
-        return "SAC mean action: act_limit * tanh(mu(observation)), no sampling"
-    return (f"BCQ select_action with {agent.config.n_act_samples} fixed latents z ~ N(0, I) clipped to "
-            f"[-0.5, 0.5], drawn once with torch.Generator().manual_seed({latent_seed}): decode each, "
-            "perturb each, return the candidate with the highest Q1")
 
 
 @dataclass(frozen=True)
@@ -166,11 +78,12 @@ def load_policy(source: str | Path, latent_seed: int = 0) -> LoadedPolicy:
     except Exception as exc:  # a torch file of something else: one line, not the loader's traceback
         raise DcurError(f"{path} is not a dcur policy: {one_line(exc)}") from None
     module = deterministic_policy(agent, latent_seed)
+    described = agent.describe_policy(latent_seed)
     metadata: dict[str, Any] = {
         "dcur.format_version": FORMAT_VERSION,
         **spec_provenance(spec),
         "dcur.algo": agent.algo,
-        "dcur.computes": _computes(agent, latent_seed),
+        "dcur.computes": described["dcur.computes"],
         "dcur.input": f"{INPUT_NAME}: float32 [batch, {spec.observation_dim}]",
         "dcur.output": f"{OUTPUT_NAME}: float32 [batch, {spec.action_dim}], within the action bounds",
         "dcur.source": str(path.resolve()),
@@ -185,9 +98,7 @@ def load_policy(source: str | Path, latent_seed: int = 0) -> LoadedPolicy:
     config_file = path.parent / CONFIG_FILE
     if config_file.is_file():
         metadata["dcur.run"] = config_file.read_text().strip()
-    if agent.algo == "bcq":
-        metadata["dcur.bcq_latents"] = agent.config.n_act_samples
-        metadata["dcur.bcq_latent_seed"] = int(latent_seed)
+    metadata.update(described)
     return LoadedPolicy(module, spec, agent.algo, {key: _text(value) for key, value in metadata.items()})
 
 
@@ -274,11 +185,12 @@ def _write_onnx(module: nn.Module, example: torch.Tensor, metadata: Mapping[str,
 class ActionCheck:
     """How another runtime's actions compare with torch's on the same observations.
 
-    A BCQ action is an argmax over candidates. Where the best two candidates' Q1 are equal to
+    A policy with a `candidates` method (BCQ's) takes an argmax over candidates. Where the best
+    two candidates' Q1 are equal to
     within float32 rounding (a flat region of a ReLU critic gives exact ties), the last bits of
     another runtime's arithmetic may pick the other one: that observation is a `tie` when the
     other action is one of the tied best candidates, and is left out of `max_abs_difference`.
-    Any other difference counts. TD3 and SAC have no ties.
+    Any other difference counts. A policy without candidates (TD3's, SAC's) has no ties.
     """
 
     observations: int
@@ -292,7 +204,7 @@ class ActionCheck:
 
     def describe(self) -> str:
         text = f"max |difference| {self.max_abs_difference:.3g} on {self.observations} observations"
-        return text + (f" ({self.ties} BCQ ties between equally valued candidates)" if self.ties else "")
+        return text + (f" ({self.ties} ties between equally valued candidates)" if self.ties else "")
 
 
 def compare_actions(module: nn.Module, observations: np.ndarray, actions: np.ndarray,
@@ -305,7 +217,7 @@ def compare_actions(module: nn.Module, observations: np.ndarray, actions: np.nda
         raise DcurError(f"actions of shape {actions.shape}; torch gives {expected.shape}")
     differences = np.abs(actions - expected).max(axis=1)
     ties = 0
-    if isinstance(module, BCQPolicy) and np.any(differences > tolerance):
+    if callable(getattr(module, "candidates", None)) and np.any(differences > tolerance):
         with torch.no_grad():
             candidates, q1 = module.candidates(torch.as_tensor(observations))
         candidates, q1 = candidates.numpy().astype(np.float64), q1.numpy().astype(np.float64)

@@ -27,7 +27,15 @@ from typing import Any
 
 import yaml
 
-from dcur_ros.config import RunConfig, TrainConfig, config_fields, config_from_values, config_values
+from dcur_ros.config import (
+    LEARN_ALGOS,
+    TEACH_ALGOS,
+    RunConfig,
+    TrainConfig,
+    config_fields,
+    config_from_values,
+    config_values,
+)
 from dcur_ros.curriculum import Curriculum
 from dcur_ros.errors import DcurError
 from dcur_ros.run import LearnCohort, LearnRun, TeachRun
@@ -211,7 +219,7 @@ EVALUATOR = NodeParameter(
 """The teacher's and the student's `evaluator` parameter (`dcur_nodes.transport.clients.make_test_env`)."""
 
 TEACHER = NodeKind("teacher", "the TD3/SAC online loop, stepping the simulator; publishes `evaluations`", (
-    NodeParameter("algo", STRING, "td3", "teacher algorithm: td3 or sac"),
+    NodeParameter("algo", STRING, "td3", f"teacher algorithm: {TEACH_ALGOS}"),
     run_field(TeachRun, "env_id", "the environment the simulator must have (empty: any)", "--env"),
     run_field(TeachRun, "out", "run directory for config.json, progress.csv, test_returns.csv and "
                   "policy.pt (required)"),
@@ -257,7 +265,7 @@ PLAYER = NodeKind("player", "replays a teacher bag to a student through a curric
 ))
 STUDENT = NodeKind("student", "the student loop, fed by the player; X% online steps and test episodes on "
                    "its own simulator", (
-    NodeParameter("algo", STRING, "td3", "student algorithm: td3, sac or bcq"),
+    NodeParameter("algo", STRING, "td3", f"student algorithm: {LEARN_ALGOS}"),
     run_field(LearnRun, "curriculum", "the curriculum the player must play (required)"),
     run_field(LearnRun, "online_percent", "X% online: one exploring env step every round(100/X) updates",
               name="online"),
