@@ -318,8 +318,11 @@ class LearnRun(_RunCommon):
 
     command: ClassVar[str] = "learn"
 
-    bag: Path = field(metadata=SHARED_RESULT)
-    """The teacher's bag directory (a teach run directory is resolved to its OUT/bag)."""
+    bag: Path = field(metadata=SHARED_BOOKKEEPING)
+    """The teacher's bag directory (a teach run directory is resolved to its OUT/bag). Where the
+    bag is, not what it holds: a bag moved elsewhere is the same teacher data (config.json
+    records its provenance and size beside it), so the path is bookkeeping; the members of a
+    cohort read one bag."""
     curriculum: Curriculum = field(metadata=DEFINES_RESULT)
     config: RunConfig = field(metadata=SHARED_RESULT)
     """Every member of a cohort shares it, but for the seed."""
@@ -418,7 +421,8 @@ def _shared_fields() -> list[str]:
 
 
 def _shared_value(run: LearnRun, name: str) -> Any:
-    """Field `name` of `run` as cohort members compare it: the config but the seed, a path resolved."""
+    """Field `name` of `run` as cohort members compare it: the config but the seed, a path resolved
+    (the one bag the members read, where it is now; no identity records it)."""
     value = getattr(run, name)
     if isinstance(value, RunConfig):
         return json.dumps(to_dict(dataclasses.replace(value, train=dataclasses.replace(value.train, seed=0))),

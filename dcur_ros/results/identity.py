@@ -32,9 +32,11 @@ STUDENT_ALGO = "algo_name"
 POOLED = frozenset({"seed", "train.seed"})
 """What a table's cell pools over: the seeds (older logs record the seed at the top level)."""
 
-NON_DEFINING = bookkeeping_keys(LearnRun) | POOLED
+NON_DEFINING = (bookkeeping_keys(LearnRun) - {BAG}) | POOLED
 """Config entries that never block pooling: a student's bookkeeping, as `LearnRun` declares it
-(teacher_provenance is read into teacher_algo), and the seed."""
+(teacher_provenance is read into teacher_algo), and the seed. The bag's path is bookkeeping of
+a run, but within one report it tells the teachers' data apart: `experiment_fields` takes the
+teacher run it finds there (its directory as this report reads it) or the path recorded."""
 
 ALIASES = {
     "env": ENV, "online": ONLINE, "algo": STUDENT_ALGO, "student_algo": STUDENT_ALGO,
