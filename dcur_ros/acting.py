@@ -265,7 +265,7 @@ class SegmentServer:
                 algo = described["algo"]
                 config = algorithm(algo).config(**{key: tuple(value) if isinstance(value, list) else value
                                                    for key, value in described["config"].items()})
-            except (ValueError, TypeError, KeyError) as exc:
+            except (ValueError, TypeError, KeyError, DcurError) as exc:
                 raise DcurError(f"not a policy description: {exc}") from None
             agent = make_agent(algo, spec, config, seeds=[0])
             self._agents = {policy: agent}  # a simulator serves one teacher: keep only the latest
