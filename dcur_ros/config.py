@@ -416,7 +416,7 @@ def _fields_of(algo_config: type) -> tuple[ConfigField, ...]:
     fields = []
     for section, cls in zip(_SECTIONS, (TrainConfig, algo_config), strict=True):
         hints = typing.get_type_hints(cls)
-        docs = _attribute_docs(cls)
+        docs = attribute_docs(cls)
         for f in dataclasses.fields(cls):
             if f.default is not dataclasses.MISSING:
                 default = f.default
@@ -430,7 +430,7 @@ def _fields_of(algo_config: type) -> tuple[ConfigField, ...]:
 
 
 @functools.cache
-def _attribute_docs(cls: type) -> dict[str, str]:
+def attribute_docs(cls: type) -> dict[str, str]:
     """{field: docstring} from the string literal right after each annotated field of `cls`.
 
     Empty when the source is not available (a bytecode-only install).

@@ -182,7 +182,7 @@ def _expand_block(experiment: str, block: str, spec: Mapping[str, Any], where: s
                                 bag=teacher_run.bag_path, curriculum=curriculum, out=out / name,
                                 epochs=epochs, seed=seed, algo=algo, online_percent=percent,
                                 steps_per_epoch=spec.get("steps_per_epoch"), overrides=overrides,
-                                env_id=spec.get("env"), ros=ros).replace(extra={SWEEP_LABEL: labels})
+                                env_id=spec.get("env"), ros=ros).replace(labels={SWEEP_LABEL: labels})
                         planned.append(PlannedRun(name, run, after=(f"teachers/{teacher}",), labels=labels))
     return planned
 

@@ -60,7 +60,7 @@ report reads the teacher's algorithm from it) and the teacher data's size."""
 INTRUDER_POLICIES = ("fail", "warn")
 """What a run's nodes do with a publisher other than a stream's own producer (`intruders`)."""
 SWEEP_LABEL = "sweep"
-"""The label (a key of `LearnRun.extra`) under which a sweep records a run's experiment, block and
+"""The label (a key of `LearnRun.labels`) under which a sweep records a run's experiment, block and
 teacher: bookkeeping, like every label."""
 
 
@@ -199,22 +199,13 @@ def run_identity(document: Mapping[str, Any]) -> dict[str, Any]:
     return identity
 
 
-class _RunCommon:
-    """What teach and learn runs share (both are frozen dataclasses with config, ros, ...)."""
+class _Described:
+    """What every run description shares: teach and learn runs and cohorts (frozen dataclasses with ros)."""
 
     command: ClassVar[str]
     derived_keys: ClassVar[dict[str, bool]] = {}
     """Entries `to_dict` adds that follow from the fields (a teacher's bag): do they define the result?"""
-    config: RunConfig
     ros: bool
-
-    @property
-    def algo(self) -> str:
-        return self.config.algo_name
-
-    @property
-    def seed(self) -> int:
-        return self.config.train.seed
 
     @property
     def producer(self) -> str:
@@ -235,6 +226,20 @@ class _RunCommon:
     def from_dict(cls, document: Mapping[str, Any]) -> Self:
         """The run that `to_dict` (or a run's config.json) describes."""
         return _from_dict(cls, document)
+
+
+class _RunCommon(_Described):
+    """What teach and learn runs share: one config, so one algorithm and one seed."""
+
+    config: RunConfig
+
+    @property
+    def algo(self) -> str:
+        return self.config.algo_name
+
+    @property
+    def seed(self) -> int:
+        return self.config.train.seed
 
 
 @dataclass(frozen=True)
@@ -347,7 +352,7 @@ class LearnRun(_RunCommon):
     """Over ROS, what every node does with a publisher other than a stream's own producer: fail or
     warn (drop its messages, have them sent again; dcur_nodes.transport.integrity). How the nodes
     are started, like resume: not recorded."""
-    extra: dict[str, Any] = field(default_factory=dict, compare=False, metadata=BOOKKEEPING)
+    labels: dict[str, Any] = field(default_factory=dict, compare=False, metadata=BOOKKEEPING)
     """Free-form labels recorded at the top level of config.json (a sweep's, say)."""
 
     def __post_init__(self) -> None:
@@ -449,7 +454,7 @@ def cohort_groups(runs: Sequence[LearnRun]) -> list[tuple[LearnRun, ...]]:
 
 
 @dataclass(frozen=True)
-class LearnCohort:
+class LearnCohort(_Described):
     """Many students trained together in one process: the members of a cohort.
 
     Each member is a full `LearnRun` (its own curriculum, seed, run directory and, as files,
@@ -463,7 +468,6 @@ class LearnCohort:
     """
 
     command: ClassVar[str] = "learn-cohort"
-    derived_keys: ClassVar[dict[str, bool]] = {}
 
     members: tuple[LearnRun, ...] = field(metadata=DEFINES_RESULT)
     out: Path = field(metadata=BOOKKEEPING)
@@ -576,25 +580,6 @@ class LearnCohort:
     @property
     def curricula(self) -> tuple[Curriculum, ...]:
         return tuple(m.curriculum for m in self.members)
-
-    @property
-    def producer(self) -> str:
-        return "ros" if self.ros else "in-process"
-
-    def replace(self, **changes: Any) -> LearnCohort:
-        """A copy with `changes`, validated again."""
-        return dataclasses.replace(self, **changes)
-
-    def derived_entries(self) -> dict[str, Any]:
-        return {}
-
-    def to_dict(self) -> dict[str, Any]:
-        """The cohort as JSON-ready data (cohort.json, a sweep's run file); `from_dict` reads it back."""
-        return _to_dict(self)
-
-    @classmethod
-    def from_dict(cls, document: Mapping[str, Any]) -> LearnCohort:
-        return _from_dict(cls, document)
 
 
 Run = TeachRun | LearnRun

@@ -144,7 +144,8 @@ def test_a_student_testing_on_the_simulators_services_equals_in_process(teacher_
     overrides = ["update_after=300", "hidden_sizes=32,32", "num_test_episodes=2"]
     labels = {"sweep": {"experiment": "tiny", "block": "online"}}  # a sweep's, which the node must keep
     run = LearnRun.create(bag=teacher_dir, curriculum="scale:c=1.0", out=tmp_path / "ros", epochs=2, seed=91,
-                          steps_per_epoch=1000, overrides=overrides, online_percent=5, ros=True, extra=labels)
+                          steps_per_epoch=1000, overrides=overrides, online_percent=5, ros=True,
+                          labels=labels)
     nodes = learn_nodes(run, "InvertedPendulum-v5")
     params_file = run.out / "ros" / "params.yaml"
     params = yaml.safe_load(params_file.read_text())

@@ -62,17 +62,17 @@ def test_the_run_fields_a_node_is_given_are_the_ones_it_rebuilds(tmp_path):
     bag = tmp_path / "t" / "bag"
     learn = LearnRun.create(bag=bag, curriculum="scale:c=1.1", out=tmp_path / "s", epochs=2, seed=90,
                             online_percent=2.5, env_id="Pendulum-v1", checkpoint_every=0,
-                            evaluation="concurrent").replace(extra={"sweep": {"experiment": "x"}})
+                            evaluation="concurrent").replace(labels={"sweep": {"experiment": "x"}})
     values = run_parameters(STUDENT, learn)
     assert (values["curriculum"], values["online"], values["bag"]) == \
         ("scale:c=1.1", 2.5, str(bag.resolve()))
     back = LearnRun(**run_arguments(STUDENT, LearnRun, values), config=learn.config, ros=True,
                     namespace=learn.namespace)
     assert back == learn and back.curriculum == learn.curriculum and back.online_percent == 2.5
-    assert back.extra == learn.extra  # not compared by ==: a sweep's labels, in config.json either way
+    assert back.labels == learn.labels  # not compared by ==: a sweep's labels, in config.json either way
     assert cohort_member_entry(learn) == {"seed": 90, "curriculum": "scale:c=1.1", "out": values["out"],
                                           "labels": values["labels"]}
-    assert run_arguments(STUDENT, LearnRun, {**values, "labels": {"a": 1}})["extra"] == {"a": 1}
+    assert run_arguments(STUDENT, LearnRun, {**values, "labels": {"a": 1}})["labels"] == {"a": 1}
     with pytest.raises(DcurError, match="parameter labels must be a JSON object"):
         run_arguments(STUDENT, LearnRun, {**values, "labels": "[1]"})
     cohort = LearnCohort.create(bag=bag, curricula=["all"], seeds=[90, 91], out=tmp_path / "c", epochs=2,

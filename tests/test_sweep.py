@@ -60,7 +60,8 @@ set = ["batch_size=64"]
     assert (run.algo, run.online_percent, run.seed, run.config.train.epochs) == ("bcq", 2.5, 91, 4)
     assert run.config.train.steps_per_epoch == 500 and run.config.algo.batch_size == 64
     assert run.config.train.update_after == 200, "[defaults] set applies to students too"
-    assert not run.ros and run.extra["sweep"] == {"experiment": "tiny", "block": "cross", "teacher": "ip_sac"}
+    assert not run.ros
+    assert run.labels["sweep"] == {"experiment": "tiny", "block": "cross", "teacher": "ip_sac"}
     assert experiment.run_named("students/cross/ip-td3-scale_c1.0-on0-s90").after == ("teachers/ip",)
     teacher = experiment.run_named("teachers/ip_sac").run
     assert (teacher.algo, teacher.config.train.epochs, teacher.seed) == ("sac", 3, 0)

@@ -85,7 +85,7 @@ def test_the_flag_travels_with_the_run_and_to_the_nodes(tmp_path: Path) -> None:
     learn = LearnRun.create(bag=tmp_path / "bag", curriculum="all", out=tmp_path / "s", epochs=1, seed=0,
                             tensorboard=False, ros=False)
     assert not LearnRun.from_dict(learn.to_dict()).tensorboard
-    assert "tensorboard" not in LearnRun.from_dict(learn.to_dict()).extra
+    assert "tensorboard" not in LearnRun.from_dict(learn.to_dict()).labels
     for kind in (TEACHER, STUDENT):
         (param,) = [p for p in kind.parameters if p.name == "tensorboard"]
         assert param.type == "bool" and param.default is True

@@ -32,6 +32,7 @@ from dcur_ros.config import (
     TEACH_ALGOS,
     RunConfig,
     TrainConfig,
+    attribute_docs,
     config_fields,
     config_from_values,
     config_values,
@@ -94,15 +95,17 @@ def _field_type(run_class: type, field_name: str) -> type:
     return typing.get_origin(hint) or hint
 
 
-def run_field(run_class: type, field_name: str, description: str, flag: str = "",
+def run_field(run_class: type, field_name: str, description: str = "", flag: str = "",
               name: str = "") -> NodeParameter:
     """The parameter (`name`, default `field_name`) that carries a field of `run_class` to a node.
 
-    Its type and default are the field's (a required field's default is empty: the node says so).
+    Its type and default are the field's (a required field's default is empty: the node says so),
+    and so is its description unless `description` gives another: the field's docstring.
     """
     item = next(f for f in dataclasses.fields(run_class) if f.name == field_name)
     kind = _FIELD_TYPES[_field_type(run_class, field_name)]
     default = item.default if item.default is not dataclasses.MISSING else ""
+    description = description or attribute_docs(run_class).get(field_name, "")
     return NodeParameter(name or field_name, kind, default, description, flag, field_name)
 
 
@@ -244,8 +247,7 @@ TEACHER = NodeKind("teacher", "the TD3/SAC online loop, stepping the simulator; 
               "(the logger applies it)"),
     run_field(TeachRun, "max_bag_size", "the bag's split size, recorded in config.json (the logger "
               "applies it)"),
-    run_field(TeachRun, "tensorboard", "also write the progress.csv columns as TensorBoard scalars to "
-                  "OUT/tensorboard/"),
+    run_field(TeachRun, "tensorboard"),
     INTRUDERS,
 ), hyperparameters=True)
 PLAYER = NodeKind("player", "replays a teacher bag to a student through a curriculum-gated topic", (
@@ -277,14 +279,13 @@ STUDENT = NodeKind("student", "the student loop, fed by the player; X% online st
     PREPARED,
     run_field(LearnRun, "bag", "the bag the player plays, recorded in config.json "
                   "(empty: the one the player announces)"),
-    run_field(LearnRun, "tensorboard", "also write the progress.csv columns as TensorBoard scalars to "
-              "OUT/tensorboard/"),
+    run_field(LearnRun, "tensorboard"),
     run_field(LearnRun, "checkpoint_every", "checkpoint to out/checkpoint every this many epochs and "
               "after the last (0: never)"),
     run_field(LearnRun, "resume", "continue from the last checkpoint in out (the simulator must be "
               "restored from it too)"),
-    run_field(LearnRun, "extra", "labels recorded at the top level of config.json, as a JSON object "
-              '(a sweep\'s: {"sweep": {...}}; empty: none)', name="labels"),
+    run_field(LearnRun, "labels", "labels recorded at the top level of config.json, as a JSON object "
+              '(a sweep\'s: {"sweep": {...}}; empty: none)'),
     EVALUATION,
     EVALUATOR,
     run_field(LearnCohort, "device", "where the networks live: cpu, cuda or auto (cuda when a GPU is "
