@@ -34,9 +34,7 @@ node (a single student's: member 0's) is restored from `restore_m<i>.json`
 
 from __future__ import annotations
 
-import functools
 import json
-import typing
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -94,23 +92,16 @@ def write_member_restore_files(out: Path, loaded: Loaded) -> list[Path]:
             for m, test in enumerate(loop.test_envs)]
 
 
-@functools.cache
-def _path_fields() -> frozenset[str]:
-    hints = typing.get_type_hints(LearnRun)
-    return frozenset(name for name, hint in hints.items() if hint is Path)
-
-
 def cohort_identity(members: Sequence[LearnRun]) -> dict[str, Any]:
     """What makes a checkpoint these students': each member's entries that define its result, as JSON data.
 
     Derived from the fields' roles (`dcur_ros.run.run_identity`): bookkeeping (where a run
-    writes, how it runs, how often it is checkpointed) is left out, and so are paths (the bag:
-    a sweep's directory may be moved, its teachers with it) and the environment (the bag's).
+    writes and finds its bag, how it runs, how often it is checkpointed) is left out, and so is
+    the environment (the bag's).
     """
-    # env_id too: a student's environment is its bag's (checked when it starts), and the same
-    # run names it when rebuilt from config.json but may leave it to the bag in a sweep's file.
-    left_out = _path_fields() | {"env_id"}
-    entries = [{key: value for key, value in run_identity(member.to_dict()).items() if key not in left_out}
+    # env_id: a student's environment is its bag's (checked when it starts), and the same run
+    # names it when rebuilt from config.json but may leave it to the bag in a sweep's file.
+    entries = [{key: value for key, value in run_identity(member.to_dict()).items() if key != "env_id"}
                for member in members]
     # Through JSON, so that an identity read back from a checkpoint compares equal to a fresh one.
     return json.loads(json.dumps({"members": entries}))
