@@ -68,7 +68,7 @@ def add_learn_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
     parser.add_argument("--algo", choices=LEARN_ALGOS, default="td3")
     parser.add_argument("--curriculum",
                         help="data curriculum: add:f=50K, add:p=800K,f=0, scale:c=1.1 or all (required)")
-    parser.add_argument("--online", type=float, default=0.0, metavar="X",
+    parser.add_argument("--online-percent", "--online", type=float, default=0.0, metavar="X",
                         help="X%% online: one exploring env step every round(100/X) updates (default 0)")
     parser.add_argument("--env", default=None,
                         help="the student's env id (default: the bag's)")
@@ -211,7 +211,7 @@ def build_learn_run(args: argparse.Namespace) -> LearnRun | LearnCohort:
     if args.evaluation not in (None, "inline"):
         raise DcurError("a cohort tests its members inline; --evaluation applies to single runs")
     return LearnCohort.create(bag=args.bag, curricula=curricula, seeds=seeds or (args.seed,), out=args.out,
-                              epochs=args.epochs, algo=args.algo, online_percent=args.online,
+                              epochs=args.epochs, algo=args.algo, online_percent=args.online_percent,
                               steps_per_epoch=args.steps_per_epoch, overrides=args.overrides, env_id=args.env,
                               ros=not args.in_process, namespace=args.namespace, overwrite=args.overwrite,
                               device=device, tensorboard=not args.no_tensorboard,
@@ -220,7 +220,7 @@ def build_learn_run(args: argparse.Namespace) -> LearnRun | LearnCohort:
 
 def _single_learn_run(args: argparse.Namespace) -> LearnRun:
     return LearnRun.create(bag=args.bag, curriculum=args.curriculum, out=args.out, epochs=args.epochs,
-                           seed=args.seed, algo=args.algo, online_percent=args.online,
+                           seed=args.seed, algo=args.algo, online_percent=args.online_percent,
                            steps_per_epoch=args.steps_per_epoch, overrides=args.overrides, env_id=args.env,
                            ros=not args.in_process, namespace=args.namespace, overwrite=args.overwrite,
                            tensorboard=not args.no_tensorboard, checkpoint_every=_checkpoint_every(args),
