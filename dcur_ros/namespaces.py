@@ -50,3 +50,12 @@ def derived_namespace(out: Path) -> str:
 def member_namespace(index: int) -> str:
     """Where member `index` of a cohort has its simulator: this name below the cohort's namespace."""
     return f"m{index}"
+
+
+def run_token() -> str:
+    """A new run's token: what its nodes' requests and replies carry, so that no other program's are used.
+
+    Drawn anew each time a run's nodes are started (a resumed run gets another). It keeps out what
+    does not know it; anything that reads the domain's traffic can learn it (docs/reliability.md).
+    """
+    return f"dcur-{secrets.token_hex(16)}"

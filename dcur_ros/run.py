@@ -52,7 +52,7 @@ LOG_ENTRIES: dict[str, bool] = {
 (producer), the library versions, the cohort it trained in, the teacher's provenance (the
 report reads the teacher's algorithm from it) and the teacher data's size."""
 INTRUDER_POLICIES = ("fail", "warn")
-"""What a run's nodes do with a publisher other than a stream's own producer (`intruders`)."""
+"""What a run's nodes do with a request or reply without the run's token (`intruders`)."""
 SWEEP_LABEL = "sweep"
 """The label (a key of `LearnRun.extra`) under which a sweep records a run's experiment, block and
 teacher: bookkeeping, like every label."""
@@ -263,9 +263,9 @@ class TeachRun(_RunCommon):
     resume: bool = field(default=False, compare=False, metadata=NOT_RECORDED)
     """Continue the run in `out` from its last checkpoint (not recorded in config.json)."""
     intruders: str = field(default="fail", compare=False, metadata=NOT_RECORDED)
-    """Over ROS, what every node does with a publisher other than a stream's own producer: fail or
-    warn (drop its messages, have them sent again; dcur_nodes.transport.integrity). How the nodes
-    are started, like resume: not recorded."""
+    """Over ROS, what every node does with a request or reply without the run's token: fail or warn
+    (refuse it and log; dcur_nodes.transport.exchange). How the nodes are started, like resume: not
+    recorded."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "out", _check_out(self.out))
@@ -335,9 +335,9 @@ class LearnRun(_RunCommon):
     resume: bool = field(default=False, compare=False, metadata=NOT_RECORDED)
     """Continue the run in `out` from its last checkpoint (not recorded in config.json)."""
     intruders: str = field(default="fail", compare=False, metadata=NOT_RECORDED)
-    """Over ROS, what every node does with a publisher other than a stream's own producer: fail or
-    warn (drop its messages, have them sent again; dcur_nodes.transport.integrity). How the nodes
-    are started, like resume: not recorded."""
+    """Over ROS, what every node does with a request or reply without the run's token: fail or warn
+    (refuse it and log; dcur_nodes.transport.exchange). How the nodes are started, like resume: not
+    recorded."""
     extra: dict[str, Any] = field(default_factory=dict, compare=False, metadata=BOOKKEEPING)
     """Free-form labels recorded at the top level of config.json (a sweep's, say)."""
 

@@ -1,9 +1,10 @@
-"""Nothing is lost when a node stalls: the logger or the student stopped (SIGSTOP) for 30 s.
+"""Nothing is lost when a node stalls or a reply is lost: faults injected, not hoped for.
 
-30 s is longer than Fast DDS's participant lease (20 s), after which the transport
-drops the stalled reader and, before this flow control, lost what it held (see
-dcur_nodes.logger). The runs must finish with every transition, episode and
-evaluation, equal to the same run in-process.
+The logger or the student is stopped (SIGSTOP) for 30 s, longer than Fast DDS's participant
+lease (20 s), after which the transport drops the stalled side's endpoints: the runs must
+finish with every transition, episode and evaluation, equal to the same run in-process. And
+a harness wrapped around a client's `call_async` drops replies and sends requests twice: the
+client asks again, the server answers from what it has, and nothing is applied twice.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from dcur_ros.results.runlog import read_progress, read_test_returns
 from tests.helpers.csvtools import without_wall_time
 from tests.helpers.proctools import child_running, start_logger
 from tests.helpers.project import ROOT, run_dcur
-from tests.helpers.rosclient import ros_client, spin_for, wait_for
+from tests.helpers.rosclient import ros_client
 
 pytestmark = pytest.mark.timeout(600)
 
@@ -101,197 +102,94 @@ def test_student_stopped_for_30_s_gets_everything_from_the_player(teacher, tmp_p
     assert without_wall_time(read_progress(ros)) == without_wall_time(read_progress(local))
     for x, y in zip(read_test_returns(ros), read_test_returns(local), strict=True):
         np.testing.assert_array_equal(x, y)
-    assert "this process did not run for" in (ros / "logs" / "student.log").read_text()
 
 
-def test_a_gap_is_seen_at_once_and_repaired_from_the_producers_window(processes, tmp_path):
-    """A producer whose transport lost transition 3 and episode 1: the logger asks, the producer re-sends."""
-    from dcur_interfaces.msg import EpisodeResult as EpisodeResultMsg
-    from dcur_interfaces.msg import Transition as TransitionMsg
-    from dcur_nodes.transport.flow import RetainedPublisher
+class LossyCalls:
+    """Fault injection around `client.call_async`: the first copy of every request reaches the server,
+    but its reply is lost (the future returned never completes); with `twice`, that copy is sent twice."""
+
+    def __init__(self, client, twice: bool = False) -> None:
+        self.real = client.call_async
+        self.twice = twice
+        self.seen: list = []  # the requests themselves: an id is reused once its object is freed
+        self.lost = 0
+        client.call_async = self
+
+    def __call__(self, request):
+        from rclpy.task import Future
+
+        future = self.real(request)
+        if any(seen is request for seen in self.seen):
+            return future
+        self.seen.append(request)
+        self.lost += 1
+        if self.twice:
+            self.real(request)
+        return Future()
+
+
+def test_lost_logger_replies_are_asked_again_and_nothing_is_written_twice(processes, tmp_path):
+    from dcur_nodes.common import StopFlag
+    from dcur_nodes.transport.recording import LoggerClient
+
+    from dcur_ros.transitions import EpisodeResult
+    from tests.helpers.proctools import fake_transition
 
     bag = tmp_path / "bag"
     logger = start_logger(processes, bag)
     with ros_client("lossy_producer") as (node, executor):
-        transitions = RetainedPublisher(node, TransitionMsg, "transitions", "transitions")
-        episodes = RetainedPublisher(node, EpisodeResultMsg, "episodes", "episodes")
-        wait_for(lambda: transitions.get_subscription_count() >= 1 and episodes.get_subscription_count() >= 1,
-                 60, "the logger to subscribe")
-        time.sleep(0.5)  # the logger's resend publishers must match ours too
-        for index in range(6):
-            msg = TransitionMsg(index=index, episode=index // 2, step=index % 2, observation=[0.0, 1.0],
-                                action=[0.5], next_observation=[1.0, 2.0], reward=1.0,
-                                truncated=index % 2 == 1)
-            if index == 3:
-                transitions.retained.append((index, msg))  # kept for re-sending, but lost on the way
-            else:
-                transitions.publish(index, msg)
-        for number in range(3):
-            msg = EpisodeResultMsg(episode=number, episode_return=2.0, length=2, first_index=2 * number,
-                                   end_index=2 * number + 2, truncated=True)
-            if number == 1:
-                episodes.retained.append((number, msg))
-            else:
-                episodes.publish(number, msg)
-
-        def acknowledged() -> bool:
-            executor.spin_once(timeout_sec=0.05)
-            return transitions.acknowledged == 6 and episodes.acknowledged == 3
-        wait_for(acknowledged, 30, "the logger to acknowledge everything")
-        assert transitions.resent >= 2 and episodes.resent >= 1
-        assert not transitions.retained and not episodes.retained, "acknowledged messages are let go"
+        client = LoggerClient(node, executor, StopFlag(), batch=2, timeout_s=60.0)
+        lossy = LossyCalls(client.client, twice=True)
+        for index in range(10):
+            client.write_transition(fake_transition(index))
+            if index % 2 == 1:
+                client.write_episode(EpisodeResult(
+                    episode=index // 2, episode_return=2.0, length=2, first_index=index - 1,
+                    end_index=index + 1, terminated=False, truncated=True, wall_time=0.0))
+        reply = client.flush()
+        assert (reply.transitions, reply.episodes) == (10, 5)
+        assert lossy.lost >= 5, "every request's first reply was lost"
     assert processes.stop("logger", signal.SIGINT) == 0
     log = processes.log("logger")
-    assert "transition index gap: expected 3, got 4; asking the producer to send again from 3" in log, log
-    assert "episode number gap: expected 1, got 2" in log, log
-    assert list(load_transitions(bag).episode) == [0, 0, 1, 1, 2, 2]
-    assert [e.episode for e in read_episodes(bag)] == [0, 1, 2]
+    assert "10 transitions, 5 episodes" in log and "sent again" in log, log
+    assert list(load_transitions(bag).step) == [0, 1] * 5
+    assert [e.episode for e in read_episodes(bag)] == list(range(5))
     assert verify_bag(bag).ok
     assert logger.returncode == 0
 
 
-def test_a_lost_tail_is_probed_and_then_repaired(processes, tmp_path):
-    """The transport lost a stream's last messages, so no later one shows a gap, and the producer saw
-    no rematch: once acknowledgements stall, its tail probe shows the logger the gap, and the logger
-    asks for the rest."""
-    from dcur_interfaces.msg import Transition as TransitionMsg
-    from dcur_nodes.transport.flow import RetainedPublisher
+def test_a_lost_step_reply_is_answered_from_the_cache_never_stepped_twice(processes):
+    from dcur_nodes.common import StopFlag
+    from dcur_nodes.transport.clients import SimulatorClient
 
-    bag = tmp_path / "bag"
-    logger = start_logger(processes, bag)
-    with ros_client("tail_losing_producer") as (node, executor):
-        transitions = RetainedPublisher(node, TransitionMsg, "transitions", "transitions")
-        wait_for(lambda: transitions.get_subscription_count() >= 1, 60, "the logger to subscribe")
-        time.sleep(0.5)  # the logger's resend publisher must match ours too
-        for index in range(6):
-            msg = TransitionMsg(index=index, episode=index // 2, step=index % 2, observation=[0.0, 1.0],
-                                action=[0.5], next_observation=[1.0, 2.0], reward=1.0,
-                                truncated=index % 2 == 1)
-            if index >= 4:
-                transitions.retained.append((index, msg))  # kept for re-sending, but lost on the way
-            else:
-                transitions.publish(index, msg)
+    from dcur_ros.sim import Simulator
 
-        def acknowledged() -> bool:
-            executor.spin_once(timeout_sec=0.05)
-            return transitions.acknowledged == 6
-        wait_for(acknowledged, 30, "the logger to acknowledge the whole stream")
-        assert transitions.probes >= 1 and transitions.resent >= 2
-    assert processes.stop("logger", signal.SIGINT) == 0
-    log = processes.log("logger")
-    assert "transition index gap: expected 4, got 5; asking the producer to send again from 4" in log, log
-    assert list(load_transitions(bag).episode) == [0, 0, 1, 1, 2, 2]
-    assert verify_bag(bag).ok
-    assert logger.returncode == 0
+    processes.dcur("simulator", "node", "simulator", "--env", "Pendulum-v1", "--seed", "5")
+    local = Simulator("Pendulum-v1", 5, None, False)
+    rng = np.random.default_rng(0)
+    with ros_client("lossy_driver") as (node, executor):
+        env = SimulatorClient(node, executor, StopFlag())
+        lossy = [LossyCalls(env._reset), LossyCalls(env._step, twice=True)]
+        np.testing.assert_array_equal(env.reset(), local.reset())
+        for _ in range(8):
+            action = rng.uniform(-2.0, 2.0, size=1)
+            ours, theirs = env.step(action), local.step(action)
+            assert ours.index == theirs.index
+            np.testing.assert_array_equal(ours.next_observation, theirs.next_observation)
+            assert ours.reward == theirs.reward
+        assert [x.lost for x in lossy] == [1, 8]
+    local.close()
 
 
-def test_what_was_published_before_the_logger_matched_is_sent_again_when_it_does(processes, tmp_path):
-    """A stream's last messages, published while no reader was there, leave no gap for the logger to
-    see (as the teacher's first evaluation did when discovery was slow): the producer sends them again
-    once the logger matches."""
-    from dcur_interfaces.msg import EpisodeResult as EpisodeResultMsg
-    from dcur_interfaces.msg import Transition as TransitionMsg
-    from dcur_nodes.transport.flow import RetainedPublisher
-
-    bag = tmp_path / "bag"
-    with ros_client("early_producer") as (node, executor):
-        transitions = RetainedPublisher(node, TransitionMsg, "transitions", "transitions")
-        episodes = RetainedPublisher(node, EpisodeResultMsg, "episodes", "episodes")
-        for index in range(2):
-            transitions.publish(index, TransitionMsg(index=index, episode=0, step=index,
-                                                     observation=[0.0, 1.0], action=[0.5],
-                                                     next_observation=[1.0, 2.0], reward=1.0,
-                                                     truncated=index == 1))
-        episodes.publish(0, EpisodeResultMsg(episode=0, episode_return=2.0, length=2, first_index=0,
-                                             end_index=2, truncated=True))
-        start_logger(processes, bag)
-
-        def acknowledged() -> bool:
-            executor.spin_once(timeout_sec=0.05)
-            return transitions.acknowledged == 2 and episodes.acknowledged == 1
-        wait_for(acknowledged, 60, "the logger to acknowledge what was published before it matched")
-        assert transitions.resent == 2 and episodes.resent == 1
-    assert processes.stop("logger", signal.SIGINT) == 0
-    recorded = load_transitions(bag)
-    assert (recorded.first_index, list(recorded.step)) == (0, [0, 1])
-    assert [e.episode for e in read_episodes(bag)] == [0]
-
-
-def test_player_repairs_a_lost_batch_and_a_lost_answer(processes, tmp_path, monkeypatch):
-    """The student's transport loses one batch and one window answer; the player sends them again."""
-    from dcur_nodes.transport.feed import PlayerFeed
-
+def test_lost_fetch_replies_are_asked_again_and_the_student_gets_every_row_once(processes, tmp_path):
     from dcur_ros.transitions import random_arrays
-    from tests.helpers.player import ACT, EVERY, OBS, START, N, assert_same_rows, make_feed, write_bag
+    from tests.helpers.player import START, N, assert_same_rows, make_feed, start_player, write_bag
 
     arrays = random_arrays(N)
-    bag = write_bag(tmp_path / "teacher", arrays)
-    processes.dcur("player", "node", "player", "--bag", str(bag), "--curriculum", "all", "--start-step",
-                   str(START), "--refresh-every", str(EVERY), "--chunk-size", "700", "--window", "1400")
-    lost = {"batches": 0, "windows": 0}
-    on_batch, on_window = PlayerFeed._on_batch, PlayerFeed._on_window
-
-    def lossy_batch(self, data):
-        if self.teacher is not None and self.teacher.size == 700 and lost["batches"] == 0:
-            lost["batches"] += 1  # the batch [700, 1400) never arrives
-            return None
-        return on_batch(self, data)
-
-    def lossy_window(self, msg):
-        if lost["windows"] == 0:
-            lost["windows"] += 1
-            return None
-        return on_window(self, msg)
-
-    monkeypatch.setattr(PlayerFeed, "_on_batch", lossy_batch)
-    monkeypatch.setattr(PlayerFeed, "_on_window", lossy_window)
+    start_player(processes, write_bag(tmp_path / "teacher", arrays), "all")
     with ros_client("lossy_student") as (node, executor):
         feed = make_feed(node, executor, curriculum="all")
-        assert (feed.obs_dim, feed.act_dim) == (OBS, ACT)
+        lossy = LossyCalls(feed.client, twice=True)
         assert feed.window(START) == (0, N)
-        assert feed.teacher.size == N and lost == {"batches": 1, "windows": 1}
+        assert feed.teacher.size == N and lossy.lost >= N // 700
         assert_same_rows(feed, arrays)
-    log = processes.log("player")
-    assert "releasing again from index 700" in log, log
-
-
-def test_player_never_runs_more_than_its_window_ahead_of_the_students_acknowledgement(processes, tmp_path):
-    from dcur_interfaces.msg import CurriculumWindow, PlayerInfo, StudentProgress, TransitionBatch
-    from dcur_nodes.common import LATCHED_QOS, LOSSLESS_QOS
-    from dcur_nodes.player import INFO_QOS, WINDOW_QOS
-    from std_msgs.msg import UInt64
-
-    from dcur_ros.transitions import random_arrays
-    from tests.helpers.player import EVERY, START, N, write_bag
-
-    bag = write_bag(tmp_path / "teacher", random_arrays(N))
-    processes.dcur("player", "node", "player", "--bag", str(bag), "--curriculum", "all", "--start-step",
-                   str(START), "--refresh-every", str(EVERY), "--chunk-size", "500", "--window", "1000")
-    with ros_client("silent_student") as (node, executor):
-        got: dict[str, list] = {"info": [], "batches": [], "windows": []}
-        node.create_subscription(PlayerInfo, "player/info", got["info"].append, INFO_QOS)
-        node.create_subscription(TransitionBatch, "player/batches", got["batches"].append, LOSSLESS_QOS)
-        node.create_subscription(CurriculumWindow, "player/window", got["windows"].append, WINDOW_QOS)
-        progress = node.create_publisher(StudentProgress, "student/progress", LOSSLESS_QOS)
-        received = node.create_publisher(UInt64, "student/received", LATCHED_QOS)
-
-        def spin_until(condition, what, timeout=30.0):
-            def step():
-                executor.spin_once(timeout_sec=0.05)
-                return condition()
-            wait_for(step, timeout, what)
-
-        spin_until(lambda: got["info"] and progress.get_subscription_count() > 0, "the player")
-        progress.publish(StudentProgress(step=START))
-        spin_until(lambda: len(got["batches"]) >= 2, "the first batches")
-        spin_for(executor, 1.5)
-        assert [b.first_index for b in got["batches"]] == [0, 500], "2 x 500 = the window, no more"
-        assert not got["windows"]
-        for count in range(500, N, 500):  # acknowledging 500 more lets exactly 500 more go
-            received.publish(UInt64(data=count))
-            allowed = min(count + 1000, N) // 500
-            spin_until(lambda a=allowed: len(got["batches"]) >= a, f"the batches after acknowledging {count}")
-            assert len(got["batches"]) == allowed
-        spin_until(lambda: got["windows"], "the window answer")
-        assert [b.first_index for b in got["batches"]] == list(range(0, N, 500))
-        assert (got["windows"][0].high, got["windows"][0].released) == (N, N)

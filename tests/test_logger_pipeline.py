@@ -75,18 +75,23 @@ def test_5000_steps_recorded_in_order(processes, tmp_path, ros_env):
 
 
 def test_logger_exits_non_zero_on_a_gap_and_keeps_the_bag(processes, tmp_path):
-    from dcur_interfaces.msg import Transition as TransitionMsg
-    from dcur_nodes.common import LOSSLESS_QOS
+    from dcur_nodes.common import StopFlag
+    from dcur_nodes.transport.recording import LoggerClient
+
+    from dcur_ros.errors import DcurError
+    from tests.helpers.proctools import fake_transition
 
     bag = tmp_path / "bag"
     logger = start_logger(processes, bag)
-    with ros_client("gap_publisher") as (node, _executor):
-        publisher = node.create_publisher(TransitionMsg, "transitions", LOSSLESS_QOS)
-        wait_for(lambda: publisher.get_subscription_count() >= 1, 60, "the logger to subscribe")
-        for index in (0, 1, 2, 4, 5):
-            msg = TransitionMsg(index=index, step=index, observation=[0.0, 1.0], action=[0.5],
-                                next_observation=[1.0, 2.0], reward=1.0)
-            publisher.publish(msg)
+    with ros_client("gap_producer") as (node, executor):
+        client = LoggerClient(node, executor, StopFlag(), timeout_s=30.0)
+        for index in (0, 1, 2):
+            client.write_transition(fake_transition(index))
+        client.flush()
+        for index in (4, 5):
+            client.write_transition(fake_transition(index))
+        with pytest.raises(DcurError, match="gap: expected 3, got 4"):
+            client.flush()
         assert logger.wait(timeout=30) == 3
     log = processes.log("logger")
     assert "gap: expected 3, got 4" in log, log

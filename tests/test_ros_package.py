@@ -23,7 +23,7 @@ from tests.helpers.rosclient import call, ros_client
 NODES_DIR = ROOT / "nodes"
 PACKAGE_DIR = NODES_DIR / "dcur_nodes"
 NODES = {"simulator", "logger", "teacher", "player", "student", "policy"}
-TRANSPORT = {"clients", "feed", "flow", "integrity", "waitset"}
+TRANSPORT = {"clients", "exchange", "feed", "recording"}
 COLCON = Path(sys.executable).parent / "colcon"
 
 

@@ -113,9 +113,9 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
     ros.add_argument("--namespace", default=None,
                      help="ROS namespace of the run's nodes (default: /dcur/<out name>_<random suffix>)")
     ros.add_argument("--intruders", choices=INTRUDER_POLICIES, default="fail",
-                     help="what every node does with a publisher other than a stream's own producer: fail "
-                          "(default; the run stops, naming it) or warn (its messages are dropped and sent "
-                          "again once it is gone; docs/reliability.md); not recorded, so --resume may choose "
+                     help="what every node does with a request or reply without the run's token: fail "
+                          "(default; the run stops, naming the service) or warn (it is refused and logged; "
+                          "docs/reliability.md); not recorded, so --resume may choose "
                           "anew")
     ros.add_argument("--print-nodes", action="store_true",
                      help="write the nodes' parameters file and print the command line of every node "

@@ -155,10 +155,14 @@ def _json_object(name: str, text: Any) -> dict[str, Any]:
 
 
 INTRUDERS = NodeParameter(
-    "intruders", STRING, "fail", "what a message from a publisher other than the stream's own producer "
-    "does (dcur_nodes.transport.integrity): fail (the node stops with an error naming it) "
-    "or warn (dropped, logged)")
-"""Every node's `intruders` parameter: each stream it reads is bound to its one producer."""
+    "intruders", STRING, "fail", "what a request or reply without the run's token does "
+    "(dcur_nodes.transport.exchange): fail (the node stops with an error naming the service) "
+    "or warn (refused, logged)")
+"""Every node's `intruders` parameter."""
+RUN_TOKEN = NodeParameter(
+    "run_token", STRING, "", "the run's token, drawn by the launcher for each run: every request and reply "
+    "between the run's nodes carries it, and one without it is refused (empty: a node on its own)")
+"""Every node's `run_token` parameter, given on its command line (`--print-nodes` shows it)."""
 
 SIMULATOR = NodeKind("simulator", "a gymnasium environment answering sim/reset and sim/step; publishes "
                      "every training transition on `transitions`", (
@@ -167,19 +171,16 @@ SIMULATOR = NodeKind("simulator", "a gymnasium environment answering sim/reset a
                   "seed of the training env; the test env (sim/eval/*) uses seed + 10000"),
     NodeParameter("max_episode_steps", INTEGER, 0, "episode step limit; 0 keeps the environment's own"),
     NodeParameter("clip_actions", BOOL, False, "clip out-of-bounds actions instead of refusing them"),
-    NodeParameter("retain", INTEGER, 8192, "transitions (and episodes) kept until the logger acknowledges "
-                  "them, to be sent again on request"),
     NodeParameter("restore", STRING, "", "resume: restore both environments from this state file of a "
                   "teacher's or student's checkpoint (empty: start fresh)"),
     NodeParameter("prepare_acting", BOOL, False, "import torch at start-up, not with the first sim/act "
                   "request that acts with a policy (a teacher's simulator)"),
     INTRUDERS,
+    RUN_TOKEN,
 ))
-LOGGER = NodeKind("logger", "records `transitions`, `episodes` and `evaluations` losslessly to an MCAP "
-                  "bag; checks index continuity", (
+LOGGER = NodeKind("logger", "records what the run's producer hands it on logger/record losslessly to an "
+                  "MCAP bag; checks index continuity", (
     NodeParameter("out", STRING, "", "bag directory to create (required)"),
-    NodeParameter("streams", STRING_ARRAY, ["transitions", "episodes", "evaluations"],
-                  "the topics to record"),
     NodeParameter("provenance", STRING, "{}", "JSON object added to the bag's custom metadata"),
     NodeParameter("overwrite", BOOL, False, "replace an existing bag directory"),
     NodeParameter("describe_timeout", DOUBLE, 60.0,
@@ -189,11 +190,8 @@ LOGGER = NodeKind("logger", "records `transitions`, `episodes` and `evaluations`
     NodeParameter("compression", STRING, "none", "MCAP chunk compression: none or zstd"),
     NodeParameter("max_bag_size", INTEGER, 0, "split the bag into files of at most this many bytes "
                   "(0: one file)"),
-    NodeParameter("ack_every", INTEGER, 256, "flush the bag and acknowledge on logger/recorded (and "
-                  "logger/episodes_recorded, logger/evaluations_recorded) every this many messages"),
-    NodeParameter("repair_timeout", DOUBLE, 10.0, "seconds a gap may stay open, after the producer was "
-                  "asked to send again, before the logger fails"),
     INTRUDERS,
+    RUN_TOKEN,
 ))
 EVALUATION = run_field(
     TeachRun, "evaluation", "when the test episodes run: inline (at the end of each epoch), "
@@ -217,11 +215,11 @@ TEACHER = NodeKind("teacher", "the TD3/SAC online loop, stepping the simulator; 
                   "policy.pt (required)"),
     run_field(TeachRun, "overwrite", "replace the run files in an existing run directory"),
     PREPARED,
-    NodeParameter("wait_for_logger", BOOL, False, "start once a logger subscribes to the transitions and "
-                  "finish once it has recorded all of them; never step more than logger_window ahead of it"),
-    NodeParameter("logger_window", INTEGER, 1024, "transitions (or episodes) the teacher may be ahead of "
-                  "the logger's acknowledgement (with wait_for_logger)"),
-    NodeParameter("logger_timeout", DOUBLE, 300.0, "fail when the logger acknowledges nothing new for this "
+    NodeParameter("wait_for_logger", BOOL, False, "record through the logger's logger/record service and "
+                  "finish once it has recorded everything"),
+    NodeParameter("logger_window", INTEGER, 1024, "transitions per logger/record request (with "
+                  "wait_for_logger); the teacher is at most two requests ahead of the bag"),
+    NodeParameter("logger_timeout", DOUBLE, 300.0, "fail when the logger answers nothing for this "
                   "many seconds while the teacher waits for it (0: wait for ever)"),
     run_field(TeachRun, "resume", "continue from the last checkpoint in out (the simulator must be "
               "restored from it too)"),
@@ -239,8 +237,10 @@ TEACHER = NodeKind("teacher", "the TD3/SAC online loop, stepping the simulator; 
     run_field(TeachRun, "tensorboard", "also write the progress.csv columns as TensorBoard scalars to "
                   "OUT/tensorboard/"),
     INTRUDERS,
+    RUN_TOKEN,
 ), hyperparameters=True)
-PLAYER = NodeKind("player", "replays a teacher bag to a student through a curriculum-gated topic", (
+PLAYER = NodeKind("player", "replays a teacher bag to the student that asks on player/fetch, gated by the "
+                  "curriculum", (
     NodeParameter("bag", STRING, "", "teacher bag directory (required)"),
     NodeParameter("curriculum", STRING, "all", "data curriculum: add:f=50K, add:p=800K,f=0, scale:c=1.1 "
                   "or all; a cohort's curricula joined by ';' are released by their union"),
@@ -248,12 +248,9 @@ PLAYER = NodeKind("player", "replays a teacher bag to a student through a curric
                   "student clock at the first refresh step (update_after)"),
     NodeParameter("refresh_every", INTEGER, TrainConfig.update_every,
                   "the window is refreshed every this many student steps (update_every)"),
-    NodeParameter("chunk_size", INTEGER, 20_000, "transitions per TransitionBatch message"),
-    NodeParameter("window", INTEGER, 100_000, "transitions released beyond what the student has "
-                  "acknowledged (student/received), at most; at least chunk_size"),
-    NodeParameter("match_timeout", DOUBLE, 10.0, "seconds to wait for the student's readers to match "
-                  "before releasing data"),
+    NodeParameter("chunk_size", INTEGER, 20_000, "transitions per player/fetch reply, at most"),
     INTRUDERS,
+    RUN_TOKEN,
 ))
 STUDENT = NodeKind("student", "the student loop, fed by the player; X% online steps and test episodes on "
                    "its own simulator", (
@@ -287,6 +284,7 @@ STUDENT = NodeKind("student", "the student loop, fed by the player; X% online st
                   "joined by ';', the other parameters are every member's, and member i tests and steps "
                   "online on the simulator in namespace m<i> below this node's)"),
     INTRUDERS,
+    RUN_TOKEN,
 ), hyperparameters=True)
 
 POLICY = NodeKind("policy", "runs an exported policy (ONNX or TorchScript) or a policy.pt: an action on "
@@ -390,16 +388,19 @@ def write_parameters_file(path: Path, nodes: Mapping[str, Mapping[str, Any]]) ->
 
 
 def node_command(name: str, namespace: str, parameters_file: Path | None = None,
-                 ros_args: Sequence[str] = (), intruders: str = INTRUDERS.default) -> list[str]:
+                 ros_args: Sequence[str] = (), intruders: str = INTRUDERS.default,
+                 token: str = "") -> list[str]:
     """The command line that starts node `name` in `namespace` with this interpreter.
 
-    An `intruders` policy other than the default is given as `-p intruders:=...` on the command
-    line, not in the parameters file, so that `--print-nodes` shows it.
+    The run's `token` and an `intruders` policy other than the default are given as `-p NAME:=...`
+    on the command line, not in the parameters file, so that `--print-nodes` shows them.
     """
     node_kind(name)
     argv = [sys.executable, "-m", f"dcur_nodes.{name}", "--ros-args", "-r", f"__ns:={namespace}"]
     if parameters_file is not None:
         argv += ["--params-file", str(parameters_file)]
+    if token:
+        argv += parameter_argument(RUN_TOKEN.name, token)
     if intruders != INTRUDERS.default:
         argv += parameter_argument(INTRUDERS.name, intruders)
     return [*argv, *ros_args]

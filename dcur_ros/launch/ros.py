@@ -36,7 +36,7 @@ from dcur_ros.launch.nodes import (
 )
 from dcur_ros.launch.resuming import start_cohort, start_run, write_cohort_file
 from dcur_ros.launch.supervisor import NodeSpec, Supervisor
-from dcur_ros.namespaces import member_namespace
+from dcur_ros.namespaces import member_namespace, run_token
 from dcur_ros.provenance import teacher_provenance
 from dcur_ros.results.resume import prepare_bag, write_restore_file
 from dcur_ros.results.student_checkpoint import write_member_restore_files
@@ -138,17 +138,20 @@ def teach_nodes(run: TeachRun, restore: Path | None = None) -> list[NodeSpec]:
                     **hyperparameter_values(run.config)},
     }
     params_file = write_parameters_file(run.out / PARAMETERS_FILE, params)
-    return [_node(name, namespace, params_file, run, main=name == "teacher") for name in params]
+    token = run_token()
+    return [_node(name, namespace, params_file, run, token, main=name == "teacher") for name in params]
 
 
-def _node(name: str, namespace: str, params_file: Path, run: TeachRun | LearnRun | LearnCohort,
+def _node(name: str, namespace: str, params_file: Path, run: TeachRun | LearnRun | LearnCohort, token: str,
           main: bool = False, label: str = "") -> NodeSpec:
     """Node `name` of `run` in `namespace`, reading `params_file`, logging to OUT/logs/<label>.log.
 
-    `label` (default: the name) tells apart nodes of one kind; `main` is the node whose exit ends the run.
+    `token` is the run's (every node of a run gets the same); `label` (default: the name) tells
+    apart nodes of one kind; `main` is the node whose exit ends the run.
     """
     label = label or name
-    return NodeSpec(label, node_command(name, namespace, params_file, intruders=run.intruders), main=main,
+    command = node_command(name, namespace, params_file, intruders=run.intruders, token=token)
+    return NodeSpec(label, command, main=main,
                     log_path=run.out / LOGS_DIR / f"{label}.log")
 
 
@@ -242,16 +245,17 @@ def learn_nodes(run: LearnRun | LearnCohort, env_id: str,
                     **hyperparameter_values(first.config)},
     }
     params_file = write_parameters_file(cohort.out / PARAMETERS_FILE, params)
-    nodes = [_node("player", namespace, params_file, cohort)]
+    token = run_token()
+    nodes = [_node("player", namespace, params_file, cohort, token)]
     if cohort.single:
-        nodes.append(_node("simulator", namespace, params_file, cohort))
+        nodes.append(_node("simulator", namespace, params_file, cohort, token))
     else:
         for i, simulator in enumerate(simulators):
             sim_file = write_parameters_file(cohort.out / PARAMETERS_FILE.parent / f"simulator_m{i}.yaml",
                                              {"simulator": simulator})
             member_ns = f"{namespace.rstrip('/')}/{member_namespace(i)}"
-            nodes.append(_node("simulator", member_ns, sim_file, cohort, label=f"simulator_m{i}"))
-    return [*nodes, _node("student", namespace, params_file, cohort, main=True)]
+            nodes.append(_node("simulator", member_ns, sim_file, cohort, token, label=f"simulator_m{i}"))
+    return [*nodes, _node("student", namespace, params_file, cohort, token, main=True)]
 
 
 def learn_over_ros(run: LearnRun | LearnCohort, print_nodes: bool = False,

@@ -16,6 +16,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/StepEnv.srv"
   "srv/DescribeEnv.srv"
   "srv/ActEnv.srv"
+  "srv/Record.srv"
+  "srv/FetchBatch.srv"
 )
 
 ament_export_dependencies(rosidl_default_runtime)

@@ -35,6 +35,14 @@ LOSSLESS_QOS = QoSProfile(
 )
 """Reliable delivery that keeps everything: no transition may be dropped."""
 
+OBSERVER_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+"""Topics published for anyone watching (rqt, Foxglove, a user's node); nothing the run records reads them."""
+
 LATCHED_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=1,

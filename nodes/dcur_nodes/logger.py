@@ -1,15 +1,16 @@
-"""The logger node: records transitions, episodes and evaluations to an MCAP bag, losing nothing.
+"""The logger node: records the run's transitions, episodes and evaluations to an MCAP bag.
 
-It subscribes with reliable, keep-all delivery and writes the messages' raw CDR bytes into
-the bag unchanged, under the canonical names /dcur/transitions, /dcur/episodes and
-/dcur/evaluations whatever the run's namespace. Keep-all QoS alone loses data when a node
-stalls, so every stream is acknowledged end to end: the logger checks each message's
-sequence number, drops duplicates, asks for a resend at a gap (`logger/resend/<stream>`,
-failing if it is not repaired within `repair_timeout`), and after each flush publishes,
-latched, how much is on disk (`logger/*recorded`). The protocol and why it is needed:
-docs/reliability.md, "Flow control". SIGINT or SIGTERM closes the bag cleanly; with `append`
-it continues a closed bag in a new storage file (a resumed run). Parameters: see
-`dcur node logger --help`.
+Its producer (the teacher) hands it what it made in `logger/record` requests (push: the
+teacher holds every transition once its simulator has answered, and a robot's driver then
+needs to publish nothing). The reply says what is on disk: it is the acknowledgement. The
+logger is idempotent: a request sent again (its reply was lost) is answered from its counts,
+and items it already has are skipped, never written twice; a request that would leave a gap
+is refused. A request without the run's token is an intruder's (docs/reliability.md). After
+each request the bag is flushed and the count of transitions is published, latched, on
+`logger/recorded` for anyone watching. Transitions are written under the canonical names
+/dcur/transitions, /dcur/episodes and /dcur/evaluations whatever the run's namespace.
+SIGINT or SIGTERM closes the bag cleanly; with `append` it continues a closed bag in a new
+storage file (a resumed run). Parameters: see `dcur node logger --help`.
 """
 
 from __future__ import annotations
@@ -17,21 +18,16 @@ from __future__ import annotations
 import json
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import rclpy
-from dcur_interfaces.msg import EpisodeResult as EpisodeResultMsg
-from dcur_interfaces.msg import EvaluationResult as EvaluationResultMsg
-from dcur_interfaces.msg import Transition as TransitionMsg
-from dcur_interfaces.srv import DescribeEnv
+from dcur_interfaces.srv import DescribeEnv, Record
 from rclpy.node import Node
 from std_msgs.msg import UInt64
 
 from dcur_nodes.common import (
     LATCHED_QOS,
-    LOSSLESS_QOS,
     StopFlag,
     declare_parameters,
     require,
@@ -39,57 +35,22 @@ from dcur_nodes.common import (
     shutdown_ros,
     warn_undeclared,
 )
-from dcur_nodes.transport.flow import ACK_TOPICS, RESEND_TOPICS, expected_after
-from dcur_nodes.transport.integrity import guarded_subscription, require_one_server
+from dcur_nodes.transport.exchange import TokenCheck, require_one_server
 from dcur_ros import __version__
-from dcur_ros.bag.schema import EPISODES_TOPIC, EVALUATIONS_TOPIC, TOPIC_TYPES, TRANSITIONS_TOPIC
+from dcur_ros.bag.schema import EPISODES_TOPIC, EVALUATIONS_TOPIC, TRANSITIONS_TOPIC
 from dcur_ros.bag.writer import BagWriter
 from dcur_ros.errors import DcurError
 from dcur_ros.launch.nodes import LOGGER
 from dcur_ros.messages import (
+    batch_from_message,
     env_spec_from_message,
-    peek_transition,
-    sequence_number,
-    transition_dtype,
-    transition_payload_size,
+    episode_from_message,
+    evaluation_from_message,
 )
-from dcur_ros.messages.checks import InvalidTransition, TransitionCheck
+from dcur_ros.messages.checks import TransitionCheck
 from dcur_ros.provenance import spec_provenance
 
 EXIT_CONTINUITY = 3
-DRAIN_QUIET_S = 0.3
-DRAIN_MAX_S = 10.0
-"""On SIGINT the logger keeps taking messages until none came for DRAIN_QUIET_S (at most DRAIN_MAX_S)."""
-ACK_PERIOD_S = 0.1
-NACK_REPEAT_S = 1.0
-"""A gap that is still open is asked for again after this long."""
-STREAMS = {
-    "transitions": (TransitionMsg, TRANSITIONS_TOPIC),
-    "episodes": (EpisodeResultMsg, EPISODES_TOPIC),
-    "evaluations": (EvaluationResultMsg, EVALUATIONS_TOPIC),
-}
-PRODUCERS = {"transitions": "simulator", "episodes": "simulator", "evaluations": "teacher"}
-"""The node each stream is expected from (in the logger's namespace); see dcur_nodes.transport.integrity."""
-_WHAT = {"transitions": "transition index", "episodes": "episode number", "evaluations": "evaluation epoch"}
-
-
-@dataclass
-class Stream:
-    """The receiving side of one stream."""
-
-    name: str
-    bag_topic: str
-    recorded: int = 0
-    acked: int = -1
-    duplicates: int = 0
-    gap_since: float | None = None
-    gap_got: int = 0
-    last_nack: float = 0.0
-    nacks: int = 0
-
-    @property
-    def expected(self) -> int:
-        return expected_after(self.name, self.recorded)
 
 
 class LoggerNode(Node):
@@ -98,10 +59,6 @@ class LoggerNode(Node):
         values = declare_parameters(self, LOGGER.parameters)
         warn_undeclared(self)
         self.out = Path(require(values, "out", "logger"))
-        self.streams = list(values["streams"])
-        unknown = sorted(set(self.streams) - set(STREAMS))
-        if unknown:
-            raise DcurError(f"unknown streams {unknown}; choose from {sorted(STREAMS)}")
         try:
             self.provenance = json.loads(values["provenance"] or "{}")
         except json.JSONDecodeError as exc:
@@ -113,24 +70,18 @@ class LoggerNode(Node):
         self.compression = str(values["compression"])
         self.max_bag_size = int(values["max_bag_size"])
         self.describe_timeout = float(values["describe_timeout"])
-        self.ack_every = max(1, int(values["ack_every"]))
-        self.repair_timeout = float(values["repair_timeout"])
         self.writer: BagWriter | None = None
         self.error: str | None = None
-        self.state = {name: Stream(name, STREAMS[name][1]) for name in STREAMS}
-        self._unacked = 0
-        self.received = 0
-        self.ack_pubs = {name: self.create_publisher(UInt64, topic, LATCHED_QOS)
-                         for name, topic in ACK_TOPICS.items()}
-        self.resend_pubs = {name: self.create_publisher(UInt64, RESEND_TOPICS[name], LOSSLESS_QOS)
-                            for name in self.streams}
+        self.tokens = TokenCheck(self)
+        self.requests = self.repeated = 0
+        self.recorded_pub = self.create_publisher(UInt64, "logger/recorded", LATCHED_QOS)
 
     @property
     def recorded(self) -> int:
-        return self.state["transitions"].recorded
+        return 0 if self.writer is None else self.writer.counts[TRANSITIONS_TOPIC]
 
     def open_bag(self) -> None:
-        """Ask the simulator for its spaces (if it answers), then open (or continue) the bag."""
+        """Ask the simulator for its spaces (if it answers), open (or continue) the bag, then serve."""
         provenance = {"dcur.version": __version__, "dcur.producer": "ros", **self.provenance}
         client = self.create_client(DescribeEnv, "sim/describe")
         if self.describe_timeout > 0 and client.wait_for_service(timeout_sec=self.describe_timeout):
@@ -145,129 +96,73 @@ class LoggerNode(Node):
                     provenance.setdefault(key, value)
         self.destroy_client(client)
         obs_dim, act_dim = _dim(provenance, "dcur.observation_dim"), _dim(provenance, "dcur.action_dim")
-        self.checker = TransitionCheck(obs_dim, act_dim,
-                                       self.resolve_topic_name("transitions"))
-        # The node flushes (and then acknowledges) itself; the writer's own flushes are a backstop.
+        self.checker = TransitionCheck(obs_dim, act_dim, self.resolve_service_name("logger/record"))
+        # The node flushes after each request; the writer's own flushes are a backstop.
         self.writer = BagWriter(self.out, provenance, overwrite=self.overwrite, append=self.append,
                                 compression=self.compression, max_bag_size=self.max_bag_size,
-                                flush_every=max(self.ack_every, 1000))
-        for state in self.state.values():
-            state.recorded = self.writer.counts[state.bag_topic]
-        for stream in self.streams:
-            msg_type, _ = STREAMS[stream]
-            guarded_subscription(self, msg_type, stream, self._make_callback(stream), LOSSLESS_QOS,
-                                 PRODUCERS[stream], on_error=self._on_intruder,
-                                 on_clean=self._make_on_clean(stream), raw=True)
-        self.create_timer(ACK_PERIOD_S, self._on_timer)
-        self.flush_and_acknowledge()
+                                flush_every=1000)
+        self.recorded_pub.publish(UInt64(data=self.recorded))
+        self.create_service(Record, "logger/record", self._record)
         continued = f" (continuing {self.recorded} transitions)" if self.append else ""
-        self.get_logger().info(f"recording {self.streams} under {self.get_namespace()} to {self.out}"
+        self.get_logger().info(f"recording logger/record requests under {self.get_namespace()} to {self.out}"
                                f"{continued}")
 
-    def _on_intruder(self, exc: DcurError) -> None:
-        if self.error is None:
-            self.error = str(exc)
+    def _counts(self) -> tuple[int, int, int]:
+        """Return the next transition index, episode number and evaluation epoch the bag expects."""
+        counts = self.writer.counts
+        return counts[TRANSITIONS_TOPIC], counts[EPISODES_TOPIC], counts[EVALUATIONS_TOPIC] + 1
 
-    def _make_on_clean(self, stream: str):
-        def ask_again() -> None:
-            # What the intruder's presence made us drop: the producer still holds it, unacknowledged.
-            if self.error is None:
-                self.resend_pubs[stream].publish(UInt64(data=self.state[stream].expected))
-
-        return ask_again
-
-    def _make_callback(self, stream: str):
-        state = self.state[stream]
-
-        def record(data: bytes) -> None:
-            if self.error is not None or self.writer is None:
-                return
-            self.received += 1
+    def _record(self, request: Record.Request, response: Record.Response) -> Record.Response:
+        response.token = self.tokens.token
+        if not self.tokens.admits(request, "logger/record"):
+            response.success, response.error = False, "refused: the request has not the run's token"
+            return response
+        if self.error is None and self.writer is not None:
+            self.requests += 1
             try:
-                number = sequence_number(TOPIC_TYPES[state.bag_topic], data)
-                if number < state.expected:
-                    state.duplicates += 1
-                    return
-                if number > state.expected:
-                    self._gap(state, number)
-                    return
-                if stream == "transitions":
-                    self.check_transition(data)
-                self.writer.write_raw(state.bag_topic, data, time.time_ns())
-            except InvalidTransition as exc:
-                self.error = str(exc)
-                return
+                self._write(request)
             except DcurError as exc:
-                self.error = f"{state.bag_topic}: {exc}"
-                return
-            state.recorded += 1
-            if state.gap_since is not None:
-                self.get_logger().info(f"{stream}: gap closed at {_WHAT[stream]} {number} after "
-                                       f"{time.monotonic() - state.gap_since:.1f} s")
-                state.gap_since = None
-            self._unacked += 1
-            if self._unacked >= self.ack_every or stream == "evaluations":
-                self.flush_and_acknowledge()
+                self.error = str(exc)
+        response.success = self.error is None
+        response.error = self.error or ""
+        if self.writer is not None:
+            response.transitions, response.episodes, response.evaluations = self._counts()
+        return response
 
-        return record
-
-    def check_transition(self, data: bytes) -> None:
-        """Refuse (InvalidTransition, a DcurError) a transition that is not the environment's next one."""
-        _, obs_dim, act_dim = peek_transition(data)
-        size = transition_payload_size(obs_dim, act_dim)
-        row = np.frombuffer(bytes(data[:size]), dtype=transition_dtype(obs_dim, act_dim))
-        self.checker.check_rows(int(row["index"][0]), row["episode"], row["step"], row["observation"],
-                                row["action"], row["reward"], row["next_observation"])
-
-    def _gap(self, state: Stream, got: int) -> None:
-        """Handle a message beyond the next expected one: ask the producer to re-send, or fail."""
-        what = f"{_WHAT[state.name]} gap: expected {state.expected}, got {got}"
-        # Asked even while no producer listens yet: after a rematch, the stream's reader may match
-        # before this resend publisher does. A gap still open after repair_timeout fails the logger.
-        now = time.monotonic()
-        if state.gap_since is None:
-            state.gap_since = now
-            state.gap_got = got
-            self.get_logger().warning(f"{state.name}: {what}; asking the producer to send again from "
-                                      f"{state.expected}")
-        if now - state.last_nack >= NACK_REPEAT_S:
-            self.resend_pubs[state.name].publish(UInt64(data=state.expected))
-            state.last_nack = now
-            state.nacks += 1
-
-    def _on_timer(self) -> None:
-        if self._unacked:
-            self.flush_and_acknowledge()
-        now = time.monotonic()
-        for state in self.state.values():
-            if state.gap_since is None or self.error is not None:
-                continue
-            if now - state.gap_since > self.repair_timeout:
-                unheard = self.resend_pubs[state.name].get_subscription_count() == 0
-                self.error = (f"{state.bag_topic}: {_WHAT[state.name]} gap: expected {state.expected}, "
-                              f"got {state.gap_got}; not repaired within {self.repair_timeout:g} s"
-                              + (f" (no producer listens on {RESEND_TOPICS[state.name]})" if unheard else ""))
-            elif now - state.last_nack >= NACK_REPEAT_S:
-                self.resend_pubs[state.name].publish(UInt64(data=state.expected))
-                state.last_nack = now
-                state.nacks += 1
-
-    def flush_and_acknowledge(self) -> None:
-        """Hand what was written to the OS, then publish the counts on disk."""
-        if self.writer is None or self.writer.closed:
-            return
+    def _write(self, request: Record.Request) -> None:
+        """Write what the bag does not have yet, in order; refuse (DcurError) a request that leaves a gap."""
+        next_transition, next_episode, next_evaluation = self._counts()
+        arrays = batch_from_message(request.transitions)
+        episodes, evaluations = list(request.episodes), list(request.evaluations)
+        starts = ((arrays.first_index, next_transition, len(arrays), "transition index"),
+                  (request.first_episode, next_episode, len(episodes), "episode number"),
+                  (request.first_evaluation, next_evaluation, len(evaluations), "evaluation epoch"))
+        for first, expected, count, what in starts:
+            if count and first > expected:
+                raise DcurError(f"{self.resolve_service_name('logger/record')}: {what} gap: expected "
+                                f"{expected}, got {first}")
+        if len(arrays) and arrays.first_index + len(arrays) > next_transition:
+            new = arrays.take(np.arange(next_transition - arrays.first_index, len(arrays)), next_transition)
+            self.checker.check(new)  # before anything is written: a bad row fails the logger
+            now = time.time_ns()
+            for transition in new.transitions():
+                self.writer.write_transition(transition, now)
+        skipped = sum(max(0, expected - first) for first, expected, count, _ in starts if count)
+        self.repeated += bool(skipped)
+        for episode in episodes[max(0, next_episode - request.first_episode):]:
+            self.writer.write_episode(episode_from_message(episode))
+        for evaluation in evaluations[max(0, next_evaluation - request.first_evaluation):]:
+            self.writer.write_evaluation(evaluation_from_message(evaluation))
         self.writer.flush()
-        self._unacked = 0
-        for name, state in self.state.items():
-            if state.recorded != state.acked:
-                self.ack_pubs[name].publish(UInt64(data=state.recorded))
-                state.acked = state.recorded
+        self.recorded_pub.publish(UInt64(data=self.recorded))
 
     def summary(self) -> str:
-        parts = [f"{s.recorded} {name}" for name, s in self.state.items()]
-        repaired = [f"{s.nacks} re-send request(s) and {s.duplicates} duplicate(s) on {name}"
-                    for name, s in self.state.items() if s.nacks or s.duplicates]
-        return ", ".join(parts) + (f" ({'; '.join(repaired)})" if repaired else "")
+        counts = self.writer.counts if self.writer is not None else {}
+        parts = [f"{counts.get(topic, 0)} {name}" for name, topic in
+                 (("transitions", TRANSITIONS_TOPIC), ("episodes", EPISODES_TOPIC),
+                  ("evaluations", EVALUATIONS_TOPIC))]
+        return (", ".join(parts) + f" ({self.requests} requests, {self.repeated} sent again, "
+                f"{self.tokens.refused} refused)")
 
     def close(self) -> None:
         if self.writer is not None:
@@ -285,35 +180,27 @@ def _dim(provenance: dict, key: str) -> int | None:
 
 def main(args: list[str] | None = None) -> int:
     """`python -m dcur_nodes.logger --ros-args ...` (or `ros2 run dcur_nodes logger`)."""
-    return run_node("logger", _record, args)
+    return run_node("logger", _record_loop, args)
 
 
-def _record(stop: StopFlag) -> int:
+def _record_loop(stop: StopFlag) -> int:
     node = None
     try:
         node = LoggerNode()
         node.open_bag()
-        stop.defer()  # the bag is open: what arrives from here on is drained and written
+        stop.defer()  # the bag is open: from here on a signal closes it cleanly
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
-        while not stop and node.error is None:
+        while not stop and node.error is None and node.tokens.error is None:
             executor.spin_once(timeout_sec=0.1)
-        if node.error is None:
-            # Take what is already queued before closing: until nothing came for DRAIN_QUIET_S.
-            deadline = time.monotonic() + DRAIN_MAX_S
-            quiet_since, seen = time.monotonic(), node.received
-            while node.error is None and time.monotonic() < deadline:
-                executor.spin_once(timeout_sec=0.02)
-                if node.received != seen:
-                    quiet_since, seen = time.monotonic(), node.received
-                elif time.monotonic() - quiet_since > DRAIN_QUIET_S:
-                    break
+        recorded, summary = node.recorded, node.summary()
         node.close()
-        if node.error is not None:
-            print(f"dcur logger: error: {node.error}; bag closed with {node.recorded} transitions",
+        error = node.error or node.tokens.error
+        if error is not None:
+            print(f"dcur logger: error: {error}; bag closed with {recorded} transitions",
                   file=sys.stderr, flush=True)
             return EXIT_CONTINUITY
-        node.get_logger().info(f"closed {node.out} with {node.summary()}")
+        node.get_logger().info(f"closed {node.out} with {summary}")
         return 0
     finally:
         if node is not None:

@@ -1,13 +1,13 @@
 """The simulator node: a gymnasium environment answering reset, step and act requests.
 
-Training steps (`sim/step`, or a segment of them with `sim/act`) are published on
-`transitions` with a gap-free index, finished episodes on `episodes`; both are kept until
-the logger acknowledges them (`dcur_nodes.transport.flow.RetainedPublisher`). A second
-environment, seeded apart, answers `sim/eval/{reset,step}` and is never published.
-`sim/describe` tells the spaces. All names are relative to the node's namespace
-(`--ros-args -r __ns:=/lab/run3`). Requests are served from a wait set of the node's
-services where rclpy allows (`dcur_nodes.transport.waitset.serve_services`), with the
-executor as the fallback. Parameters: see `dcur node simulator --help`.
+Training steps (`sim/step`, or a segment of them with `sim/act`) are answered to the caller,
+which records them, and published for anyone watching on `transitions` (finished episodes on
+`episodes`), after the reply is on its way. A second environment, seeded apart, answers
+`sim/eval/{reset,step}` and is never published. `sim/describe` tells the spaces. A request
+without the run's token is refused (`dcur_nodes.transport.exchange.TokenCheck`), and a
+numbered request seen before is answered from the cache of its producer's last reply, so a
+step whose reply was lost is never taken twice. All names are relative to the node's
+namespace (`--ros-args -r __ns:=/lab/run3`). Parameters: see `dcur node simulator --help`.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from dcur_interfaces.srv import ActEnv, DescribeEnv, ResetEnv, StepEnv
 from rclpy.node import Node
 
 from dcur_nodes.common import (
+    OBSERVER_QOS,
     StopFlag,
     declare_parameters,
     episode_to_msg,
@@ -30,8 +31,7 @@ from dcur_nodes.common import (
     shutdown_ros,
     warn_undeclared,
 )
-from dcur_nodes.transport.flow import RetainedPublisher
-from dcur_nodes.transport.waitset import serve_services
+from dcur_nodes.transport.exchange import ReplyCache, TokenCheck
 from dcur_ros.acting import Segment, SegmentServer
 from dcur_ros.errors import DcurError, InvalidAction
 from dcur_ros.launch.nodes import SIMULATOR
@@ -60,23 +60,34 @@ class SimulatorNode(Node):
         """When True, training steps queue their messages in `outbox`, to be published once the
         response is on its way (`serve` does this, which takes publishing off the round trip)."""
         self.outbox: list = []
-        retain = int(values["retain"])
-        self.transitions_pub = RetainedPublisher(self, TransitionMsg, "transitions", "transitions", retain)
-        self.episodes_pub = RetainedPublisher(self, EpisodeResultMsg, "episodes", "episodes", retain)
-        self.create_service(ResetEnv, "sim/reset", self._reset_train)
-        self.create_service(StepEnv, "sim/step", self._step_train)
-        self.create_service(ActEnv, "sim/act", self._act_train)
+        self.transitions_pub = self.create_publisher(TransitionMsg, "transitions", OBSERVER_QOS)
+        self.episodes_pub = self.create_publisher(EpisodeResultMsg, "episodes", OBSERVER_QOS)
+        self.tokens = TokenCheck(self)
+        self.replies = ReplyCache()
+        self._serve(ResetEnv, "sim/reset", self._reset_train)
+        self._serve(StepEnv, "sim/step", self._step_train)
+        self._serve(ActEnv, "sim/act", self._act_train)
         self.segments = SegmentServer()
         if bool(values["prepare_acting"]):
             self.segments.prepare(self.train_env.spec)
-        self.create_service(ResetEnv, "sim/eval/reset", self._reset_eval)
-        self.create_service(StepEnv, "sim/eval/step", self._step_eval)
+        self._serve(ResetEnv, "sim/eval/reset", self._reset_eval)
+        self._serve(StepEnv, "sim/eval/step", self._step_eval)
         self.create_service(DescribeEnv, "sim/describe", self._describe)
         spec = self.train_env.spec
         self.get_logger().info(
             f"{env_id} (obs {spec.observation_dim}, act {spec.action_dim}), seed {seed}, "
             f"services under {self.get_namespace().rstrip('/')}/sim"
         )
+
+    def _serve(self, srv_type, name: str, handler) -> None:
+        """Serve `name`: refuse a request without the run's token, answer a numbered one seen before again."""
+        def answer(request, response):
+            if not self.tokens.admits(request, name):
+                response.success, response.error = False, "refused: the request has not the run's token"
+                return response
+            return self.replies.answer(name, request, response, handler)
+
+        self.create_service(srv_type, name, answer)
 
     def _restore(self, path: str) -> None:
         """Replay both environments to a checkpoint's states (see `dcur_ros.envstate`)."""
@@ -120,15 +131,15 @@ class SimulatorNode(Node):
         Queued steps become messages when they are published (`msg`, when given, is the
         response's own), which keeps that work off a `sim/act` round trip.
         """
-        outgoing = [(self.transitions_pub, transition.index, transition if msg is None else msg)]
+        outgoing = [(self.transitions_pub, transition if msg is None else msg)]
         episode = self.train_env.finished_episode(transition)
         if episode is not None:
-            outgoing.append((self.episodes_pub, episode.episode, episode))
+            outgoing.append((self.episodes_pub, episode))
         if self.defer_publishing:
             self.outbox.extend(outgoing)
         else:
-            for publisher, number, payload in outgoing:
-                publisher.publish(number, as_message(payload))
+            for publisher, payload in outgoing:
+                publisher.publish(as_message(payload))
 
     def _act_train(self, request: ActEnv.Request, response: ActEnv.Response):
         """Act a segment of training steps (`dcur_ros.acting`), each published as `sim/step` publishes it."""
@@ -157,8 +168,8 @@ class SimulatorNode(Node):
     def publish_outbox(self) -> None:
         """Publish what `_step` deferred, in order (`serve` calls it after sending each response)."""
         outbox, self.outbox = self.outbox, []
-        for publisher, number, payload in outbox:
-            publisher.publish(number, as_message(payload))
+        for publisher, payload in outbox:
+            publisher.publish(as_message(payload))
 
     def _reset_train(self, request, response):
         return self._reset(self.train_env, request, response)
@@ -208,9 +219,15 @@ def as_message(payload):
 
 
 def serve(node: SimulatorNode, executor: rclpy.executors.Executor, stop: StopFlag) -> None:
-    """Answer `node`'s requests until `stop` is set, each response sent before what it publishes."""
+    """Answer `node`'s requests until `stop` is set, each response sent before what it publishes.
+
+    A request without the run's token stops it in fail mode (`TokenCheck`), with one line.
+    """
     node.defer_publishing = True
-    serve_services(node, executor, stop, after_response=node.publish_outbox)
+    while not stop:
+        executor.spin_once(timeout_sec=0.1)
+        node.publish_outbox()
+        node.tokens.raise_error()
 
 
 def main(args: list[str] | None = None) -> int:

@@ -6,10 +6,11 @@ as step by step). With `segments: false`, or a simulator without `sim/act` (a ro
 driver), each step is a `sim/step` call. Test episodes run on a local copy of the
 simulator's test environment (`evaluator: local`) or on its `sim/eval/*` services
 (`evaluator: simulator`), with the same results. It rebuilds the `TeachRun` from its
-parameters, publishes the per-epoch evaluations on `evaluations`, and writes the same run
-files as `dcur teach --in-process`. With `wait_for_logger` it stays within `logger_window`
-of the logger's acknowledgements and ends only when everything is on disk
-(docs/reliability.md). Parameters (algo, out, train.*, td3.* or sac.*): see
+parameters, publishes the per-epoch evaluations on `evaluations` for anyone watching, and
+writes the same run files as `dcur teach --in-process`. With `wait_for_logger` it hands every
+transition, episode and evaluation to the logger (`logger/record`,
+`dcur_nodes.transport.recording`), at most `logger_window` transitions a request, and ends
+only when everything is on disk (docs/reliability.md). Parameters (algo, out, train.*, td3.* or sac.*): see
 `dcur node teacher --help`.
 """
 
@@ -23,6 +24,7 @@ from dcur_interfaces.msg import EvaluationResult as EvaluationResultMsg
 from rclpy.node import Node
 
 from dcur_nodes.common import (
+    OBSERVER_QOS,
     StopFlag,
     declare_run_parameters,
     evaluation_to_msg,
@@ -36,7 +38,7 @@ from dcur_nodes.transport.clients import (
     make_test_env,
     services_evaluate_inline,
 )
-from dcur_nodes.transport.flow import LoggerWindow, RetainedPublisher
+from dcur_nodes.transport.recording import LoggerClient
 from dcur_ros.errors import DcurError
 from dcur_ros.evaluation.episodes import EpochRecord
 from dcur_ros.launch.nodes import TEACHER, run_arguments
@@ -45,20 +47,25 @@ from dcur_ros.run import TEACH_ALGOS, TeachRun
 from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition
 
 
-class EvaluationPublisher:
-    """The teacher's `TransitionSink` over ROS: evaluations; the simulator publishes the rest."""
+class TeacherSink:
+    """The teacher's `TransitionSink` over ROS: all to the logger (if any); evaluations also published."""
 
-    def __init__(self, node: Node) -> None:
-        self.publisher = RetainedPublisher(node, EvaluationResultMsg, "evaluations", "evaluations")
+    def __init__(self, node: Node, logger: LoggerClient | None) -> None:
+        self.logger = logger
+        self.publisher = node.create_publisher(EvaluationResultMsg, "evaluations", OBSERVER_QOS)
 
     def write_transition(self, transition: Transition) -> None:
-        pass
+        if self.logger is not None:
+            self.logger.write_transition(transition)
 
     def write_episode(self, episode: EpisodeResult) -> None:
-        pass
+        if self.logger is not None:
+            self.logger.write_episode(episode)
 
     def write_evaluation(self, evaluation: EvaluationResult) -> None:
-        self.publisher.publish(evaluation.epoch, evaluation_to_msg(evaluation))
+        self.publisher.publish(evaluation_to_msg(evaluation))
+        if self.logger is not None:
+            self.logger.write_evaluation(evaluation)
 
 
 class TeacherNode(Node):
@@ -92,20 +99,15 @@ def _teach(stop: StopFlag) -> int:
         node = TeacherNode()
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
-        window = None
-        if node.wait_for_logger:
-            window = LoggerWindow(node, lambda timeout: executor.spin_once(timeout_sec=timeout), stop,
-                                  window=int(node.values["logger_window"]),
-                                  stall_timeout_s=float(node.values["logger_timeout"]))
         if node.values["segments"]:
-            env = ActingSimulatorClient(node, executor, stop, flow=window)
+            env = ActingSimulatorClient(node, executor, stop)
             if env.acting:
                 node.get_logger().info("training steps: one sim/act call per segment between two updates")
             else:
                 node.get_logger().info(f"training steps: {env.name} offers no sim/act; one sim/step call "
                                        "per step (the same transitions)")
         else:
-            env = SimulatorClient(node, executor, stop, flow=window)
+            env = SimulatorClient(node, executor, stop)
             node.get_logger().info("training steps: one sim/step call per step")
         test_env = make_test_env(node, executor, stop, str(node.values["evaluator"]))
         run = services_evaluate_inline(node.run_for(env.spec.env_id), [test_env])
@@ -114,30 +116,31 @@ def _teach(stop: StopFlag) -> int:
             from dcur_ros.envstate import restore_simulator
 
             restore_simulator(test_env, loaded.loop.test_env, "test environment")
-        if window is not None:
-            env.wait_for_transition_subscribers(1, 60.0)
-            if loaded is not None:
-                window.start_at(loaded.bag["transitions"], loaded.bag["episodes"])
+        logger = None
+        if node.wait_for_logger:
+            logger = LoggerClient(node, executor, stop, batch=int(node.values["logger_window"]),
+                                  timeout_s=float(node.values["logger_timeout"]))
+            start = loaded.bag["transitions"] if loaded is not None else 0
+            if logger.recorded.transitions != start:
+                raise DcurError(f"the logger's bag holds {logger.recorded.transitions} transitions, the "
+                                f"teacher starts at {start}")
 
         def on_epoch(record: EpochRecord, _evaluation: EvaluationResult) -> None:
             node.get_logger().info(
                 f"epoch {record.epoch}: {record.env_steps} steps, test return {record.test_return_mean:.1f}"
             )
 
-        def before_checkpoint(state) -> None:
+        def before_checkpoint(_state) -> None:
             # A checkpoint may only point at what the logger has on disk.
-            if window is not None:
-                window.wait_until(state.env_steps, window.sent["episodes"], state.epoch,
-                                  "the checkpoint's messages")
+            if logger is not None:
+                logger.flush()
 
         stop.defer()
-        execute_teach(run, env, test_env, sink=EvaluationPublisher(node), on_epoch=on_epoch, resume=loaded,
+        execute_teach(run, env, test_env, sink=TeacherSink(node, logger), on_epoch=on_epoch, resume=loaded,
                       before_checkpoint=before_checkpoint,
                       overwrite=run.overwrite or bool(node.values["prepared"]))
-        if window is not None:
-            train = run.config.train
-            window.wait_until(train.epochs * train.steps_per_epoch, window.sent["episodes"], train.epochs,
-                              "the last messages")
+        if logger is not None:
+            logger.flush()
         return 0
     finally:
         shutdown_ros(node)

@@ -2,8 +2,9 @@
 
 It takes the simulator node's `--ros-args` (its parameters file section `/**/simulator`
 applies: the node keeps the name `simulator`), so a test can start it where a run's launch
-line starts the simulator. The test episodes' services stay (a driver may have them); a
-teacher with `evaluator: local` does not call them.
+line starts the simulator, without the run's token. It publishes nothing: what a run records
+must not depend on a driver's topics. The test episodes' services stay (a driver may have
+them); a teacher with `evaluator: local` does not call them.
 """
 
 from __future__ import annotations
@@ -23,6 +24,9 @@ def main() -> int:
             for service in list(node.services):
                 if service.srv_name == "sim/act":
                     node.destroy_service(service)
+            for publisher in (node.transitions_pub, node.episodes_pub):
+                node.destroy_publisher(publisher)
+            node.publish_outbox = node.outbox.clear
             node.get_logger().info("a driver without sim/act: " + ", ".join(s.srv_name for s in node.services
                                                                           if s.srv_name.startswith("sim/")))
             executor = rclpy.executors.SingleThreadedExecutor()

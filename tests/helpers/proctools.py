@@ -10,6 +10,9 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
+from dcur_ros.transitions import Transition
 from tests.helpers.project import ROOT
 
 
@@ -108,7 +111,15 @@ FAKE_PROVENANCE = '{"dcur.env_id": "Fake-v0", "dcur.observation_dim": 2, "dcur.a
 """What a logger started by `start_logger` records: transitions of 2 observation and 1 action values."""
 
 
-def start_logger(processes: ProcessGroup, bag: Path) -> subprocess.Popen:
+def start_logger(processes: ProcessGroup, bag: Path, *options: str) -> subprocess.Popen:
     """A logger node recording to `bag`, for a test that plays the producer (no simulator to describe)."""
     return processes.dcur("logger", "node", "logger", "--out", str(bag), "--provenance", FAKE_PROVENANCE,
-                          "--describe-timeout", "0")
+                          "--describe-timeout", "0", *options)
+
+
+def fake_transition(index: int, **fields: object) -> Transition:
+    """Transition `index` of the kind `start_logger`'s logger records: episodes of 2 steps."""
+    values = {"index": index, "episode": index // 2, "step": index % 2, "observation": np.array([0.0, 1.0]),
+              "action": np.array([0.5]), "reward": 1.0, "next_observation": np.array([1.0, 2.0]),
+              "terminated": False, "truncated": index % 2 == 1, **fields}
+    return Transition(**values)

@@ -7,16 +7,22 @@ from contextlib import contextmanager
 
 import rclpy
 from dcur_nodes.common import StopFlag, spin_until
+from rclpy.parameter import Parameter
 
 from dcur_ros.errors import NodeDied
 
 
 @contextmanager
-def ros_client(name: str):
-    """An rclpy context and node in this process (ROS_DOMAIN_ID from the env fixture)."""
+def ros_client(name: str, token: str = ""):
+    """An rclpy context and node in this process (ROS_DOMAIN_ID from the env fixture).
+
+    With `token`, the node has the `run_token` parameter, as a run's own node has.
+    """
     context = rclpy.Context()
     rclpy.init(context=context)
-    node = rclpy.create_node(name, context=context)
+    overrides = [Parameter("run_token", value=token)] if token else []
+    node = rclpy.create_node(name, context=context, parameter_overrides=overrides,
+                             automatically_declare_parameters_from_overrides=True)
     executor = rclpy.executors.SingleThreadedExecutor(context=context)
     executor.add_node(node)
     try:
