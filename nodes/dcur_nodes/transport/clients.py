@@ -20,7 +20,7 @@ from dcur_interfaces.srv import ActEnv, DescribeEnv, ResetEnv, StepEnv
 from rclpy.node import Node
 
 from dcur_nodes.common import StopFlag, transition_from_msg
-from dcur_nodes.transport.exchange import call, producer_name, require_one_server, run_token
+from dcur_nodes.transport.exchange import SERVICE_WAIT_S, call, producer_name, require_one_server, run_token
 from dcur_ros.acting import (
     MAX_SEGMENT_STEPS,
     Segment,
@@ -38,7 +38,6 @@ from dcur_ros.errors import DcurError, InvalidAction, NodeDied
 from dcur_ros.messages import batch_from_message, env_spec_from_message
 from dcur_ros.transitions import Transition
 
-SERVICE_WAIT_S = 60.0
 ACT_GRACE_S = 3.0
 """How long sim/act may lag the other services of a simulator that offers it."""
 

@@ -24,6 +24,8 @@ from dcur_ros.run import check_intruder_policy
 
 RETRY_S = 2.0
 """A request unanswered for this long is sent again, unchanged (its request or its reply was lost)."""
+SERVICE_WAIT_S = 60.0
+"""How long a client waits for its server to appear before it gives up."""
 WAIT_REPORT_S = 10.0
 """A client that waits longer than this for a reply says so in its log."""
 SERVER_SETTLE_S = 1.0

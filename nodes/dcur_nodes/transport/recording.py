@@ -20,12 +20,10 @@ from dcur_interfaces.srv import Record
 from rclpy.node import Node
 
 from dcur_nodes.common import StopFlag
-from dcur_nodes.transport.exchange import call, intruder_policy, producer_name, run_token
+from dcur_nodes.transport.exchange import SERVICE_WAIT_S, call, intruder_policy, producer_name, run_token
 from dcur_ros.errors import DcurError, NodeDied
 from dcur_ros.messages import fill_batch, fill_episode, fill_evaluation
 from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition, TransitionArrays
-
-SERVICE_WAIT_S = 60.0
 
 
 class LoggerClient:
