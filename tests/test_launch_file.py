@@ -58,8 +58,10 @@ def _launched_nodes(launch_file: Path) -> list[NodeView]:
         assert element.get("pkg") == "dcur_nodes"
         name = element.get("exec")
         assert element.get("name") == name
-        files = [param.get("from") for param in element.findall("param")]
+        files = [param.get("from") for param in element.findall("param") if param.get("from")]
         assert len(files) == 1 and files[0].startswith("$(dirname)/"), files
+        tokens = [p.get("value") for p in element.findall("param") if p.get("name") == "run_token"]
+        assert len(tokens) == 1 and tokens[0].startswith("dcur-"), "the run's token, as --print-nodes has it"
         params = launch_file.parent / files[0].removeprefix("$(dirname)/")
         nodes.append((name, element.get("namespace"), _section(params, name)))
     return nodes

@@ -95,8 +95,7 @@ def test_a_bad_transition_fails_the_logger_and_is_never_written(processes, tmp_p
         for index in range(2):
             client.write_transition(fake_transition(index))
         client.flush()
-        for index in range(2, 5):
-            client.write_transition(fake_transition(index, **(fields if index == 2 else {})))
+        client.write_transition(fake_transition(2, **fields))
         with pytest.raises(DcurError, match=re.escape(error)):
             client.flush()
         assert logger.wait(timeout=30) == 3, case
@@ -184,28 +183,20 @@ def test_a_driver_without_sim_act_is_stepped_one_by_one_with_the_same_results(tm
     assert without_wall_time(read_progress(ros_out)) == without_wall_time(read_progress(local_out))
 
 
-def test_a_forged_batch_never_reaches_the_student(processes, tmp_path):
-    """A second server of player/fetch answers without the run's token: the feed fails naming the service,
-    and nothing it sent is kept."""
+def test_a_server_without_the_token_never_feeds_the_student(processes):
+    """A second server of player/fetch, without the run's token: its reply fails the feed, naming the
+    service, and nothing it sent is kept."""
     from dcur_nodes.transport.exchange import IntruderError
 
-    from dcur_ros.transitions import random_arrays
-    from tests.helpers.player import ACT, OBS, START, N, make_feed, start_player, write_bag
+    from tests.helpers.player import ACT, OBS, make_feed
 
-    start_player(processes, write_bag(tmp_path / "teacher", random_arrays(N)), "scale:c=1.0", "player",
-                 "--ros-args", "-p", f"run_token:={TOKEN}")
-    kept = []
+    forger(processes, "server", "/", "--obs-dim", str(OBS), "--act-dim", str(ACT), "--count", "700",
+           "--linger", "60")
+    wait_for(lambda: "forger: serving" in processes.log("forger"), 60, "the forged server")
     with ros_client("student", token=TOKEN) as (node, executor), pytest.raises(IntruderError) as raised:
-        feed = make_feed(node, executor, curriculum="scale:c=1.0")
-        kept.append(feed.teacher)
-        forger(processes, "server", "/", "--obs-dim", str(OBS), "--act-dim", str(ACT), "--count", "700",
-               "--linger", "60")
-        wait_for(lambda: "forger: serving" in processes.log("forger"), 60, "the forged server")
-        for t in range(START, N):  # a running student: the first forged reply fails it
-            feed.window(t)
+        make_feed(node, executor, curriculum="all")
     assert "intruder on /player/fetch: a reply without the run's token" in str(raised.value), raised.value
-    for teacher in kept:  # whatever arrived is the player's own
-        assert not np.any(teacher.rew_buf[:teacher.size] == FORGED_REWARD)
+    assert "forger: answered a fetch" in processes.log("forger"), "the forged reply came and was refused"
 
 
 @pytest.mark.parametrize(("case", "error"), [

@@ -24,9 +24,7 @@ def main() -> int:
             for service in list(node.services):
                 if service.srv_name == "sim/act":
                     node.destroy_service(service)
-            for publisher in (node.transitions_pub, node.episodes_pub):
-                node.destroy_publisher(publisher)
-            node.publish_outbox = node.outbox.clear
+            node.publish_outbox = node.outbox.clear  # publishes nothing
             node.get_logger().info("a driver without sim/act: " + ", ".join(s.srv_name for s in node.services
                                                                           if s.srv_name.startswith("sim/")))
             executor = rclpy.executors.SingleThreadedExecutor()

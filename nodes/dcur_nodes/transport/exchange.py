@@ -55,6 +55,8 @@ def producer_name(node: Node) -> str:
 class TokenCheck:
     """A server's door: `admits(request, service)` is False for a request without the run's token.
 
+    A node without a token (started on its own, not by a run's launcher) admits every request.
+
     With `intruders: fail` the first refusal sets `error` (one line naming the service and the
     sender), which the node's loop raises; with `warn` the request is refused and logged.
     """
@@ -67,7 +69,7 @@ class TokenCheck:
         self.refused = 0
 
     def admits(self, request: Any, service: str) -> bool:
-        if request.token == self.token:
+        if not self.token or request.token == self.token:  # a node started on its own takes any request
             return True
         self.refused += 1
         sender = request.producer if hasattr(request, "producer") else getattr(request, "consumer", "")
@@ -115,7 +117,7 @@ def call(node: Node, client: Any, request: Any, executor: rclpy.executors.Execut
     """Send `request` on `client` (or wait for `sent`, its future) until a reply comes; return it.
 
     Unanswered for RETRY_S, the same request is sent again; the first reply to any of the
-    copies is taken. With `token`, a reply without it is an intruder's: IntruderError in fail
+    copies is taken. With a `token` (not empty), a reply without it is an intruder's: IntruderError in fail
     mode, waited past in warn mode. NodeDied after `timeout_s` without a reply (0: never),
     KeyboardInterrupt when `stop` is set. A wait longer than WAIT_REPORT_S is logged.
     """
@@ -134,7 +136,7 @@ def call(node: Node, client: Any, request: Any, executor: rclpy.executors.Execut
                 answer = future.result()
                 if answer is None:
                     raise NodeDied(f"{name}: {client.srv_name} failed: {future.exception()}")
-                if token is None or answer.token == token:
+                if not token or answer.token == token:
                     return answer
                 futures.remove(future)
                 text = f"intruder on {client.srv_name}: a reply without the run's token (a second server?)"

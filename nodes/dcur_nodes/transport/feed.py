@@ -200,7 +200,7 @@ class PlayerFeed:
         request, futures, _ = self._pending
         reply = future.result()
         self._last_reply = time.monotonic()
-        if reply is None or reply.token != self.token:
+        if reply is None or (self.token and reply.token != self.token):
             futures.remove(future)
             text = f"intruder on {self.service}: a reply without the run's token (a second server?)"
             if reply is not None and self.policy == "fail":
