@@ -61,7 +61,6 @@ class SimulatorClient:
         self._describe = node.create_client(DescribeEnv, f"{base}/describe")
         self._reset = node.create_client(ResetEnv, f"{env_base}/reset")
         self._step = node.create_client(StepEnv, f"{env_base}/step")
-        self._resolved: dict[object, str] = {}
         for client in (self._describe, self._reset, self._step):
             if not client.wait_for_service(timeout_sec=SERVICE_WAIT_S):
                 raise NodeDied(f"{self.name}: service {client.srv_name} not found in {SERVICE_WAIT_S:.0f} s")
@@ -76,10 +75,7 @@ class SimulatorClient:
         result = call(self.node, client, request, self.executor, self.stop, self.call_timeout_s, self.name)
         # An answer is used only while the graph lists one server (8 us a count here): a second one,
         # discovered late or started mid-run, may have been the one that answered.
-        resolved = self._resolved.get(client)
-        if resolved is None:
-            resolved = self._resolved[client] = self.node.resolve_service_name(client.srv_name)
-        if self.node.count_services(resolved) > 1:
+        if self.node.count_services(client.service_name) > 1:
             require_one_server(self.node, client.srv_name, self.name)
         return result
 

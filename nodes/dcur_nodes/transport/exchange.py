@@ -95,7 +95,6 @@ class ReplyCache:
 
     def __init__(self) -> None:
         self._last: dict[tuple[str, str], tuple[int, Any]] = {}
-        self.repeated = 0
 
     def answer(self, service: str, request: Any, response: Any, handler) -> Any:
         number = int(request.sequence)
@@ -104,7 +103,6 @@ class ReplyCache:
         key = (service, request.producer)
         last = self._last.get(key)
         if last is not None and last[0] == number:
-            self.repeated += 1
             return last[1]
         answer = handler(request, response)
         self._last[key] = (number, answer)

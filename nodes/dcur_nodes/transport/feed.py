@@ -229,11 +229,6 @@ class PlayerFeed:
         arrays = batch_from_message(reply.batch)
         if len(arrays) == 0:
             return
-        if (arrays.observation_dim, arrays.action_dim) != (self.obs_dim, self.act_dim):
-            raise ContinuityError(
-                f"the player's bag has obs_dim={arrays.observation_dim}, act_dim={arrays.action_dim}, "
-                f"but the student's environment has obs_dim={self.obs_dim}, act_dim={self.act_dim}"
-            )
         size = self.teacher.size
         if arrays.first_index < size:  # a copy answered after the data was taken: keep only what is new
             if arrays.first_index + len(arrays) <= size:
@@ -245,8 +240,8 @@ class PlayerFeed:
     def _spin_until(self, condition, what: str) -> None:
         """Spin until `condition()`, sending the request in flight again while it is unanswered.
 
-        NodeDied when no reply came for `window_timeout_s` and the graph lists no player; a wait
-        in which this process did not run (a stall) starts that count anew.
+        NodeDied when no reply came for `window_timeout_s` and the graph lists no player (a stall
+        of this process starts that count anew).
         """
         gone_since, last = None, time.monotonic()
         while True:
