@@ -27,14 +27,6 @@ from dcur_ros.messages import fill_episode, fill_evaluation, transition_from_mes
 from dcur_ros.run import check_intruder_policy
 from dcur_ros.transitions import EpisodeResult, EvaluationResult, Transition
 
-LOSSLESS_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_ALL,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-    depth=1,
-)
-"""Reliable delivery that keeps everything: no transition may be dropped."""
-
 OBSERVER_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=1000,
