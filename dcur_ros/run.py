@@ -34,6 +34,7 @@ from dcur_ros.errors import DcurError
 from dcur_ros.evaluation.scheduler import check_evaluation_mode, student_evaluation_mode
 from dcur_ros.grid import member_name
 from dcur_ros.namespaces import check_namespace, derived_namespace
+from dcur_ros.robot import RobotSpec, load_robot_spec
 from dcur_ros.roles import (
     BOOKKEEPING,
     DEFINES_RESULT,
@@ -271,6 +272,9 @@ class TeachRun(_RunCommon):
     step_by_step: bool = field(default=False, metadata=BOOKKEEPING)
     """Over ROS: one sim/step call per step, instead of one sim/act call per segment between two
     updates (`dcur_ros.acting`); the same results."""
+    robot: str = field(default="", metadata=BOOKKEEPING)
+    """A robot spec (TOML, `dcur_ros.robot`): the simulator node steps that robot on its standard
+    topics instead of a gymnasium environment (over ROS only; `env_id` is robot:<name>)."""
     resume: bool = field(default=False, compare=False, metadata=NOT_RECORDED)
     """Continue the run in `out` from its last checkpoint (not recorded in config.json)."""
     intruders: str = field(default="fail", compare=False, metadata=NOT_RECORDED)
@@ -289,6 +293,8 @@ class TeachRun(_RunCommon):
             raise DcurError("a teacher needs an environment id (--env)")
         if self.step_by_step and not self.ros:
             raise DcurError("--step-by-step applies over ROS (in-process steps need no round trips)")
+        if self.robot:
+            self._check_robot()
         if self.config.algo_name not in TEACH_ALGOS:
             raise DcurError(f"a teacher's algorithm is one of {', '.join(TEACH_ALGOS)}, "
                             f"got {self.config.algo_name!r}")
@@ -306,6 +312,13 @@ class TeachRun(_RunCommon):
         """
         out = _check_out(out)
         config = build_config(algo, epochs, seed, steps_per_epoch, overrides)
+        robot = bookkeeping_fields.get("robot")
+        if robot:
+            bookkeeping_fields["robot"] = str(Path(robot).resolve())
+            spec = load_robot_spec(robot)
+            if env_id and env_id != spec.env_id:
+                raise DcurError(f"--env {env_id} and --robot {robot} ({spec.env_id}) name two environments")
+            env_id = spec.env_id
         return cls(env_id=env_id, config=config, out=out, ros=ros,
                    namespace=namespace or (derived_namespace(out) if ros else ""), **bookkeeping_fields)
 
@@ -315,6 +328,22 @@ class TeachRun(_RunCommon):
 
     def derived_entries(self) -> dict[str, Any]:
         return {"bag": str(self.bag_path)}
+
+    def robot_spec(self) -> RobotSpec | None:
+        """The robot this teacher learns on, read from its spec file, or None for a gymnasium env."""
+        return load_robot_spec(self.robot) if self.robot else None
+
+    def _check_robot(self) -> None:
+        spec = self.robot_spec()
+        assert spec is not None
+        if not self.ros:
+            raise DcurError("--robot runs over ROS (the simulator node steps the robot); drop --in-process")
+        if self.env_id != spec.env_id:
+            raise DcurError(f"the robot spec {self.robot} is {spec.env_id}, but the run's env_id is "
+                            f"{self.env_id}")
+        if self.evaluation == "concurrent" and not spec.test_namespace:
+            raise DcurError(f"{spec.env_id} runs its test episodes on the robot between training steps, so "
+                            "evaluation must be inline (or give the spec a test_namespace)")
 
 
 @dataclass(frozen=True)

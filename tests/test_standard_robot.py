@@ -185,3 +185,70 @@ def test_a_policy_runs_on_the_robot_it_names_and_acts_as_in_its_own_test_episode
     _, returns, lengths = read_test_returns(run)
     assert len(rewards) == 50 == lengths[0], "the stand-in stops at its time limit"
     assert sum(rewards) == returns[0], "the policy acts on the robot as in the run's own test episode"
+
+
+def test_a_teacher_on_the_stand_in_records_what_the_same_teacher_records_in_process(processes, ros_env,
+                                                                                     tmp_path: Path) -> None:
+    """`dcur teach --robot`: the simulator node steps the robot's topics; bag and progress.csv equal
+    the teacher's on the env behind the stand-in, in-process (its test episodes on a second stand-in)."""
+    from dcur_ros.bag.reader import load_transitions, read_provenance
+    from dcur_ros.results.runlog import read_progress
+    from dcur_ros.sim import EVAL_SEED_OFFSET
+    from tests.helpers.csvtools import without_wall_time
+
+    seed = 5
+    processes.start("robot", [sys.executable, str(STAND_IN), "--env", "Reacher-v5", "--seed", str(seed),
+                              "--ros-args", "-r", "__ns:=/robot1"])
+    processes.start("robot_test", [sys.executable, str(STAND_IN), "--env", "Reacher-v5", "--seed",
+                                   str(seed + EVAL_SEED_OFFSET), "--ros-args", "-r", "__ns:=/robot1_test"])
+    spec = _spec(tmp_path, REACHER + 'test_namespace = "/robot1_test"\n')
+    common = ["--algo", "td3", "--seed", str(seed), "--epochs", "2", "--steps-per-epoch", "200",
+              "--no-tensorboard", *(f"--set={s}" for s in ("update_after=100", "start_steps=150",
+                                                          "num_test_episodes=2", "hidden_sizes=16,16"))]
+    robot = subprocess.run([sys.executable, "-m", "dcur_ros.cli", "teach", "--robot", str(spec), *common,
+                            "--out", str(tmp_path / "robot")], env=ros_env, cwd=ROOT, capture_output=True,
+                           text=True, timeout=300)
+    assert robot.returncode == 0, robot.stdout[-2000:] + robot.stderr[-2000:]
+    local = subprocess.run([sys.executable, "-m", "dcur_ros.cli", "teach", "--in-process", "--env",
+                            "Reacher-v5", *common, "--out", str(tmp_path / "local")], env=ros_env, cwd=ROOT,
+                           capture_output=True, text=True, timeout=300)
+    assert local.returncode == 0, local.stderr[-2000:]
+
+    on_robot = load_transitions(tmp_path / "robot" / "bag")
+    in_process = load_transitions(tmp_path / "local" / "bag")
+    assert len(on_robot) == len(in_process) == 400
+    for name in ("episode", "step", "observations", "actions", "rewards", "next_observations", "terminated",
+                 "truncated"):
+        np.testing.assert_array_equal(getattr(on_robot, name), getattr(in_process, name), err_msg=name)
+    assert without_wall_time(read_progress(tmp_path / "robot")) == without_wall_time(
+        read_progress(tmp_path / "local"))
+    assert read_provenance(tmp_path / "robot" / "bag")["dcur.env_id"] == "robot:reacher"
+
+    # A student learns from the robot's bag (its test episodes in the env behind the stand-in) and exports.
+    student = subprocess.run([sys.executable, "-m", "dcur_ros.cli", "learn", "--in-process", "--bag",
+                              str(tmp_path / "robot"), "--env", "Reacher-v5", "--curriculum", "scale:c=1.1",
+                              "--algo", "td3", "--seed", "90", "--epochs", "1", "--steps-per-epoch", "200",
+                              "--no-tensorboard", "--set=update_after=100", "--set=hidden_sizes=16,16",
+                              "--set=num_test_episodes=1", "--out", str(tmp_path / "student")],
+                             env=ros_env, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert student.returncode == 0, student.stderr[-2000:]
+    exported = subprocess.run([sys.executable, "-m", "dcur_ros.cli", "export", str(tmp_path / "student"),
+                               "--format", "onnx", "--out", str(tmp_path / "student.onnx")], env=ros_env,
+                              cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert exported.returncode == 0, exported.stderr[-2000:]
+    assert (tmp_path / "student.onnx").stat().st_size > 0
+
+
+def test_teach_on_a_robot_refuses_what_cannot_work_in_one_line(tmp_path: Path) -> None:
+    spec = _spec(tmp_path, REACHER)
+    cases = [(["--in-process"], "--robot runs over ROS"),
+             (["--env", "Hopper-v5"], "name two environments"),
+             (["--evaluation", "concurrent"], "evaluation must be inline")]
+    for extra, message in cases:
+        done = subprocess.run([sys.executable, "-m", "dcur_ros.cli", "teach", "--robot", str(spec),
+                               "--epochs", "1", "--seed", "0", "--out", str(tmp_path / "out"), *extra],
+                              cwd=ROOT, capture_output=True, text=True, timeout=120)
+        assert done.returncode != 0 and message in done.stderr and "Traceback" not in done.stderr, done.stderr
+    shown = subprocess.run([sys.executable, "-m", "dcur_ros.cli", "node", "simulator", "--help"], cwd=ROOT,
+                           capture_output=True, text=True, timeout=120)
+    assert shown.returncode == 0 and "--robot ROBOT" in shown.stdout and "a robot spec" in shown.stdout

@@ -43,7 +43,10 @@ def add_teach_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
         "teach", help="train a TD3/SAC teacher online and record its history as a bag",
         description="Train a teacher online (SpinningUp loop) and record every transition to OUT/bag.",
     )
-    parser.add_argument("--env", help="gymnasium id, e.g. Hopper-v5 (required)")
+    parser.add_argument("--env", help="gymnasium id, e.g. Hopper-v5 (required, unless --robot)")
+    parser.add_argument("--robot", metavar="SPEC", default=None,
+                        help="a robot spec (TOML; docs/robots.md): learn on that robot's standard ROS topics "
+                             "instead of a gymnasium env (over ROS)")
     parser.add_argument("--algo", choices=TEACH_ALGOS, default="td3")
     _add_common(parser)
     bag = parser.add_argument_group("the bag")
@@ -126,7 +129,9 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
 
 
 def _check_new_run(args: argparse.Namespace, command: str) -> None:
-    missing = [f"--{name.replace('_', '-')}" for name in RUN_REQUIRED[command] if getattr(args, name) is None]
+    given_elsewhere = {"env"} if getattr(args, "robot", None) else set()
+    missing = [f"--{name.replace('_', '-')}" for name in RUN_REQUIRED[command]
+               if getattr(args, name) is None and name not in given_elsewhere]
     if missing:
         raise DcurError(f"the following arguments are required: {', '.join(missing)} (or --resume OUT)")
 
@@ -189,7 +194,7 @@ def build_teach_run(args: argparse.Namespace) -> TeachRun:
                            tensorboard=not args.no_tensorboard, checkpoint_every=_checkpoint_every(args),
                            compression=args.compression, max_bag_size=args.max_bag_size,
                            evaluation=args.evaluation or "inline", step_by_step=args.step_by_step,
-                           intruders=args.intruders)
+                           intruders=args.intruders, robot=args.robot or "")
 
 
 def build_learn_run(args: argparse.Namespace) -> LearnRun | LearnCohort:

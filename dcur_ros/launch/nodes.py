@@ -186,6 +186,9 @@ SIMULATOR = NodeKind("simulator", "a gymnasium environment answering sim/reset a
                   "teacher's or student's checkpoint (empty: start fresh)"),
     NodeParameter("prepare_acting", BOOL, False, "import torch at start-up, not with the first sim/act "
                   "request that acts with a policy (a teacher's simulator)"),
+    NodeParameter("robot", STRING, "", "a robot spec (TOML, dcur_ros.robot): step that robot on its standard "
+                  "topics (JointState or Float64MultiArray observations, Float64MultiArray actions, a "
+                  "std_srvs reset) instead of the gymnasium env_id; test episodes on its test_namespace"),
     INTRUDERS,
     RUN_TOKEN,
 ))

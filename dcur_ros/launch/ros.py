@@ -124,10 +124,13 @@ def teach_nodes(run: TeachRun, restore: Path | None = None) -> list[NodeSpec]:
     """
     namespace = _require_namespace(run)
     train = run.config.train
+    robot = run.robot_spec()
+    limit = ((episode_limit(robot.env_spec(), train.max_ep_len) or 0) if robot is not None
+             else max_episode_steps(run.env_id, train.max_ep_len))
     params = {
-        "simulator": {"env_id": run.env_id, "seed": run.seed,
-                      "max_episode_steps": max_episode_steps(run.env_id, train.max_ep_len),
-                      "restore": "" if restore is None else str(restore.resolve()), "prepare_acting": True},
+        "simulator": {"env_id": run.env_id, "seed": run.seed, "max_episode_steps": limit,
+                      "restore": "" if restore is None else str(restore.resolve()), "prepare_acting": True,
+                      "robot": run.robot},
         "logger": {"out": str(run.bag_path.resolve()), "provenance": json.dumps(teacher_provenance(run)),
                    "overwrite": (run.overwrite or run.resume) and restore is None,
                    "append": restore is not None, "compression": run.compression,
@@ -135,6 +138,8 @@ def teach_nodes(run: TeachRun, restore: Path | None = None) -> list[NodeSpec]:
         # The launcher has prepared the run directory, so the teacher writes its files into it.
         "teacher": {"algo": run.algo, **run_parameters(TEACHER, run), "prepared": True,
                     "resume": restore is not None, "wait_for_logger": True, "segments": not run.step_by_step,
+                    # A robot's test episodes run on it (or its test twin), through sim/eval.
+                    **({"evaluator": "simulator"} if robot is not None else {}),
                     **hyperparameter_values(run.config)},
     }
     params_file = write_parameters_file(run.out / PARAMETERS_FILE, params)

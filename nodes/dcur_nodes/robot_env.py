@@ -73,7 +73,9 @@ class RobotEnv(gymnasium.Env):
         self._observations = _Stream(self._condition)
         self._rewards = _Stream(self._condition)
         self._dones = _Stream(self._condition)
-        self._node = Node(node_name, namespace=robot.namespace)
+        # Not the process's --ros-args: its `-r __ns:=` puts the run's nodes in the run's namespace,
+        # and the robot's topics are in the robot's.
+        self._node = Node(node_name, namespace=robot.namespace, use_global_arguments=False)
         self._clock = self._node.get_clock()
         self._action_pub = self._node.create_publisher(Float64MultiArray, robot.action, STREAM_QOS)
         joint_state = robot.observation_type == "sensor_msgs/JointState"

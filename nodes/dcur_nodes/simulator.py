@@ -13,6 +13,7 @@ namespace (`--ros-args -r __ns:=/lab/run3`). Parameters: see `dcur node simulato
 from __future__ import annotations
 
 import array
+import dataclasses
 import sys
 
 import numpy as np
@@ -36,8 +37,25 @@ from dcur_ros.acting import Segment, SegmentServer
 from dcur_ros.errors import DcurError, InvalidAction
 from dcur_ros.launch.nodes import SIMULATOR
 from dcur_ros.messages import fill_batch, fill_env_spec, fill_transition
+from dcur_ros.robot import load_robot_spec
 from dcur_ros.sim import EVAL_SEED_OFFSET, Simulator
 from dcur_ros.transitions import EpisodeResult, Transition, TransitionArrays
+
+
+def robot_simulators(spec_path: str, seed: int, max_steps: int | None,
+                     clip: bool) -> tuple[Simulator, Simulator]:
+    """Build the training and test Simulators of a robot spec (the test one on its test_namespace)."""
+    from gymnasium.wrappers import TimeLimit
+
+    from dcur_nodes.robot_env import RobotEnv
+
+    robot = load_robot_spec(spec_path)
+    limit = min(max_steps or robot.max_episode_steps, robot.max_episode_steps)
+    spec = dataclasses.replace(robot.env_spec(), max_episode_steps=limit)
+    train = Simulator.over(TimeLimit(RobotEnv(robot), limit), spec, seed, clip)
+    test = Simulator.over(TimeLimit(RobotEnv(robot.for_tests(), node_name="robot_test"), limit), spec,
+                          seed + EVAL_SEED_OFFSET, clip)
+    return train, test
 
 
 class SimulatorNode(Node):
@@ -50,8 +68,11 @@ class SimulatorNode(Node):
         max_steps = int(values["max_episode_steps"]) or None
         clip = bool(values["clip_actions"])
 
-        self.train_env = Simulator(env_id, seed, max_steps, clip)
-        self.eval_env = Simulator(env_id, seed + EVAL_SEED_OFFSET, max_steps, clip)
+        if values["robot"]:
+            self.train_env, self.eval_env = robot_simulators(str(values["robot"]), seed, max_steps, clip)
+        else:
+            self.train_env = Simulator(env_id, seed, max_steps, clip)
+            self.eval_env = Simulator(env_id, seed + EVAL_SEED_OFFSET, max_steps, clip)
         restore = str(values["restore"])
         if restore:
             self._restore(restore)
