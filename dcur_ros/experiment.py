@@ -30,7 +30,7 @@ from dcur_ros.run import LEARN_ALGOS, SWEEP_LABEL, TEACH_ALGOS, LearnRun, Run, T
 RUN_KEYS = {"epochs", "steps_per_epoch", "set", "ros"}
 TEACHER_KEYS = RUN_KEYS | {"env", "algo", "seed"}
 STUDENT_KEYS = RUN_KEYS | {"name", "teacher", "teachers", "algo", "algos", "curriculum", "curricula",
-                           "seed", "seeds", "online", "env"}
+                           "seed", "seeds", "online_percent", "env"}
 TOP_KEYS = {"name", "description", "ros", "defaults", "teachers", "students"}
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
@@ -158,7 +158,7 @@ def _expand_block(experiment: str, block: str, spec: Mapping[str, Any], where: s
     algos = _one_or_many(spec, "algo", "algos", where, str, default=["td3"])
     curricula = [Curriculum.parse(c) for c in _one_or_many(spec, "curriculum", "curricula", where, str)]
     seeds = _seeds(spec.get("seeds", spec.get("seed")), where)
-    online = spec.get("online", [0])
+    online = spec.get("online_percent", [0])
     online = [float(x) for x in (online if isinstance(online, list) else [online])]
     epochs = _int(spec, "epochs", where)
     overrides = _strings(spec.get("set", []), where)

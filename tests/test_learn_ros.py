@@ -137,7 +137,7 @@ def test_a_dead_node_stops_the_student_and_keeps_its_csv(teacher_dir, tmp_path, 
 
 
 def test_a_student_testing_on_the_simulators_services_equals_in_process(teacher_dir, tmp_path, processes):
-    """`evaluator: simulator`: the test episodes go through sim/eval/* instead of a local copy."""
+    """`test_env: simulator`: the test episodes go through sim/eval/* instead of a local copy."""
     from dcur_ros.launch.ros import learn_nodes
     from dcur_ros.run import LearnRun
 
@@ -149,7 +149,7 @@ def test_a_student_testing_on_the_simulators_services_equals_in_process(teacher_
     nodes = learn_nodes(run, "InvertedPendulum-v5")
     params_file = run.out / "ros" / "params.yaml"
     params = yaml.safe_load(params_file.read_text())
-    params["/**/student"]["ros__parameters"]["evaluator"] = "simulator"
+    params["/**/student"]["ros__parameters"]["test_env"] = "simulator"
     params_file.write_text(yaml.safe_dump(params))
     started = {node.name: processes.start(node.name, list(node.argv)) for node in nodes}
     assert started["student"].wait(timeout=300) == 0, processes.log("student")[-2000:]

@@ -45,7 +45,8 @@ def test_every_boolean_parameter_can_be_set_true_or_false(name, param):
 
 
 def test_a_true_default_can_be_turned_off():
-    assert node_ros_arguments("teacher", ["--no-segments"]) == ["--ros-args", "-p", "segments:=false"]
+    assert node_ros_arguments("teacher", ["--no-tensorboard"]) == ["--ros-args", "-p", "tensorboard:=false"]
+    assert node_ros_arguments("teacher", ["--step-by-step"]) == ["--ros-args", "-p", "step_by_step:=true"]
     assert node_ros_arguments("student", ["--no-tensorboard"]) == ["--ros-args", "-p", "tensorboard:=false"]
 
 
@@ -64,7 +65,7 @@ def test_the_run_fields_a_node_is_given_are_the_ones_it_rebuilds(tmp_path):
                             online_percent=2.5, env_id="Pendulum-v1", checkpoint_every=0,
                             evaluation="concurrent").replace(labels={"sweep": {"experiment": "x"}})
     values = run_parameters(STUDENT, learn)
-    assert (values["curriculum"], values["online"], values["bag"]) == \
+    assert (values["curriculum"], values["online_percent"], values["bag"]) == \
         ("scale:c=1.1", 2.5, str(bag.resolve()))
     back = LearnRun(**run_arguments(STUDENT, LearnRun, values), config=learn.config, ros=True,
                     namespace=learn.namespace)

@@ -32,3 +32,26 @@ def test_a_carried_run_field_is_described_by_its_docstring() -> None:
         described = {p.name: p.description for p in kind.parameters}
         assert described["tensorboard"] == ("Also write the progress.csv columns as TensorBoard scalars to "
                                             "OUT/tensorboard/.")
+
+
+
+def test_every_run_field_a_node_carries_has_the_fields_name_there_on_the_cli_and_in_config_json(
+        tmp_path: Path) -> None:
+    from dcur_ros.launch.nodes import NODES
+    from dcur_ros.run import TeachRun
+
+    carried = [p for kind in NODES.values() for p in kind.parameters if p.field]
+    assert {p.field for p in carried} >= {"online_percent", "step_by_step", "labels", "tensorboard"}
+    for param in carried:
+        assert param.name == param.field, f"parameter {param.name} carries the run field {param.field}"
+    teach = TeachRun.create(env_id="Pendulum-v1", out=tmp_path / "t", epochs=1, seed=0, ros=False)
+    learn = LearnRun.create(bag=tmp_path, curriculum="all", out=tmp_path / "l", epochs=1, seed=0, ros=False)
+    for run, command, options in ((teach, "teach", ("step_by_step", "robot", "evaluation", "tensorboard")),
+                                  (learn, "learn", ("online_percent", "evaluation", "tensorboard"))):
+        recorded = run.to_dict()
+        parser = build_parser()
+        dests = {action.dest for sub in parser._subparsers._group_actions[0].choices.values()
+                 if sub.prog.endswith(f" {command}") for action in sub._actions}
+        for name in options:
+            assert name in recorded, f"{command}: config.json records {name} under another name"
+            assert name in dests or f"no_{name}" in dests, f"dcur {command} has no option for {name}"

@@ -45,7 +45,7 @@ teachers = ["ip", "ip_sac"]
 algos = ["td3", "sac", "bcq"]
 curriculum = "scale:c=1.0"
 seeds = [90, 91]
-online = [0, 2.5, 10]
+online_percent = [0, 2.5, 10]
 epochs = 4
 set = ["batch_size=64"]
 """

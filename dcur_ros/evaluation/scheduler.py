@@ -20,7 +20,7 @@ SAC's deterministic `act` draws nothing, and a BCQ snapshot's `act_generators` a
 reseeded with `evaluation_seed(seed, epoch)`); and the results are emitted by the
 caller's thread, in epoch order. Always inline, as not thread-safe: the student's overlap
 measurement (`train.overlap_states > 0`, whose classifier forks the global torch RNG the
-training thread draws from) and test episodes over the simulator's services (`evaluator:
+training thread draws from) and test episodes over the simulator's services (`test_env:
 simulator` over ROS, sharing the node's executor with the training environment).
 """
 

@@ -216,11 +216,12 @@ PREPARED = NodeParameter(
     "prepared", BOOL, False, "the launcher has prepared the run directory: write the run files into it "
     "(overwrite then only records what was asked)")
 """The teacher's and the student's `prepared` parameter, set by `dcur teach` and `dcur learn`."""
-EVALUATOR = NodeParameter(
-    "evaluator", STRING, "local", "where the test episodes run: local (a copy of the simulator's test "
+TEST_ENV = NodeParameter(
+    "test_env", STRING, "local", "where the test episodes run: local (a copy of the simulator's test "
     "environment in this process, built from sim/describe) or simulator (sim/eval/* round trips, e.g. for a "
     "robot's driver)")
-"""The teacher's and the student's `evaluator` parameter (`dcur_nodes.transport.clients.make_test_env`)."""
+"""The teacher's and the student's `test_env` parameter, where test episodes run (when: `evaluation`;
+`dcur_nodes.transport.clients.make_test_env`)."""
 
 TEACHER = NodeKind("teacher", "the TD3/SAC online loop, stepping the simulator; publishes `evaluations`", (
     NodeParameter("algo", STRING, "td3", f"teacher algorithm: {TEACH_ALGOS}"),
@@ -239,10 +240,10 @@ TEACHER = NodeKind("teacher", "the TD3/SAC online loop, stepping the simulator; 
               "restored from it too)"),
     run_field(TeachRun, "checkpoint_every", "checkpoint to out/checkpoint every this many epochs and "
               "after the last (0: never)"),
-    NodeParameter("segments", BOOL, True, "hand the simulator the steps between two updates in one sim/act "
-                  "call, acting there with a copy of the policy (same transitions; false: one sim/step call "
-                  "per step, for a driver without sim/act)"),
-    EVALUATOR,
+    run_field(TeachRun, "step_by_step", "one sim/step call per step, for a driver without sim/act (false: "
+              "hand the simulator the steps between two updates in one sim/act call, acting there with a "
+              "copy of the policy); the same transitions"),
+    TEST_ENV,
     EVALUATION,
     run_field(TeachRun, "compression", "the bag's chunk compression, recorded in config.json "
               "(the logger applies it)"),
@@ -269,8 +270,7 @@ STUDENT = NodeKind("student", "the student loop, fed by the player; X% online st
                    "its own simulator", (
     NodeParameter("algo", STRING, "td3", f"student algorithm: {LEARN_ALGOS}"),
     run_field(LearnRun, "curriculum", "the curriculum the player must play (required)"),
-    run_field(LearnRun, "online_percent", "X% online: one exploring env step every round(100/X) updates",
-              name="online"),
+    run_field(LearnRun, "online_percent", "X% online: one exploring env step every round(100/X) updates"),
     run_field(LearnRun, "env_id", "the environment the simulator must have (empty: any; a cohort "
                   "keeps it as given, so that its checkpoint is the launcher's cohort's)", "--env"),
     run_field(LearnRun, "out", "run directory for config.json, progress.csv, test_returns.csv and "
@@ -287,7 +287,7 @@ STUDENT = NodeKind("student", "the student loop, fed by the player; X% online st
     run_field(LearnRun, "labels", "labels recorded at the top level of config.json, as a JSON object "
               '(a sweep\'s: {"sweep": {...}}; empty: none)'),
     EVALUATION,
-    EVALUATOR,
+    TEST_ENV,
     run_field(LearnCohort, "device", "where the networks live: cpu, cuda or auto (cuda when a GPU is "
                   "visible)"),
     NodeParameter("cohort", STRING, "", "a cohort in this one node: a JSON list of its members, "
@@ -395,8 +395,20 @@ def _nested(values: Mapping[str, Any]) -> dict[str, Any]:
     return tree
 
 
+def check_parameter_names(name: str, values: Mapping[str, Any]) -> None:
+    """DcurError unless node `name` declares every parameter in `values` (its own and its algorithm's)."""
+    declared = {p.name for p in node_kind(name).parameters}
+    if "algo" in values:
+        declared |= {p.name for p in hyperparameter_parameters(str(values["algo"]))}
+    unknown = sorted(set(values) - declared)
+    if unknown:
+        raise DcurError(f"node {name} has no parameter {', '.join(unknown)}")
+
+
 def write_parameters_file(path: Path, nodes: Mapping[str, Mapping[str, Any]]) -> Path:
-    """A ROS 2 parameters YAML: one `/**/<node>` section per node name in `nodes`."""
+    """A ROS 2 parameters YAML: one `/**/<node>` section per node name in `nodes`, every name checked."""
+    for name, values in nodes.items():
+        check_parameter_names(name, values)
     document = {f"/**/{name}": {"ros__parameters": _nested(values)} for name, values in nodes.items()}
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(yaml.safe_dump(document, sort_keys=False))

@@ -137,9 +137,9 @@ def teach_nodes(run: TeachRun, restore: Path | None = None) -> list[NodeSpec]:
                    "max_bag_size": run.max_bag_size},
         # The launcher has prepared the run directory, so the teacher writes its files into it.
         "teacher": {"algo": run.algo, **run_parameters(TEACHER, run), "prepared": True,
-                    "resume": restore is not None, "wait_for_logger": True, "segments": not run.step_by_step,
+                    "resume": restore is not None, "wait_for_logger": True,
                     # A robot's test episodes run on it (or its test twin), through sim/eval.
-                    **({"evaluator": "simulator"} if robot is not None else {}),
+                    **({"test_env": "simulator"} if robot is not None else {}),
                     **hyperparameter_values(run.config)},
     }
     params_file = write_parameters_file(run.out / PARAMETERS_FILE, params)

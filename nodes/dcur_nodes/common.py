@@ -153,17 +153,17 @@ def declare_run_parameters(node: Node, kind: NodeKind,
     if algo not in algos:
         raise DcurError(f"parameter algo is one of {', '.join(algos)}, got {algo!r}")
     values.update(declare_parameters(node, hyperparameter_parameters(algo)))
-    warn_undeclared(node)
+    refuse_undeclared(node)
     return values, config_from_parameters(algo, values)
 
 
-def warn_undeclared(node: Node) -> None:
-    """Log the parameters given to `node` that it does not have (a misspelled name in a YAML, say)."""
+def refuse_undeclared(node: Node) -> None:
+    """Fail on a parameter given to `node` that it does not have (a misspelled name in a YAML, say)."""
     given = getattr(node, "_parameter_overrides", {})
     unknown = sorted(name for name in given if not node.has_parameter(name) and name != "use_sim_time")
     if unknown:
-        node.get_logger().warning(f"ignoring parameters that {node.get_name()} does not have: "
-                                  f"{', '.join(unknown)}")
+        raise DcurError(f"node {node.get_name()} has no parameter {', '.join(unknown)} (its parameters: "
+                        f"dcur node {node.get_name()} --help)")
 
 
 def require(values: dict[str, Any], name: str, node: str) -> Any:

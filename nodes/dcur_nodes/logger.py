@@ -30,10 +30,10 @@ from dcur_nodes.common import (
     LATCHED_QOS,
     StopFlag,
     declare_parameters,
+    refuse_undeclared,
     require,
     run_node,
     shutdown_ros,
-    warn_undeclared,
 )
 from dcur_nodes.transport.exchange import TokenCheck, require_one_server
 from dcur_ros import __version__
@@ -57,7 +57,7 @@ class LoggerNode(Node):
     def __init__(self) -> None:
         super().__init__("logger")
         values = declare_parameters(self, LOGGER.parameters)
-        warn_undeclared(self)
+        refuse_undeclared(self)
         self.out = Path(require(values, "out", "logger"))
         try:
             self.provenance = json.loads(values["provenance"] or "{}")

@@ -22,7 +22,7 @@ from dcur_interfaces.msg import CurriculumWindow, PlayerInfo
 from dcur_interfaces.srv import FetchBatch
 from rclpy.node import Node
 
-from dcur_nodes.common import StopFlag, declare_parameters, require, run_node, shutdown_ros, warn_undeclared
+from dcur_nodes.common import StopFlag, declare_parameters, refuse_undeclared, require, run_node, shutdown_ros
 from dcur_nodes.transport.exchange import TokenCheck
 from dcur_ros.cohort.schedule import curricula_spec, parse_curricula, union_schedule
 from dcur_ros.errors import DcurError
@@ -36,7 +36,7 @@ class PlayerNode(Node):
     def __init__(self) -> None:
         super().__init__("player")
         values = declare_parameters(self, PLAYER.parameters)
-        warn_undeclared(self)
+        refuse_undeclared(self)
         bag_path = str(require(values, "bag", "player"))
         # One curriculum, or a cohort's joined by ';' (released by their union: the largest high).
         curricula = parse_curricula(str(values["curriculum"]))

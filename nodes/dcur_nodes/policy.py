@@ -28,7 +28,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float32MultiArray, Float64MultiArray
 
-from dcur_nodes.common import StopFlag, declare_parameters, require, run_node, shutdown_ros, warn_undeclared
+from dcur_nodes.common import StopFlag, declare_parameters, refuse_undeclared, require, run_node, shutdown_ros
 from dcur_ros.deploy.runtime import Controller, InvalidObservation, open_policy
 from dcur_ros.errors import DcurError
 from dcur_ros.launch.nodes import POLICY
@@ -51,7 +51,7 @@ class PolicyNode(Node):
     def __init__(self) -> None:
         super().__init__("policy")
         values = declare_parameters(self, POLICY.parameters)
-        warn_undeclared(self)
+        refuse_undeclared(self)
         if values["depth"] < 1:
             raise DcurError(f"parameter depth must be at least 1, got {values['depth']}")
         policy = open_policy(require(values, "policy", "policy"), values["backend"], values["threads"])

@@ -28,9 +28,9 @@ from dcur_nodes.common import (
     StopFlag,
     declare_parameters,
     episode_to_msg,
+    refuse_undeclared,
     run_node,
     shutdown_ros,
-    warn_undeclared,
 )
 from dcur_nodes.transport.exchange import ReplyCache, TokenCheck
 from dcur_ros.acting import Segment, SegmentServer
@@ -62,7 +62,7 @@ class SimulatorNode(Node):
     def __init__(self) -> None:
         super().__init__("simulator")
         values = declare_parameters(self, SIMULATOR.parameters)
-        warn_undeclared(self)
+        refuse_undeclared(self)
         env_id = str(values["env_id"])
         seed = int(values["seed"])
         max_steps = int(values["max_episode_steps"]) or None

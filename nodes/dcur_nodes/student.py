@@ -1,8 +1,8 @@
 """The student node: the student loop of `dcur_ros.learn`, fed by a player node.
 
 Teacher data comes from the curriculum-gated player (`dcur_nodes.transport.feed.PlayerFeed`);
-online steps (`online` > 0) go to the student's own simulator (`sim/...` in the node's
-namespace), and test episodes run on a local copy of its test environment (`evaluator:
+online steps (`online_percent` > 0) go to the student's own simulator (`sim/...` in the node's
+namespace), and test episodes run on a local copy of its test environment (`test_env:
 local`) or on its `sim/eval/*` services. It rebuilds the `LearnRun` from its parameters and
 writes the same run files as `dcur learn --in-process`: it trains as a cohort of one. With
 the `cohort` parameter (its members as JSON) one node hosts a whole `LearnCohort`: member i
@@ -49,7 +49,7 @@ class StudentNode(Node):
         if len(self.curricula) > 1 and not self.is_cohort:
             raise DcurError(f"curriculum {self.curriculum_text!r} names several curricula: that is a cohort, "
                             "which needs the cohort parameter (its members)")
-        self.online = float(self.values["online"])
+        self.online = float(self.values["online_percent"])
         self.out = Path(require(self.values, "out", "student"))
         self.env_id = str(self.values["env_id"])
         self.resume = bool(self.values["resume"])
@@ -116,7 +116,7 @@ def _learn(stop: StopFlag) -> int:
         prefixes = [""] if described.single else [member_namespace(i) for i in range(len(described.members))]
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
-        evaluator = str(node.values["evaluator"])
+        evaluator = str(node.values["test_env"])
         test_envs = [make_test_env(node, executor, stop, evaluator, prefix=p) for p in prefixes]
         online_envs = [SimulatorClient(node, executor, stop, prefix=p) for p in prefixes] \
             if node.online else None

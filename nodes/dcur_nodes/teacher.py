@@ -2,10 +2,10 @@
 
 The steps between two updates go to the simulator in one `sim/act` call, acted there with a
 copy of the policy and the loop's random streams (`dcur_ros.acting`: the same transitions
-as step by step). With `segments: false`, or a simulator without `sim/act` (a robot's
+as step by step). With `step_by_step: true`, or a simulator without `sim/act` (a robot's
 driver), each step is a `sim/step` call. Test episodes run on a local copy of the
-simulator's test environment (`evaluator: local`) or on its `sim/eval/*` services
-(`evaluator: simulator`), with the same results. It rebuilds the `TeachRun` from its
+simulator's test environment (`test_env: local`) or on its `sim/eval/*` services
+(`test_env: simulator`), with the same results. It rebuilds the `TeachRun` from its
 parameters, publishes the per-epoch evaluations on `evaluations` for anyone watching, and
 writes the same run files as `dcur teach --in-process`. With `wait_for_logger` it hands every
 transition, episode and evaluation to the logger (`logger/record`,
@@ -99,7 +99,7 @@ def _teach(stop: StopFlag) -> int:
         node = TeacherNode()
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
-        if node.values["segments"]:
+        if not node.values["step_by_step"]:
             env = ActingSimulatorClient(node, executor, stop)
             if env.acting:
                 node.get_logger().info("training steps: one sim/act call per segment between two updates")
@@ -109,7 +109,7 @@ def _teach(stop: StopFlag) -> int:
         else:
             env = SimulatorClient(node, executor, stop)
             node.get_logger().info("training steps: one sim/step call per step")
-        test_env = make_test_env(node, executor, stop, str(node.values["evaluator"]))
+        test_env = make_test_env(node, executor, stop, str(node.values["test_env"]))
         run = services_evaluate_inline(node.run_for(env.spec.env_id), [test_env])
         loaded = load_teacher_checkpoint(run.out) if node.resume else None
         if loaded is not None and not isinstance(test_env, SimulatorClient):

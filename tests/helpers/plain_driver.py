@@ -4,7 +4,7 @@ It takes the simulator node's `--ros-args` (its parameters file section `/**/sim
 applies: the node keeps the name `simulator`), so a test can start it where a run's launch
 line starts the simulator, without the run's token. It publishes nothing: what a run records
 must not depend on a driver's topics. The test episodes' services stay (a driver may have
-them); a teacher with `evaluator: local` does not call them.
+them); a teacher with `test_env: local` does not call them.
 """
 
 from __future__ import annotations

@@ -190,12 +190,12 @@ EVALUATORS = ("local", "simulator")
 
 def make_test_env(node: Node, executor: rclpy.executors.Executor, stop: StopFlag, evaluator: str,
                   prefix: str = ""):
-    """Return the test environment `evaluator` names: local (a copy built here) or the simulator's sim/eval/*.
+    """Return the test environment `test_env` names: local (a copy built here) or the simulator's sim/eval/*.
 
     Local test episodes give the same results as the services, with no round trip per step.
     """
     if evaluator not in EVALUATORS:
-        raise DcurError(f"parameter evaluator is local or simulator, got {evaluator!r}")
+        raise DcurError(f"parameter test_env is local or simulator, got {evaluator!r}")
     client = SimulatorClient(node, executor, stop, prefix=prefix, evaluation=True)
     if evaluator == "simulator":
         node.get_logger().info(f"test episodes on the services of {client.name}")
@@ -213,6 +213,6 @@ def services_evaluate_inline(run: Any, test_envs: Any) -> Any:
     if not any(isinstance(env, SimulatorClient) for env in test_envs):
         return run
     if run.evaluation == "concurrent":
-        raise DcurError("evaluation concurrent needs evaluator local (the simulator's services are "
+        raise DcurError("evaluation concurrent needs test_env local (the simulator's services are "
                         "called from the training thread)")
     return run.replace(evaluation="inline")
