@@ -104,6 +104,15 @@ class Curriculum:
         """[low, high) at time t >= 0 for N = n >= 0; `window` checks t and n first."""
         raise NotImplementedError
 
+    @property
+    def looks_ahead(self) -> bool:
+        """Whether high(t) may pass t: the window then holds data the teacher records after its step t.
+
+        A curriculum that never looks ahead can follow a teacher that is still running (a live
+        student, docs/live.md). A kind that does not say is taken to look ahead.
+        """
+        return True
+
     def __str__(self) -> str:
         return self.spec
 
@@ -208,6 +217,10 @@ class Additive(Curriculum):
     def order(self) -> tuple[int, int, float]:
         return (0, int(self.p is not None), float(self.f))
 
+    @property
+    def looks_ahead(self) -> bool:
+        return self.f > 0
+
     def bounds(self, t: int, n: int) -> tuple[int, int]:
         high = min(n, t + int(self.f))
         low = 0 if self.p is None else max(0, t - self.p)
@@ -255,6 +268,10 @@ class Scale(Curriculum):
     @property
     def order(self) -> tuple[int, int, float]:
         return (1, 0, float(self.c))
+
+    @property
+    def looks_ahead(self) -> bool:
+        return self._c_exact > 1
 
     def bounds(self, t: int, n: int) -> tuple[int, int]:
         return 0, min(n, math.floor(self._c_exact * t))

@@ -375,6 +375,11 @@ class LearnRun(_RunCommon):
     evaluation: str = field(default="inline", metadata=BOOKKEEPING)
     """Where the test episodes run: inline, concurrent (beside the next epoch's training) or auto
     (concurrent with 2 usable cores); the same results (`dcur_ros.evaluation.scheduler`)."""
+    follow: str = field(default="", metadata=SHARED_BOOKKEEPING)
+    """A running teacher's ROS namespace: learn from its logger's recording as it grows (a live
+    student, docs/live.md), with the same results as from the finished bag; "" learns from `bag`."""
+    follow_timeout: float = field(default=600.0, metadata=SHARED_BOOKKEEPING)
+    """Following: seconds to wait for the teacher to record more before giving up (0: forever)."""
     resume: bool = field(default=False, compare=False, metadata=NOT_RECORDED)
     """Continue the run in `out` from its last checkpoint (not recorded in config.json)."""
     intruders: str = field(default="fail", compare=False, metadata=NOT_RECORDED)
@@ -405,6 +410,20 @@ class LearnRun(_RunCommon):
                             "update, which the curriculum-gated player never releases; use --in-process")
         if self.namespace:
             object.__setattr__(self, "namespace", check_namespace(self.namespace))
+        if self.follow:
+            self._check_follow()
+
+    def _check_follow(self) -> None:
+        object.__setattr__(self, "follow", check_namespace(self.follow))
+        if not self.ros:
+            raise DcurError("--follow learns over ROS (the teacher's data comes from its logger); "
+                            "drop --in-process")
+        if self.curriculum.looks_ahead:
+            raise DcurError(f"curriculum {self.curriculum.spec} looks ahead of the teacher (its window at "
+                            "step t holds data recorded after t), so it cannot follow a running teacher; "
+                            "use scale:c<=1 or add:p=...,f=0, or learn from the finished bag")
+        if self.follow_timeout < 0:
+            raise DcurError(f"--follow-timeout must be >= 0 seconds, got {self.follow_timeout:g}")
 
     @classmethod
     def create(cls, *, bag: Path | str, curriculum: str | Curriculum, out: Path | str, epochs: int,
@@ -565,8 +584,11 @@ class LearnCohort(_Described):
                steps_per_epoch: int | None = None, overrides: Sequence[str] = (),
                env_id: str | None = None, ros: bool = True, namespace: str | None = None,
                overwrite: bool = False, device: str = "cpu", tensorboard: bool = True,
-               checkpoint_every: int = 1, intruders: str = "fail") -> LearnCohort:
-        """Every (curriculum, seed), curriculum-major, each in OUT/`member_name(curriculum, seed)`."""
+               checkpoint_every: int = 1, intruders: str = "fail", **member_fields: Any) -> LearnCohort:
+        """Every (curriculum, seed), curriculum-major, each in OUT/`member_name(curriculum, seed)`.
+
+        `member_fields` are other fields every member shares (follow, follow_timeout).
+        """
         out = _check_out(out)
         namespace = namespace or (derived_namespace(out) if ros else "")
         parsed = [Curriculum.parse(c) if isinstance(c, str) else c for c in curricula]
@@ -577,7 +599,7 @@ class LearnCohort(_Described):
                             epochs=epochs, seed=int(seed), algo=algo, online_percent=online_percent,
                             steps_per_epoch=steps_per_epoch, overrides=overrides, env_id=env_id, ros=ros,
                             namespace=namespace, overwrite=overwrite, tensorboard=tensorboard,
-                            checkpoint_every=checkpoint_every)
+                            checkpoint_every=checkpoint_every, **member_fields)
             for curriculum in parsed for seed in seeds)
         return cls(members=members, out=out, ros=ros, namespace=namespace, device=device, overwrite=overwrite,
                    checkpoint_every=checkpoint_every, intruders=intruders)

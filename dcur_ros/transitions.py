@@ -8,6 +8,7 @@ which is why the same loop gives the same result in-process and over ROS.
 
 from __future__ import annotations
 
+import bisect
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Protocol
@@ -199,6 +200,61 @@ class TransitionArrays:
             terminated=np.array([t.terminated for t in transitions], dtype=bool),
             truncated=np.array([t.truncated for t in transitions], dtype=bool),
         )
+
+
+class RecordedTransitions:
+    """Transitions [0, size) kept in the chunks they were recorded in: a recording that grows.
+
+    `append` accepts only the next contiguous chunk (a gap or a repeat is a ContinuityError);
+    `take(start, stop)` returns rows [start, stop) as one `TransitionArrays`, whatever chunks
+    they lie in. A logger keeps one for the students that follow it, a live player another.
+    """
+
+    def __init__(self, observation_dim: int, action_dim: int) -> None:
+        self.observation_dim, self.action_dim = int(observation_dim), int(action_dim)
+        self._chunks: list[TransitionArrays] = []
+        self._starts: list[int] = []
+        self.size = 0
+
+    def append(self, arrays: TransitionArrays) -> None:
+        if arrays.first_index != self.size:
+            what = "gap" if arrays.first_index > self.size else "repeat"
+            raise ContinuityError(f"recording {what}: expected index {self.size}, got {arrays.first_index}")
+        if (arrays.observation_dim, arrays.action_dim) != (self.observation_dim, self.action_dim):
+            raise ContinuityError(f"recording of obs_dim={self.observation_dim}, act_dim={self.action_dim} "
+                                  f"given obs_dim={arrays.observation_dim}, act_dim={arrays.action_dim}")
+        if len(arrays):
+            self._chunks.append(arrays)
+            self._starts.append(arrays.first_index)
+            self.size += len(arrays)
+
+    def take(self, start: int, stop: int) -> TransitionArrays:
+        """Rows [start, stop), clipped to what is recorded (maybe none)."""
+        start, stop = max(0, int(start)), min(int(stop), self.size)
+        if stop <= start:
+            return empty_arrays(self.observation_dim, self.action_dim, start)
+        first = bisect.bisect_right(self._starts, start) - 1
+        parts = []
+        for chunk in self._chunks[first:]:
+            if chunk.first_index >= stop:
+                break
+            rows = np.arange(max(start, chunk.first_index), min(stop, chunk.first_index + len(chunk)))
+            parts.append(chunk.take(rows - chunk.first_index, int(rows[0])))
+        if len(parts) == 1:
+            return parts[0]
+        return TransitionArrays(first_index=start, **{
+            name: np.concatenate([getattr(part, name) for part in parts])
+            for name in ("episode", "step", "observations", "actions", "rewards", "next_observations",
+                         "terminated", "truncated")})
+
+
+def empty_arrays(observation_dim: int, action_dim: int, first_index: int = 0) -> TransitionArrays:
+    """No transitions, of these dims."""
+    return TransitionArrays(
+        first_index=first_index, episode=np.zeros(0, np.uint32), step=np.zeros(0, np.uint32),
+        observations=np.zeros((0, observation_dim)), actions=np.zeros((0, action_dim)), rewards=np.zeros(0),
+        next_observations=np.zeros((0, observation_dim)), terminated=np.zeros(0, bool),
+        truncated=np.zeros(0, bool))
 
 
 def random_arrays(n: int, obs_dim: int = 11, act_dim: int = 3, first_index: int = 0, seed: int = 0,

@@ -185,3 +185,13 @@ def test_schedule_validation() -> None:
         CurriculumSchedule(Curriculum.parse("all"), n=10, start_step=0, refresh_every=0)
     with pytest.raises(CurriculumError):
         CurriculumSchedule(Curriculum.parse("all"), n=-1, start_step=0, refresh_every=1)
+
+
+@pytest.mark.parametrize(("spec", "ahead"), [
+    ("scale:c=1.0", False), ("scale:c=0.5", False), ("scale:c=1.1", True), ("add:p=800K,f=0", False),
+    ("add:f=0", False), ("add:f=50K", True), ("all", True)])
+def test_a_curriculum_looks_ahead_when_its_high_can_pass_t(spec, ahead):
+    curriculum = Curriculum.parse(spec)
+    assert curriculum.looks_ahead is ahead
+    highs_past_t = [t for t in range(0, 5000, 7) if curriculum.window(t, 4000)[1] > t]
+    assert bool(highs_past_t) is ahead

@@ -276,7 +276,8 @@ def test_filter_keeps_the_bag_consistent(tmp_path: Path) -> None:
 
     # Episodes of 3 steps, each noisy with prob 0.7: many end on a dropped (noisy) step and
     # about a third have no stored tuple at all.
-    provenance = {"dcur.env_id": "Fake-v0", "dcur.observation_dim": 3, "dcur.action_dim": 2}
+    provenance = {"dcur.env_id": "Fake-v0", "dcur.observation_dim": 3, "dcur.action_dim": 2,
+                  "dcur.rollout_filter": True}
     with BagWriter(tmp_path / "bag", provenance) as bag:
         _, summary = run("gaussian:max_std=1,prob=0.7", 200, ep_len=3, seed=1, filter_noisy=True,
                          sink=bag, **WIDE)

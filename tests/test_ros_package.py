@@ -23,7 +23,7 @@ from tests.helpers.rosclient import call, ros_client
 NODES_DIR = ROOT / "nodes"
 PACKAGE_DIR = NODES_DIR / "dcur_nodes"
 NODES = {"simulator", "logger", "teacher", "player", "student", "policy"}
-TRANSPORT = {"clients", "exchange", "feed", "recording"}
+TRANSPORT = {"clients", "exchange", "feed", "follow", "recording"}
 COLCON = Path(sys.executable).parent / "colcon"
 
 

@@ -54,7 +54,8 @@ def test_ros_teacher_equals_in_process(tmp_path, ros_env, algo, stepping):
     assert len(ros_evals) == 2
     config, local_config = read_config(ros_out), read_config(local_out)
     differ = {key for key in {*config, *local_config} if config.get(key) != local_config.get(key)}
-    assert differ == {"producer", "ros", "namespace", "out", "bag"}, differ  # how it ran and where
+    how = {"step_by_step"} if stepping == "step-by-step" else set()
+    assert differ == {"producer", "ros", "namespace", "out", "bag", *how}, differ  # how it ran and where
 
 
 def _start_teach(out, env) -> subprocess.Popen:

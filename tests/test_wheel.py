@@ -39,9 +39,10 @@ SCRIPT = textwrap.dedent(
     rng = np.random.default_rng(0)
     provenance = {"env_id": "Hopper-v5", "observation_dim": 11, "action_dim": 3, "producer": "in-process"}
     with BagWriter(out / "bag", provenance) as writer:
+        states = rng.standard_normal((26, 11))
         for i in range(25):
-            writer.write_transition(Transition(i, 0, i, rng.standard_normal(11), rng.uniform(-1, 1, 3),
-                                               float(i), rng.standard_normal(11), False, i == 24))
+            writer.write_transition(Transition(i, 0, i, states[i], rng.uniform(-1, 1, 3),
+                                               float(i), states[i + 1], False, i == 24))
         writer.write_evaluation(EvaluationResult(0, 25, 0, (1.0, 2.0), (10, 15), 0.5))
     arrays = load_transitions(out / "bag")
     print(json.dumps({

@@ -103,9 +103,11 @@ def verify_bag(path: Path | str) -> VerifyReport:
     _decode_all(report, raw.get(EVALUATIONS_TOPIC), decode_evaluation)
     if arrays is not None:
         _check_episodes(report, episodes, arrays)
-        _check_chain(report, arrays)
         _check_action_bounds(report, arrays, provenance)
-        _check_time_limits(report, arrays, provenance)
+        # A filtered rollout stores only some of each episode's steps, renumbered (`dcur rollout`).
+        if provenance.get("dcur.rollout_filter") not in (True, "true"):
+            _check_chain(report, arrays)
+            _check_time_limits(report, arrays, provenance)
     return report
 
 
@@ -209,9 +211,13 @@ def _first_rows(mask: np.ndarray, limit: int = 3) -> str:
 
 
 def _check_chain(report: VerifyReport, arrays: TransitionArrays) -> None:
-    """Within an episode, each transition starts where the one before it ended: obs2[i] == obs[i+1]."""
-    same_episode = arrays.episode[1:] == arrays.episode[:-1]
-    broken = same_episode & np.any(arrays.next_observations[:-1] != arrays.observations[1:], axis=1)
+    """Each step starts where the step before it in its episode ended: obs2[i] == obs[i+1].
+
+    Only where row i+1 is the next step of row i's episode: a reordered bag keeps every tuple's
+    own episode and step.
+    """
+    next_step = (arrays.episode[1:] == arrays.episode[:-1]) & (arrays.step[1:] == arrays.step[:-1] + 1)
+    broken = next_step & np.any(arrays.next_observations[:-1] != arrays.observations[1:], axis=1)
     if broken.any():
         report.add(f"next_observation[i] != observation[i+1] inside an episode at {int(broken.sum())} "
                    f"indices i (first: {_first_rows(broken)})")

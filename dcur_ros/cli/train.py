@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 from dcur_ros.config import TrainConfig
 from dcur_ros.errors import DcurError
@@ -23,6 +24,7 @@ from dcur_ros.launch import execute
 from dcur_ros.results.runlog import read_config
 from dcur_ros.results.student_checkpoint import COHORT_FILE
 from dcur_ros.run import (
+    BAG_SUBDIR,
     INTRUDER_POLICIES,
     LEARN_ALGOS,
     TEACH_ALGOS,
@@ -54,6 +56,18 @@ def add_teach_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
                      help="MCAP chunk compression of the bag (default none)")
     bag.add_argument("--max-bag-size", type=int, default=0, metavar="BYTES",
                      help="split the bag into files of at most BYTES bytes (default 0: one file)")
+    live = parser.add_argument_group(
+        "live students", "students that follow this teacher as it records (docs/live.md): they start beside "
+        "it, learn what they would from its finished bag, and end after it")
+    live.add_argument("--students", default=None, metavar="CURRICULA",
+                      help="their curricula, comma-separated (scale:c<=1 or add:p=...,f=0: none that looks "
+                           "ahead); they get the teacher's epochs, steps per epoch and --set overrides")
+    live.add_argument("--student-seeds", default="90", metavar="SEEDS",
+                      help="their seeds: 90-94, 90,91 (default 90); each (curriculum, seed) is a member of "
+                           "one cohort")
+    live.add_argument("--student-algo", choices=LEARN_ALGOS, default="td3")
+    live.add_argument("--students-out", type=Path, default=None, metavar="DIR",
+                      help="the students' cohort directory (default OUT/students)")
     parser.add_argument("--step-by-step", action="store_true",
                         help="over ROS, one sim/step call per step (as for a driver without sim/act) "
                              "instead of one sim/act call per segment between two updates; same results")
@@ -75,6 +89,18 @@ def add_learn_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
                         help="X%% online: one exploring env step every round(100/X) updates (default 0)")
     parser.add_argument("--env", default=None,
                         help="the student's env id (default: the bag's)")
+    live = parser.add_argument_group(
+        "live students", "learn from a teacher that is still running, as its logger records (docs/live.md); "
+        "the results equal those from its finished bag; curricula that look ahead (all, add:f>0, scale:c>1) "
+        "cannot follow")
+    live.add_argument("--follow", default=None, metavar="TEACHER",
+                      help="a running `dcur teach` run directory (its config.json names its namespace, "
+                           "environment and bag), or its ROS namespace (then also give --env, and --bag "
+                           "where "
+                           "that teacher records its bag)")
+    live.add_argument("--follow-timeout", type=float, default=None, metavar="S",
+                      help="seconds to wait for the teacher to record more before giving up "
+                           f"(default {LearnRun.follow_timeout:g}; 0: forever)")
     _add_common(parser)
     cohort = parser.add_argument_group(
         "cohorts", "several curricula (--curriculum all,scale:c=1.1) or seeds (--seeds 90-94) train every "
@@ -207,12 +233,13 @@ def build_learn_run(args: argparse.Namespace) -> LearnRun | LearnCohort:
             raise DcurError("give --seed or --seeds, not both")
         seeds = parse_seeds(args.seeds)
         args.seed = seeds[0]
+    follow = _follow_arguments(args)
     _check_new_run(args, "learn")
     curricula = split_curricula(args.curriculum)
     device = getattr(args, "device", "cpu")
     if (seeds is None or len(seeds) == 1) and len(curricula) == 1 and device == "cpu":
         args.curriculum = curricula[0]
-        return _single_learn_run(args)
+        return _single_learn_run(args, follow)
     if args.evaluation not in (None, "inline"):
         raise DcurError("a cohort tests its members inline; --evaluation applies to single runs")
     return LearnCohort.create(bag=args.bag, curricula=curricula, seeds=seeds or (args.seed,), out=args.out,
@@ -220,16 +247,43 @@ def build_learn_run(args: argparse.Namespace) -> LearnRun | LearnCohort:
                               steps_per_epoch=args.steps_per_epoch, overrides=args.overrides, env_id=args.env,
                               ros=not args.in_process, namespace=args.namespace, overwrite=args.overwrite,
                               device=device, tensorboard=not args.no_tensorboard,
-                              checkpoint_every=_checkpoint_every(args), intruders=args.intruders)
+                              checkpoint_every=_checkpoint_every(args), intruders=args.intruders, **follow)
 
 
-def _single_learn_run(args: argparse.Namespace) -> LearnRun:
+def _follow_arguments(args: argparse.Namespace) -> dict[str, Any]:
+    """--follow TEACHER as the run's fields (follow, follow_timeout), with --bag (and --env) filled in."""
+    if args.follow is None:
+        if args.follow_timeout is not None:
+            raise DcurError("--follow-timeout applies with --follow")
+        return {}
+    timeout = {} if args.follow_timeout is None else {"follow_timeout": args.follow_timeout}
+    if args.follow.startswith("/") and not Path(args.follow).is_dir():
+        if args.bag is None or args.env is None:
+            raise DcurError(f"--follow {args.follow} (a namespace) needs --env and --bag (where that teacher "
+                            "records its bag); or follow its run directory")
+        return {"follow": args.follow, **timeout}
+    teacher = Path(args.follow)
+    if not (teacher / "config.json").is_file():
+        raise DcurError(f"--follow {teacher}: no config.json there (yet); give a `dcur teach` run directory "
+                        "once its teacher has started, or its ROS namespace")
+    document = read_config(teacher)
+    if document.get("command") != "teach" or not document.get("ros", False) or not document.get("namespace"):
+        raise DcurError(f"--follow {teacher}: not a teacher over ROS (a teach run in-process has no logger "
+                        "to "
+                        "follow); learn from its bag once it has finished")
+    if args.bag is not None:
+        raise DcurError(f"--follow {teacher} names the teacher's bag; do not also give --bag")
+    args.bag = teacher / BAG_SUBDIR
+    return {"follow": str(document["namespace"]), **timeout}
+
+
+def _single_learn_run(args: argparse.Namespace, follow: dict[str, Any]) -> LearnRun:
     return LearnRun.create(bag=args.bag, curriculum=args.curriculum, out=args.out, epochs=args.epochs,
                            seed=args.seed, algo=args.algo, online_percent=args.online_percent,
                            steps_per_epoch=args.steps_per_epoch, overrides=args.overrides, env_id=args.env,
                            ros=not args.in_process, namespace=args.namespace, overwrite=args.overwrite,
                            tensorboard=not args.no_tensorboard, checkpoint_every=_checkpoint_every(args),
-                           evaluation=args.evaluation or "inline", intruders=args.intruders)
+                           evaluation=args.evaluation or "inline", intruders=args.intruders, **follow)
 
 
 def _checkpoint_every(args: argparse.Namespace) -> int:
@@ -243,8 +297,38 @@ def _planning_only(args: argparse.Namespace, ros: bool) -> bool:
     return ros and (args.print_nodes or args.write_launch is not None)
 
 
+def build_live_students(args: argparse.Namespace, teacher: TeachRun) -> LearnCohort | None:
+    """--students: the cohort that follows `teacher`, or None without them."""
+    if args.students is None:
+        for name in ("student_algo", "students_out"):
+            if getattr(args, name) not in (None, "td3"):
+                raise DcurError(f"--{name.replace('_', '-')} applies with --students")
+        return None
+    if not teacher.ros:
+        raise DcurError("--students follow a teacher over ROS; drop --in-process")
+    if teacher.robot:
+        raise DcurError("--students beside a robot teacher: start them with `dcur learn --follow OUT "
+                        "--env ...`, naming the environment they test in")
+    if args.resume is not None:
+        raise DcurError("--resume continues the teacher alone; resume its students with `dcur learn --resume "
+                        "DIR`")
+    train = teacher.config.train
+    return LearnCohort.create(
+        bag=teacher.bag_path, curricula=split_curricula(args.students), seeds=parse_seeds(args.student_seeds),
+        out=args.students_out or teacher.out / "students", epochs=train.epochs, algo=args.student_algo,
+        steps_per_epoch=train.steps_per_epoch, overrides=args.overrides, overwrite=args.overwrite,
+        tensorboard=not args.no_tensorboard, checkpoint_every=_checkpoint_every(args),
+        intruders=args.intruders, follow=teacher.namespace)
+
+
 def cmd_teach(args: argparse.Namespace) -> int:
     run = build_teach_run(args)
+    students = build_live_students(args, run)
+    if students is not None:
+        from dcur_ros.launch.ros import teach_over_ros
+
+        return teach_over_ros(run, print_nodes=args.print_nodes, write_launch=args.write_launch,
+                              students=students)
     if _planning_only(args, run.ros):
         from dcur_ros.launch.ros import teach_over_ros  # loaded when used: `dcur --help` stays fast
 

@@ -204,6 +204,9 @@ LOGGER = NodeKind("logger", "records what the run's producer hands it on logger/
     NodeParameter("compression", STRING, "none", "MCAP chunk compression: none or zstd"),
     NodeParameter("max_bag_size", INTEGER, 0, "split the bag into files of at most this many bytes "
                   "(0: one file)"),
+    NodeParameter("total", INTEGER, 0, "transitions the producer will record in all (a teacher's epochs x "
+                  "steps_per_epoch), told to followers on logger/fetch: their curricula's N (0: unknown, "
+                  "then no one can follow)"),
     INTRUDERS,
     RUN_TOKEN,
 ))
@@ -253,9 +256,13 @@ TEACHER = NodeKind("teacher", "the TD3/SAC online loop, stepping the simulator; 
     INTRUDERS,
     RUN_TOKEN,
 ), hyperparameters=True)
-PLAYER = NodeKind("player", "replays a teacher bag to the student that asks on player/fetch, gated by the "
-                  "curriculum", (
-    NodeParameter("bag", STRING, "", "teacher bag directory (required)"),
+PLAYER = NodeKind("player", "replays a teacher bag, or a running teacher's recording, to the student that "
+                  "asks on player/fetch, gated by the curriculum", (
+    NodeParameter("bag", STRING, "", "teacher bag directory (required unless follow is given)"),
+    run_field(LearnRun, "follow", "a running teacher's namespace: play what its logger has recorded so far "
+              "(logger/fetch there) instead of a bag; the curriculum must not look ahead"),
+    run_field(LearnRun, "follow_timeout", "seconds a live player waits for its teacher to record more "
+              "before it gives up (0: forever)"),
     NodeParameter("curriculum", STRING, "all", "data curriculum: add:f=50K, add:p=800K,f=0, scale:c=1.1 "
                   "or all; a cohort's curricula joined by ';' are released by their union"),
     NodeParameter("start_step", INTEGER, TrainConfig.update_after,
@@ -279,6 +286,9 @@ STUDENT = NodeKind("student", "the student loop, fed by the player; X% online st
     PREPARED,
     run_field(LearnRun, "bag", "the bag the player plays, recorded in config.json "
                   "(empty: the one the player announces)"),
+    run_field(LearnRun, "follow", "the running teacher the player follows (recorded in config.json; "
+              "the player's own parameter decides)"),
+    run_field(LearnRun, "follow_timeout"),
     run_field(LearnRun, "tensorboard"),
     run_field(LearnRun, "checkpoint_every", "checkpoint to out/checkpoint every this many epochs and "
               "after the last (0: never)"),

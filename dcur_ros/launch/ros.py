@@ -15,6 +15,7 @@ states for the simulator (`restore`), and starts the logger continuing the bag
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shlex
 import sys
@@ -134,7 +135,7 @@ def teach_nodes(run: TeachRun, restore: Path | None = None) -> list[NodeSpec]:
         "logger": {"out": str(run.bag_path.resolve()), "provenance": json.dumps(teacher_provenance(run)),
                    "overwrite": (run.overwrite or run.resume) and restore is None,
                    "append": restore is not None, "compression": run.compression,
-                   "max_bag_size": run.max_bag_size},
+                   "max_bag_size": run.max_bag_size, "total": train.epochs * train.steps_per_epoch},
         # The launcher has prepared the run directory, so the teacher writes its files into it.
         "teacher": {"algo": run.algo, **run_parameters(TEACHER, run), "prepared": True,
                     "resume": restore is not None, "wait_for_logger": True,
@@ -176,31 +177,49 @@ def show_planned_nodes(nodes: list[NodeSpec], print_nodes: bool, write_launch: P
     return 0
 
 
-def teach_over_ros(run: TeachRun, print_nodes: bool = False, write_launch: Path | None = None) -> int:
-    """Simulator, teacher and logger as three processes; the bag goes to OUT/bag."""
+def teach_over_ros(run: TeachRun, print_nodes: bool = False, write_launch: Path | None = None,
+                   students: LearnRun | LearnCohort | None = None) -> int:
+    """Simulator, teacher and logger as three processes; the bag goes to OUT/bag.
+
+    `students` (they follow this teacher: `LearnRun.follow` is its namespace) start beside it,
+    as `learn_over_ros` would start them, and the run ends when the teacher and they are done.
+    """
     planning = print_nodes or write_launch is not None
     start = start_run(run, planning)
-    if start.done:
+    if start.done and students is None:
         return 0
     loaded, restore = start.loaded, None
     if loaded is not None:
         prepare_bag(run.bag_path, loaded)
         restore = write_restore_file(run.out, loaded)
     run.out.mkdir(parents=True, exist_ok=True)
-    nodes = teach_nodes(run, restore)
+    nodes = [] if start.done else teach_nodes(run, restore)
+    cohort = None
+    if students is not None:
+        cohort = as_cohort(students)
+        learning = prepare_learn_nodes(cohort, planning, env_id=run.env_id)
+        # One supervisor for both runs: the students' nodes get names of their own.
+        nodes += [dataclasses.replace(node, name=f"students/{node.name}") for node in learning or []]
     if planning:
         return show_planned_nodes(nodes, print_nodes, write_launch)
     logs = run.out / LOGS_DIR
     print(f"dcur teach: namespace {run.namespace}; run directory {run.out}", flush=True)
+    if cohort is not None:
+        print(f"dcur teach: {len(cohort.members)} live student(s) in namespace {cohort.namespace}; "
+              f"directory {cohort.out}", flush=True)
     watcher = ProgressWatcher(run.out / "progress.csv", run.config.train.epochs,
                               f"teach {run.algo} {run.env_id} (ROS)")
     supervisor = Supervisor(nodes)
     if not supervise(supervisor, watcher, "teach", f"the bag so far is in {run.bag_path} (logs in {logs})"):
         return 130
-    if supervisor.exit_codes.get("logger") != 0:
+    if not start.done and supervisor.exit_codes.get("logger") != 0:
         raise DcurError(f"logger did not close {run.bag_path} cleanly "
                         f"(exit code {supervisor.exit_codes.get('logger')}); see {logs / 'logger.log'}")
-    _print_teach_summary(run, watcher)
+    if not start.done:
+        _print_teach_summary(run, watcher)
+    if cohort is not None:
+        for member in cohort.members:
+            print(f"student: {member.out} ({member.curriculum.spec}, seed {member.seed})")
     return 0
 
 
@@ -242,8 +261,10 @@ def learn_nodes(run: LearnRun | LearnCohort, env_id: str,
         # The members' shared fields, then the cohort's own (its directory, checkpoints and device).
         student.update(run_parameters(STUDENT, cohort), curriculum=curricula,
                        cohort=json.dumps([cohort_member_entry(m) for m in cohort.members]))
+    # A live player follows the teacher's namespace; the bag it will close is still recorded.
+    source = {"follow": first.follow, "follow_timeout": first.follow_timeout} if first.follow else {}
     params = {
-        "player": {"bag": str(first.bag.resolve()), "curriculum": curricula,
+        "player": {"bag": str(first.bag.resolve()), **source, "curriculum": curricula,
                    "start_step": train.update_after, "refresh_every": train.update_every},
         **({"simulator": simulators[0]} if cohort.single else {}),
         "student": {**student, "prepared": True, "resume": restore is not None,
@@ -263,6 +284,36 @@ def learn_nodes(run: LearnRun | LearnCohort, env_id: str,
     return [*nodes, _node("student", namespace, params_file, cohort, token, main=True)]
 
 
+def data_env_id(run: LearnRun) -> str:
+    """The environment of `run`'s teacher data: its bag's provenance, or a followed teacher's config.json."""
+    if run.follow and not (run.bag / "metadata.yaml").is_file():
+        from dcur_ros.results.runlog import read_config
+
+        return run.env_id_of_data({"dcur.env_id": read_config(run.bag.parent).get("env_id")})
+    return run.env_id_of_data(read_provenance(run.bag))
+
+
+def prepare_learn_nodes(cohort: LearnCohort, planning: bool,
+                        env_id: str | None = None) -> list[NodeSpec] | None:
+    """The nodes of `cohort`, its directories prepared (or its checkpoint loaded); None: already done.
+
+    `env_id` is the teacher data's environment when its bag cannot tell yet (a teacher starting
+    beside its live students).
+    """
+    start = start_cohort(cohort, planning)
+    if start.done:
+        return None
+    loaded = start.loaded
+    first = cohort.members[0]
+    env_id = first.env_id or env_id or data_env_id(first)
+    cohort.out.mkdir(parents=True, exist_ok=True)
+    restore = None if loaded is None else write_member_restore_files(cohort.out, loaded)
+    nodes = learn_nodes(cohort, env_id, restore)
+    if not planning:
+        write_cohort_file(cohort)
+    return nodes
+
+
 def learn_over_ros(run: LearnRun | LearnCohort, print_nodes: bool = False,
                    write_launch: Path | None = None) -> int:
     """A student or a cohort over ROS: its player, its members' simulators and one student node, as processes.
@@ -276,18 +327,12 @@ def learn_over_ros(run: LearnRun | LearnCohort, print_nodes: bool = False,
     """
     cohort = as_cohort(run)
     planning = print_nodes or write_launch is not None
-    start = start_cohort(cohort, planning)
-    if start.done:
+    nodes = prepare_learn_nodes(cohort, planning)
+    if nodes is None:
         return 0
-    loaded = start.loaded
-    first = cohort.members[0]
-    env_id = first.env_id_of_data(read_provenance(first.bag))
-    cohort.out.mkdir(parents=True, exist_ok=True)
-    restore = None if loaded is None else write_member_restore_files(cohort.out, loaded)
-    nodes = learn_nodes(cohort, env_id, restore)
     if planning:
         return show_planned_nodes(nodes, print_nodes, write_launch)
-    write_cohort_file(cohort)
+    first = cohort.members[0]
     logs = cohort.out / LOGS_DIR
     count = len(cohort.members)
     if cohort.single:

@@ -18,6 +18,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/ActEnv.srv"
   "srv/Record.srv"
   "srv/FetchBatch.srv"
+  "srv/FetchRecorded.srv"
 )
 
 ament_export_dependencies(rosidl_default_runtime)

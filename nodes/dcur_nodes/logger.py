@@ -10,7 +10,11 @@ each request the bag is flushed and the count of transitions is published, latch
 `logger/recorded` for anyone watching. Transitions are written under the canonical names
 /dcur/transitions, /dcur/episodes and /dcur/evaluations whatever the run's namespace.
 SIGINT or SIGTERM closes the bag cleanly; with `append` it continues a closed bag in a new
-storage file (a resumed run). Parameters: see `dcur node logger --help`.
+storage file (a resumed run).
+
+It also keeps what it has recorded in memory and serves it on `logger/fetch` to the live
+players of students that follow the run (docs/live.md), with the `total` the producer will
+record: a read that needs no token. Parameters: see `dcur node logger --help`.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
-from dcur_interfaces.srv import DescribeEnv, Record
+from dcur_interfaces.srv import DescribeEnv, FetchRecorded, Record
 from rclpy.node import Node
 from std_msgs.msg import UInt64
 
@@ -46,9 +50,11 @@ from dcur_ros.messages import (
     env_spec_from_message,
     episode_from_message,
     evaluation_from_message,
+    fill_batch,
 )
 from dcur_ros.messages.checks import TransitionCheck
 from dcur_ros.provenance import spec_provenance
+from dcur_ros.transitions import RecordedTransitions
 
 EXIT_CONTINUITY = 3
 
@@ -70,6 +76,9 @@ class LoggerNode(Node):
         self.compression = str(values["compression"])
         self.max_bag_size = int(values["max_bag_size"])
         self.describe_timeout = float(values["describe_timeout"])
+        self.total = int(values["total"])
+        self.recording: RecordedTransitions | None = None
+        """Every transition on disk, for `logger/fetch`."""
         self.writer: BagWriter | None = None
         self.error: str | None = None
         self.tokens = TokenCheck(self)
@@ -97,12 +106,24 @@ class LoggerNode(Node):
         self.destroy_client(client)
         obs_dim, act_dim = _dim(provenance, "dcur.observation_dim"), _dim(provenance, "dcur.action_dim")
         self.checker = TransitionCheck(obs_dim, act_dim, self.resolve_service_name("logger/record"))
+        history = None
+        if self.append:  # a continued bag: its followers may ask for its beginning
+            from dcur_ros.bag import load_teacher_bag  # pulls in rosbags; only a resumed run needs it
+
+            history = load_teacher_bag(self.out).arrays.check_from_zero(f"bag {self.out}")
         # The node flushes after each request; the writer's own flushes are a backstop.
         self.writer = BagWriter(self.out, provenance, overwrite=self.overwrite, append=self.append,
                                 compression=self.compression, max_bag_size=self.max_bag_size,
                                 flush_every=1000)
+        self.recording = RecordedTransitions(self.writer.observation_dim, self.writer.action_dim)
+        if history is not None:
+            if len(history) != self.recorded:
+                raise DcurError(f"bag {self.out}: {len(history)} transitions read back, "
+                                f"{self.recorded} counted")
+            self.recording.append(history)
         self.recorded_pub.publish(UInt64(data=self.recorded))
         self.create_service(Record, "logger/record", self._record)
+        self.create_service(FetchRecorded, "logger/fetch", self._fetch)
         continued = f" (continuing {self.recorded} transitions)" if self.append else ""
         self.get_logger().info(f"recording logger/record requests under {self.get_namespace()} to {self.out}"
                                f"{continued}")
@@ -147,6 +168,7 @@ class LoggerNode(Node):
             now = time.time_ns()
             for transition in new.transitions():
                 self.writer.write_transition(transition, now)
+            self.recording.append(new)
         skipped = sum(max(0, expected - first) for first, expected, count, _ in starts if count)
         self.repeated += bool(skipped)
         for episode in episodes[max(0, next_episode - request.first_episode):]:
@@ -155,6 +177,19 @@ class LoggerNode(Node):
             self.writer.write_evaluation(evaluation_from_message(evaluation))
         self.writer.flush()
         self.recorded_pub.publish(UInt64(data=self.recorded))
+
+    def _fetch(self, request: FetchRecorded.Request,
+               response: FetchRecorded.Response) -> FetchRecorded.Response:
+        response.token = self.tokens.token
+        response.success = self.writer is not None
+        if self.writer is None:
+            response.error = "the logger has not opened its bag yet"
+            return response
+        response.recorded, response.total = self.recorded, self.total
+        response.provenance = json.dumps(self.writer.custom_data, sort_keys=True)
+        first = int(request.first_index)
+        fill_batch(response.batch, self.recording.take(first, first + int(request.max_count)))
+        return response
 
     def summary(self) -> str:
         counts = self.writer.counts if self.writer is not None else {}

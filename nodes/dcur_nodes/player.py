@@ -9,14 +9,22 @@ twice; the player never releases past the high of a step the student asked for, 
 stalled student is simply not asked for anything. One player serves one student: the first
 that is given data. A cohort's player plays its members' curricula joined by ';' and
 releases by their union. A request without the run's token is refused
-(docs/reliability.md). Parameters: see `dcur node player --help`.
+(docs/reliability.md).
+
+With `follow` (a running teacher's namespace) it plays that teacher's recording as it grows
+(`dcur_nodes.transport.follow`) instead of a bag: a live student (docs/live.md). Its N is the
+total the teacher will record, so its windows are the finished bag's; a reply then carries
+the transitions below high that have arrived (`window.released` says how far that is), and
+the student asks again. A curriculum that looks ahead is refused. Parameters: see
+`dcur node player --help`.
 """
 
 from __future__ import annotations
 
+import json
 import sys
+import time
 
-import numpy as np
 import rclpy
 from dcur_interfaces.msg import CurriculumWindow, PlayerInfo
 from dcur_interfaces.srv import FetchBatch
@@ -24,10 +32,12 @@ from rclpy.node import Node
 
 from dcur_nodes.common import StopFlag, declare_parameters, refuse_undeclared, require, run_node, shutdown_ros
 from dcur_nodes.transport.exchange import TokenCheck
+from dcur_ros.bag.schema import encode_provenance
 from dcur_ros.cohort.schedule import curricula_spec, parse_curricula, union_schedule
 from dcur_ros.errors import DcurError
 from dcur_ros.launch.nodes import PLAYER
 from dcur_ros.messages import fill_batch
+from dcur_ros.transitions import RecordedTransitions
 
 FETCH = "player/fetch"
 
@@ -37,7 +47,9 @@ class PlayerNode(Node):
         super().__init__("player")
         values = declare_parameters(self, PLAYER.parameters)
         refuse_undeclared(self)
-        bag_path = str(require(values, "bag", "player"))
+        self.follows = str(values["follow"])
+        self.follow_timeout = float(values["follow_timeout"])
+        bag_path = str(values["bag"]) if self.follows else str(require(values, "bag", "player"))
         # One curriculum, or a cohort's joined by ';' (released by their union: the largest high).
         curricula = parse_curricula(str(values["curriculum"]))
         start_step = int(values["start_step"])
@@ -46,26 +58,44 @@ class PlayerNode(Node):
         if self.chunk_size < 1:
             raise DcurError(f"player chunk_size must be >= 1, got {self.chunk_size}")
 
-        from dcur_ros.bag import load_teacher_bag  # pulls in rosbags; only the player needs it
+        self.live: TeacherRecording | None = None
+        if self.follows:
+            ahead = [c.spec for c in curricula if c.looks_ahead]
+            if ahead:
+                raise DcurError(f"curriculum {', '.join(ahead)} looks ahead of the teacher, so it cannot "
+                                f"follow "
+                                f"{self.follows}; learn from the finished bag")
+            from dcur_nodes.transport.follow import TeacherRecording
 
-        bag = load_teacher_bag(bag_path)
-        self.arrays = bag.arrays.check_from_zero(f"bag {bag_path}")
-        self.n = len(self.arrays)
+            self.live = TeacherRecording(self, self.follows, self.follow_timeout, bag_path, self.chunk_size)
+            self.recording, self.n, provenance = self.live.recording, self.live.total, self.live.provenance
+            provenance_text, source = self.live.provenance_text, f"the teacher in {self.follows}"
+        else:
+            from dcur_ros.bag import load_teacher_bag  # pulls in rosbags; only the player needs it
+
+            bag = load_teacher_bag(bag_path)
+            arrays = bag.arrays.check_from_zero(f"bag {bag_path}")
+            self.recording = RecordedTransitions(arrays.observation_dim, arrays.action_dim)
+            self.recording.append(arrays)
+            self.n, provenance = len(arrays), bag.provenance
+            provenance_text = json.dumps(encode_provenance(provenance), sort_keys=True)
+            source = f"bag {bag_path}"
         self.schedule = union_schedule(curricula, self.n, start_step, refresh_every)
         self.spec = curricula_spec(curricula)
         self.consumer = ""
         """The student this player serves: the first one given data."""
-        provenance = bag.provenance
         self.info = PlayerInfo(
             total=self.n, released=0, curriculum=self.spec, start_step=start_step,
-            refresh_every=refresh_every, observation_dim=self.arrays.observation_dim,
-            action_dim=self.arrays.action_dim, env_id=str(provenance.get("dcur.env_id", "")), bag=bag_path,
+            refresh_every=refresh_every, observation_dim=self.recording.observation_dim,
+            action_dim=self.recording.action_dim, env_id=str(provenance.get("dcur.env_id", "")), bag=bag_path,
+            follows=self.follows, provenance=provenance_text,
         )
         self.tokens = TokenCheck(self)
         self.create_service(FetchBatch, FETCH, self._fetch)
         self.get_logger().info(
-            f"bag {bag_path}: {self.n} transitions of {self.info.env_id or '?'} "
-            f"(obs {self.arrays.observation_dim}, act {self.arrays.action_dim}); curriculum {self.spec}, "
+            f"{source}: {self.n} transitions of {self.info.env_id or '?'} "
+            f"(obs {self.recording.observation_dim}, act {self.recording.action_dim}); "
+            f"curriculum {self.spec}, "
             f"start_step {start_step}, refresh_every {refresh_every}, chunks of {self.chunk_size}; "
             f"serving {self.resolve_service_name(FETCH)}"
         )
@@ -86,17 +116,32 @@ class PlayerNode(Node):
         except DcurError as exc:
             response.success, response.error = False, str(exc)
             return response
-        stop = min(high, int(request.first_index) + self.chunk_size)
+        available = min(high, self.recording.size)
+        if available < high and not self._teacher_alive(high):
+            response.success, response.error = False, self.live.error_text(high)
+            return response
+        stop = min(available, int(request.first_index) + self.chunk_size)
         start = min(int(request.first_index), stop)
         if stop > start:
             self.consumer = request.consumer
             self.info.released = max(int(self.info.released), stop)
         response.success = True
         response.info = self.info
-        response.window = CurriculumWindow(step=int(request.step), low=low, high=high, released=high,
+        response.window = CurriculumWindow(step=int(request.step), low=low, high=high, released=available,
                                            total=self.n, curriculum=self.spec)
-        fill_batch(response.batch, self.arrays.take(np.arange(start, stop), start))
+        fill_batch(response.batch, self.recording.take(start, stop))
         return response
+
+    def _teacher_alive(self, needed: int) -> bool:
+        """Whether a live player's student may go on waiting for index `needed` - 1 (follow_timeout)."""
+        live = self.live
+        if live.error is not None:
+            return False
+        waited = time.monotonic() - live.last_growth
+        self.get_logger().info(f"waiting for {self.follows}: {live.size} of {self.n} transitions recorded, "
+                               f"the "
+                               f"student's window needs {needed}", throttle_duration_sec=10.0)
+        return self.follow_timeout <= 0 or waited <= self.follow_timeout
 
 
 def main(args: list[str] | None = None) -> int:

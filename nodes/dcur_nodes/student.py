@@ -123,8 +123,12 @@ def _learn(stop: StopFlag) -> int:
         spec = test_envs[0].spec
         node.check_env(spec.env_id)
         train = node.config.train
+        # A live player serves once its teacher's logger has answered, which it may wait for.
+        follow_timeout = float(node.values["follow_timeout"]) if node.values["follow"] else 0.0
+        startup_s = None if node.values["follow"] and follow_timeout == 0 else 60.0 + follow_timeout
         feed = PlayerFeed(node, executor, (spec.observation_dim, spec.action_dim), stop,
                           start_step=train.update_after, refresh_every=train.update_every,
+                          startup_timeout_s=startup_s,
                           curriculum=node.curriculum_text, end_step=train.epochs * train.steps_per_epoch)
         if node.is_cohort:
             # The env_id as the launcher gave it (maybe empty: the bag's), as the checkpoint records it.
@@ -149,7 +153,9 @@ def _learn(stop: StopFlag) -> int:
 
         stop.defer()
         data = GatedCohortData(feed, cohort.curricula, train.update_after, train.update_every)
+        # A followed teacher's bag is not closed yet: its provenance comes from the player.
         execute_learn(cohort, data, online_envs, test_envs, resume=loaded,
+                      teacher_provenance=feed.provenance if feed.follows else None,
                       on_epoch=lambda m, record, _evaluation: log_epoch(m, record),
                       overwrite=bool(node.values["overwrite"] or node.values["prepared"]))
         node.get_logger().info(feed.waited())

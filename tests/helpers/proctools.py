@@ -119,7 +119,9 @@ def start_logger(processes: ProcessGroup, bag: Path, *options: str) -> subproces
 
 def fake_transition(index: int, **fields: object) -> Transition:
     """Transition `index` of the kind `start_logger`'s logger records: episodes of 2 steps."""
-    values = {"index": index, "episode": index // 2, "step": index % 2, "observation": np.array([0.0, 1.0]),
-              "action": np.array([0.5]), "reward": 1.0, "next_observation": np.array([1.0, 2.0]),
+    step = index % 2
+    values = {"index": index, "episode": index // 2, "step": step,
+              "observation": np.array([step, step + 1.0]), "action": np.array([0.5]), "reward": 1.0,
+              "next_observation": np.array([step + 1.0, step + 2.0]),
               "terminated": False, "truncated": index % 2 == 1, **fields}
     return Transition(**values)

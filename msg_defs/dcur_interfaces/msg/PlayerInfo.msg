@@ -9,3 +9,5 @@ uint32 observation_dim
 uint32 action_dim
 string env_id         # the bag's environment id
 string bag            # the bag directory the player plays
+string follows        # the teacher namespace a live player follows ("" for a finished bag)
+string provenance     # the teacher data's provenance: its metadata.yaml custom_data as a JSON object

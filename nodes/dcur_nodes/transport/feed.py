@@ -7,10 +7,16 @@ rejects gaps and duplicates. Once a step is answered it asks for the next step's
 once, one request in flight, answered while the student trains (the reply is taken whenever
 the node's executor spins). A request unanswered for `exchange.RETRY_S` is sent again,
 unchanged; the player answers it the same, and what is already here is not kept twice.
+
+A live player (one that follows a running teacher) may answer with less than the window
+needs, as far as the teacher has recorded (`window.released`); the feed then asks again
+every `LIVE_POLL_S` and says in the log that it waits for the teacher. Waiting draws on no
+random stream, so the student's results are those from the finished bag.
 """
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -22,6 +28,7 @@ from rclpy.node import Node
 
 from dcur_nodes.common import StopFlag
 from dcur_nodes.transport.exchange import RETRY_S, IntruderError, intruder_policy, producer_name, run_token
+from dcur_ros.bag.schema import decode_provenance
 from dcur_ros.buffers import TeacherData
 from dcur_ros.cohort.schedule import curricula_spec, parse_curricula, union_schedule
 from dcur_ros.errors import ContinuityError, DcurError, NodeDied
@@ -30,6 +37,8 @@ from dcur_ros.messages.checks import TransitionCheck
 
 NOTHING = 2**64 - 1
 """A first index past any bag: a request for the info and the window alone."""
+LIVE_POLL_S = 0.05
+"""How soon a feed asks a live player again when the teacher has not yet recorded what it needs."""
 
 
 def in_time_order(bag: str) -> bool:
@@ -73,7 +82,7 @@ class PlayerFeed:
         start_step: int,
         refresh_every: int,
         curriculum: str | None = None,
-        startup_timeout_s: float = 60.0,
+        startup_timeout_s: float | None = 60.0,
         window_timeout_s: float = 60.0,
         end_step: int | None = None,
     ) -> None:
@@ -101,6 +110,8 @@ class PlayerFeed:
         self._target: int | None = None
         self._error: DcurError | None = None
         self._last_reply = time.monotonic()
+        self._ask_after = 0.0
+        """A live player has released less than the target window needs: do not ask again before this."""
 
         if not self.client.wait_for_service(timeout_sec=startup_timeout_s):
             raise NodeDied(f"no player answered on {self.service} within {startup_timeout_s:g} s")
@@ -124,10 +135,16 @@ class PlayerFeed:
         self.total = int(info.total)
         self.curriculum = curricula_spec(played)
         self.bag = str(info.bag)
+        self.follows = str(info.follows)
+        """The teacher namespace a live player follows ("" for a finished bag)."""
+        self.provenance = decode_provenance(json.loads(info.provenance)) if info.provenance else None
+        """The teacher data's provenance as the player announces it (None: an older player's)."""
         self.schedule = union_schedule(played, self.total, start_step, refresh_every)
         self.teacher = TeacherData(self.total, self.obs_dim, self.act_dim)
+        ordered = (not self.provenance.get("dcur.reordered_by")) if self.provenance is not None \
+            else in_time_order(info.bag)
         self.checker = TransitionCheck(self.obs_dim, self.act_dim, f"player batch on {self.service}",
-                                       in_time_order=in_time_order(info.bag))
+                                       in_time_order=ordered)
         self._windows.clear()
         self._step: int | None = None
         self._window = (0, 0)
@@ -179,6 +196,8 @@ class PlayerFeed:
         window = self._windows.get(step)
         if window is not None and self.teacher.size >= window[1]:
             return
+        if time.monotonic() < self._ask_after:
+            return
         self._send(step, self.teacher.size)
 
     def _send(self, step: int, first_index: int) -> None:
@@ -227,6 +246,13 @@ class PlayerFeed:
         if self.teacher is None:
             return
         arrays = batch_from_message(reply.batch)
+        if int(reply.window.released) < int(reply.window.high) and \
+                int(request.first_index) + len(arrays) >= int(reply.window.released):
+            self._ask_after = time.monotonic() + LIVE_POLL_S  # the rest is not recorded yet
+            self.node.get_logger().info(
+                f"waiting for the teacher {self.follows or ''}: {reply.window.released} of {self.total} "
+                f"transitions recorded, the window of step {request.step} needs {reply.window.high}",
+                throttle_duration_sec=10.0)
         if len(arrays) == 0:
             return
         size = self.teacher.size
@@ -257,6 +283,7 @@ class PlayerFeed:
             last = now
             if self._pending is not None and now - self._pending[2] > RETRY_S:
                 self._resend()
+            self._pump()
             if self.client.service_is_ready():
                 gone_since = None
             elif gone_since is None:
