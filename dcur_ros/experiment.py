@@ -30,7 +30,7 @@ from dcur_ros.run import LEARN_ALGOS, SWEEP_LABEL, TEACH_ALGOS, LearnRun, Run, T
 RUN_KEYS = {"epochs", "steps_per_epoch", "set", "ros"}
 TEACHER_KEYS = RUN_KEYS | {"env", "algo", "seed"}
 STUDENT_KEYS = RUN_KEYS | {"name", "teacher", "teachers", "algo", "algos", "curriculum", "curricula",
-                           "seed", "seeds", "online_percent", "env"}
+                           "seed", "seeds", "online_percent", "env", "live"}
 TOP_KEYS = {"name", "description", "ros", "defaults", "teachers", "students"}
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
@@ -44,6 +44,8 @@ class PlannedRun:
     run: Run
     after: tuple[str, ...] = ()
     """Names of the runs that must be done first (a student's teacher)."""
+    beside: tuple[str, ...] = ()
+    """Names of the runs it starts beside, once they have started (a live student's teacher)."""
     labels: dict[str, Any] = field(default_factory=dict, compare=False)
 
     @property
@@ -162,6 +164,11 @@ def _expand_block(experiment: str, block: str, spec: Mapping[str, Any], where: s
     online = [float(x) for x in (online if isinstance(online, list) else [online])]
     epochs = _int(spec, "epochs", where)
     overrides = _strings(spec.get("set", []), where)
+    live = spec.get("live", False)
+    if not isinstance(live, bool):
+        raise DcurError(f"{where}: live must be true or false, got {live!r}")
+    if live and not ros:
+        raise DcurError(f"{where}: live students follow their teacher over ROS; drop ros = false")
     planned = []
     for teacher in teacher_names:
         if teacher not in teachers:
@@ -177,13 +184,17 @@ def _expand_block(experiment: str, block: str, spec: Mapping[str, Any], where: s
                         leaf = f"{teacher}-{algo}-{curriculum_slug(curriculum)}-on{percent:g}-s{seed}"
                         name = f"students/{block}/{leaf}"
                         labels = {"experiment": experiment, "block": block, "teacher": teacher}
+                        # A live student follows its teacher's namespace and starts beside it.
+                        follow = {"follow": teacher_run.namespace} if live else {}
                         with _context(f"{where} run {leaf}"):
                             run = LearnRun.create(
                                 bag=teacher_run.bag_path, curriculum=curriculum, out=out / name,
                                 epochs=epochs, seed=seed, algo=algo, online_percent=percent,
                                 steps_per_epoch=spec.get("steps_per_epoch"), overrides=overrides,
-                                env_id=spec.get("env"), ros=ros).replace(labels={SWEEP_LABEL: labels})
-                        planned.append(PlannedRun(name, run, after=(f"teachers/{teacher}",), labels=labels))
+                                env_id=spec.get("env"), ros=ros, **follow)
+                        run = run.replace(labels={SWEEP_LABEL: labels})
+                        waits = {"beside" if live else "after": (f"teachers/{teacher}",)}
+                        planned.append(PlannedRun(name, run, labels=labels, **waits))
     return planned
 
 

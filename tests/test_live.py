@@ -16,6 +16,7 @@ import pytest
 
 from dcur_ros.results.runlog import read_progress
 from tests.helpers.compare import same_run
+from tests.helpers.experiments import LIVE_BLOCK, tiny_experiment
 from tests.helpers.proctools import child_running
 from tests.helpers.project import run_dcur
 
@@ -101,6 +102,20 @@ def test_a_student_that_joins_half_way_waits_for_a_stopped_teacher_is_killed_res
                         "--out", str(tmp_path / "offline")], env=ros_env)
     assert offline.returncode == 0, offline.stdout + offline.stderr
     _same_results(live, tmp_path / "offline")
+
+
+def test_a_sweep_starts_a_live_block_beside_its_teacher(tmp_path, ros_env):
+    """`live = true` in an experiment file: the block's cohort starts once its teacher has, and follows it."""
+    text = tiny_experiment(ros=True, teacher_epochs=4)
+    text = text[:text.index("[[students]]")] + LIVE_BLOCK
+    (tmp_path / "live.toml").write_text(text)
+    sweep = run_dcur(["sweep", str(tmp_path / "live.toml"), "--out", str(tmp_path / "out"), "--jobs", "2"],
+                     env=ros_env)
+    assert sweep.returncode == 0, sweep.stdout + sweep.stderr
+    players = list((tmp_path / "out").rglob("player.log"))
+    assert players and all("the teacher in /dcur/" in p.read_text() for p in players), players
+    for member in ("ip-td3-scale_c1.0-on0-s90", "ip-td3-add_p1K_f0-on0-s90"):
+        assert len(read_progress(tmp_path / "out" / "students" / "live" / member)) == 2
 
 
 @pytest.mark.parametrize("curriculum", ["all", "scale:c=1.1", "add:f=1K"])

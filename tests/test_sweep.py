@@ -19,7 +19,7 @@ from dcur_ros.launch.sweep_plan import RUNS_DIR, check_recorded, interrupted_coh
 from dcur_ros.launch.worker import write_run_file
 from dcur_ros.results.runlog import read_progress
 from tests.helpers.csvtools import without_wall_time
-from tests.helpers.experiments import tiny_experiment
+from tests.helpers.experiments import LIVE_BLOCK, tiny_experiment
 from tests.helpers.project import ROOT, run_dcur
 
 pytestmark = pytest.mark.timeout(400)
@@ -286,3 +286,46 @@ def test_every_experiment_file_expands(path, tmp_path):
     for student in students:
         if student.run.config.train.overlap_states:
             assert (algo_of[student.after[0]], student.run.algo) == ("td3", "td3"), student.name
+
+
+
+
+def test_a_live_block_starts_beside_its_teacher_and_follows_it(tmp_path):
+    text = tiny_experiment(ros=True) + LIVE_BLOCK
+    experiment = Experiment.load(_experiment(tmp_path, text), tmp_path / "out")
+    teacher = experiment.run_named("teachers/ip").run
+    live = experiment.run_named("students/live/ip-td3-scale_c1.0-on0-s90")
+    assert (live.after, live.beside) == ((), ("teachers/ip",))
+    assert live.run.follow == teacher.namespace and live.run.bag == teacher.bag_path
+    offline = experiment.run_named("students/offline/ip-td3-all-on0-s90")
+    assert (offline.after, offline.beside, offline.run.follow) == (("teachers/ip",), (), "")
+    units = plan_units(experiment, list(experiment.runs), slots=2)
+    live_units = [u for u in units if u.members[0].name.startswith("students/live")]
+    assert live_units and all(u.beside == ("teachers/ip",) and not u.after for u in live_units)
+
+    dry = run_dcur(["sweep", str(tmp_path / "tiny.toml"), "--out", str(tmp_path / "out"), "--dry-run",
+                    "--jobs", "1"])
+    assert dry.returncode == 0, dry.stderr
+    assert "2 live students start beside teachers/ip" in dry.stdout and "--jobs 2" in dry.stdout
+
+
+@pytest.mark.parametrize(("block", "message"), [
+    (LIVE_BLOCK.replace('"add:p=1K,f=0"', '"all"'), "looks ahead"),
+    (LIVE_BLOCK + "ros = false\n", "over ROS"),
+    (LIVE_BLOCK.replace("live = true", 'live = "yes"'), "live must be true or false")])
+def test_a_live_block_that_cannot_follow_is_refused(tmp_path, block, message):
+    with pytest.raises(DcurError, match=message):
+        Experiment.load(_experiment(tmp_path, tiny_experiment(ros=True) + block), tmp_path / "out")
+
+
+def test_a_live_student_is_scheduled_beside_its_teacher_and_ends_after_it():
+    from dcur_ros.launch.estimate import Job, Shape, schedule
+
+    def job(name, steps, after=(), beside=()):
+        return Job(name, Shape("learn", "td3", "Hopper-v5", 1), steps, 0, 0, after, None, beside=beside)
+
+    jobs = [job("teacher", 100), job("live", 50, beside=("teacher",)), job("offline", 50, after=("teacher",))]
+    rates = {"teacher": 1.0, "live": 1.0, "offline": 1.0}
+    assert schedule(jobs, rates, slots=3) == 150  # live: from 0, ends with the teacher at 100
+    assert schedule(jobs[:2], rates, slots=2) == 100
+    assert schedule(jobs[:2], rates, slots=1) == 150  # one worker: it waits for the teacher's slot

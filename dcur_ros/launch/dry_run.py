@@ -62,6 +62,16 @@ def plan_table(experiment: Experiment, slots: int = 1, cohorts: bool = True,
             epoch = checkpoint_epoch(unit.out)
             lines.append(f"{unit.name} ({len(unit.members)} students) resumes from its checkpoint"
                          + ("" if epoch is None else f" after epoch {epoch}"))
+    live: dict[str, int] = {}
+    for planned in experiment.runs:
+        for teacher in planned.beside:
+            live[teacher] = live.get(teacher, 0) + (not is_done(planned))
+    one_worker = ("" if slots >= 2 else "; with one worker they wait for its slot and learn from its "
+                  "finished bag (--jobs 2 or more overlaps them)")
+    for teacher, count in live.items():
+        if count:
+            lines.append(f"{count} live students start beside {teacher} and learn while it teaches "
+                         f"(docs/live.md){one_worker}")
     overlap = sum(p.run.config.train.overlap_states * p.run.config.train.epochs
                   for p in experiment.runs if not is_done(p) and p.kind == "learn")
     if overlap:
@@ -85,20 +95,22 @@ def estimate_jobs(experiment: Experiment, units: list[Unit]) -> list[Job]:
         first = unit.members[0]
         done = _steps_done(first.run.out / "progress.csv")
         jobs.append(_job(unit.name, unit.members, envs, max(0, first.gradient_steps - done), unit.after,
-                         len(unit.members)))
+                         len(unit.members), unit.beside))
     return jobs
 
 
 def _job(name: str, members: tuple[PlannedRun, ...], envs: dict[str, str], gradient_steps: int,
-         after: tuple[str, ...], size: int) -> Job:
+         after: tuple[str, ...], size: int, beside: tuple[str, ...] = ()) -> Job:
     first = members[0]
     train = first.run.config.train
-    env_id = envs.get(first.after[0], "") if first.after else first.run.env_id
+    teachers = first.after or first.beside
+    env_id = envs.get(teachers[0], "") if teachers else first.run.env_id
     left = gradient_steps / first.gradient_steps if first.gradient_steps else 0.0
     test_episodes = left * train.epochs * train.num_test_episodes * len(members)
     return Job(name, Shape(first.kind, first.run.algo, first.run.env_id or env_id, size), gradient_steps,
                env_steps=round(first.env_steps * left), test_steps=round(test_episodes * train.max_ep_len),
-               after=after, progress=first.run.out / "progress.csv", algo_config=first.run.config.algo)
+               after=after, progress=first.run.out / "progress.csv", algo_config=first.run.config.algo,
+               beside=beside)
 
 
 def wall_estimate(experiment: Experiment, units: list[Unit], slots: int) -> Estimate:

@@ -70,6 +70,8 @@ class Job:
     """A progress.csv whose rows say how fast this unit has run so far."""
     algo_config: Any = None
     """The unit's algorithm settings (None: the algorithm's defaults), for the probe."""
+    beside: tuple[str, ...] = ()
+    """Jobs it starts with and cannot end before (a live student's teacher)."""
 
 
 @dataclass(frozen=True)
@@ -129,13 +131,22 @@ def estimate(jobs: Sequence[Job], slots: int, probe: Callable[[Job], float] | No
 
 
 def schedule(jobs: Sequence[Job], seconds_per_step: dict[str, float], slots: int) -> float:
-    """When the last job ends if each starts, in order, on the first free worker after its prerequisites."""
+    """When the last job ends if each starts, in order, on the first free worker after its prerequisites.
+
+    A job started beside another (a live student beside its teacher) starts once that one has, and
+    ends no earlier than it.
+    """
     free = [0.0] * max(1, slots)
+    starts: dict[str, float] = {}
     ends: dict[str, float] = {}
     for job in jobs:
         worker = min(range(len(free)), key=free.__getitem__)
-        start = max([free[worker], *(ends.get(name, 0.0) for name in job.after)])
-        ends[job.name] = free[worker] = start + job.gradient_steps * seconds_per_step[job.name]
+        start = max([free[worker], *(ends.get(name, 0.0) for name in job.after),
+                     *(starts.get(name, 0.0) for name in job.beside)])
+        end = max([start + job.gradient_steps * seconds_per_step[job.name],
+                   *(ends.get(name, 0.0) for name in job.beside)])
+        starts[job.name], ends[job.name] = start, end
+        free[worker] = end
     return max(ends.values(), default=0.0)
 
 

@@ -99,8 +99,8 @@ class Engine:
         if self.experiment.source is not None:
             shutil.copyfile(self.experiment.source, out / "experiment.toml")
         plan = {"experiment": self.experiment.name,
-                "runs": [{"name": p.name, "kind": p.kind, "after": list(p.after), "dir": str(p.run.out)}
-                         for p in self.experiment.runs]}
+                "runs": [{"name": p.name, "kind": p.kind, "after": list(p.after), "beside": list(p.beside),
+                          "dir": str(p.run.out)} for p in self.experiment.runs]}
         write_json(out / PLAN_FILE, plan, indent=2)
 
     @property
@@ -130,7 +130,7 @@ class Engine:
                 self._start_ready(pending, running, finished, result)
                 self._collect(running, finished, result)
                 self._update_bar(running)
-                if pending and not running and not any(self._ready(u, finished) for u in pending):
+                if pending and not running and not any(self._ready(u, finished, running) for u in pending):
                     break  # what is left waits on runs that will never be done
                 time.sleep(self.poll_s)
         except KeyboardInterrupt:
@@ -166,13 +166,20 @@ class Engine:
 
     # ------------------------------------------------------------------ scheduling
 
-    def _ready(self, unit: Unit, finished: set[str]) -> bool:
-        return all(name in finished for name in unit.after)
+    def _ready(self, unit: Unit, finished: set[str], running: dict | None = None) -> bool:
+        """Whether `unit` may start: what it comes after is done, and what it starts beside has begun
+        (a teacher whose run directory has its config.json, which its live students read)."""
+        def begun(name: str) -> bool:
+            return name in finished or (name in (running or ()) and
+                                        (self.experiment.run_named(name).run.out / "config.json").is_file())
+
+        return all(name in finished for name in unit.after) and all(begun(name) for name in unit.beside)
 
     def _start_ready(self, pending: list[Unit], running: dict, finished: set[str],
                      result: SweepResult) -> None:
         for unit in list(pending):
-            blocked = [name for name in unit.after if name in result.failed or name in result.skipped]
+            blocked = [name for name in (*unit.after, *unit.beside)
+                       if name in result.failed or name in result.skipped]
             if blocked:
                 pending.remove(unit)
                 for planned in unit.members:
@@ -182,7 +189,7 @@ class Engine:
         for unit in list(pending):
             if len(running) >= self.jobs:
                 return
-            if not self._ready(unit, finished):
+            if not self._ready(unit, finished, running):
                 continue
             pending.remove(unit)
             running[unit.name] = (unit, self._start(unit), time.monotonic())

@@ -42,6 +42,8 @@ class Unit:
     members: tuple[PlannedRun, ...]
     run: Run | LearnCohort
     after: tuple[str, ...] = ()
+    beside: tuple[str, ...] = ()
+    """Runs it starts beside, once they have started (live students' teacher)."""
 
     @property
     def out(self) -> Path:
@@ -81,7 +83,7 @@ def plan_units(experiment: Experiment, runs: list[PlannedRun], slots: int, cohor
                 order.append(("resume", planned.name))
             continue
         if cohorts and isinstance(planned.run, LearnRun) and not resumable(planned.run.out):
-            key: tuple = ("cohort", planned.after, cohort_key(planned.run))
+            key: tuple = ("cohort", planned.after, planned.beside, cohort_key(planned.run))
         else:
             key = ("single", planned.name)
         if key not in groups:
@@ -95,14 +97,14 @@ def plan_units(experiment: Experiment, runs: list[PlannedRun], slots: int, cohor
             continue
         group = groups[key]
         if key[0] == "single":
-            units.append(Unit(group[0].name, (group[0],), group[0].run, group[0].after))
+            units.append(Unit(group[0].name, (group[0],), group[0].run, group[0].after, group[0].beside))
             continue
         size = min(max_cohort, -(-len(group) // max(1, slots)))
         count = -(-len(group) // size)
         for index in range(count):
             chunk = group[index * len(group) // count:(index + 1) * len(group) // count]
             if len(chunk) == 1:
-                units.append(Unit(chunk[0].name, (chunk[0],), chunk[0].run, chunk[0].after))
+                units.append(Unit(chunk[0].name, (chunk[0],), chunk[0].run, chunk[0].after, chunk[0].beside))
                 continue
             units.append(_cohort_unit(experiment, tuple(chunk), device))
     return units
@@ -114,7 +116,7 @@ def _cohort_unit(experiment: Experiment, members: tuple[PlannedRun, ...], device
     cohort = LearnCohort(members=tuple(m.run.replace(overwrite=True) for m in members),
                          out=experiment.out / name, ros=first.run.ros, device=device, overwrite=True,
                          checkpoint_every=first.run.checkpoint_every)
-    return Unit(name, members, cohort, first.after)
+    return Unit(name, members, cohort, first.after, first.beside)
 
 
 def interrupted_cohorts(experiment: Experiment, runs: list[PlannedRun], device: str = "cpu") -> list[Unit]:

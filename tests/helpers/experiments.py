@@ -26,3 +26,16 @@ seeds = {seeds}
 epochs = {student_epochs}
 set = ["hidden_sizes=16,16"]
 """
+
+
+LIVE_BLOCK = """
+[[students]]
+name = "live"
+teacher = "ip"
+curricula = ["scale:c=1.0", "add:p=1K,f=0"]
+seeds = 90
+epochs = 2
+live = true
+set = ["hidden_sizes=16,16"]
+"""
+"""A student block that follows teacher ip live (`live = true`): two curricula that do not look ahead."""
