@@ -36,9 +36,14 @@ TARGET_S = 15.0
 MEASURES = "a player node's transitions into a student's feed, against in-process"
 
 
+START_STEP, REFRESH_EVERY = 1000, 50
+"""The player's schedule, which its feed must share."""
+
+
 def start_player(bag: Path, curriculum: str, chunk_size: int, env: dict[str, str]) -> subprocess.Popen:
     argv = [sys.executable, "-m", "dcur_ros.cli", "node", "player", "--bag", str(bag),
-            "--curriculum", curriculum, "--start-step", "1000", "--refresh-every", "50",
+            "--curriculum", curriculum, "--start-step", str(START_STEP),
+            "--refresh-every", str(REFRESH_EVERY),
             "--namespace", "/bench", "--chunk-size", str(chunk_size)]
     return subprocess.Popen(argv, env=env, cwd=ROOT, stdout=subprocess.DEVNULL, start_new_session=True)
 
@@ -104,7 +109,8 @@ def main() -> int:
             player = start_player(bag, "all", chunk_size, env)
             node = fresh_student(executor, node)
             try:
-                feed = PlayerFeed(node, executor, (OBS, ACT), startup_timeout_s=120)
+                feed = PlayerFeed(node, executor, (OBS, ACT), startup_timeout_s=120, start_step=START_STEP,
+                                  refresh_every=REFRESH_EVERY)
                 start = time.perf_counter()
                 low, high = feed.window(1000)
                 ros_s = time.perf_counter() - start
@@ -127,7 +133,8 @@ def main() -> int:
         player = start_player(bag, "scale:c=1.1", args.chunk_size[0], env)
         node = fresh_student(executor, node)
         try:
-            feed = PlayerFeed(node, executor, (OBS, ACT), startup_timeout_s=120)
+            feed = PlayerFeed(node, executor, (OBS, ACT), startup_timeout_s=120, start_step=START_STEP,
+                                  refresh_every=REFRESH_EVERY)
             steps = range(1000, 1000 + args.scale_steps)
             start = time.perf_counter()
             for t in steps:
