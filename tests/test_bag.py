@@ -340,7 +340,7 @@ def test_verify_audits_the_teacher_data_a_student_learns_from(tmp_path: Path) ->
         for t in transitions:
             writer.write_transition(t)
     problems = verify_bag(tmp_path / "bad").problems
-    assert any("observation[i+1]" in p and "(first: 3)" in p for p in problems), problems
+    assert any("observation[i+1]" in p and "(first at: 3)" in p for p in problems), problems
     assert any("1 actions outside the action bounds (first at: 5)" in p for p in problems), problems
     assert any("truncated before the time limit" in p and "first at: 14" in p for p in problems), problems
     assert any("without ending their episode (first at: 29)" in p for p in problems), problems

@@ -204,10 +204,13 @@ def _check_episodes(report: VerifyReport, episodes: list[EpisodeResult], arrays:
             report.add(f"{name}: episode_return {ep.episode_return} != sum of rewards {total}")
 
 
-def _first_rows(mask: np.ndarray, limit: int = 3) -> str:
-    rows = np.flatnonzero(mask)
-    shown = ", ".join(str(int(i)) for i in rows[:limit])
-    return shown + (f" and {len(rows) - limit} more" if len(rows) > limit else "")
+def _flag(report: VerifyReport, rows: np.ndarray, what: str) -> None:
+    """Add "<count> <what> (first at: i, j, k and n more)" when any of the boolean `rows` is set."""
+    found = np.flatnonzero(rows)
+    if len(found):
+        shown = ", ".join(str(int(i)) for i in found[:3])
+        more = f" and {len(found) - 3} more" if len(found) > 3 else ""
+        report.add(f"{len(found)} {what} (first at: {shown}{more})")
 
 
 def _check_chain(report: VerifyReport, arrays: TransitionArrays) -> None:
@@ -218,9 +221,7 @@ def _check_chain(report: VerifyReport, arrays: TransitionArrays) -> None:
     """
     next_step = (arrays.episode[1:] == arrays.episode[:-1]) & (arrays.step[1:] == arrays.step[:-1] + 1)
     broken = next_step & np.any(arrays.next_observations[:-1] != arrays.observations[1:], axis=1)
-    if broken.any():
-        report.add(f"next_observation[i] != observation[i+1] inside an episode at {int(broken.sum())} "
-                   f"indices i (first: {_first_rows(broken)})")
+    _flag(report, broken, "indices i inside an episode with next_observation[i] != observation[i+1]")
 
 
 def _check_action_bounds(
@@ -230,9 +231,7 @@ def _check_action_bounds(
     if not isinstance(low, tuple) or not isinstance(high, tuple) or len(low) != arrays.action_dim:
         return
     outside = np.any((arrays.actions < np.asarray(low)) | (arrays.actions > np.asarray(high)), axis=1)
-    if outside.any():
-        report.add(f"{int(outside.sum())} actions outside the action bounds "
-                   f"(first at: {_first_rows(outside)})")
+    _flag(report, outside, "actions outside the action bounds")
 
 
 def _check_time_limits(
@@ -243,11 +242,7 @@ def _check_time_limits(
     if not isinstance(max_steps, int) or max_steps <= 0:
         return
     at_limit = arrays.step == max_steps - 1
-    early = arrays.truncated & ~at_limit
-    if early.any():
-        report.add(f"{int(early.sum())} transitions truncated before the time limit of {max_steps} steps "
-                   f"(first at: {_first_rows(early)})")
-    unmarked = at_limit & ~arrays.truncated & ~arrays.terminated
-    if unmarked.any():
-        report.add(f"{int(unmarked.sum())} transitions reach the time limit of {max_steps} steps "
-                   f"without ending their episode (first at: {_first_rows(unmarked)})")
+    _flag(report, arrays.truncated & ~at_limit,
+          f"transitions truncated before the time limit of {max_steps} steps")
+    _flag(report, at_limit & ~arrays.truncated & ~arrays.terminated,
+          f"transitions reach the time limit of {max_steps} steps without ending their episode")
