@@ -77,11 +77,15 @@ def _rollout(processes, tmp_path: Path, spec: Path, actions: np.ndarray, seed: i
                           env=processes.env, cwd=ROOT, capture_output=True, text=True, timeout=300)
 
 
-def test_the_robot_env_steps_exactly_as_the_env_behind_the_stand_in(processes, tmp_path: Path) -> None:
+@pytest.mark.parametrize("rate", ["", "control_rate = 10.0\n"], ids=["matched", "fixed rate"])
+def test_the_robot_env_steps_exactly_as_the_env_behind_the_stand_in(processes, tmp_path: Path,
+                                                                     rate: str) -> None:
+    """Each step takes the first observation after its action, or (at a fixed control rate, the stand-in
+    answering well within the period) the latest one at the end of the period: the same transitions."""
     processes.start("robot", [sys.executable, str(STAND_IN), "--env", "Reacher-v5", "--seed", "3",
                               "--ros-args", "-r", "__ns:=/robot1"])
     actions = np.random.default_rng(0).uniform(-1.2, 1.2, size=(120, 2))
-    done = _rollout(processes, tmp_path, _spec(tmp_path, REACHER), actions)
+    done = _rollout(processes, tmp_path, _spec(tmp_path, REACHER + rate), actions)
     assert done.returncode == 0, done.stderr[-3000:]
     seen = np.load(tmp_path / "seen.npz")
 
