@@ -16,6 +16,7 @@ RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
 PUBLISHED = [
     # (runs folder, published report folder, extra `dcur report` arguments)
     ("pilot/runs", "pilot/report", []),
+    ("demo/runs", "demo/report", []),
     ("hopper-paper-scale/runs", "hopper-paper-scale/report", []),
     ("hopper-paper-scale/runs", "hopper-paper-scale/report-dcur-code", ["--conventions", "dcur-code"]),
 ]
