@@ -153,9 +153,9 @@ def _learn(stop: StopFlag) -> int:
 
         stop.defer()
         data = GatedCohortData(feed, cohort.curricula, train.update_after, train.update_every)
-        # A followed teacher's bag is not closed yet: its provenance comes from the player.
-        execute_learn(cohort, data, online_envs, test_envs, resume=loaded,
-                      teacher_provenance=feed.provenance if feed.follows else None,
+        # The teacher data's provenance as its player announces it: the bag may be on another machine,
+        # or (a followed teacher's) not closed yet.
+        execute_learn(cohort, data, online_envs, test_envs, resume=loaded, teacher_provenance=feed.provenance,
                       on_epoch=lambda m, record, _evaluation: log_epoch(m, record),
                       overwrite=bool(node.values["overwrite"] or node.values["prepared"]))
         node.get_logger().info(feed.waited())

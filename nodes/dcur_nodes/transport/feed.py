@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -39,23 +38,6 @@ NOTHING = 2**64 - 1
 """A first index past any bag: a request for the info and the window alone."""
 LIVE_POLL_S = 0.05
 """How soon a feed asks a live player again when the teacher has not yet recorded what it needs."""
-
-
-def in_time_order(bag: str) -> bool:
-    """Whether the episode and step numbers of the player's bag follow each other row by row.
-
-    A reordered bag (`dcur data reorder`) keeps each tuple's original episode and step, so only
-    sizes and finite values can be checked in its batches. The bag's metadata says so; a bag
-    this process cannot read (a player on another machine) is taken to be in time order.
-    """
-    from dcur_ros.bag.reader import read_custom_data
-    from dcur_ros.bag.schema import decode_provenance
-
-    try:
-        provenance = decode_provenance(read_custom_data(Path(bag)))
-    except Exception:  # unreadable here, for whatever reason: the default applies
-        return True
-    return not provenance.get("dcur.reordered_by")
 
 
 class PlayerFeed:
@@ -137,14 +119,14 @@ class PlayerFeed:
         self.bag = str(info.bag)
         self.follows = str(info.follows)
         """The teacher namespace a live player follows ("" for a finished bag)."""
-        self.provenance = decode_provenance(json.loads(info.provenance)) if info.provenance else None
-        """The teacher data's provenance as the player announces it (None: an older player's)."""
+        self.provenance = decode_provenance(json.loads(info.provenance or "{}"))
+        """The teacher data's provenance as the player announces it (empty: a player that says none)."""
         self.schedule = union_schedule(played, self.total, start_step, refresh_every)
         self.teacher = TeacherData(self.total, self.obs_dim, self.act_dim)
-        ordered = (not self.provenance.get("dcur.reordered_by")) if self.provenance is not None \
-            else in_time_order(info.bag)
+        # A reordered bag (`dcur data reorder`) keeps each tuple's own episode and step, so only sizes
+        # and finite values can be checked in its batches; its provenance says so.
         self.checker = TransitionCheck(self.obs_dim, self.act_dim, f"player batch on {self.service}",
-                                       in_time_order=ordered)
+                                       in_time_order=not self.provenance.get("dcur.reordered_by"))
         self._windows.clear()
         self._step: int | None = None
         self._window = (0, 0)

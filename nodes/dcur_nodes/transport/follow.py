@@ -21,13 +21,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rclpy
 from dcur_interfaces.srv import FetchRecorded
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from std_msgs.msg import UInt64
 
 from dcur_nodes.common import LATCHED_QOS
-from dcur_nodes.transport.exchange import RETRY_S, producer_name, require_one_server
+from dcur_nodes.transport.exchange import RETRY_S, call, producer_name, require_one_server
 from dcur_ros.bag.schema import decode_provenance, encode_provenance
 from dcur_ros.errors import DcurError, NodeDied
 from dcur_ros.messages import batch_from_message
@@ -78,8 +78,18 @@ class TeacherRecording:
             node.get_logger().info(f"the teacher in {self.namespace} has ended: playing its closed bag {bag}")
             return
         require_one_server(node, self.service, "player")  # whose recording would the student learn from?
-        described = self._call(FetchRecorded.Request(consumer=self.consumer, first_index=0, max_count=0),
-                               timeout_s)
+        # The node's own executor comes later (the player's main loop): a private one for this first call.
+        starter = SingleThreadedExecutor(context=node.context)
+        starter.add_node(node)
+        try:
+            described = call(node, self.client, FetchRecorded.Request(consumer=self.consumer, first_index=0,
+                                                                      max_count=0),
+                             starter, None, timeout_s, "player")
+        finally:
+            starter.remove_node(node)
+        if not described.success:
+            raise DcurError(f"{self.service}: {described.error}")
+        self.token = described.token
         self._describe(int(described.total), json.loads(described.provenance or "{}"))
         self.announced = int(described.recorded)
         announced = f"{self.namespace.rstrip('/')}/logger/recorded"
@@ -105,25 +115,6 @@ class TeacherRecording:
     @property
     def size(self) -> int:
         return self.recording.size
-
-    def _call(self, request: FetchRecorded.Request, timeout_s: float) -> FetchRecorded.Response:
-        """One request, answered (sent again after RETRY_S), for the start; NodeDied after `timeout_s`."""
-        started = time.monotonic()
-        while True:
-            future = self.client.call_async(request)
-            sent = time.monotonic()
-            while not future.done() and time.monotonic() - sent < RETRY_S:
-                rclpy.spin_once(self.node, timeout_sec=0.05)
-            if future.done() and future.result() is not None:
-                reply = future.result()
-                if not reply.success:
-                    raise DcurError(f"{self.service}: {reply.error}")
-                self.token = reply.token
-                return reply
-            self.client.remove_pending_request(future)
-            if timeout_s > 0 and time.monotonic() - started > timeout_s:
-                raise NodeDied(f"the teacher's logger on {self.service} did not answer within "
-                               f"{timeout_s:g} s")
 
     def _on_announced(self, message: UInt64) -> None:
         self.announced = max(self.announced, int(message.data))
